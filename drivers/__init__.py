@@ -1,0 +1,1 @@
+"""Bench drivers: function generators, relay, ADXL345, their simulated back-ends, and the quench."""

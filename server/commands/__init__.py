@@ -1,0 +1,1 @@
+"""Sub-commands of the ``shakelab`` command line, one module each."""
