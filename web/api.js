@@ -1,0 +1,230 @@
+// The browser's side of docs/api.md: JSON requests, the control token, the live stream.
+// Every page loads this first; it defines the global `shakelab` namespace the page scripts use.
+"use strict";
+
+const shakelab = (() => {
+  const TOKEN_KEY = "shakelab.token";
+
+  /** An error reply of the service: HTTP status plus its `detail` (a string or FastAPI's list). */
+  class ApiError extends Error {
+    constructor(status, body) {
+      super(ApiError.describe(status, body));
+      this.status = status;
+      this.body = body;
+      this.detail = body && body.detail !== undefined ? body.detail : null;
+    }
+
+    static describe(status, body) {
+      const detail = body && body.detail;
+      if (typeof detail === "string") return `${status}: ${detail}`;
+      if (Array.isArray(detail)) {
+        return `${status}: ` + detail.map((d) => `${(d.loc || []).slice(1).join(".") || "?"}: ${d.msg}`).join("; ");
+      }
+      return `${status}: ${body ? JSON.stringify(body) : "no reply body"}`;
+    }
+  }
+
+  // The token lives in sessionStorage: asked once per browser session, gone when the tab closes.
+  function token() { return sessionStorage.getItem(TOKEN_KEY) || ""; }
+  function setToken(value) {
+    if (value) sessionStorage.setItem(TOKEN_KEY, value);
+    else sessionStorage.removeItem(TOKEN_KEY);
+    document.dispatchEvent(new CustomEvent("shakelab:token"));
+  }
+
+  /** Ask for the token in the page's <dialog id="token-dialog"> (see tokenDialogHtml); resolves to it or "". */
+  function askToken(reason) {
+    const dlg = ensureTokenDialog();
+    dlg.querySelector(".token-reason").textContent = reason || "Control actions need the service's token.";
+    const input = dlg.querySelector("input");
+    input.value = "";
+    return new Promise((resolve) => {
+      dlg.onclose = () => {
+        const value = dlg.returnValue === "ok" ? input.value.trim() : "";
+        if (value) setToken(value);
+        resolve(value);
+      };
+      dlg.showModal();
+      input.focus();
+    });
+  }
+
+  function ensureTokenDialog() {
+    let dlg = document.getElementById("token-dialog");
+    if (dlg) return dlg;
+    dlg = document.createElement("dialog");
+    dlg.id = "token-dialog";
+    dlg.innerHTML = `<form method="dialog">
+        <p class="token-reason"></p>
+        <label>Token <input name="token" type="password" autocomplete="off" size="40"></label>
+        <p class="hint">Printed by <code>shakelab serve</code> at start-up, or SHAKELAB_TOKEN.
+          Kept in this browser tab only.</p>
+        <menu><button value="cancel" formnovalidate>Cancel</button> <button value="ok" id="token-ok">Use token</button></menu>
+      </form>`;
+    document.body.appendChild(dlg);
+    return dlg;
+  }
+
+  async function request(method, path, body, { control = false } = {}) {
+    const headers = { Accept: "application/json" };
+    if (body !== undefined) headers["Content-Type"] = "application/json";
+    if (control) {
+      let tok = token();
+      if (!tok) tok = await askToken();
+      if (!tok) throw new ApiError(401, { detail: "no token given: control actions need the service's token" });
+      headers.Authorization = `Bearer ${tok}`;
+    }
+    const reply = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+    const text = await reply.text();
+    let data = null;
+    try { data = text ? JSON.parse(text) : null; } catch { data = { detail: text }; }
+    if (!reply.ok) {
+      // A rejected token is forgotten so that the next control action asks again.
+      if (control && (reply.status === 401 || reply.status === 403)) setToken("");
+      throw new ApiError(reply.status, data);
+    }
+    return data;
+  }
+
+  const get = (path) => request("GET", path);
+  const post = (path, body) => request("POST", path, body, { control: true });
+
+  function query(params) {
+    const q = new URLSearchParams();
+    for (const [k, v] of Object.entries(params)) if (v !== undefined && v !== null && v !== "") q.set(k, v);
+    const s = q.toString();
+    return s ? `?${s}` : "";
+  }
+
+  /**
+   * Follow GET /api/runs/{id}/stream. `handlers` maps message types (status, samples, events, rdf,
+   * frame, end) to callbacks receiving the parsed data. EventSource itself reconnects after a
+   * dropped connection and sends Last-Event-ID; when it gives up (readyState CLOSED, e.g. the
+   * service was restarted and refused once) we open a new one with ?cursor=<last id> so the service
+   * replays what was missed. The consumers also drop anything they have already seen (see
+   * SeriesStore), so a replay can never draw a point twice.
+   */
+  function follow(runId, handlers, { onState } = {}) {
+    const types = ["status", "samples", "events", "rdf", "frame", "end"];
+    let lastId = "";
+    let source = null;
+    let closed = false;
+    let retryMs = 500;
+    let timer = null;
+    const state = (s) => onState && onState(s);
+
+    function open() {
+      if (closed) return;
+      const url = `/api/runs/${encodeURIComponent(runId)}/stream${lastId ? query({ cursor: lastId }) : ""}`;
+      source = new EventSource(url);
+      state("connecting");
+      source.onopen = () => { retryMs = 500; state("live"); };
+      for (const type of types) {
+        source.addEventListener(type, (msg) => {
+          if (msg.lastEventId) lastId = msg.lastEventId;
+          let data = null;
+          try { data = msg.data ? JSON.parse(msg.data) : null; } catch { data = msg.data; }
+          if (type === "end") {
+            // The run is over and everything has been sent; without close() EventSource would reconnect.
+            stop();
+            state("ended");
+          }
+          if (handlers[type]) handlers[type](data);
+        });
+      }
+      source.onerror = () => {
+        if (closed) return;
+        if (source.readyState === EventSource.CLOSED) {
+          state("reconnecting");
+          timer = setTimeout(open, retryMs);
+          retryMs = Math.min(retryMs * 2, 10000);
+        } else {
+          state("reconnecting");  // EventSource retries by itself, with Last-Event-ID
+        }
+      };
+    }
+
+    function stop() {
+      closed = true;
+      clearTimeout(timer);
+      if (source) source.close();
+    }
+
+    open();
+    return {
+      stop,
+      get lastId() { return lastId; },
+      // Cut the connection as a network failure would and resume from the last id received.
+      drop() {
+        if (closed) return;
+        if (source) source.close();
+        state("reconnecting");
+        timer = setTimeout(open, 50);
+      },
+    };
+  }
+
+  // ---- formatting ----------------------------------------------------------------------------
+  function num(v, digits = 3) {
+    if (v === null || v === undefined || Number.isNaN(v)) return "–";
+    return Number(v).toPrecision(digits).replace(/\.?0+$/, (m) => (m.includes(".") ? "" : m));
+  }
+  function seconds(v) {
+    if (v === null || v === undefined) return "–";
+    const a = Math.abs(v);
+    if (a >= 3600) return `${(v / 3600).toFixed(2)} h`;
+    if (a >= 120) return `${(v / 60).toFixed(1)} min`;
+    if (a >= 10) return `${v.toFixed(1)} s`;
+    return `${v.toFixed(2)} s`;
+  }
+  function when(iso) {
+    if (!iso) return "–";
+    const d = new Date(iso);
+    return Number.isNaN(d.getTime()) ? iso : d.toLocaleString();
+  }
+  /** τ_m of a run as text: the value, "≥ bound (not melted by t)", or "–". */
+  function tauText(run) {
+    const tau = run.tau_m || {};
+    if (tau.value_s !== null && tau.value_s !== undefined && !tau.censored) return seconds(tau.value_s);
+    if (tau.censored || tau.lower_bound_s !== null && tau.lower_bound_s !== undefined) {
+      const bound = tau.lower_bound_s !== null && tau.lower_bound_s !== undefined ? tau.lower_bound_s : tau.value_s;
+      return `not melted by ${seconds(bound)}`;
+    }
+    return "–";
+  }
+  function durationOf(run) {
+    if (!run.started_at) return null;
+    const end = run.ended_at ? new Date(run.ended_at) : new Date();
+    return (end - new Date(run.started_at)) / 1000;
+  }
+  const ACTIVE = new Set(["queued", "running"]);
+  function esc(s) {
+    return String(s ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c]));
+  }
+
+  /** Fill the shared header (nav + token state) into <header id="top">. */
+  function header(active) {
+    const el = document.getElementById("top");
+    if (!el) return;
+    const link = (href, name, label) => `<a href="${href}"${name === active ? ' class="active"' : ""}>${label}</a>`;
+    el.innerHTML = `<span class="brand">shakelab</span>
+      <nav>${link("/", "runs", "Runs")} ${link("/web/melting.html", "melting", "Melting time")}
+        ${link("/web/quench.html", "quench", "New quench")} <a href="/docs">API</a></nav>
+      <span class="token-state"></span>`;
+    const ts = el.querySelector(".token-state");
+    const render = () => {
+      ts.innerHTML = token()
+        ? `token set <button type="button" class="linkish" id="token-forget">forget</button>`
+        : `<button type="button" class="linkish" id="token-set">set token</button>`;
+      const f = ts.querySelector("#token-forget");
+      if (f) f.onclick = () => setToken("");
+      const s = ts.querySelector("#token-set");
+      if (s) s.onclick = () => askToken("Enter the service's token for control actions.");
+    };
+    document.addEventListener("shakelab:token", render);
+    render();
+  }
+
+  return { ApiError, token, setToken, askToken, request, get, post, query, follow, num, seconds, when,
+    tauText, durationOf, ACTIVE, esc, header };
+})();
