@@ -1,0 +1,518 @@
+// A run, live: Γ(t), Φ_s(t) with its JMAK overlay, N_c(t) with escape events, g(r;t), the top view,
+// progress, abort, and for bench runs the by-eye marks. A paired run shows bench and twin side by side
+// on shared time axes. Data: the REST reads of docs/api.md first, then the run's live stream.
+"use strict";
+
+(() => {
+  const S = shakelab;
+  S.header("");
+  const root = document.getElementById("run-root");
+  const GAMMA_BAND = 0.05;     // the target band drawn around Γ_0 and Γ_f: ±5 % (display choice, not a spec)
+  const REDRAW_MS = 250;       // at most four redraws a second, however fast samples arrive
+  const FIT_MS = 2000;         // the JMAK overlay is refitted at most every 2 s
+  const SERIES = ["gamma", "phi_s", "n_c"];
+  const PLOT_CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ["select2d", "lasso2d"] };
+
+  /** Time-ordered samples of one series; drops anything not newer than what it holds (replays). */
+  class SeriesStore {
+    constructor() { this.t = []; this.v = []; this.sigma = null; this.cursor = 0; }
+    get lastT() { return this.t.length ? this.t[this.t.length - 1] : -Infinity; }
+    add(t, v, sigma) {
+      for (let i = 0; i < t.length; i++) {
+        if (this.t.length && !(t[i] > this.lastT)) continue;
+        this.t.push(t[i]);
+        this.v.push(v[i]);
+        if (sigma) { (this.sigma ||= []).push(sigma[i]); }
+      }
+    }
+  }
+
+  /** Keeps the time axes of every registered plot in step (one run, or bench + twin of a pair). */
+  class TimeAxes {
+    constructor() { this.divs = []; this.busy = false; this.range = null; }
+    add(div) {
+      this.divs.push(div);
+      div.on("plotly_relayout", (ev) => {
+        if (this.busy) return;
+        let update = null;
+        if (ev["xaxis.range[0]"] !== undefined) update = { "xaxis.range": [ev["xaxis.range[0]"], ev["xaxis.range[1]"]] };
+        else if (ev["xaxis.range"]) update = { "xaxis.range": ev["xaxis.range"] };
+        else if (ev["xaxis.autorange"]) update = this.range ? { "xaxis.range": this.range } : { "xaxis.autorange": true };
+        if (!update) return;
+        this.busy = true;
+        Promise.all(this.divs.filter((d) => d !== div).map((d) => Plotly.relayout(d, update)))
+          .finally(() => { this.busy = false; });
+      });
+    }
+    /** The initial shared window: from the earliest preparation to the latest planned end. */
+    cover(runs) {
+      const lo = Math.min(0, ...runs.map((r) => -(r.prep_s || 0)));
+      const hi = Math.max(...runs.map((r) => (r.progress && r.progress.t_end_s) || r.duration || 1));
+      this.range = [lo, hi];
+    }
+  }
+
+  function baseLayout(title, ytitle, axes, extra = {}) {
+    return {
+      title: { text: title, font: { size: 14 }, x: 0.02 },
+      margin: { l: 55, r: 15, t: 32, b: 40 },
+      xaxis: { title: { text: "t (s from the quench)" }, range: axes.range ? [...axes.range] : undefined, zeroline: false },
+      yaxis: { title: { text: ytitle } },
+      showlegend: true,
+      legend: { orientation: "h", y: -0.25, font: { size: 11 } },
+      uirevision: "keep",  // user zoom survives the live redraws
+      ...extra,
+    };
+  }
+
+  class RunView {
+    constructor(el, run, axes, { compact = false } = {}) {
+      this.el = el;
+      this.run = run;
+      this.axes = axes;
+      this.series = Object.fromEntries(SERIES.map((n) => [n, new SeriesStore()]));
+      this.events = new Map();     // seq -> event
+      this.eventsCursor = 0;
+      this.rdf = [];               // [{t_s, r, g}] by time
+      this.frames = new Map();     // k -> t_s
+      this.frameCache = new Map(); // k -> frame data
+      this.side = null;
+      this.dirty = new Set();
+      this.lastFit = 0;
+      this.fit = null;
+      this.clock = null;           // {t_s, at, rtf}: extrapolates the run's time between status messages
+      this.queue = null;           // stream messages held back until the REST reads are in
+      this.compact = compact;
+      this.build();
+    }
+
+    get isBench() { return this.run.kind === "bench" || this.run.kind === "paired"; }
+    get isTwin() { return this.run.kind === "twin"; }
+
+    build() {
+      const r = this.run;
+      const id = S.esc(r.id);
+      this.el.innerHTML = `
+        <section class="card run-head">
+          <h1>Run <span class="run-id">${id}</span> · ${S.esc(r.kind)}
+            <span class="status" data-role="status"></span> <span class="live-state" data-role="live">…</span></h1>
+          <div class="kv" data-role="params"></div>
+          <div class="kv" style="margin-top:.4rem">
+            <span><progress max="1" value="0" data-role="progress"></progress> <span data-role="progress-text"></span></span>
+            <span>τ_m: <b data-role="tau">–</b></span><span>escaped: <b data-role="escaped">–</b></span>
+            <button type="button" class="danger" data-role="abort" hidden>abort run</button>
+            <span class="error" data-role="error"></span>
+          </div>
+        </section>
+        ${this.isBench ? `<section class="card" data-role="marks">
+          <h2>By-eye marks <span class="hint">(at the run's current time t = <b data-role="now">–</b>)</span></h2>
+          <button type="button" data-role="mark-escaped">cube escaped</button>
+          <button type="button" data-role="mark-melted">melted</button>
+          <input type="text" size="40" placeholder="note on this run" data-role="note-text">
+          <button type="button" data-role="mark-note">add note</button>
+          <span class="hint" data-role="marks-state"></span>
+        </section>` : ""}
+        <div class="${this.compact ? "" : "grid2"}">
+          <section class="card"><div class="plot" data-plot="gamma"></div></section>
+          <section class="card"><div class="plot" data-plot="phi_s"></div><div class="hint" data-role="fit"></div></section>
+          <section class="card"><div class="plot" data-plot="n_c"></div></section>
+          <section class="card" data-role="rdf-card"><div class="plot" data-plot="rdf"></div>
+            <div class="slider-row"><span>t</span><input type="range" min="0" max="0" value="0" data-role="rdf-slider">
+              <span data-role="rdf-t">no profiles yet</span></div></section>
+          ${this.isTwin ? `<section class="card" data-role="top-card"><h2>Top view</h2>
+            <canvas class="topview" data-role="top"></canvas>
+            <div class="slider-row"><button type="button" data-role="play">play</button>
+              <input type="range" min="0" max="0" value="0" data-role="top-slider"><span data-role="top-t">no frames yet</span></div>
+            <div class="legend hint" data-role="top-legend"></div></section>` : ""}
+        </div>`;
+      this.q = (role) => this.el.querySelector(`[data-role="${role}"]`);
+      this.plotDiv = (name) => this.el.querySelector(`[data-plot="${name}"]`);
+      for (const name of ["gamma", "phi_s", "n_c"]) {
+        const div = this.plotDiv(name);
+        Plotly.newPlot(div, [], baseLayout(name, "", this.axes), PLOT_CONFIG);
+        this.axes.add(div);
+      }
+      Plotly.newPlot(this.plotDiv("rdf"), [], {
+        title: { text: "g(r; t)", font: { size: 14 }, x: 0.02 }, margin: { l: 55, r: 15, t: 32, b: 40 },
+        xaxis: { title: { text: "r (mm)" } }, yaxis: { title: { text: "g" } }, uirevision: "keep",
+        legend: { orientation: "h", y: -0.25, font: { size: 11 } },
+      }, PLOT_CONFIG);
+      this.wireControls();
+      this.renderHead();
+      this.markDirty("gamma", "phi_s", "n_c", "rdf");
+    }
+
+    wireControls() {
+      const abort = this.q("abort");
+      let armed = null;
+      // two clicks, so a stray click cannot end a quench; no confirm(): it blocks the live redraws
+      abort.onclick = async () => {
+        if (!armed) {
+          abort.textContent = "click again to abort";
+          armed = setTimeout(() => { armed = null; abort.textContent = "abort run"; }, 4000);
+          return;
+        }
+        clearTimeout(armed);
+        armed = null;
+        abort.disabled = true;
+        try {
+          this.applyRun(await S.post(`/api/runs/${encodeURIComponent(this.run.id)}/abort`));
+          this.q("error").textContent = "";
+        } catch (e) {
+          this.q("error").textContent = `abort failed: ${e.message}`;
+        } finally {
+          abort.disabled = false;
+          abort.textContent = "abort run";
+        }
+      };
+      if (this.isBench) {
+        const mark = async (kind, text) => {
+          const t = this.now();
+          const state = this.q("marks-state");
+          try {
+            const ev = await S.post(`/api/runs/${encodeURIComponent(this.run.id)}/events`, { kind, t_s: t, text });
+            this.addEvents([ev]);
+            state.textContent = `${kind} marked at t = ${S.seconds(ev.t_s ?? t)}`;
+            state.classList.remove("error");
+          } catch (e) {
+            state.textContent = `mark failed: ${e.message}`;
+            state.classList.add("error");
+          }
+        };
+        this.q("mark-escaped").onclick = () => mark("cube_escaped", "");
+        this.q("mark-melted").onclick = () => mark("melted", "");
+        this.q("mark-note").onclick = () => {
+          const input = this.q("note-text");
+          if (!input.value.trim()) { this.q("marks-state").textContent = "write the note first"; return; }
+          mark("note", input.value.trim()).then(() => { input.value = ""; });
+        };
+        setInterval(() => { const n = this.now(); this.q("now").textContent = n === null ? "–" : S.seconds(n); }, 250);
+      }
+      const slider = this.q("rdf-slider");
+      slider.oninput = () => { slider.dataset.follow = String(+slider.value === +slider.max); this.markDirty("rdf"); };
+      slider.dataset.follow = "true";
+      if (this.isTwin) {
+        const ts = this.q("top-slider");
+        ts.dataset.follow = "true";
+        ts.oninput = () => { ts.dataset.follow = String(+ts.value === +ts.max); this.showFrame(); };
+        const play = this.q("play");
+        let timer = null;
+        play.onclick = () => {
+          if (timer) { clearInterval(timer); timer = null; play.textContent = "play"; return; }
+          if (+ts.value >= +ts.max) ts.value = 0;
+          play.textContent = "pause";
+          timer = setInterval(() => {
+            if (+ts.value >= +ts.max) { clearInterval(timer); timer = null; play.textContent = "play"; return; }
+            ts.value = +ts.value + 1;
+            this.showFrame();
+          }, 200);
+        };
+        window.addEventListener("resize", () => this.showFrame());
+      }
+    }
+
+    /** The run's current time from the quench, s: the last progress report advanced by the wall clock. */
+    now() {
+      if (this.clock && S.ACTIVE.has(this.run.status)) {
+        return this.clock.t_s + ((performance.now() - this.clock.at) / 1000) * (this.clock.rtf || 1);
+      }
+      const t = this.series.gamma.lastT;
+      return Number.isFinite(t) ? t : null;
+    }
+
+    applyRun(run) {
+      this.run = run;
+      const p = run.progress || {};
+      if (p.t_s !== undefined && p.t_s !== null) {
+        this.clock = { t_s: p.t_s, at: performance.now(), rtf: run.kind === "twin" ? (p.rtf || 0) : 1 };
+      }
+      this.renderHead();
+    }
+
+    renderHead() {
+      const r = this.run;
+      const st = this.q("status");
+      st.textContent = r.status;
+      st.className = `status ${r.status}`;
+      this.el.dataset.status = r.status;
+      const twin = r.kind !== "bench";
+      const parts = [
+        ["Γ₀ → Γ_f", `${S.num(r.gamma0)} → ${S.num(r.gamma_f)}`],
+        ["f₀ → f", `${S.num(r.f0_hz)} → ${S.num(r.f_hz)} Hz`],
+        ["prep", S.seconds(r.prep_s)], ["duration", S.seconds(r.duration)],
+      ];
+      if (twin) parts.push(["lattice", `${r.lattice}²`], ["model", r.model], ["preset", r.preset], ["seed", r.seed]);
+      parts.push(["started", S.when(r.started_at)]);
+      if (r.linked_run_id) parts.push(["linked run", `<a href="/web/run.html?id=${encodeURIComponent(r.linked_run_id)}">${S.esc(r.linked_run_id)}</a>`]);
+      this.q("params").innerHTML = parts.map(([k, v]) => `<span>${k}: <b>${k === "linked run" ? v : S.esc(v)}</b></span>`).join("");
+      const p = r.progress || {};
+      const frac = p.t_end_s ? Math.max(0, Math.min(1, (p.t_s ?? 0) / p.t_end_s)) : (S.ACTIVE.has(r.status) ? 0 : 1);
+      this.q("progress").value = frac;
+      const bits = [`t = ${S.seconds(p.t_s)} of ${S.seconds(p.t_end_s ?? r.duration)}`];
+      if (p.rtf !== undefined && p.rtf !== null) bits.push(`real-time factor ${S.num(p.rtf)}`);
+      if (p.eta_s !== undefined && p.eta_s !== null && S.ACTIVE.has(r.status)) bits.push(`ETA ${S.seconds(p.eta_s)}`);
+      this.q("progress-text").textContent = bits.join(" · ");
+      this.q("tau").textContent = S.tauText(r);
+      this.q("escaped").textContent = r.n_escaped ?? "–";
+      this.q("error").textContent = r.error ? `error: ${r.error}` : "";
+      this.q("abort").hidden = !S.ACTIVE.has(r.status);
+      if (this.isBench) for (const b of ["mark-escaped", "mark-melted"]) this.q(b).disabled = !S.ACTIVE.has(r.status);
+    }
+
+    // ---- data in ----------------------------------------------------------------------------
+    async load() {
+      const id = encodeURIComponent(this.run.id);
+      this.queue = [];
+      this.stream = S.follow(this.run.id, {
+        status: (d) => this.onStream("status", d), samples: (d) => this.onStream("samples", d),
+        events: (d) => this.onStream("events", d), rdf: (d) => this.onStream("rdf", d),
+        frame: (d) => this.onStream("frame", d), end: (d) => this.onStream("end", d),
+      }, { onState: (s) => { const el = this.q("live"); el.textContent = s; el.className = `live-state ${s}`; } });
+      // The stream is opened first and held back, so nothing between the reads and the stream is lost;
+      // whatever both deliver is dropped the second time.
+      const reads = SERIES.map((name) => S.get(`/api/runs/${id}/series/${name}`)
+        .then((d) => { this.series[name].add(d.t, d.v, d.sigma); this.series[name].cursor = d.cursor; })
+        .catch((e) => { if (e.status !== 404) throw e; }));
+      reads.push(S.get(`/api/runs/${id}/events`).then((d) => { this.addEvents(d.items); this.eventsCursor = d.cursor; }));
+      reads.push(S.get(`/api/runs/${id}/rdf`).then((d) => this.addRdf(d.items)).catch(() => {}));
+      if (this.isTwin) reads.push(S.get(`/api/runs/${id}/frames`).then((d) => this.addFrames(d.items)).catch(() => {}));
+      try {
+        await Promise.all(reads);
+      } catch (e) {
+        this.q("error").textContent = `could not read the run's data: ${e.message}`;
+      }
+      const held = this.queue;
+      this.queue = null;
+      for (const [type, data] of held) this.onStream(type, data);
+      this.markDirty("gamma", "phi_s", "n_c", "rdf");
+    }
+
+    onStream(type, data) {
+      if (this.queue) { this.queue.push([type, data]); return; }
+      if (type === "status") this.applyRun(data);
+      else if (type === "samples") {
+        if (!this.series[data.series]) this.series[data.series] = new SeriesStore();
+        this.series[data.series].add(data.t, data.v, data.sigma);
+        this.markDirty(data.series);
+      } else if (type === "events") this.addEvents(data.items);
+      else if (type === "rdf") this.addRdf([data]);
+      else if (type === "frame") this.addFrames([data]);
+      else if (type === "end") this.renderHead();
+    }
+
+    addEvents(items) {
+      for (const ev of items || []) this.events.set(ev.seq, ev);
+      this.markDirty("gamma", "phi_s", "n_c");
+    }
+
+    addRdf(items) {
+      const known = new Set(this.rdf.map((p) => p.t_s));
+      for (const p of items || []) if (!known.has(p.t_s)) this.rdf.push(p);
+      this.rdf.sort((a, b) => a.t_s - b.t_s);
+      const slider = this.q("rdf-slider");
+      slider.max = Math.max(0, this.rdf.length - 1);
+      if (slider.dataset.follow === "true") slider.value = slider.max;
+      this.markDirty("rdf");
+    }
+
+    addFrames(items) {
+      for (const f of items || []) this.frames.set(f.k, f.t_s);
+      if (!this.isTwin) return;
+      const ts = this.q("top-slider");
+      ts.max = Math.max(0, this.frames.size - 1);
+      if (ts.dataset.follow === "true") ts.value = ts.max;
+      this.showFrame();
+    }
+
+    // ---- drawing ------------------------------------------------------------------------------
+    markDirty(...names) {
+      for (const n of names) this.dirty.add(n);
+      if (this.redrawTimer) return;
+      this.redrawTimer = setTimeout(() => { this.redrawTimer = null; this.redraw(); }, REDRAW_MS);
+    }
+
+    redraw() {
+      const names = [...this.dirty];
+      this.dirty.clear();
+      for (const n of names) {
+        if (n === "gamma") this.drawGamma();
+        else if (n === "phi_s") this.drawPhi();
+        else if (n === "n_c") this.drawNc();
+        else if (n === "rdf") this.drawRdf();
+      }
+    }
+
+    eventLines() {
+      return [...this.events.values()].filter((e) => e.kind === "melted").map((e) => ({
+        type: "line", xref: "x", yref: "paper", x0: e.t_s, x1: e.t_s, y0: 0, y1: 1,
+        line: { color: "#b42318", dash: "dash", width: 1.5 },
+      }));
+    }
+
+    drawGamma() {
+      const s = this.series.gamma, r = this.run;
+      const tEnd = Math.max((r.progress && r.progress.t_end_s) || r.duration || 1, Number.isFinite(s.lastT) ? s.lastT : 0);
+      const tPrep = -(r.prep_s || 0);
+      const traces = [];
+      if (s.sigma && s.sigma.length === s.t.length && s.t.length <= 20000) {
+        traces.push({ x: s.t, y: s.v.map((v, i) => v + s.sigma[i]), mode: "lines", line: { width: 0 }, showlegend: false, hoverinfo: "skip" });
+        traces.push({ x: s.t, y: s.v.map((v, i) => v - s.sigma[i]), mode: "lines", line: { width: 0 }, fill: "tonexty",
+          fillcolor: "rgba(37,99,235,.15)", name: "± σ", hoverinfo: "skip" });
+      }
+      traces.push({ x: s.t, y: s.v, type: "scatter", mode: s.t.length > 300 ? "lines" : "lines+markers", marker: { size: 4 },
+        name: `Γ measured (${s.t.length})`, line: { color: "#2563eb", width: 1.5 } });
+      const band = (x0, x1, g, label) => ({
+        type: "rect", xref: "x", yref: "y", x0, x1, y0: g * (1 - GAMMA_BAND), y1: g * (1 + GAMMA_BAND),
+        fillcolor: "rgba(6,118,71,.12)", line: { width: 0 }, layer: "below", name: label,
+      });
+      const shapes = [band(0, tEnd, r.gamma_f, "target Γ_f")];
+      if (tPrep < 0) shapes.push(band(tPrep, 0, r.gamma0, "Γ_0"));
+      shapes.push({ type: "line", xref: "x", yref: "paper", x0: 0, x1: 0, y0: 0, y1: 1, line: { color: "#1d2430", width: 1.5 } });
+      shapes.push(...this.eventLines());
+      const layout = baseLayout("Γ(t)", "Γ", this.axes, {
+        shapes,
+        annotations: [{ x: 0, y: 1, xref: "x", yref: "paper", text: "quench", showarrow: false, xanchor: "left", yanchor: "top", font: { size: 11 } },
+          { x: tEnd, y: r.gamma_f * (1 + GAMMA_BAND), xref: "x", yref: "y", text: `Γ_f = ${S.num(r.gamma_f)} ± ${GAMMA_BAND * 100} %`,
+            showarrow: false, xanchor: "right", yanchor: "bottom", font: { size: 11, color: "#067647" } }],
+      });
+      this.plotDiv("gamma").dataset.points = String(s.t.length);
+      Plotly.react(this.plotDiv("gamma"), traces, layout, PLOT_CONFIG);
+    }
+
+    drawPhi() {
+      const s = this.series.phi_s;
+      const traces = [{ x: s.t, y: s.v, type: "scatter", mode: s.t.length > 300 ? "lines" : "lines+markers", marker: { size: 4 },
+        name: `Φ_s (${s.t.length})`, line: { color: "#2563eb", width: 1.5 } }];
+      const nowMs = performance.now();
+      const done = !S.ACTIVE.has(this.run.status);
+      if (s.t.length && (nowMs - this.lastFit > FIT_MS || done)) {
+        this.fit = jmak.fit(s.t, s.v);
+        this.lastFit = nowMs;
+      } else if (!s.t.length) this.fit = { reason: "no samples yet" };
+      const f = this.fit;
+      const fitEl = this.q("fit");
+      if (f && f.k !== undefined) {
+        const c = jmak.curve(f, s.t[0], s.t[s.t.length - 1]);
+        traces.push({ x: c.t, y: c.v, mode: "lines", name: `JMAK: k = ${S.num(f.k)} s⁻¹, t₀ = ${S.num(f.t0)} s`,
+          line: { color: "#d92d20", width: 2, dash: "dot" } });
+        fitEl.textContent = `JMAK fit Φ_s = exp(−k (t − t₀)) on ${f.n} samples: k = ${S.num(f.k)} 1/s, t₀ = ${S.num(f.t0)} s, RSS ${S.num(f.rss)}`;
+        fitEl.dataset.fitted = "true";
+      } else {
+        fitEl.textContent = `JMAK fit: not yet (${f ? f.reason : "no samples"})`;
+        fitEl.dataset.fitted = "false";
+      }
+      this.plotDiv("phi_s").dataset.points = String(s.t.length);
+      Plotly.react(this.plotDiv("phi_s"), traces, baseLayout("Φ_s(t)", "Φ_s", this.axes, {
+        yaxis: { title: { text: "Φ_s" }, range: [-0.05, 1.05] }, shapes: this.eventLines() }), PLOT_CONFIG);
+    }
+
+    drawNc() {
+      const s = this.series.n_c;
+      const traces = [{ x: s.t, y: s.v, type: "scatter", mode: "lines", line: { shape: "hv", color: "#2563eb" }, name: `N_c (${s.t.length})` }];
+      const escapes = [...this.events.values()].filter((e) => e.kind === "cube_escaped").sort((a, b) => a.t_s - b.t_s);
+      if (escapes.length) {
+        traces.push({ x: escapes.map((e) => e.t_s), y: escapes.map((_, i) => i + 1), mode: "markers", name: `escape events (${escapes.length})`,
+          marker: { symbol: "x", size: 8, color: "#d92d20" },
+          text: escapes.map((e) => (typeof e.detail === "string" ? e.detail : JSON.stringify(e.detail ?? ""))), hoverinfo: "x+y+text" });
+      }
+      this.plotDiv("n_c").dataset.points = String(s.t.length);
+      Plotly.react(this.plotDiv("n_c"), traces, baseLayout("N_c(t): cubes that left the layer", "N_c", this.axes,
+        { shapes: this.eventLines() }), PLOT_CONFIG);
+    }
+
+    drawRdf() {
+      const card = this.q("rdf-card");
+      if (!this.rdf.length) {
+        card.hidden = this.run.kind === "bench";
+        return;
+      }
+      card.hidden = false;
+      const slider = this.q("rdf-slider");
+      const i = Math.min(+slider.value, this.rdf.length - 1);
+      const ref = this.rdf[0], cur = this.rdf[i];
+      const mm = (r) => r.map((x) => x * 1e3);
+      const traces = [
+        { x: mm(ref.r), y: ref.g, mode: "lines", name: `t = ${S.num(ref.t_s)} s (first profile)`, line: { color: "#98a2b3", dash: "dash" } },
+        { x: mm(cur.r), y: cur.g, mode: "lines", name: `t = ${S.num(cur.t_s)} s`, line: { color: "#2563eb", width: 2 } },
+      ];
+      const shapes = [{ type: "line", xref: "paper", x0: 0, x1: 1, yref: "y", y0: 1, y1: 1, line: { color: "#667085", width: 1, dash: "dot" } }];
+      const annotations = [];
+      if (this.side) {
+        // the square lattice's shells: a crystal peaks here, a liquid's peaks wash out beyond the first
+        for (const [m, label] of [[1, "d"], [Math.SQRT2, "√2 d"], [2, "2d"], [Math.sqrt(5), "√5 d"]]) {
+          const x = m * this.side * 1e3;
+          shapes.push({ type: "line", xref: "x", yref: "paper", x0: x, x1: x, y0: 0, y1: 1, line: { color: "#d0d5dd", width: 1 } });
+          annotations.push({ x, y: 1, xref: "x", yref: "paper", text: label, showarrow: false, yanchor: "bottom", font: { size: 10 } });
+        }
+      }
+      this.q("rdf-t").textContent = `t = ${S.num(cur.t_s)} s (${i + 1}/${this.rdf.length})`;
+      Plotly.react(this.plotDiv("rdf"), traces, {
+        title: { text: "g(r; t)", font: { size: 14 }, x: 0.02 }, margin: { l: 55, r: 15, t: 32, b: 40 },
+        xaxis: { title: { text: "r (mm)" } }, yaxis: { title: { text: "g" }, rangemode: "tozero" }, shapes, annotations,
+        uirevision: "keep", legend: { orientation: "h", y: -0.25, font: { size: 11 } },
+      }, PLOT_CONFIG);
+    }
+
+    async showFrame() {
+      if (!this.isTwin || !this.frames.size) return;
+      const ks = [...this.frames.keys()].sort((a, b) => a - b);
+      const ts = this.q("top-slider");
+      const k = ks[Math.min(+ts.value, ks.length - 1)];
+      this.q("top-t").textContent = `t = ${S.num(this.frames.get(k))} s (frame ${k}, ${+ts.value + 1}/${ks.length})`;
+      let frame = this.frameCache.get(k);
+      if (!frame) {
+        try {
+          frame = await S.get(`/api/runs/${encodeURIComponent(this.run.id)}/frames/${k}`);
+        } catch (e) {
+          this.q("top-legend").textContent = `frame ${k}: ${e.message}`;
+          return;
+        }
+        this.frameCache.set(k, frame);
+        if (this.frameCache.size > 200) this.frameCache.delete(this.frameCache.keys().next().value);
+        if (!this.side && frame.side) { this.side = frame.side; this.markDirty("rdf"); }
+      }
+      // a slower fetch must not paint over the frame the slider has moved on to
+      if (ks[Math.min(+ts.value, ks.length - 1)] !== k) return;
+      const counts = topview.draw(this.q("top"), frame);
+      this.q("top").dataset.frame = String(k);
+      this.q("top-legend").innerHTML = ["solid", "liquid", "escaped"]
+        .map((st) => `<span class="${st}">${st} ${counts[st] || 0}</span>`).join("");
+    }
+  }
+
+  async function main() {
+    const id = new URLSearchParams(location.search).get("id");
+    if (!id) { root.innerHTML = `<p class="error">no run given: open this page as /web/run.html?id=&lt;run id&gt;</p>`; return; }
+    let run;
+    try {
+      run = await S.get(`/api/runs/${encodeURIComponent(id)}`);
+    } catch (e) {
+      root.innerHTML = `<p class="error">run ${S.esc(id)}: ${S.esc(e.message)}</p>`;
+      return;
+    }
+    document.title = `shakelab · run ${run.id}`;
+    const axes = new TimeAxes();
+    if (run.linked_run_id !== null && run.linked_run_id !== undefined) {
+      let other;
+      try { other = await S.get(`/api/runs/${encodeURIComponent(run.linked_run_id)}`); } catch { other = null; }
+      if (other) {
+        const [bench, twin] = other.kind === "twin" ? [run, other] : [other, run];
+        axes.cover([bench, twin]);
+        root.innerHTML = `<p class="hint">Paired quench: the bench run and its twin on shared time axes.</p>
+          <div class="paired"><div data-side="bench"></div><div data-side="twin"></div></div>`;
+        const views = [new RunView(root.querySelector('[data-side="bench"]'), bench, axes, { compact: true }),
+          new RunView(root.querySelector('[data-side="twin"]'), twin, axes, { compact: true })];
+        window.shakelabViews = views;
+        await Promise.all(views.map((v) => v.load()));
+        return;
+      }
+    }
+    axes.cover([run]);
+    root.innerHTML = "<div></div>";
+    const view = new RunView(root.firstElementChild, run, axes);
+    window.shakelabViews = [view];
+    await view.load();
+  }
+
+  main();
+})();
