@@ -1,0 +1,275 @@
+"""Layer observables on synthetic frames: lattice, liquid, half-melted mix, lifted cubes, τ_m."""
+
+import math
+
+import numpy as np
+import pytest
+
+from twin.frame import Frame
+from twin.observables import (
+    EscapeTracker,
+    LayerObservables,
+    MeltingDetector,
+    ObservableError,
+    radial_distribution,
+)
+
+D = 5e-3
+BOX = 30.3 * D  # the study's box: 30 d + λ with λ = 0.3 d
+
+
+def lattice_xy(n=30, a=1.001, x0=None):
+    off = (30.3 - (n - 1) * a) / 2 if x0 is None else x0
+    g = (off + a * np.arange(n)) * D
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    return np.c_[X.ravel(), Y.ravel()]
+
+
+def rsa_xy(n, rng, x_lo=0.5, x_hi=29.8, existing=None):
+    """Random sequential addition of centres at least d apart (a non-overlapping liquid)."""
+    placed = [] if existing is None else [p for p in existing]
+    k0 = len(placed)
+    for _ in range(200_000):
+        if len(placed) - k0 == n:
+            break
+        p = np.array([x_lo + rng.random() * (x_hi - x_lo), 0.5 + rng.random() * 29.3]) * D
+        if placed and np.min(np.sum((np.asarray(placed) - p) ** 2, axis=1)) < D**2:
+            continue
+        placed.append(p)
+    assert len(placed) - k0 == n, "RSA could not place all points"
+    return np.asarray(placed[k0:])
+
+
+def quat_z(theta):
+    theta = np.asarray(theta, dtype=float)
+    return np.c_[np.cos(theta / 2), 0 * theta, 0 * theta, np.sin(theta / 2)]
+
+
+def make_frame(xy, theta, z=None, t=0.0, floor_z=0.0, q=None):
+    n = len(xy)
+    z = np.full(n, 0.501 * D) if z is None else np.asarray(z, dtype=float)
+    return Frame(t=t, positions=np.c_[xy, z + floor_z], orientations=quat_z(theta) if q is None else q,
+                 floor_z=floor_z, side=D, box=(BOX, BOX))
+
+
+@pytest.fixture(scope="module")
+def obs():
+    return LayerObservables(side=D, box=(BOX, BOX), r_max=10 * D)
+
+
+def g_near(res, r_over_d, half_width=0.06):
+    m = np.abs(res.rdf_r / D - r_over_d) < half_width
+    return res.rdf_g[m].max()
+
+
+def test_perfect_lattice_is_all_solid_with_lattice_peaks(obs):
+    res = obs.compute(make_frame(lattice_xy(), np.zeros(900)))
+    assert res.phi_s == 1.0
+    assert res.n_above == 0
+    # nothing closer than the spacing, then sharp peaks at d, √2 d, 2 d and nothing between them
+    assert np.all(res.rdf_g[res.rdf_r < 0.95 * D] == 0)
+    for r in (1.001, 1.001 * math.sqrt(2), 2.002):
+        assert g_near(res, r) > 3.0
+    between = (res.rdf_r > 1.1 * D) & (res.rdf_r < 1.35 * D)
+    assert np.all(res.rdf_g[between] == 0)
+
+
+def test_phi_s_is_invariant_under_the_cube_symmetry(obs):
+    """A cube turned by 90° about z, or flipped onto another face, is the same crystal."""
+    n = 900
+    rng = np.random.default_rng(3)
+    theta = rng.integers(0, 4, n) * (math.pi / 2)
+    q = quat_z(theta)
+    flip = rng.random(n) < 0.5
+    # a quarter turn about x, composed after the z rotation (q_x ⊗ q_z)
+    c, s = math.cos(math.pi / 4), math.sin(math.pi / 4)
+    w, z = q[flip, 0].copy(), q[flip, 3].copy()
+    q[flip] = np.c_[c * w, s * w, -s * z, c * z]
+    assert obs.compute(make_frame(lattice_xy(), theta, q=q)).phi_s == 1.0
+
+
+def test_rattling_crystal_stays_solid_but_tilted_or_turned_cubes_do_not(obs):
+    rng = np.random.default_rng(0)
+    xy = lattice_xy() + rng.normal(0, 0.03 * D, (900, 2))
+    theta = rng.normal(0, math.radians(4), 900)
+    res = obs.compute(make_frame(xy, theta))
+    assert res.phi_s >= 0.97
+    # 100 cubes turned by 45° in place: they and only they leave the solid
+    theta = np.zeros(900)
+    turned = rng.choice(900, 100, replace=False)
+    theta[turned] = math.pi / 4
+    res = obs.compute(make_frame(lattice_xy(), theta))
+    assert not res.solid_mask[turned].any()
+    assert res.phi_s == pytest.approx(800 / 900)
+    # cubes standing on an edge (tilted by 45° about x) are not solid
+    q = quat_z(np.zeros(900))
+    q[turned] = [math.cos(math.pi / 8), math.sin(math.pi / 8), 0, 0]
+    res = obs.compute(make_frame(lattice_xy(), np.zeros(900), q=q))
+    assert not res.solid_mask[turned].any() and res.phi_s == pytest.approx(800 / 900)
+
+
+@pytest.mark.parametrize("aligned", [False, True])
+def test_random_liquid_is_not_solid_and_its_g_tends_to_one(obs, aligned):
+    """Random non-overlapping centres near jamming; with aligned=True every cube faces the walls, so
+    only the positional criteria (bond count, |ψ₄|, faces on bonds) can reject them."""
+    rng = np.random.default_rng(11 + aligned)
+    xy = rsa_xy(550, rng)
+    theta = np.zeros(len(xy)) if aligned else rng.uniform(0, 2 * math.pi, len(xy))
+    res = obs.compute(make_frame(xy, theta))
+    assert res.phi_s < 0.1
+    far = res.rdf_r > 4 * D
+    assert abs(res.rdf_g[far].mean() - 1) < 0.05
+    assert np.all(np.abs(res.rdf_g[res.rdf_r > 6 * D] - 1) < 0.3)
+    # the liquid's first peak sits at contact and is far lower than the lattice's
+    assert 1.5 < g_near(res, 1.03, 0.05) < 4.0
+
+
+def test_g_of_ideal_gas_is_one_at_every_distance_despite_the_walls():
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(0, BOX, (3000, 2))
+    r, g = radial_distribution(xy, (BOX, BOX), r_max=10 * D, n_bins=20)
+    assert np.all(np.abs(g - 1) < 0.03)
+    # the same counts normalised as if the box were periodic would sink by ~40 % at 10 d
+    area = BOX**2
+    edges = np.linspace(0, 10 * D, 21)
+    periodic = 3000 * 2999 / area * math.pi * np.diff(edges**2)
+    g_periodic = g * (
+        3000 * 2999 / area**2
+        * np.diff(math.pi * area * edges**2 - 4 / 3 * 2 * BOX * edges**3 + edges**4 / 2)
+    ) / periodic
+    assert g_periodic[-1] < 0.7
+
+
+def test_half_melted_layer_gives_its_constructed_fraction(obs):
+    rng = np.random.default_rng(2)
+    crystal = lattice_xy()
+    crystal = crystal[crystal[:, 0] < 15.5 * D]  # 15 columns of the lattice: 450 cubes
+    liquid = rsa_xy(250, rng, x_lo=crystal[:, 0].max() / D + 1.0, x_hi=29.8, existing=crystal)
+    xy = np.r_[crystal, liquid]
+    theta = np.r_[np.zeros(len(crystal)), rng.uniform(0, 2 * math.pi, len(liquid))]
+    res = obs.compute(make_frame(xy, theta))
+    built = len(crystal) / len(xy)
+    assert abs(res.phi_s - built) < 0.05
+    assert res.solid_mask[: len(crystal)].mean() > 0.95
+
+
+def test_cubes_on_top_of_the_layer_are_escaped_and_project_inside_contact(obs):
+    xy = lattice_xy()
+    z = np.full(900, 0.501 * D)
+    top = np.array([100, 400, 401])
+    z[top] = 1.5 * D
+    xy = xy.copy()
+    xy[top] += 0.5 * D  # resting in the hollow between four cubes
+    res = obs.compute(make_frame(xy, np.zeros(900), z=z, floor_z=0.2 * D))
+    assert res.n_above == 3
+    assert set(np.flatnonzero(res.escaped_mask)) == set(top)
+    assert not res.solid_mask[top].any()
+    assert res.rdf_g[res.rdf_r < 0.9 * D].sum() > 0
+    assert [res.states()[i] for i in top] == ["escaped"] * 3
+
+
+def test_a_bouncing_lifted_cube_is_one_escape():
+    xy = lattice_xy()
+    tracker = EscapeTracker(side=D)
+    # from t = 1 s cube 7 bounces on top of the layer, dipping to 0.9 d between bounces: below the
+    # escape height (1.2 d), above the return height (0.8 d); without hysteresis that is 18 escapes
+    events = []
+    for t in np.arange(0, 3, 1e-3):
+        z = np.full(900, 0.5 * D)
+        if t >= 1.0:
+            z[7] = (0.9 + 1.2 * abs(math.sin(2 * math.pi * 3 * (t - 1.0)))) * D
+        floor = 0.05 * D * math.sin(2 * math.pi * 60 * t)
+        events += tracker.update(make_frame(xy, np.zeros(900), z=z, t=t, floor_z=floor))
+    assert len(events) == 1 and events[0].cube == 7
+    assert 1.0 <= events[0].t_s < 1.02
+    assert tracker.n_c == 1 and tracker.tau_nc(1) == events[0].t_s and tracker.tau_nc(2) is None
+    assert tracker.n_out == 1
+
+
+def test_a_cube_that_falls_back_and_leaves_again_counts_once_but_each_cube_counts():
+    xy = lattice_xy()
+    tracker = EscapeTracker(side=D)
+    heights = {0.0: {}, 1.0: {3: 1.5}, 2.0: {3: 0.5}, 3.0: {3: 1.5, 5: 1.3}, 4.0: {3: 0.9, 5: 1.3}}
+    for t, lifted in heights.items():
+        z = np.full(900, 0.5 * D)
+        for i, h in lifted.items():
+            z[i] = h * D
+        tracker.update(make_frame(xy, np.zeros(900), z=z, t=t))
+    assert tracker.n_c == 2
+    assert list(tracker.escape_times) == [1.0, 3.0]
+    assert [e.cube for e in tracker.events] == [3, 5]
+    assert tracker.n_out == 2  # cube 3 at 0.9 d is still above the return height
+
+
+def test_tracker_rejects_bad_frames():
+    tracker = EscapeTracker(side=D)
+    xy = lattice_xy()
+    tracker.update(make_frame(xy, np.zeros(900), t=1.0))
+    with pytest.raises(ObservableError, match="not after"):
+        tracker.update(make_frame(xy, np.zeros(900), t=1.0))
+    with pytest.raises(ObservableError, match="900"):
+        tracker.update(make_frame(xy[:10], np.zeros(10), t=2.0))
+    with pytest.raises(ObservableError, match="hysteresis"):
+        EscapeTracker(side=D, escape_height=1.0, return_height=1.1)
+
+
+def test_observables_reject_bad_input(obs):
+    xy = lattice_xy()
+    bad = xy.copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(ObservableError, match="NaN"):
+        obs.compute(make_frame(bad, np.zeros(900)))
+    with pytest.raises(ObservableError, match="orientations"):
+        obs.compute(Frame(0.0, np.c_[xy, np.zeros(900)], np.zeros((900, 3)), 0.0, D, (BOX, BOX)))
+    with pytest.raises(ObservableError, match="zero quaternion"):
+        obs.compute(Frame(0.0, np.c_[xy, np.zeros(900)], np.zeros((900, 4)), 0.0, D, (BOX, BOX)))
+    with pytest.raises(ObservableError, match="r_max"):
+        LayerObservables(side=D, box=(BOX, BOX), r_max=40 * D)
+    with pytest.raises(ObservableError, match="side"):
+        LayerObservables(side=-1.0, box=(BOX, BOX))
+
+
+def run_detector(t, phi, **kw):
+    det = MeltingDetector(**kw)
+    confirmed = [v for ti, p in zip(t, phi, strict=True) if (v := det.update(ti, p)) is not None]
+    return det, confirmed
+
+
+def test_melting_time_is_robust_to_noise_and_to_a_brief_dip():
+    rng = np.random.default_rng(4)
+    t = np.arange(0, 60, 0.1)
+    phi = np.where(t < 20, 1.0, np.exp(-(t - 20) / 5.0)) + rng.normal(0, 0.04, t.size)
+    phi[(t > 10) & (t < 10.5)] = 0.1  # a short dip of the crystal that recovers
+    phi = np.clip(phi, 0, 1)
+    det, confirmed = run_detector(t, phi, hold_s=2.0)
+    res = det.result(60.0)
+    # Φ_s = 0.2 at t = 20 + 5 ln 5 ≈ 28.05 s; noise moves the first crossing by a few tenths
+    assert not res.censored and res.lower_bound_s is None
+    assert abs(res.value_s - (20 + 5 * math.log(5))) < 1.0
+    assert confirmed == [res.value_s]
+
+
+def test_a_run_that_ends_before_melting_is_censored_never_a_value():
+    t = np.arange(0, 30, 0.1)
+    det, confirmed = run_detector(t, np.full(t.size, 0.9))
+    res = det.result(30.0)
+    assert confirmed == [] and res.value_s is None and res.censored and res.lower_bound_s == 30.0
+    # it crossed the liquid threshold at 29 s but ended before the hold: τ_m >= 29 s
+    phi = np.where(t < 29, 0.9, 0.1)
+    det, _ = run_detector(t, phi)
+    res = det.result(30.0)
+    assert res.value_s is None and res.censored and res.lower_bound_s == pytest.approx(29.0)
+    assert res.to_dict() == {"value_s": None, "censored": True, "lower_bound_s": res.lower_bound_s}
+
+
+def test_detector_rejects_bad_samples():
+    det = MeltingDetector()
+    det.update(0.0, 1.0)
+    with pytest.raises(ObservableError, match="not after"):
+        det.update(0.0, 1.0)
+    with pytest.raises(ObservableError, match="finite"):
+        det.update(1.0, float("nan"))
+    with pytest.raises(ObservableError, match=r"\[0, 1\]"):
+        det.update(2.0, 1.5)
+    with pytest.raises(ObservableError, match="phi_liquid"):
+        MeltingDetector(phi_liquid=0.5, phi_recover=0.3)
