@@ -1,0 +1,181 @@
+// τ_m (or τ_{N_c=k}) against Γ_f: points from every finished run, censored ones as lower bounds,
+// the service's censored power-law fit with its band, Γ_c and ν with intervals, the alternative law
+// and AIC. Data: GET /api/fits/melting-time; when the fit is not identifiable (422) the points still
+// come from GET /api/runs so the operator sees what there is.
+"use strict";
+
+(() => {
+  const S = shakelab;
+  S.header("melting");
+  const form = document.getElementById("filters");
+  const summary = document.getElementById("fit-summary");
+  const PLOT_CONFIG = { responsive: true, displaylogo: false };
+  const FINISHED = new Set(["completed", "aborted", "interrupted"]);
+  const REFRESH_MS = 4000;
+  let lastKey = "";
+
+  const params = new URLSearchParams(location.search);
+  for (const el of form.elements) if (el.name && params.has(el.name)) el.value = params.get(el.name);
+
+  function selection() {
+    const f = Object.fromEntries([...form.elements].filter((e) => e.name).map((e) => [e.name, e.value]));
+    form.querySelector('[data-role="k-label"]').hidden = f.n_c !== "custom";
+    const n_c = f.n_c === "custom" ? f.k : f.n_c;
+    return { kind: f.kind, model: f.model, lattice: f.lattice, n_c };
+  }
+
+  async function pointsFromRuns(sel) {
+    // the same rule as the service's fit: finished runs; a run without τ_m is a lower bound
+    const items = [];
+    for (let offset = 0; ; offset += 500) {
+      const page = await S.get(`/api/runs${S.query({ kind: sel.kind, limit: 500, offset })}`);
+      items.push(...page.items);
+      if (items.length >= page.total || !page.items.length) break;
+    }
+    const pts = [];
+    for (const r of items) {
+      if (sel.model && r.model !== sel.model) continue;
+      if (sel.lattice && String(r.lattice) !== String(sel.lattice)) continue;
+      const tau = r.tau_m || {};
+      if (!FINISHED.has(r.status) && tau.value_s == null) continue;
+      if (tau.value_s != null) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: tau.value_s, censored: false });
+      else if (tau.lower_bound_s != null) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: tau.lower_bound_s, censored: true });
+    }
+    return pts;
+  }
+
+  async function load() {
+    const sel = selection();
+    history.replaceState(null, "", `${location.pathname}${S.query(Object.fromEntries(
+      [...form.elements].filter((e) => e.name && e.value && !e.disabled).map((e) => [e.name, e.value])))}`);
+    let fit = null, why = null, points;
+    try {
+      fit = await S.get(`/api/fits/melting-time${S.query(sel)}`);
+      points = fit.points;
+    } catch (e) {
+      why = e.detail && typeof e.detail === "string" ? e.detail : e.message;
+      points = sel.n_c ? [] : await pointsFromRuns(sel).catch(() => []);
+    }
+    const key = JSON.stringify([sel, fit, points, why]);
+    if (key === lastKey) return;   // nothing new: keep the user's zoom and hover
+    lastKey = key;
+    render(sel, fit, points, why);
+  }
+
+  function interval(ci, name) {
+    const v = ci && ci[name];
+    return v ? `[${S.num(v[0], 4)}, ${S.num(v[1], 4)}]` : "–";
+  }
+
+  function render(sel, fit, points, why) {
+    const what = sel.n_c ? `τ_{N_c=${sel.n_c}}` : "τ_m";
+    const nCens = points.filter((p) => p.censored).length;
+    document.body.dataset.points = String(points.length);
+    document.body.dataset.censored = String(nCens);
+    if (fit) {
+      const alt = fit.alternative || {};
+      const altParams = alt.params ? Object.entries(alt.params).map(([k, v]) => `${k} = ${S.num(v, 4)}`).join(", ") : "–";
+      const dAic = alt.aic != null && fit.aic != null ? alt.aic - fit.aic : null;
+      summary.className = "";
+      summary.innerHTML = `<table class="fit-table">
+        <tr><td>${what} power law</td><td>Γ_c = <b data-role="gamma-c">${S.num(fit.gamma_c, 4)}</b> ${interval(fit.ci, "gamma_c")}</td>
+          <td>ν = <b data-role="nu">${S.num(fit.nu, 3)}</b> ${interval(fit.ci, "nu")}</td>
+          <td>A = <b>${S.num(fit.A, 3)}</b> s ${interval(fit.ci, "A")}</td>
+          <td>corr(Γ_c, ν) = ${S.num(fit.corr_gamma_c_nu, 2)}</td><td>AIC ${S.num(fit.aic, 4)}</td></tr>
+        <tr><td>alternative</td><td colspan="3">${S.esc(alt.name || "–")}: ${S.esc(altParams)}</td>
+          <td>AIC ${S.num(alt.aic, 4)}</td>
+          <td>${dAic === null ? "" : dAic > 0 ? `power law preferred (ΔAIC = ${S.num(dAic, 3)})` : `alternative preferred (ΔAIC = ${S.num(-dAic, 3)})`}</td></tr>
+        <tr><td colspan="6" class="hint">${points.length} runs, ${nCens} censored (lower bounds); intervals are the fit's confidence intervals</td></tr>
+        </table>`;
+    } else {
+      summary.className = "muted";
+      summary.innerHTML = `<span data-role="no-fit">no fit: ${S.esc(why)}</span>
+        <br><span class="hint">${points.length} runs shown, ${nCens} censored</span>`;
+    }
+    drawLinear(what, fit, points);
+    drawLogLog(what, fit, points);
+  }
+
+  function pointTraces(points, xOf) {
+    const melted = points.filter((p) => !p.censored), cens = points.filter((p) => p.censored);
+    const hover = (p) => `run ${p.run_id}<br>Γ_f = ${S.num(p.gamma_f, 4)}<br>τ ${p.censored ? "≥" : "="} ${S.seconds(p.tau_s)}`;
+    return [
+      { x: melted.map(xOf), y: melted.map((p) => p.tau_s), mode: "markers", name: `melted (${melted.length})`,
+        marker: { size: 8, color: "#2563eb" }, text: melted.map(hover), hoverinfo: "text",
+        customdata: melted.map((p) => p.run_id) },
+      { x: cens.map(xOf), y: cens.map((p) => p.tau_s), mode: "markers", name: `not melted: lower bound (${cens.length})`,
+        marker: { size: 14, symbol: "arrow-bar-up", color: "#b54708", line: { width: 1.5, color: "#b54708" } },
+        text: cens.map(hover), hoverinfo: "text", customdata: cens.map((p) => p.run_id) },
+    ];
+  }
+
+  function fitTraces(fit, xOf, keep = () => true) {
+    if (!fit || !fit.curve) return [];
+    const c = fit.curve;
+    const idx = c.gamma_f.map((_, i) => i).filter((i) => keep(c.gamma_f[i]) && c.tau_s[i] > 0);
+    const x = idx.map((i) => xOf(c.gamma_f[i]));
+    const traces = [];
+    if (c.lo && c.hi) {
+      traces.push({ x, y: idx.map((i) => c.hi[i]), mode: "lines", line: { width: 0 }, showlegend: false, hoverinfo: "skip" });
+      traces.push({ x, y: idx.map((i) => c.lo[i]), mode: "lines", line: { width: 0 }, fill: "tonexty",
+        fillcolor: "rgba(217,45,32,.13)", name: "confidence band", hoverinfo: "skip" });
+    }
+    traces.push({ x, y: idx.map((i) => c.tau_s[i]), mode: "lines", line: { color: "#d92d20", width: 2 },
+      name: `fit: ${S.num(fit.A, 3)} (Γ_f − ${S.num(fit.gamma_c, 4)})^−${S.num(fit.nu, 3)}` });
+    return traces;
+  }
+
+  function layout(title, xtitle, ytitle, extra = {}) {
+    return { title: { text: title, font: { size: 14 }, x: 0.02 }, margin: { l: 60, r: 15, t: 32, b: 45 },
+      xaxis: { title: { text: xtitle } }, yaxis: { title: { text: ytitle } },
+      legend: { orientation: "h", y: -0.22, font: { size: 11 } }, ...extra };
+  }
+
+  function drawLinear(what, fit, points) {
+    const traces = [...fitTraces(fit, (g) => g), ...pointTraces(points, (p) => p.gamma_f)];
+    const shapes = [];
+    if (fit && fit.gamma_c != null) {
+      const ci = fit.ci && fit.ci.gamma_c;
+      if (ci) shapes.push({ type: "rect", xref: "x", yref: "paper", x0: ci[0], x1: ci[1], y0: 0, y1: 1,
+        fillcolor: "rgba(102,112,133,.15)", line: { width: 0 }, layer: "below" });
+      shapes.push({ type: "line", xref: "x", yref: "paper", x0: fit.gamma_c, x1: fit.gamma_c, y0: 0, y1: 1,
+        line: { color: "#667085", dash: "dash" } });
+    }
+    const el = document.getElementById("plot-linear");
+    Plotly.react(el, traces, layout(`${what} against Γ_f (linear)`, "Γ_f", `${what} (s)`, {
+      shapes, yaxis: { title: { text: `${what} (s)` }, rangemode: "tozero" } }), PLOT_CONFIG);
+  }
+
+  function drawLogLog(what, fit, points) {
+    const el = document.getElementById("plot-loglog");
+    const note = document.getElementById("loglog-note");
+    if (fit && fit.gamma_c != null) {
+      // against Γ_f − Γ_c the power law is a straight line of slope −ν
+      const gc = fit.gamma_c;
+      const above = points.filter((p) => p.gamma_f > gc);
+      note.textContent = above.length < points.length
+        ? `${points.length - above.length} run(s) at Γ_f ≤ Γ_c not shown here (no melting expected there; see the linear plot).` : "";
+      const traces = [...fitTraces(fit, (g) => g - gc, (g) => g > gc), ...pointTraces(above, (p) => p.gamma_f - gc)];
+      Plotly.react(el, traces, layout(`${what} against Γ_f − Γ_c (log–log)`, `Γ_f − Γ_c (Γ_c = ${S.num(gc, 4)})`, `${what} (s)`,
+        { xaxis: { type: "log", title: { text: `Γ_f − Γ_c (Γ_c = ${S.num(gc, 4)})` } }, yaxis: { type: "log", title: { text: `${what} (s)` } } }),
+      PLOT_CONFIG);
+    } else {
+      note.textContent = "Without a fitted Γ_c the log–log view is against Γ_f itself.";
+      Plotly.react(el, pointTraces(points, (p) => p.gamma_f), layout(`${what} against Γ_f (log–log)`, "Γ_f", `${what} (s)`,
+        { xaxis: { type: "log", title: { text: "Γ_f" } }, yaxis: { type: "log", title: { text: `${what} (s)` } } }), PLOT_CONFIG);
+    }
+  }
+
+  for (const id of ["plot-linear", "plot-loglog"]) {
+    const el = document.getElementById(id);
+    Plotly.newPlot(el, [], layout("", "", ""), PLOT_CONFIG);
+    // a point opens its run
+    el.on("plotly_click", (ev) => {
+      const p = ev.points && ev.points[0];
+      if (p && p.customdata !== undefined) location.href = `/web/run.html?id=${encodeURIComponent(p.customdata)}`;
+    });
+  }
+  form.addEventListener("input", () => load());
+  load();
+  setInterval(load, REFRESH_MS);
+})();
