@@ -1,34 +1,101 @@
-"""The FastAPI application: routes grouped by resource, the dashboard pages from ``web/``."""
+"""The FastAPI application: routes grouped by resource, the dashboard pages from ``web/``.
+
+At start-up the store's schema is migrated to the newest revision (Alembic) and runs a crash left
+active are marked ``interrupted``; the control token is resolved (see :mod:`server.auth`).
+"""
 
 from __future__ import annotations
 
-from fastapi import FastAPI
-from fastapi.responses import FileResponse
+import logging
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
-from sqlalchemy import create_engine, text
+from sqlalchemy import text
 
 from server import __version__
+from server.auth import resolve_token
+from server.database import make_engine, mark_interrupted, migrate
+from server.routes import bench, data, fits, runs, stream
 from server.settings import Settings, get_settings
+from server.store import Store
 from web import WEB_DIR
+
+log = logging.getLogger("shakelab.app")
+
+
+def explain_validation(exc: RequestValidationError) -> tuple[str, list[dict]]:
+    """One readable line naming each refused field and what it allows, plus the same per field."""
+    errors = []
+    for err in exc.errors():
+        loc = [str(x) for x in err.get("loc", ()) if x not in ("body", "query", "path", "header")]
+        field = ".".join(loc) or "body"
+        msg = err.get("msg", "invalid").removeprefix("Value error, ")
+        ctx = err.get("ctx") or {}
+        if err.get("type") == "extra_forbidden":
+            msg = "is not a field of this request"
+        elif err.get("type") == "literal_error" and "expected" in ctx:
+            msg = f"must be one of {ctx['expected']}"
+        got = err.get("input")
+        shown = "" if isinstance(got, dict | list) or got is None else f" (got {got!r})"
+        errors.append({"field": field, "message": f"{msg}{shown}"})
+    return "; ".join(f"{e['field']}: {e['message']}" for e in errors), errors
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
-    app = FastAPI(title="shakelab", version=__version__, description="Vibrated cube monolayers: bench + twin")
+    engine = make_engine(settings.resolved_database_url)
+    store = Store(engine, flush_interval_s=settings.flush_interval_s, sample_trace=settings.sample_trace)
+    db_error = None
+    try:
+        migrate(engine)
+        interrupted = mark_interrupted(engine)
+        if interrupted:
+            log.warning("runs %s were active when the service stopped: marked interrupted", interrupted)
+    except Exception as exc:  # noqa: BLE001 - the service starts and reports the database as down
+        db_error = f"{type(exc).__name__}: {exc}"
+        log.error("the run store cannot be used: %s", db_error)
+    store.start()
+
+    from server.runner import RunManager
+
+    runner = RunManager(store, settings)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI):
+        yield
+        runner.shutdown()
+        store.close()
+
+    app = FastAPI(title="shakelab", version=__version__, lifespan=lifespan,
+                  description="Vibrated cube monolayers: bench + twin. Contract: docs/api.md")
     app.state.settings = settings
-    engine = create_engine(settings.resolved_database_url)
     app.state.engine = engine
+    app.state.store = store
+    app.state.runner = runner
+    app.state.db_error = db_error
+    app.state.token = resolve_token(settings)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        detail, errors = explain_validation(exc)
+        return JSONResponse(status_code=422, content={"detail": detail, "errors": errors})
 
     @app.get("/api/health")
     def health() -> dict:
         try:
             with engine.connect() as conn:
                 conn.execute(text("SELECT 1"))
-            db_ok = True
+            db_ok = app.state.db_error is None
         except Exception:  # noqa: BLE001 - the health check reports, it does not raise
             db_ok = False
         return {"status": "ok" if db_ok else "degraded", "version": __version__,
                 "database": db_ok, "bench": settings.bench}
+
+    for module in (runs, data, stream, fits, bench):
+        app.include_router(module.router)
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:

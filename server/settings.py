@@ -32,6 +32,12 @@ class Settings(BaseSettings):
     token: str = Field(default="", description="bearer token for control endpoints; generated if empty")
     data_dir: Path = Field(default=Path("./data"), description="folder for the database, frames, token")
     max_twin_workers: int = Field(default=2, ge=1, le=64, description="twin runs executed at once")
+    flush_interval_s: float = Field(default=0.5, gt=0.0, le=10.0,
+                                    description="seconds between the store's batched commits (0 < s ≤ 10)")
+    sim_speedup: float = Field(default=1.0, gt=0.0, le=1000.0,
+                               description="how much faster than real time the simulated bench runs")
+    sample_trace: Path | None = Field(
+        default=None, description="test hook: a file where the store logs every batch of samples it accepts")
 
     @field_validator("host")
     @classmethod

@@ -1,0 +1,72 @@
+"""The database behind the run store: engine (SQLite in WAL mode with foreign keys on), Alembic
+migrations at start-up, and the recovery of runs a crash left active.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from pathlib import Path
+
+from alembic import command
+from alembic.config import Config
+from sqlalchemy import Engine, create_engine, event, update
+
+from server.tables import ACTIVE_STATUSES, Run
+
+MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
+
+INTERRUPTED_ERROR = "the service stopped while this run was active; the data recorded until then is kept"
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+def make_engine(url: str) -> Engine:
+    """An engine for ``url``; on SQLite every connection gets WAL, foreign keys and a busy timeout.
+
+    WAL lets the stream readers read while the batched writer writes; the busy timeout (10 s) makes a
+    second writer (a request marking an event) wait for the batch instead of failing.
+    """
+    if url.startswith("sqlite"):
+        engine = create_engine(url, connect_args={"timeout": 10.0, "check_same_thread": False})
+
+        @event.listens_for(engine, "connect")
+        def _sqlite_pragmas(dbapi_conn, _record) -> None:
+            cur = dbapi_conn.cursor()
+            cur.execute("PRAGMA journal_mode=WAL")
+            cur.execute("PRAGMA foreign_keys=ON")
+            # NORMAL in WAL mode: a commit survives a crash of the process (kill -9); only an OS crash
+            # or power cut can lose the last transactions, never corrupt the file.
+            cur.execute("PRAGMA synchronous=NORMAL")
+            cur.close()
+
+        return engine
+    return create_engine(url, pool_pre_ping=True)
+
+
+def alembic_config(url: str) -> Config:
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
+    cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return cfg
+
+
+def migrate(engine: Engine) -> None:
+    """Bring the schema to the newest revision (creates it on an empty database)."""
+    cfg = alembic_config(engine.url.render_as_string(hide_password=False))
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, "head")
+
+
+def mark_interrupted(engine: Engine) -> list[int]:
+    """Runs left queued or running by a previous process become ``interrupted``; returns their ids."""
+    now = utcnow()
+    with engine.begin() as conn:
+        ids = [row[0] for row in conn.execute(
+            Run.__table__.select().with_only_columns(Run.id).where(Run.status.in_(ACTIVE_STATUSES)))]
+        if ids:
+            conn.execute(update(Run).where(Run.id.in_(ids)).values(
+                status="interrupted", ended_at=now, error=INTERRUPTED_ERROR))
+    return ids

@@ -1,0 +1,32 @@
+"""Helpers the route modules share: the store and run manager of the app, 404 for unknown runs."""
+
+from __future__ import annotations
+
+import math
+
+from fastapi import HTTPException, Request
+
+from server.store import Store
+
+
+def store_of(request: Request) -> Store:
+    return request.app.state.store
+
+
+def runner_of(request: Request):
+    return request.app.state.runner
+
+
+def run_or_404(store: Store, run_id: int):
+    run = store.get_run(run_id)
+    if run is None:
+        raise HTTPException(status_code=404, detail=f"no run with id {run_id}")
+    return run
+
+
+def finite_list(values) -> list:
+    """A float array as a JSON-safe list: NaN and ±inf become null (JSON has no NaN)."""
+    out = values.tolist()
+    if len(out) and not all(map(math.isfinite, out)):
+        out = [x if math.isfinite(x) else None for x in out]
+    return out

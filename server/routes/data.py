@@ -1,0 +1,88 @@
+"""The data of a run: series (incremental, by cursor), events, g(r) snapshots, frames."""
+
+from __future__ import annotations
+
+import json
+
+from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request
+from fastapi.responses import Response
+
+from server.auth import control
+from server.routes.common import finite_list, run_or_404, runner_of, store_of
+from server.schemas import (
+    EventList,
+    EventOut,
+    EventRequest,
+    FrameList,
+    FrameOut,
+    RdfList,
+    SeriesOut,
+    event_out,
+)
+from server.store import unpack
+
+router = APIRouter(prefix="/api/runs/{run_id}", tags=["data"])
+
+NOT_FOUND = {404: {"description": "unknown run"}}
+
+
+@router.get("/series/{name}", response_model=SeriesOut, responses=NOT_FOUND)
+def series(request: Request, run_id: int,
+           name: str = Path(pattern=r"^[a-z][a-z0-9_]{0,31}$",
+                            description="gamma, phi_s, n_c, or another series the run records"),
+           since: int = Query(0, ge=0, description="the cursor of the previous reply (0: from the start)")):
+    """Samples of one series newer than ``since``; ``cursor`` is what the next call passes."""
+    store = store_of(request)
+    run_or_404(store, run_id)
+    sl = store.read_series(run_id, name, since)
+    body = {"name": name, "t": finite_list(sl.t), "v": finite_list(sl.v),
+            "sigma": None if sl.sigma is None else finite_list(sl.sigma), "cursor": sl.cursor}
+    # built by hand: validating a million floats through the response model costs seconds
+    return Response(json.dumps(body, separators=(",", ":")), media_type="application/json")
+
+
+@router.get("/events", response_model=EventList, responses=NOT_FOUND)
+def events(request: Request, run_id: int, since: int = Query(0, ge=0)):
+    store = store_of(request)
+    run_or_404(store, run_id)
+    items = store.read_events(run_id, since)
+    return {"items": [event_out(e) for e in items], "cursor": items[-1].id if items else since}
+
+
+@router.post("/events", response_model=EventOut, status_code=201, dependencies=[Depends(control)],
+             responses=NOT_FOUND)
+def mark(request: Request, run_id: int, body: EventRequest):
+    """An operator's mark: "cube_escaped", "melted" or a note, at ``t_s`` (s from the quench)."""
+    store = store_of(request)
+    run_or_404(store, run_id)
+    return event_out(runner_of(request).mark(run_id, body.kind, body.t_s, body.text))
+
+
+@router.get("/rdf", response_model=RdfList, responses=NOT_FOUND)
+def rdf(request: Request, run_id: int):
+    """g(r; t) snapshots, r in m."""
+    store = store_of(request)
+    run_or_404(store, run_id)
+    return {"items": [{"t_s": s.t_s, "r": finite_list(unpack(s.r)), "g": finite_list(unpack(s.g))}
+                      for s in store.read_rdf(run_id)]}
+
+
+@router.get("/frames", response_model=FrameList, responses=NOT_FOUND)
+def frames(request: Request, run_id: int):
+    store = store_of(request)
+    run_or_404(store, run_id)
+    return {"items": [{"k": f.k, "t_s": f.t_s} for f in store.read_frames(run_id)]}
+
+
+@router.get("/frames/{k}", response_model=FrameOut,
+            responses={404: {"description": "unknown run or frame"}})
+def frame(request: Request, run_id: int, k: int = Path(ge=0)):
+    """Frame ``k`` of a twin run: cube centres (m), rotation about the vertical (rad) and state."""
+    store = store_of(request)
+    run_or_404(store, run_id)
+    ref = store.get_frame(run_id, k)
+    if ref is None:
+        raise HTTPException(status_code=404, detail=f"run {run_id} has no frame {k}")
+    from server.frames import frame_view
+
+    return frame_view(ref)

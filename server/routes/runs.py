@@ -1,0 +1,58 @@
+"""Runs: start a quench, list and read runs, abort one."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from fastapi import APIRouter, Depends, Query, Request
+from fastapi.responses import JSONResponse
+
+from server.auth import control
+from server.routes.common import run_or_404, runner_of, store_of
+from server.schemas import GAMMA_MAX, RunList, RunOut, RunRequest, run_out
+
+router = APIRouter(prefix="/api/runs", tags=["runs"])
+
+Kind = Literal["bench", "twin", "paired"]
+Status = Literal["queued", "running", "completed", "failed", "aborted", "interrupted"]
+
+
+@router.post("", status_code=201, response_model=RunOut, dependencies=[Depends(control)],
+             responses={409: {"description": "a bench run is active; `run_id` names it"}})
+def start_run(body: RunRequest, request: Request):
+    """Start a bench, twin or paired quench. For ``paired`` the reply is the bench run, whose
+    ``linked_run_id`` is the twin run."""
+    from server.runner import BenchBusy
+
+    try:
+        run = runner_of(request).start(body)
+    except BenchBusy as busy:
+        return JSONResponse(status_code=409, content={"detail": str(busy), "run_id": busy.run_id})
+    return run_out(run)
+
+
+@router.get("", response_model=RunList)
+def list_runs(request: Request, kind: Kind | None = None, status: Status | None = None,
+              gamma_f_min: float | None = Query(None, ge=0.0, le=GAMMA_MAX),
+              gamma_f_max: float | None = Query(None, ge=0.0, le=GAMMA_MAX),
+              limit: int = Query(50, ge=1, le=500), offset: int = Query(0, ge=0)):
+    """Runs, newest first, filtered by kind, status and a Γ_f range."""
+    runs, total = store_of(request).list_runs(kind=kind, status=status, gamma_f_min=gamma_f_min,
+                                              gamma_f_max=gamma_f_max, limit=limit, offset=offset)
+    return {"items": [run_out(r) for r in runs], "total": total}
+
+
+@router.get("/{run_id}", response_model=RunOut, responses={404: {"description": "unknown run"}})
+def get_run(run_id: int, request: Request):
+    return run_out(run_or_404(store_of(request), run_id))
+
+
+@router.post("/{run_id}/abort", response_model=RunOut, dependencies=[Depends(control)],
+             responses={404: {"description": "unknown run"}})
+def abort_run(run_id: int, request: Request):
+    """Stop a run cleanly: the bench is left safe, the data kept, the status becomes ``aborted``.
+    A run that is already over is returned unchanged."""
+    store = store_of(request)
+    run_or_404(store, run_id)
+    runner_of(request).abort(run_id)
+    return run_out(run_or_404(store, run_id))

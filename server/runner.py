@@ -1,0 +1,461 @@
+"""The run manager: executes bench quenches, twin runs and paired runs in the background.
+
+- **bench** runs: one at a time, in a thread, through the bench issue's :class:`QuenchProcedure`; a
+  second bench (or paired) request while one is active is refused with :class:`BenchBusy` (→ 409).
+  Whatever happens the bench is left safe (``bench.safe()``) and closed.
+- **twin** runs: each in a worker process (multiprocessing, spawn; :mod:`server.twin_worker`), at
+  most ``SHAKELAB_MAX_TWIN_WORKERS`` at once; the others wait as ``queued``.
+- **paired** runs: one request, two linked runs (``linked_run_id`` both ways, kind ``paired``, role
+  ``bench`` and ``twin``). The twin takes the bench's *measured* Γ as its drive: it waits until the
+  bench has logged Γ for ``DRIVE_WINDOW_S`` after the quench, then runs the same protocol (segments,
+  frequencies, durations) with Γ₀ and Γ_f replaced by the medians of the Γ the bench measured during
+  the last ``DRIVE_WINDOW_S`` of preparation and the window after the quench. The values used are
+  recorded as a ``drive`` event of the twin run and in its protocol (label ``bench-measured``). If
+  the bench ends before that window is logged, the twin fails with a message saying so.
+- abort: the procedure's ``abort()`` or the worker's stop flag; the run ends ``aborted``, data kept.
+
+Drivers and twin are imported lazily, inside the threads and the worker, so the service runs (and
+its storage and API work) on machines without them.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import multiprocessing as mp
+import os
+import queue
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drivers.protocol import QuenchProtocol
+from server.database import utcnow
+from server.settings import Settings
+from server.store import Store
+from server.tables import FINAL_STATUSES
+
+log = logging.getLogger("shakelab.runner")
+
+DRIVE_WINDOW_S = 1.0
+"""Length of the Γ windows (s) a paired twin's drive is measured over, before and after the quench."""
+
+DRIVE_SKIP_S = 0.1
+"""Time after the quench (s) excluded from the measured Γ_f: the relay switch and the cone's transient."""
+
+TWIN_FRAME_INTERVAL_S = 1.0 / 30.0
+"""Twin frame interval, s: the study's camera rate (30 frames/s)."""
+
+ABORT_WAIT_S = 20.0
+
+
+class BenchBusy(RuntimeError):
+    """A bench run is active; ``run_id`` is its id."""
+
+    def __init__(self, run_id: int):
+        super().__init__(f"the bench is busy with run {run_id}; abort it or wait until it ends")
+        self.run_id = run_id
+
+
+@dataclass
+class _Active:
+    run_id: int
+    role: str
+    abort: threading.Event = field(default_factory=threading.Event)
+    done: threading.Event = field(default_factory=threading.Event)
+    proc: object | None = None
+    stop: object | None = None
+    process: object | None = None
+    n_escaped: int = 0
+    partner: _Active | None = None
+    twin_started: bool = False
+    twin_protocol: dict | None = None
+
+
+class RunManager:
+    """Starts, follows and aborts runs; writes what they produce to the :class:`Store`."""
+
+    def __init__(self, store: Store, settings: Settings):
+        self.store = store
+        self.settings = settings
+        self._lock = threading.Lock()
+        self._active: dict[int, _Active] = {}
+        self._bench_run: int | None = None
+        self._bench_ids: dict | None = None
+        self._twin_slots = threading.Semaphore(settings.max_twin_workers)
+        self._shutting_down = False
+        self._mp = mp.get_context("spawn")
+
+    # -- starting -----------------------------------------------------------------------------------
+
+    def start(self, request) -> object:
+        """Create the run(s) of a validated :class:`server.schemas.RunRequest` and start them.
+
+        Returns the run to reply with (for ``paired`` the bench half). Raises :class:`BenchBusy`
+        before creating anything when the bench is taken."""
+        v = request.resolved()
+        protocol = QuenchProtocol.quench(v["gamma0"], v["gamma_f"], v["f0_hz"], v["f_hz"], v["prep_s"],
+                                         v["duration"])
+        base = {k: v[k] for k in ("gamma0", "gamma_f", "f0_hz", "f_hz", "prep_s", "duration", "lattice",
+                                  "model", "preset", "seed")}
+        base.update(protocol=protocol.to_dict(), status="queued")
+        kind = v["kind"]
+        with self._lock:
+            if self._shutting_down:
+                raise RuntimeError("the service is shutting down")
+            if kind in ("bench", "paired") and self._bench_run is not None:
+                raise BenchBusy(self._bench_run)
+            if kind == "bench":
+                rows = [dict(base, kind="bench", role="bench")]
+            elif kind == "twin":
+                rows = [dict(base, kind="twin", role="twin")]
+            else:
+                rows = [dict(base, kind="paired", role="bench", linked_to=1),
+                        dict(base, kind="paired", role="twin")]
+            runs = self.store.create_runs(rows)
+            acts = [_Active(r.id, r.role) for r in runs]
+            for a in acts:
+                self._active[a.run_id] = a
+            if kind in ("bench", "paired"):
+                self._bench_run = runs[0].id
+        if kind == "paired":
+            acts[0].partner, acts[1].partner = acts[1], acts[0]
+        if kind in ("bench", "paired"):
+            self._spawn(self._run_bench, acts[0], protocol)
+        else:
+            self._spawn(self._run_twin, acts[0], protocol.to_dict())
+        if kind == "paired":
+            self.store.add_event(acts[1].run_id, None, "drive", {
+                "waiting_for": f"bench run {acts[0].run_id}",
+                "window_s": [DRIVE_SKIP_S, DRIVE_SKIP_S + DRIVE_WINDOW_S]}, "service")
+        return runs[0]
+
+    def _spawn(self, target, *args) -> None:
+        threading.Thread(target=target, args=args, name=f"shakelab-run-{args[0].run_id}",
+                         daemon=True).start()
+
+    # -- bench --------------------------------------------------------------------------------------
+
+    def _bench_options(self) -> dict:
+        return {"speedup": self.settings.sim_speedup} if self.settings.bench == "sim" else {}
+
+    def _run_bench(self, act: _Active, protocol: QuenchProtocol) -> None:
+        run_id = act.run_id
+        bench = None
+        status, error = "failed", None
+        measured: list[tuple[np.ndarray, np.ndarray]] = []
+        try:
+            from drivers.bench import open_bench
+            from drivers.quench import QuenchProcedure
+
+            bench = open_bench(self.settings.bench, **self._bench_options())
+            ids = bench.identities()
+            self._bench_ids = ids
+            self.store.set_run(run_id, flush_first=False, status="running", started_at=utcnow(),
+                               instruments=ids)
+
+            def on_samples(samples) -> None:
+                if not samples:
+                    return
+                t = np.array([s.t_s for s in samples], dtype=float)
+                g = np.array([s.gamma for s in samples], dtype=float)
+                sig = np.array([np.nan if s.sigma is None else s.sigma for s in samples], dtype=float)
+                self.store.append_samples(run_id, "gamma", t, g, sig)
+                if act.partner is not None and not act.partner.twin_started:
+                    measured.append((t, g))
+                    self._maybe_start_paired_twin(act, protocol, measured, ended=False)
+
+            def on_event(*args, **kwargs) -> None:
+                t_s, kind, detail = _event_fields(args, kwargs)
+                self.store.add_event(run_id, t_s, kind, detail, "bench")
+
+            def on_progress(*args, **kwargs) -> None:
+                self.store.update_run_batched(run_id, progress=_progress_fields(args, kwargs))
+
+            def confirm(*args, **kwargs) -> bool:
+                # a simulated generator is set by the simulation itself; a real manual one needs the
+                # operator, which the service cannot ask yet: refuse rather than pretend
+                text = " ".join(str(a) for a in args) or str(kwargs)
+                if self.settings.bench == "sim":
+                    self.store.add_event(run_id, None, "note", {"text": f"confirmed (simulated): {text}"},
+                                         "service")
+                    return True
+                return False
+
+            proc = QuenchProcedure(bench, protocol, on_samples=on_samples, on_event=on_event,
+                                   on_progress=on_progress, confirm=confirm)
+            act.proc = proc
+            if act.abort.is_set():
+                proc.abort()
+            proc.run()
+            status = "aborted" if act.abort.is_set() else "completed"
+        except ImportError as exc:
+            error = f"the bench drivers are not installed: {exc}"
+        except Exception as exc:  # noqa: BLE001 - the run is marked failed with the reason
+            status = "aborted" if act.abort.is_set() else "failed"
+            error = None if status == "aborted" else f"{type(exc).__name__}: {exc}"
+        finally:
+            if bench is not None:
+                for step in (bench.safe, bench.close):
+                    try:
+                        step()
+                    except Exception as exc:  # noqa: BLE001 - reported, the other step still runs
+                        log.exception("bench %s failed after run %s", step.__name__, run_id)
+                        error = (error + "; " if error else "") + f"bench {step.__name__}: {exc}"
+                        status = "failed" if status == "completed" else status
+            with self._lock:
+                self._bench_run = None
+            run = self.store.get_run(run_id)
+            extra = {}
+            if run is not None and run.tau_m_s is None:
+                covered = (run.progress or {}).get("t_s")
+                extra = {"tau_m_censored": True,
+                         "tau_m_lower_s": float(covered) if covered is not None else run.duration}
+            self._finish(act, status, error, **extra)
+            partner = act.partner
+            if partner is not None and not partner.twin_started:
+                self._maybe_start_paired_twin(act, protocol, measured, ended=True)
+
+    def _maybe_start_paired_twin(self, act: _Active, protocol: QuenchProtocol, measured, ended: bool):
+        twin = act.partner
+        with self._lock:
+            if twin.twin_started:
+                return
+            t = np.concatenate([m[0] for m in measured]) if measured else np.empty(0)
+            g = np.concatenate([m[1] for m in measured]) if measured else np.empty(0)
+            after = (t >= DRIVE_SKIP_S) & (t <= DRIVE_SKIP_S + DRIVE_WINDOW_S) & np.isfinite(g)
+            window_done = t.size and t.max() >= DRIVE_SKIP_S + DRIVE_WINDOW_S
+            if not window_done and not ended:
+                return
+            twin.twin_started = True
+        if not after.any():
+            self._finish(twin, "failed", "the bench run ended before it had measured Γ after the quench "
+                                         f"(needs {DRIVE_SKIP_S + DRIVE_WINDOW_S} s); no drive for the twin")
+            return
+        gamma_f = float(np.median(g[after]))
+        before = (t < 0) & (t >= -DRIVE_WINDOW_S) & np.isfinite(g)
+        gamma0 = float(np.median(g[before])) if before.any() else protocol.gamma0
+        segs = [s for s in protocol.segments]
+        values = []
+        for i, s in enumerate(segs):
+            gam = gamma_f if i >= protocol.quench_index else gamma0
+            values.append({"gamma": min(gam, 6.0), "f_hz": s.f_hz, "duration_s": s.duration_s})
+        drive = {"segments": values, "quench_index": protocol.quench_index, "settle_s": protocol.settle_s,
+                 "label": "bench-measured"}
+        self.store.add_event(twin.run_id, None, "drive", {
+            "source": f"bench run {act.run_id}", "gamma0": gamma0, "gamma_f": gamma_f,
+            "window_s": [DRIVE_SKIP_S, DRIVE_SKIP_S + DRIVE_WINDOW_S]}, "service")
+        self.store.set_run(twin.run_id, flush_first=False, protocol=drive)
+        self._spawn(self._run_twin, twin, drive)
+
+    # -- twin ---------------------------------------------------------------------------------------
+
+    def _twin_spec(self, run, protocol: dict) -> dict:
+        folder = Path(self.settings.data_dir) / "frames"
+        folder.mkdir(parents=True, exist_ok=True)
+        return {"run_id": run.id, "protocol": protocol, "lattice": run.lattice, "model": run.model,
+                "preset": run.preset, "seed": run.seed, "frame_interval_s": TWIN_FRAME_INTERVAL_S,
+                "frames_path": str(folder / f"run-{run.id}.frames"),
+                "checkpoint_path": str(folder / f"run-{run.id}.checkpoint"),
+                "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "rdf_every": 10}
+
+    def _run_twin(self, act: _Active, protocol: dict) -> None:
+        run_id = act.run_id
+        while not self._twin_slots.acquire(timeout=0.2):
+            if act.abort.is_set():
+                self._finish(act, "aborted", None)
+                return
+        status, error, tau = "failed", None, None
+        try:
+            if act.abort.is_set():
+                status = "aborted"
+                return
+            run = self.store.get_run(run_id)
+            spec = self._twin_spec(run, protocol)
+            out = self._mp.Queue()
+            act.stop = self._mp.Event()
+            from server.twin_worker import run_twin
+
+            process = self._mp.Process(target=run_twin, args=(spec, out, act.stop),
+                                       name=f"shakelab-twin-{run_id}", daemon=True)
+            process.start()
+            act.process = process
+            self.store.set_run(run_id, flush_first=False, status="running", started_at=utcnow(),
+                               frames_path=spec["frames_path"])
+            done = None
+            while done is None:
+                try:
+                    msg = out.get(timeout=0.25)
+                except queue.Empty:
+                    if process.is_alive():
+                        continue
+                    try:
+                        msg = out.get(timeout=1.0)
+                    except queue.Empty:
+                        break
+                if msg[0] == "done":
+                    done = msg
+                else:
+                    self._twin_message(act, spec, msg)
+            process.join(timeout=10)
+            if done is None:
+                error = f"the twin worker process ended without a result (exit code {process.exitcode})"
+            else:
+                _, status, error, tau = done
+                if act.abort.is_set() and status != "failed":
+                    status = "aborted"
+        except Exception as exc:  # noqa: BLE001 - the run is marked failed with the reason
+            error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self._twin_slots.release()
+            extra = {}
+            if tau is not None:
+                extra = {"tau_m_s": tau["value_s"], "tau_m_censored": bool(tau["censored"]),
+                         "tau_m_lower_s": tau["lower_bound_s"]}
+            self._finish(act, status, error, n_escaped=act.n_escaped, **extra)
+
+    def _twin_message(self, act: _Active, spec: dict, msg: tuple) -> None:
+        run_id = act.run_id
+        kind = msg[0]
+        if kind == "samples":
+            _, name, t, v = msg
+            self.store.append_samples(run_id, name, t, v)
+        elif kind == "event":
+            _, t_s, ev_kind, detail = msg
+            self.store.add_event(run_id, t_s, ev_kind, detail, "twin")
+            if ev_kind == "cube_escaped":
+                act.n_escaped += 1
+                self.store.update_run_batched(run_id, n_escaped=act.n_escaped)
+            elif ev_kind == "melted":
+                self.store.update_run_batched(run_id, tau_m_s=float(t_s), tau_m_censored=False,
+                                              tau_m_lower_s=None)
+        elif kind == "rdf":
+            _, t_s, r, g = msg
+            self.store.add_rdf(run_id, t_s, r, g)
+        elif kind == "frame":
+            _, k, t_s = msg
+            self.store.add_frame(run_id, k, t_s, spec["frames_path"])
+        elif kind == "progress":
+            _, t_s, t_end_s, rtf = msg
+            eta = (t_end_s - t_s) / rtf if rtf and rtf > 0 else None
+            self.store.update_run_batched(run_id, progress={"t_s": t_s, "t_end_s": t_end_s, "rtf": rtf,
+                                                            "eta_s": eta})
+
+    # -- ending, aborting, marking ------------------------------------------------------------------
+
+    def _finish(self, act: _Active, status: str, error: str | None, **extra) -> None:
+        if self._shutting_down and status in ("aborted", "failed") and act.abort.is_set():
+            status, error = "interrupted", "the service was shut down while this run was active"
+        try:
+            self.store.set_run(act.run_id, status=status, error=error, ended_at=utcnow(), **extra)
+        finally:
+            with self._lock:
+                self._active.pop(act.run_id, None)
+            act.done.set()
+
+    def abort(self, run_id: int, wait_s: float = ABORT_WAIT_S) -> None:
+        """Stop a run (and its partner, for a pair); waits until it has ended, up to ``wait_s``."""
+        with self._lock:
+            act = self._active.get(run_id)
+        if act is None:
+            return
+        acts = [act] + ([act.partner] if act.partner is not None else [])
+        for a in acts:
+            a.abort.set()
+            if a.proc is not None:
+                a.proc.abort()
+            if a.stop is not None:
+                a.stop.set()
+        for a in acts:
+            if a.role == "twin" and a.partner is not None and not a.twin_started:
+                with self._lock:
+                    a.twin_started = True
+                self._finish(a, "aborted", None)
+        for a in acts:
+            a.done.wait(wait_s)
+
+    def mark(self, run_id: int, kind: str, t_s: float | None, text: str):
+        """An operator's mark; "melted" sets τ_m and "cube_escaped" counts an escape."""
+        ev = self.store.add_event_now(run_id, t_s, kind, {"text": text} if text else None, "operator")
+        run = self.store.get_run(run_id)
+        if kind == "cube_escaped":
+            self.store.set_run(run_id, flush_first=False, n_escaped=(run.n_escaped or 0) + 1)
+            with self._lock:
+                act = self._active.get(run_id)
+            if act is not None:
+                act.n_escaped += 1
+        elif kind == "melted" and t_s is not None and run.tau_m_s is None and math.isfinite(t_s):
+            self.store.set_run(run_id, flush_first=False, tau_m_s=float(t_s), tau_m_censored=False,
+                               tau_m_lower_s=None)
+        return ev
+
+    def active_ids(self) -> list[int]:
+        with self._lock:
+            return sorted(self._active)
+
+    def bench_status(self) -> dict:
+        """Instrument identities and connection state (the bench in use, or opened briefly)."""
+        with self._lock:
+            busy = self._bench_run
+        status = {"kind": self.settings.bench, "connected": False, "busy_run_id": busy,
+                  "identities": None, "error": None}
+        if busy is not None:
+            status.update(connected=True, identities=self._bench_ids)
+            return status
+        try:
+            from drivers.bench import open_bench
+
+            bench = open_bench(self.settings.bench, **self._bench_options())
+            try:
+                status.update(connected=True, identities=bench.identities())
+            finally:
+                bench.close()
+        except Exception as exc:  # noqa: BLE001 - reported as the connection state
+            status["error"] = f"{type(exc).__name__}: {exc}"
+        return status
+
+    def shutdown(self, wait_s: float = 10.0) -> None:
+        """Stop every active run (they end ``interrupted``, bench left safe)."""
+        with self._lock:
+            self._shutting_down = True
+            acts = list(self._active.values())
+        for a in acts:
+            a.abort.set()
+            if a.proc is not None:
+                a.proc.abort()
+            if a.stop is not None:
+                a.stop.set()
+        for a in acts:
+            if not a.done.wait(wait_s) or (a.role == "twin" and a.partner and not a.twin_started):
+                self._finish(a, "interrupted", "the service was shut down while this run was active")
+
+
+def _event_fields(args, kwargs) -> tuple[float | None, str, dict | None]:
+    """(t_s, kind, detail) from the procedure's event callback, an object or plain arguments."""
+    if len(args) == 1 and not kwargs and not isinstance(args[0], str):
+        ev = args[0]
+        if isinstance(ev, dict):
+            return ev.get("t_s"), str(ev.get("kind", "event")), ev.get("detail")
+        detail = getattr(ev, "detail", None)
+        return getattr(ev, "t_s", None), str(getattr(ev, "kind", type(ev).__name__)), (
+            detail if isinstance(detail, dict) or detail is None else {"text": str(detail)})
+    kw = dict(kwargs)
+    kind = kw.pop("kind", args[0] if args else "event")
+    t_s = kw.pop("t_s", args[1] if len(args) > 1 else None)
+    detail = kw.pop("detail", args[2] if len(args) > 2 else None) or (kw or None)
+    return t_s, str(kind), detail if isinstance(detail, dict) or detail is None else {"text": str(detail)}
+
+
+def _progress_fields(args, kwargs) -> dict:
+    names = ("t_s", "t_end_s", "rtf", "eta_s")
+    values = dict(zip(names, args, strict=False))
+    values.update({k: v for k, v in kwargs.items() if k in names})
+    if len(args) == 1 and not isinstance(args[0], int | float):
+        ev = args[0]
+        values = {k: (ev.get(k) if isinstance(ev, dict) else getattr(ev, k, None)) for k in names}
+    return {k: (float(values[k]) if values.get(k) is not None else None) for k in names}
+
+
+__all__ = ["BenchBusy", "RunManager", "FINAL_STATUSES"]

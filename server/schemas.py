@@ -1,0 +1,224 @@
+"""Request and reply schemas of the REST API (pydantic), separate from the tables.
+
+The limits a quench request is checked against, with why:
+
+- Γ (``gamma0``, ``gamma_f``): 0 ≤ Γ ≤ Γ_max = 6, the bench's safety ceiling (the quench procedure's
+  default Γ_max).
+- Frequencies (``f0_hz``, ``f_hz``): 1 Hz ≤ f < 1600 Hz. The upper bound is half the ADXL345's
+  3200 Hz output data rate (above it Γ cannot be measured: aliasing); the lower bound keeps a Γ
+  window of whole periods within a second.
+- ``prep_s``: 0 ≤ prep ≤ 600 s; ``duration``: 0 < duration ≤ 3600 s.
+- ``lattice``: 2 … 30 cubes per side (30 × 30 is the study's bench).
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+GAMMA_MAX = 6.0
+F_MIN_HZ = 1.0
+F_MAX_HZ = 1600.0  # exclusive: half the accelerometer's 3200 Hz data rate
+PREP_MAX_S = 600.0
+DURATION_MAX_S = 3600.0
+LATTICE_MIN, LATTICE_MAX = 2, 30
+SEED_MAX = 2**31 - 1
+
+DEFAULTS = {
+    "bench": {"f_hz": 78.0, "prep_s": 5.0, "duration": 120.0},
+    "paired": {"f_hz": 78.0, "prep_s": 5.0, "duration": 120.0},
+    "twin": {"f_hz": 60.0, "prep_s": 0.0, "duration": 5.0},
+}
+
+FALLBACK_PRESETS = ("standard",)
+
+
+def twin_presets() -> tuple[str, ...]:
+    """The twin's accuracy presets (from ``twin.presets`` once it exists, else ``standard`` only)."""
+    try:
+        from twin import presets  # lazy: the service runs before the twin lands
+    except ImportError:
+        return FALLBACK_PRESETS
+    names = getattr(presets, "PRESETS", None)
+    if names is None:
+        return FALLBACK_PRESETS
+    return tuple(names)
+
+
+class RunRequest(BaseModel):
+    """A quench to start. Field names match the command line's flags."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "examples": [{"kind": "twin", "gamma_f": 3.5, "duration": 2.0, "lattice": 6}]})
+
+    kind: Literal["bench", "twin", "paired"]
+    gamma_f: float = Field(ge=0.0, le=GAMMA_MAX, allow_inf_nan=False,
+                           description=f"Γ after the quench, 0 ≤ Γ_f ≤ {GAMMA_MAX}")
+    gamma0: float = Field(default=1.68, ge=0.0, le=GAMMA_MAX, allow_inf_nan=False,
+                          description=f"Γ during preparation, 0 ≤ Γ₀ ≤ {GAMMA_MAX}")
+    f0_hz: float = Field(default=125.0, ge=F_MIN_HZ, lt=F_MAX_HZ, allow_inf_nan=False,
+                         description=f"preparation frequency, Hz, {F_MIN_HZ} ≤ f < {F_MAX_HZ}")
+    f_hz: float | None = Field(default=None, ge=F_MIN_HZ, lt=F_MAX_HZ, allow_inf_nan=False,
+                               description="quench frequency, Hz; default 78 (bench, paired), 60 (twin)")
+    prep_s: float | None = Field(default=None, ge=0.0, le=PREP_MAX_S, allow_inf_nan=False,
+                                 description="preparation time, s; default 5 (bench, paired), 0 (twin)")
+    duration: float | None = Field(default=None, gt=0.0, le=DURATION_MAX_S, allow_inf_nan=False,
+                                   description="time after the quench, s; default 120 (bench), 5 (twin)")
+    lattice: int = Field(default=10, ge=LATTICE_MIN, le=LATTICE_MAX, description="cubes per side")
+    model: Literal["spherocube", "wireframe"] = "spherocube"
+    preset: str = Field(default="standard", description="the twin's accuracy preset")
+    seed: int = Field(default=0, ge=0, le=SEED_MAX, description="random seed of the twin's initial state")
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, value: str) -> str:
+        allowed = twin_presets()
+        if value not in allowed:
+            raise ValueError(f"unknown preset {value!r}; allowed: {', '.join(allowed)}")
+        return value
+
+    def resolved(self) -> dict:
+        """The request with the kind's defaults filled in."""
+        values = self.model_dump()
+        for key, default in DEFAULTS[self.kind].items():
+            if values[key] is None:
+                values[key] = default
+        return values
+
+
+class EventRequest(BaseModel):
+    """An operator's mark on a run."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kind: Literal["cube_escaped", "melted", "note"]
+    t_s: float | None = Field(default=None, allow_inf_nan=False,
+                              description="time of the mark, s from the quench (absent: not known)")
+    text: str = Field(default="", max_length=2000)
+
+
+class Progress(BaseModel):
+    t_s: float | None = None
+    t_end_s: float | None = None
+    rtf: float | None = None
+    eta_s: float | None = None
+
+
+class TauM(BaseModel):
+    value_s: float | None = None
+    censored: bool = False
+    lower_bound_s: float | None = None
+
+
+class RunOut(BaseModel):
+    id: int
+    kind: str
+    role: Literal["bench", "twin"]
+    status: str
+    gamma0: float
+    gamma_f: float
+    f0_hz: float
+    f_hz: float
+    prep_s: float
+    duration: float
+    lattice: int
+    model: str
+    preset: str
+    seed: int
+    protocol: dict
+    instruments: dict | None = None
+    created_at: datetime
+    started_at: datetime | None = None
+    ended_at: datetime | None = None
+    error: str | None = None
+    linked_run_id: int | None = None
+    progress: Progress
+    tau_m: TauM
+    n_escaped: int
+
+
+class RunList(BaseModel):
+    items: list[RunOut]
+    total: int
+
+
+class SeriesOut(BaseModel):
+    name: str
+    t: list[float]
+    v: list[float | None]
+    sigma: list[float | None] | None
+    cursor: int
+
+
+class EventOut(BaseModel):
+    seq: int
+    t_s: float | None
+    kind: str
+    detail: dict | None
+
+
+class EventList(BaseModel):
+    items: list[EventOut]
+    cursor: int
+
+
+class RdfOut(BaseModel):
+    t_s: float
+    r: list[float]
+    g: list[float]
+
+
+class RdfList(BaseModel):
+    items: list[RdfOut]
+
+
+class FrameRefOut(BaseModel):
+    k: int
+    t_s: float
+
+
+class FrameList(BaseModel):
+    items: list[FrameRefOut]
+
+
+class FrameOut(BaseModel):
+    k: int
+    t_s: float
+    side: float
+    box: list[float]
+    x: list[float]
+    y: list[float]
+    z: list[float]
+    theta: list[float]
+    state: list[Literal["solid", "liquid", "escaped"]]
+
+
+def _utc(value: datetime | None) -> datetime | None:
+    # SQLite hands back naive datetimes; every time the store writes is UTC
+    if value is None or value.tzinfo is not None:
+        return value
+    return value.replace(tzinfo=UTC)
+
+
+def run_out(run) -> dict:
+    """The API's Run object from a ``runs`` row."""
+    progress = dict(run.progress or {})
+    return {
+        "id": run.id, "kind": run.kind, "role": run.role, "status": run.status, "gamma0": run.gamma0,
+        "gamma_f": run.gamma_f, "f0_hz": run.f0_hz, "f_hz": run.f_hz, "prep_s": run.prep_s,
+        "duration": run.duration, "lattice": run.lattice, "model": run.model, "preset": run.preset,
+        "seed": run.seed, "protocol": run.protocol, "instruments": run.instruments,
+        "created_at": _utc(run.created_at), "started_at": _utc(run.started_at),
+        "ended_at": _utc(run.ended_at),
+        "error": run.error, "linked_run_id": run.linked_run_id,
+        "progress": {k: progress.get(k) for k in ("t_s", "t_end_s", "rtf", "eta_s")},
+        "tau_m": {"value_s": run.tau_m_s, "censored": bool(run.tau_m_censored),
+                  "lower_bound_s": run.tau_m_lower_s},
+        "n_escaped": run.n_escaped or 0,
+    }
+
+
+def event_out(ev) -> dict:
+    return {"seq": ev.id, "t_s": ev.t_s, "kind": ev.kind, "detail": ev.detail}

@@ -1,0 +1,92 @@
+"""A twin run in its own process: the engine, and the observables computed frame by frame.
+
+The run manager starts :func:`run_twin` in a worker process (multiprocessing, spawn) and reads what it
+sends through a queue; the worker never touches the database. Messages (tuples):
+
+    ("samples", name, t [s], v)            series points: phi_s (Φ_s) and n_c (N_c) per frame
+    ("event", t_s, kind, detail)           cube_escaped (detail: cube index), melted (τ_m confirmed)
+    ("rdf", t_s, r [m], g)                 a g(r) snapshot (every ``rdf_every`` frames)
+    ("frame", k, t_s)                      frame k is in the run's frame file
+    ("progress", t_s, t_end_s, rtf)        simulated time, its end, real-time factor
+    ("done", status, error, tau_m)         status "completed" | "aborted" | "failed"; tau_m as a dict
+
+The worker stops when the manager sets ``stop`` or when its parent process has died (a killed
+service must not leave twins running with nobody to store their data).
+"""
+
+from __future__ import annotations
+
+import os
+import traceback
+
+
+def run_twin(spec: dict, out, stop) -> None:
+    """Run one twin quench described by ``spec`` (see :meth:`server.runner.RunManager._twin_spec`)."""
+    parent = os.getppid()
+    if spec.get("numba_cache_dir"):
+        os.environ.setdefault("NUMBA_CACHE_DIR", spec["numba_cache_dir"])
+    state = {"k": 0, "obs": None, "tracker": None, "det": None, "t_last": None}
+
+    def should_stop() -> bool:
+        return stop.is_set() or os.getppid() != parent
+
+    try:
+        from drivers.protocol import QuenchProtocol  # noqa: I001 - sorted once twin lands
+        from twin.engine import NumericalInstability, Simulation
+        from twin.observables import EscapeTracker, LayerObservables, MeltingDetector
+        from twin.scene import Scene
+    except ImportError as exc:
+        out.put(("done", "failed", f"the twin is not installed: {exc}", None))
+        return
+
+    protocol = QuenchProtocol.from_dict(spec["protocol"])
+    rdf_every = max(1, int(spec.get("rdf_every", 10)))
+
+    def on_frame(frame) -> None:
+        if state["obs"] is None:
+            state["obs"] = LayerObservables(side=frame.side, box=frame.box)
+            state["tracker"] = EscapeTracker(side=frame.side)
+            state["det"] = MeltingDetector()
+        k = state["k"]
+        state["k"] += 1
+        t = float(frame.t)
+        res = state["obs"].compute(frame)
+        escapes = state["tracker"].update(frame)
+        out.put(("samples", "phi_s", [t], [float(res.phi_s)]))
+        out.put(("samples", "n_c", [t], [float(state["tracker"].n_c)]))
+        for e in escapes:
+            out.put(("event", float(e.t_s), "cube_escaped", {"cube": int(e.cube),
+                                                             "n_c": state["tracker"].n_c}))
+        tau = state["det"].update(t, float(res.phi_s))
+        if tau is not None:
+            out.put(("event", float(tau), "melted", {"tau_m_s": float(tau), "confirmed_at_s": t}))
+        if k % rdf_every == 0:
+            out.put(("rdf", t, res.rdf_r.tolist(), res.rdf_g.tolist()))
+        out.put(("frame", k, t))
+        state["t_last"] = t
+
+    def on_progress(t_s, t_end_s, rtf) -> None:
+        out.put(("progress", float(t_s), float(t_end_s), float(rtf)))
+
+    try:
+        scene = Scene(lattice=(spec["lattice"], spec["lattice"]), model=spec["model"])
+        sim = Simulation(scene, protocol, seed=spec["seed"], frame_interval_s=spec["frame_interval_s"],
+                         on_frame=on_frame, frames_path=spec["frames_path"],
+                         checkpoint_path=spec.get("checkpoint_path"))
+        sim.run(should_stop=should_stop, on_progress=on_progress)
+    except NumericalInstability as exc:
+        out.put(("done", "failed", f"numerical instability: {exc}", _tau(state, protocol)))
+        return
+    except Exception as exc:  # noqa: BLE001 - reported to the manager, which marks the run failed
+        out.put(("done", "failed", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}",
+                 _tau(state, protocol)))
+        return
+    status = "aborted" if should_stop() else "completed"
+    out.put(("done", status, None, _tau(state, protocol)))
+
+
+def _tau(state: dict, protocol) -> dict | None:
+    det = state["det"]
+    if det is None or state["t_last"] is None:
+        return None
+    return det.result(state["t_last"]).to_dict()
