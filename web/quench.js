@@ -35,9 +35,19 @@
     if (input && input.classList) { input.classList.add("invalid"); input.setAttribute("aria-invalid", "true"); }
   }
 
-  /** Spread a 422 reply over the fields: FastAPI's list names each field in `loc`; a plain string
-   * detail is placed next to the first field whose name it mentions. */
-  function showValidation(detail) {
+  /** Spread a 422 reply over the fields. The service sends `errors: [{field, message}]` beside its
+   * one-line `detail`; FastAPI's own list (`loc`, `msg`) and a bare string are read too, a string
+   * being split at "; " and each part placed by the field name it starts with. */
+  function showValidation(reply) {
+    const errors = reply && Array.isArray(reply.errors) ? reply.errors : null;
+    const detail = reply ? reply.detail : null;
+    if (errors) {
+      for (const e of errors) {
+        const field = String(e.field || "").split(".")[0];
+        showError(FIELDS.includes(field) ? field : "", FIELDS.includes(field) ? e.message : `${e.field}: ${e.message}`);
+      }
+      return;
+    }
     if (Array.isArray(detail)) {
       for (const d of detail) {
         const loc = (d.loc || []).filter((p) => p !== "body");
@@ -47,8 +57,11 @@
       return;
     }
     const text = typeof detail === "string" ? detail : JSON.stringify(detail);
-    const field = FIELDS.find((f) => new RegExp(`\\b${f}\\b`).test(text));
-    showError(field || "", text);
+    for (const part of text.split("; ")) {
+      const m = /^(\w+):\s*(.*)$/s.exec(part);
+      if (m && FIELDS.includes(m[1])) showError(m[1], m[2]);
+      else showError(FIELDS.find((f) => new RegExp(`\\b${f}\\b`).test(part)) || "", part);
+    }
   }
 
   function body() {
@@ -84,7 +97,7 @@
       const run = await S.post("/api/runs", body());
       location.href = `/web/run.html?id=${encodeURIComponent(run.id)}`;
     } catch (e) {
-      if (e.status === 422) showValidation(e.detail);
+      if (e.status === 422) showValidation(e.body);
       else if (e.status === 409) {
         const rid = e.body && e.body.run_id;
         formError.innerHTML = `${S.esc(e.detail || "the bench is busy")}${rid != null

@@ -52,6 +52,18 @@
     }
   }
 
+  /** The protocol's Γ as a step line: segments (gamma, f_hz, duration_s), t = 0 at segment quench_index. */
+  function commanded(protocol) {
+    if (!protocol || !Array.isArray(protocol.segments) || !protocol.segments.length) return null;
+    const segs = protocol.segments;
+    let t = -segs.slice(0, protocol.quench_index ?? 1).reduce((a, sg) => a + (+sg.duration_s || 0), 0);
+    const ts = [], gs = [];
+    for (const sg of segs) { ts.push(t); gs.push(+sg.gamma); t += +sg.duration_s || 0; }
+    ts.push(t);
+    gs.push(+segs[segs.length - 1].gamma);
+    return { t: ts, g: gs };
+  }
+
   function baseLayout(title, ytitle, axes, extra = {}) {
     return {
       title: { text: title, font: { size: 14 }, x: 0.02 },
@@ -86,8 +98,10 @@
       this.build();
     }
 
-    get isBench() { return this.run.kind === "bench" || this.run.kind === "paired"; }
-    get isTwin() { return this.run.kind === "twin"; }
+    // `role` says which half of a paired quench a run is; older replies only had `kind`
+    get role() { return this.run.role || (this.run.kind === "twin" ? "twin" : "bench"); }
+    get isBench() { return this.role === "bench"; }
+    get isTwin() { return this.role === "twin"; }
 
     build() {
       const r = this.run;
@@ -224,7 +238,7 @@
       this.run = run;
       const p = run.progress || {};
       if (p.t_s !== undefined && p.t_s !== null) {
-        this.clock = { t_s: p.t_s, at: performance.now(), rtf: run.kind === "twin" ? (p.rtf || 0) : 1 };
+        this.clock = { t_s: p.t_s, at: performance.now(), rtf: this.isTwin ? (p.rtf || 0) : 1 };
       }
       this.renderHead();
     }
@@ -235,7 +249,7 @@
       st.textContent = r.status;
       st.className = `status ${r.status}`;
       this.el.dataset.status = r.status;
-      const twin = r.kind !== "bench";
+      const twin = this.isTwin;
       const parts = [
         ["Γ₀ → Γ_f", `${S.num(r.gamma0)} → ${S.num(r.gamma_f)}`],
         ["f₀ → f", `${S.num(r.f0_hz)} → ${S.num(r.f_hz)} Hz`],
@@ -284,7 +298,8 @@
       const held = this.queue;
       this.queue = null;
       for (const [type, data] of held) this.onStream(type, data);
-      this.markDirty("gamma", "phi_s", "n_c", "rdf");
+      this.dirty.add("gamma").add("phi_s").add("n_c").add("rdf");
+      await this.redraw();
     }
 
     onStream(type, data) {
@@ -331,15 +346,20 @@
       this.redrawTimer = setTimeout(() => { this.redrawTimer = null; this.redraw(); }, REDRAW_MS);
     }
 
+    /** Draw what changed; resolves when Plotly has drawn it. */
     redraw() {
+      clearTimeout(this.redrawTimer);
+      this.redrawTimer = null;
       const names = [...this.dirty];
       this.dirty.clear();
+      const drawn = [];
       for (const n of names) {
-        if (n === "gamma") this.drawGamma();
-        else if (n === "phi_s") this.drawPhi();
-        else if (n === "n_c") this.drawNc();
-        else if (n === "rdf") this.drawRdf();
+        if (n === "gamma") drawn.push(this.drawGamma());
+        else if (n === "phi_s") drawn.push(this.drawPhi());
+        else if (n === "n_c") drawn.push(this.drawNc());
+        else if (n === "rdf") drawn.push(this.drawRdf());
       }
+      return Promise.all(drawn);
     }
 
     eventLines() {
@@ -359,6 +379,9 @@
         traces.push({ x: s.t, y: s.v.map((v, i) => v - s.sigma[i]), mode: "lines", line: { width: 0 }, fill: "tonexty",
           fillcolor: "rgba(37,99,235,.15)", name: "± σ", hoverinfo: "skip" });
       }
+      const cmd = commanded(r.protocol);
+      if (cmd) traces.push({ x: cmd.t, y: cmd.g, mode: "lines", line: { shape: "hv", color: "#667085", dash: "dot", width: 1.5 },
+        name: r.protocol.label === "bench-measured" ? "Γ drive (bench-measured)" : "Γ commanded (protocol)" });
       traces.push({ x: s.t, y: s.v, type: "scatter", mode: s.t.length > 300 ? "lines" : "lines+markers", marker: { size: 4 },
         name: `Γ measured (${s.t.length})`, line: { color: "#2563eb", width: 1.5 } });
       const band = (x0, x1, g, label) => ({
@@ -376,7 +399,7 @@
             showarrow: false, xanchor: "right", yanchor: "bottom", font: { size: 11, color: "#067647" } }],
       });
       this.plotDiv("gamma").dataset.points = String(s.t.length);
-      Plotly.react(this.plotDiv("gamma"), traces, layout, PLOT_CONFIG);
+      return Plotly.react(this.plotDiv("gamma"), traces, layout, PLOT_CONFIG);
     }
 
     drawPhi() {
@@ -402,7 +425,7 @@
         fitEl.dataset.fitted = "false";
       }
       this.plotDiv("phi_s").dataset.points = String(s.t.length);
-      Plotly.react(this.plotDiv("phi_s"), traces, baseLayout("Φ_s(t)", "Φ_s", this.axes, {
+      return Plotly.react(this.plotDiv("phi_s"), traces, baseLayout("Φ_s(t)", "Φ_s", this.axes, {
         yaxis: { title: { text: "Φ_s" }, range: [-0.05, 1.05] }, shapes: this.eventLines() }), PLOT_CONFIG);
     }
 
@@ -416,15 +439,15 @@
           text: escapes.map((e) => (typeof e.detail === "string" ? e.detail : JSON.stringify(e.detail ?? ""))), hoverinfo: "x+y+text" });
       }
       this.plotDiv("n_c").dataset.points = String(s.t.length);
-      Plotly.react(this.plotDiv("n_c"), traces, baseLayout("N_c(t): cubes that left the layer", "N_c", this.axes,
+      return Plotly.react(this.plotDiv("n_c"), traces, baseLayout("N_c(t): cubes that left the layer", "N_c", this.axes,
         { shapes: this.eventLines() }), PLOT_CONFIG);
     }
 
     drawRdf() {
       const card = this.q("rdf-card");
       if (!this.rdf.length) {
-        card.hidden = this.run.kind === "bench";
-        return;
+        card.hidden = this.isBench;
+        return null;
       }
       card.hidden = false;
       const slider = this.q("rdf-slider");
@@ -446,7 +469,7 @@
         }
       }
       this.q("rdf-t").textContent = `t = ${S.num(cur.t_s)} s (${i + 1}/${this.rdf.length})`;
-      Plotly.react(this.plotDiv("rdf"), traces, {
+      return Plotly.react(this.plotDiv("rdf"), traces, {
         title: { text: "g(r; t)", font: { size: 14 }, x: 0.02 }, margin: { l: 55, r: 15, t: 32, b: 40 },
         xaxis: { title: { text: "r (mm)" } }, yaxis: { title: { text: "g" }, rangemode: "tozero" }, shapes, annotations,
         uirevision: "keep", legend: { orientation: "h", y: -0.25, font: { size: 11 } },
@@ -496,7 +519,8 @@
       let other;
       try { other = await S.get(`/api/runs/${encodeURIComponent(run.linked_run_id)}`); } catch { other = null; }
       if (other) {
-        const [bench, twin] = other.kind === "twin" ? [run, other] : [other, run];
+        const isTwin = (r) => (r.role || (r.kind === "twin" ? "twin" : "bench")) === "twin";
+        const [bench, twin] = isTwin(other) ? [run, other] : [other, run];
         axes.cover([bench, twin]);
         root.innerHTML = `<p class="hint">Paired quench: the bench run and its twin on shared time axes.</p>
           <div class="paired"><div data-side="bench"></div><div data-side="twin"></div></div>`;
@@ -504,6 +528,7 @@
           new RunView(root.querySelector('[data-side="twin"]'), twin, axes, { compact: true })];
         window.shakelabViews = views;
         await Promise.all(views.map((v) => v.load()));
+        firstRendered();
         return;
       }
     }
@@ -512,6 +537,15 @@
     const view = new RunView(root.firstElementChild, run, axes);
     window.shakelabViews = [view];
     await view.load();
+    firstRendered();
+  }
+
+  // Time to first render (ms from navigation start): every plot drawn with all the data read so far.
+  // benchmarks/web_first_render.py reads it; a person can read it in the console.
+  function firstRendered() {
+    const ms = performance.now();
+    document.body.dataset.firstRenderMs = ms.toFixed(1);
+    console.info(`shakelab: first render after ${ms.toFixed(0)} ms`);
   }
 
   main();

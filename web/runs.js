@@ -25,8 +25,11 @@
   }
 
   function clientSide(run, f) {
-    if (f.model && run.kind !== "bench" && run.model !== f.model) return false;
-    if (f.lattice && run.kind !== "bench" && String(run.lattice) !== String(f.lattice)) return false;
+    // a bench-only run has no lattice or model to match
+    if (f.model && run.kind === "bench") return false;
+    if (f.lattice && run.kind === "bench") return false;
+    if (f.model && run.model !== f.model) return false;
+    if (f.lattice && String(run.lattice) !== String(f.lattice)) return false;
     return true;
   }
 
@@ -68,7 +71,7 @@
   }
 
   function rowHtml(r) {
-    const twin = r.kind !== "bench";
+    const twin = (r.role || (r.kind === "twin" ? "twin" : "bench")) === "twin" || r.kind === "paired";
     const p = r.progress || {};
     const frac = p.t_end_s ? Math.max(0, Math.min(1, (p.t_s ?? 0) / p.t_end_s)) : null;
     const prog = S.ACTIVE.has(r.status) && frac !== null

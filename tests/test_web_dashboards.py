@@ -1,0 +1,250 @@
+"""The dashboards in headless Chromium against the real service on a temporary SQLite file.
+
+The service runs as ``shakelab serve`` in a subprocess (simulated bench, a fresh data folder, a known
+token); Chromium is Debian's, launched with the flags that keep it off the network. Nothing of the
+API is faked: the pages talk to the same routes the command line does. Screenshots of every page
+land in ``test-artifacts/`` (git-ignored) for a person to look at.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+pytestmark = pytest.mark.browser
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "test-artifacts"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+TOKEN = "browser-test-token"
+# A twin quench small enough for the test budget, long enough (seconds of wall time) to watch it live.
+LIVE_RUN = {"gamma_f": "3.6", "duration": "0.6", "lattice": "4", "preset": ""}
+LONG_RUN = {"kind": "twin", "gamma_f": 3.6, "duration": 120.0, "lattice": 4}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    """Base URL of a freshly started service; its log is printed if it fails to come up."""
+    data = tmp_path_factory.mktemp("shakelab-data")
+    port = _free_port()
+    env = dict(os.environ, SHAKELAB_DATA_DIR=str(data), SHAKELAB_TOKEN=TOKEN, SHAKELAB_HOST="127.0.0.1",
+               SHAKELAB_PORT=str(port), SHAKELAB_BENCH="sim", SHAKELAB_DATABASE_URL="")
+    env.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
+    log = open(data / "service.log", "w+")
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve"], cwd=ROOT, env=env,
+                            stdout=log, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    try:
+        while True:
+            if proc.poll() is not None:
+                log.seek(0)
+                pytest.fail(f"the service exited with {proc.returncode}:\n{log.read()[-3000:]}")
+            try:
+                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                log.seek(0)
+                pytest.fail(f"the service did not answer /api/health within 60 s:\n{log.read()[-3000:]}")
+            time.sleep(0.2)
+        yield base
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
+        pytest.skip(f"{CHROMIUM} is missing: ./dev test installs Debian's chromium")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser):
+    """A fresh browser tab; any uncaught script error in it fails the test."""
+    context = browser.new_context(viewport={"width": 1400, "height": 1000})
+    pg = context.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda exc: errors.append(str(exc)))
+    pg.set_default_timeout(20_000)
+    yield pg
+    context.close()
+    assert not errors, f"script errors in the page: {errors}"
+
+
+def _shot(pg, name: str) -> None:
+    ARTIFACTS.mkdir(exist_ok=True)
+    pg.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+def _api(service, method, path, **kw):
+    return httpx.request(method, f"{service}{path}", headers={"Authorization": f"Bearer {TOKEN}"},
+                         timeout=10, **kw)
+
+
+def _give_token(pg) -> None:
+    dialog = pg.locator("#token-dialog")
+    dialog.wait_for(state="visible")
+    dialog.locator("input").fill(TOKEN)
+    dialog.locator("#token-ok").click()
+
+
+def _fill_quench(pg, kind: str, fields: dict) -> None:
+    pg.check(f'input[name="kind"][value="{kind}"]')
+    for name, value in fields.items():
+        pg.fill(f'[name="{name}"]', value)
+
+
+def test_invalid_form_shows_the_services_message_next_to_the_field(service, page):
+    page.goto(f"{service}/web/quench.html")
+    _fill_quench(page, "twin", {"gamma_f": "9", "lattice": "1"})
+    page.click("#start")
+    _give_token(page)  # the first control action asks for the token
+    gamma_err = page.locator('[data-error-for="gamma_f"]')
+    gamma_err.wait_for(state="visible")
+    page.wait_for_function("document.querySelector('[data-error-for=\"gamma_f\"]').textContent.length > 0")
+    # the text is the service's: Γ_f ≤ 6 and lattice ≥ 2 (server/schemas.py)
+    assert "6" in gamma_err.inner_text()
+    assert "2" in page.inner_text('[data-error-for="lattice"]')
+    assert page.get_attribute('[name="gamma_f"]', "aria-invalid") == "true"
+    assert page.inner_text('[data-error-for="duration"]') == ""
+    assert page.evaluate("sessionStorage.getItem('shakelab.token')") == TOKEN
+    _shot(page, "quench-form-invalid")
+    # kept for the session: a second submission does not ask again
+    page.fill('[name="gamma_f"]', "7")
+    page.click("#start")
+    page.wait_for_function("document.querySelector('[data-error-for=\"gamma_f\"]').textContent.includes('7')")
+    assert not page.locator("#token-dialog").is_visible()
+    assert page.url.endswith("/web/quench.html")
+
+
+def test_twin_run_from_the_form_streams_live_completes_and_is_tabled_and_fitted(service, page):
+    page.goto(f"{service}/web/quench.html")
+    page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+    _fill_quench(page, "twin", {k: v for k, v in LIVE_RUN.items() if v})
+    page.click("#start")
+    page.wait_for_url("**/web/run.html?id=*")
+    run_id = int(page.url.rsplit("=", 1)[1])
+
+    # Watch the page while the run goes: Γ and Φ_s points must appear before the run is over.
+    seen = []
+    dropped = False
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        state = page.evaluate("""() => {
+            const root = document.querySelector('[data-status]');
+            const n = (name) => +(document.querySelector(`[data-plot="${name}"]`)?.dataset.points || 0);
+            return {status: root ? root.dataset.status : null, gamma: n('gamma'), phi: n('phi_s')};
+        }""")
+        seen.append(state)
+        if state["status"] == "running" and state["gamma"] > 0 and not dropped:
+            # cut the stream as a network failure would; the page must resume without gaps
+            page.evaluate("window.shakelabViews[0].stream.drop()")
+            dropped = True
+        if state["status"] not in (None, "queued", "running"):
+            break
+        time.sleep(0.1)
+    final = seen[-1]["status"]
+    assert final == "completed", f"run {run_id} ended {final}; watched {seen[-5:]}"
+    live = [s for s in seen if s["status"] == "running"]
+    assert any(s["gamma"] > 0 and s["phi"] > 0 for s in live), f"no points while running: {live[-5:]}"
+    assert len({s["gamma"] for s in live if s["gamma"] > 0}) >= 2, "Γ points did not arrive in several steps"
+    assert dropped
+
+    # After the end (and one dropped connection) the page holds exactly the stored series: no gap, no repeat.
+    page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'ended'")
+    page.wait_for_timeout(600)  # one redraw period
+    for name in ("gamma", "phi_s"):
+        stored = _api(service, "GET", f"/api/runs/{run_id}/series/{name}").json()
+        shown = page.evaluate(f"window.shakelabViews[0].series['{name}'].t")
+        assert len(stored["t"]) > 0
+        assert shown == pytest.approx(stored["t"]), f"{name}: page and store differ"
+    run = _api(service, "GET", f"/api/runs/{run_id}").json()
+    tau_text = page.inner_text('[data-role="tau"]')
+    assert tau_text != "–"
+    if run["tau_m"]["censored"]:
+        assert tau_text.startswith("not melted by")
+    _shot(page, "run-twin-completed")
+
+    # the runs table shows it completed with its τ_m (or lower bound)
+    page.goto(f"{service}/")
+    row = page.locator(f'tr[data-run="{run_id}"]')
+    row.wait_for()
+    assert row.get_attribute("data-status") == "completed"
+    assert row.locator("td.tau").inner_text() == tau_text
+    _shot(page, "runs-table")
+    page.fill('[name="lattice"]', "5")  # a filter no run matches
+    page.wait_for_function(f"!document.querySelector('tr[data-run=\"{run_id}\"]')")
+    page.fill('[name="lattice"]', "4")
+    row.wait_for()
+
+    # and the melting-time page draws it as a point (a lower bound if it did not melt)
+    page.goto(f"{service}/web/melting.html?kind=twin")
+    page.wait_for_function("+(document.body.dataset.points || 0) >= 1")
+    ids = page.evaluate("""() => document.getElementById('plot-linear').data
+        .flatMap((tr) => (tr.customdata || []).map((id) => [id, tr.marker && tr.marker.symbol]))""")
+    symbols = {rid: sym for rid, sym in ids}
+    assert run_id in symbols
+    assert (symbols[run_id] == "arrow-bar-up") == run["tau_m"]["censored"]
+    _shot(page, "melting-time")
+
+
+def test_abort_a_running_run(service, page):
+    reply = _api(service, "POST", "/api/runs", json=LONG_RUN)
+    assert reply.status_code == 201, reply.text
+    run_id = reply.json()["id"]
+    page.goto(f"{service}/web/run.html?id={run_id}")
+    page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+    page.wait_for_selector('[data-status="running"]', timeout=30_000)
+    abort = page.locator('[data-role="abort"]')
+    abort.click()
+    assert _api(service, "GET", f"/api/runs/{run_id}").json()["status"] == "running"  # one click only arms it
+    abort.click()
+    page.wait_for_selector('[data-status="aborted"]', timeout=20_000)
+    assert _api(service, "GET", f"/api/runs/{run_id}").json()["status"] == "aborted"
+    assert abort.is_hidden()
+    _shot(page, "run-aborted")
+
+
+def test_live_jmak_overlay_recovers_a_known_decay(service, page):
+    page.goto(f"{service}/web/run.html")  # no id: the page says so, its scripts are loaded
+    assert "no run given" in page.inner_text("#run-root")
+    got = page.evaluate("""() => {
+        const t = [], v = [];
+        for (let i = 0; i <= 400; i++) { const x = i * 0.05; t.push(x); v.push(jmak.model(x, 0.4, 3.0)); }
+        const early = jmak.fit(t.slice(0, 70), v.slice(0, 70));   // up to t = 3.45 s: Φ_s ≥ 0.83
+        return {full: jmak.fit(t, v), early};
+    }""")
+    assert got["full"]["k"] == pytest.approx(0.4, rel=2e-3)
+    assert got["full"]["t0"] == pytest.approx(3.0, abs=0.01)
+    assert "not decayed" in got["early"]["reason"]
