@@ -296,14 +296,15 @@ class Store:
         if not rows:
             empty = np.empty(0)
             return SeriesSlice(name, empty, empty, None, since)
-        t = np.concatenate([unpack(r.t) for r in rows])
-        v = np.concatenate([unpack(r.v) for r in rows])
+        # by position: a Row's .t is its tuple, not the column
+        ts = [unpack(r[1]) for r in rows]
+        t = np.concatenate(ts)
+        v = np.concatenate([unpack(r[2]) for r in rows])
         sigma = None
-        if any(r.sigma is not None for r in rows):
-            sigma = np.concatenate([unpack(r.sigma) if r.sigma is not None else np.full(len(unpack(r.t)),
-                                                                                          np.nan)
-                                    for r in rows])
-        return SeriesSlice(name, t, v, sigma, rows[-1].id)
+        if any(r[3] is not None for r in rows):
+            sigma = np.concatenate([unpack(r[3]) if r[3] is not None else np.full(len(tt), np.nan)
+                                    for r, tt in zip(rows, ts, strict=True)])
+        return SeriesSlice(name, t, v, sigma, rows[-1][0])
 
     def new_chunks(self, run_id: int, since: int, limit: int = 500) -> list:
         """Chunks of every series of a run newer than ``since`` (for the stream), oldest first."""
