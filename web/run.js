@@ -17,13 +17,17 @@
   class SeriesStore {
     constructor() { this.t = []; this.v = []; this.sigma = null; this.cursor = 0; }
     get lastT() { return this.t.length ? this.t[this.t.length - 1] : -Infinity; }
+    /** Append the samples newer than the last one held; returns how many were new. */
     add(t, v, sigma) {
+      let added = 0;
       for (let i = 0; i < t.length; i++) {
         if (this.t.length && !(t[i] > this.lastT)) continue;
         this.t.push(t[i]);
         this.v.push(v[i]);
         if (sigma) { (this.sigma ||= []).push(sigma[i]); }
+        added++;
       }
+      return added;
     }
   }
 
@@ -307,8 +311,8 @@
       if (type === "status") this.applyRun(data);
       else if (type === "samples") {
         if (!this.series[data.series]) this.series[data.series] = new SeriesStore();
-        this.series[data.series].add(data.t, data.v, data.sigma);
-        this.markDirty(data.series);
+        // a replay of what the REST reads already gave adds nothing and costs no redraw
+        if (this.series[data.series].add(data.t, data.v, data.sigma)) this.markDirty(data.series);
       } else if (type === "events") this.addEvents(data.items);
       else if (type === "rdf") this.addRdf([data]);
       else if (type === "frame") this.addFrames([data]);
@@ -316,13 +320,16 @@
     }
 
     addEvents(items) {
-      for (const ev of items || []) this.events.set(ev.seq, ev);
-      this.markDirty("gamma", "phi_s", "n_c");
+      let added = 0;
+      for (const ev of items || []) if (!this.events.has(ev.seq)) { this.events.set(ev.seq, ev); added++; }
+      if (added) this.markDirty("gamma", "phi_s", "n_c");
     }
 
     addRdf(items) {
       const known = new Set(this.rdf.map((p) => p.t_s));
-      for (const p of items || []) if (!known.has(p.t_s)) this.rdf.push(p);
+      const fresh = (items || []).filter((p) => !known.has(p.t_s));
+      if (!fresh.length) return;
+      this.rdf.push(...fresh);
       this.rdf.sort((a, b) => a.t_s - b.t_s);
       const slider = this.q("rdf-slider");
       slider.max = Math.max(0, this.rdf.length - 1);
@@ -331,8 +338,9 @@
     }
 
     addFrames(items) {
+      const before = this.frames.size;
       for (const f of items || []) this.frames.set(f.k, f.t_s);
-      if (!this.isTwin) return;
+      if (!this.isTwin || this.frames.size === before) return;
       const ts = this.q("top-slider");
       ts.max = Math.max(0, this.frames.size - 1);
       if (ts.dataset.follow === "true") ts.value = ts.max;
