@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import math
+from typing import Annotated
 
-from fastapi import HTTPException, Request
+from fastapi import HTTPException, Path, Query, Request
 
 from server.store import Store
+
+ID_MAX = 2**53  # ids beyond what JSON numbers and SQLite integers hold exactly are refused (422)
+RunId = Annotated[int, Path(ge=1, le=ID_MAX, description="run id")]
+Since = Annotated[int, Query(ge=0, le=ID_MAX, description="cursor of the previous reply (0: from the start)")]
 
 
 def store_of(request: Request) -> Store:

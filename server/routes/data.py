@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 
-from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request
+from fastapi import APIRouter, Depends, HTTPException, Path, Request
 from fastapi.responses import Response
 
 from server.auth import control
-from server.routes.common import finite_list, run_or_404, runner_of, store_of
+from server.routes.common import ID_MAX, RunId, Since, finite_list, run_or_404, runner_of, store_of
 from server.schemas import (
     EventList,
     EventOut,
@@ -27,10 +27,10 @@ NOT_FOUND = {404: {"description": "unknown run"}}
 
 
 @router.get("/series/{name}", response_model=SeriesOut, responses=NOT_FOUND)
-def series(request: Request, run_id: int,
+def series(request: Request, run_id: RunId,
            name: str = Path(pattern=r"^[a-z][a-z0-9_]{0,31}$",
                             description="gamma, phi_s, n_c, or another series the run records"),
-           since: int = Query(0, ge=0, description="the cursor of the previous reply (0: from the start)")):
+           since: Since = 0):
     """Samples of one series newer than ``since``; ``cursor`` is what the next call passes."""
     store = store_of(request)
     run_or_404(store, run_id)
@@ -42,7 +42,7 @@ def series(request: Request, run_id: int,
 
 
 @router.get("/events", response_model=EventList, responses=NOT_FOUND)
-def events(request: Request, run_id: int, since: int = Query(0, ge=0)):
+def events(request: Request, run_id: RunId, since: Since = 0):
     store = store_of(request)
     run_or_404(store, run_id)
     items = store.read_events(run_id, since)
@@ -51,7 +51,7 @@ def events(request: Request, run_id: int, since: int = Query(0, ge=0)):
 
 @router.post("/events", response_model=EventOut, status_code=201, dependencies=[Depends(control)],
              responses=NOT_FOUND)
-def mark(request: Request, run_id: int, body: EventRequest):
+def mark(request: Request, run_id: RunId, body: EventRequest):
     """An operator's mark: "cube_escaped", "melted" or a note, at ``t_s`` (s from the quench)."""
     store = store_of(request)
     run_or_404(store, run_id)
@@ -59,7 +59,7 @@ def mark(request: Request, run_id: int, body: EventRequest):
 
 
 @router.get("/rdf", response_model=RdfList, responses=NOT_FOUND)
-def rdf(request: Request, run_id: int):
+def rdf(request: Request, run_id: RunId):
     """g(r; t) snapshots, r in m."""
     store = store_of(request)
     run_or_404(store, run_id)
@@ -68,7 +68,7 @@ def rdf(request: Request, run_id: int):
 
 
 @router.get("/frames", response_model=FrameList, responses=NOT_FOUND)
-def frames(request: Request, run_id: int):
+def frames(request: Request, run_id: RunId):
     store = store_of(request)
     run_or_404(store, run_id)
     return {"items": [{"k": f.k, "t_s": f.t_s} for f in store.read_frames(run_id)]}
@@ -76,7 +76,7 @@ def frames(request: Request, run_id: int):
 
 @router.get("/frames/{k}", response_model=FrameOut,
             responses={404: {"description": "unknown run or frame"}})
-def frame(request: Request, run_id: int, k: int = Path(ge=0)):
+def frame(request: Request, run_id: RunId, k: int = Path(ge=0, le=ID_MAX)):
     """Frame ``k`` of a twin run: cube centres (m), rotation about the vertical (rad) and state."""
     store = store_of(request)
     run_or_404(store, run_id)

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse
 
 from server.auth import control
-from server.routes.common import run_or_404, runner_of, store_of
+from server.routes.common import RunId, run_or_404, runner_of, store_of
 from server.schemas import GAMMA_MAX, RunList, RunOut, RunRequest, run_out
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
@@ -43,13 +43,13 @@ def list_runs(request: Request, kind: Kind | None = None, status: Status | None 
 
 
 @router.get("/{run_id}", response_model=RunOut, responses={404: {"description": "unknown run"}})
-def get_run(run_id: int, request: Request):
+def get_run(run_id: RunId, request: Request):
     return run_out(run_or_404(store_of(request), run_id))
 
 
 @router.post("/{run_id}/abort", response_model=RunOut, dependencies=[Depends(control)],
              responses={404: {"description": "unknown run"}})
-def abort_run(run_id: int, request: Request):
+def abort_run(run_id: RunId, request: Request):
     """Stop a run cleanly: the bench is left safe, the data kept, the status becomes ``aborted``.
     A run that is already over is returned unchanged."""
     store = store_of(request)

@@ -17,7 +17,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from server.routes.common import finite_list, run_or_404, store_of
+from server.routes.common import RunId, finite_list, run_or_404, store_of
 from server.schemas import event_out, run_out
 from server.store import Store, unpack
 from server.tables import FINAL_STATUSES
@@ -58,7 +58,7 @@ def _message(kind: str, cursor: Cursor, data) -> str:
     return f"id: {cursor}\nevent: {kind}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n"
 
 
-def _collect(store: Store, run_id: int, cur: Cursor):
+def _collect(store: Store, run_id: RunId, cur: Cursor):
     # the run first: when it already says "over", the data read next holds everything it produced
     run = store.get_run(run_id)
     chunks = store.new_chunks(run_id, cur.chunk, BATCH_LIMIT)
@@ -68,7 +68,7 @@ def _collect(store: Store, run_id: int, cur: Cursor):
     return run, chunks, events, rdf, frames
 
 
-async def follow(request: Request, store: Store, run_id: int, cur: Cursor):
+async def follow(request: Request, store: Store, run_id: RunId, cur: Cursor):
     last_status = None
     while True:
         seen = store.generation
@@ -114,7 +114,7 @@ async def follow(request: Request, store: Store, run_id: int, cur: Cursor):
             responses={200: {"content": {"text/event-stream": {}},
                              "description": "status, samples, events, rdf, frame and end messages"},
                        404: {"description": "unknown run"}})
-async def stream(request: Request, run_id: int,
+async def stream(request: Request, run_id: RunId,
                  cursor: str | None = Query(None, description="resume after this message id"),
                  last_event_id: str | None = Header(None, description="resume after this message id")):
     """Server-Sent Events of one run; resume with ``Last-Event-ID`` or ``?cursor=``."""
