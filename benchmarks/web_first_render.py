@@ -8,7 +8,7 @@ Measured per page load (Chromium's clock, ms from navigation start):
 
 - ``first_render_ms``: every plot drawn with all data read so far (``document.body.dataset.firstRenderMs``,
   set by web/run.js after the REST reads and Plotly's draws);
-- ``zoom_ms``: a zoom of the Γ(t) axis (``Plotly.relayout``), which every time plot follows;
+- ``zoom_ms``: a zoom of the Γ(t) axis (``Plotly.relayout``) until Φ_s(t) and N_c(t) have followed;
 - ``append_ms``: 1000 new Γ samples appended and redrawn, as a live batch would be.
 
 Medians over ``--repeats`` loads are printed and saved to benchmarks/results/web_first_render.json. The
@@ -107,10 +107,16 @@ def measure(base: str, run_id: int, repeats: int, shots: Path | None = None) -> 
             dom_ready = page.evaluate(
                 "performance.getEntriesByType('navigation')[0].domContentLoadedEventEnd")
             points = int(page.get_attribute('[data-plot="gamma"]', "data-points"))
+            # the zoom as the page does it: Γ(t) zoomed, Φ_s(t) and N_c(t) follow; timed until all are drawn
             zoom = page.evaluate("""async () => {
-                const div = document.querySelector('[data-plot="gamma"]');
+                const divs = ['gamma', 'phi_s', 'n_c'].map(
+                    (n) => document.querySelector(`[data-plot="${n}"]`));
                 const t0 = performance.now();
-                await Plotly.relayout(div, {'xaxis.range': [20, 60]});
+                await Plotly.relayout(divs[0], {'xaxis.range': [20, 60]});
+                await new Promise((ok) => {
+                    const wait = () => divs.every((d) => d.layout.xaxis.range[0] === 20)
+                        ? ok() : setTimeout(wait, 1);
+                    wait(); });
                 return performance.now() - t0; }""")
             append = page.evaluate("""async () => {
                 const v = window.shakelabViews[0], s = v.series.gamma;
@@ -142,8 +148,9 @@ def main() -> int:
         port = free_port()
         env = dict(os.environ, SHAKELAB_DATA_DIR=tmp, SHAKELAB_DATABASE_URL=url, SHAKELAB_TOKEN="bench",
                    SHAKELAB_PORT=str(port), SHAKELAB_HOST="127.0.0.1")
+        log = open(Path(tmp) / "service.log", "w+")
         proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve"], cwd=ROOT, env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                stdout=log, stderr=subprocess.STDOUT)
         base = f"http://127.0.0.1:{port}"
         try:
             deadline = time.monotonic() + 60
@@ -154,7 +161,8 @@ def main() -> int:
                 except httpx.HTTPError:
                     pass
                 if time.monotonic() > deadline or proc.poll() is not None:
-                    raise SystemExit("the service did not come up")
+                    log.seek(0)
+                    raise SystemExit(f"the service did not come up:\n{log.read()[-3000:]}")
                 time.sleep(0.2)
             measure(base, ids[args.points[0]], 1)  # warm-up: Chromium's caches and the service's first reads
             for n in args.points:
@@ -175,6 +183,7 @@ def main() -> int:
         finally:
             proc.terminate()
             proc.wait(timeout=15)
+            log.close()
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps({
         "what": "run page time to first render, zoom and live append (Chromium, headless, --disable-gpu)",

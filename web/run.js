@@ -11,6 +11,7 @@
   const REDRAW_MS = 250;       // at most four redraws a second, however fast samples arrive
   const FIT_MS = 2000;         // the JMAK overlay is refitted at most every 2 s
   const SERIES = ["gamma", "phi_s", "n_c"];
+  const LEGEND = { orientation: "h", x: 1, xanchor: "right", y: 1.02, yanchor: "bottom", font: { size: 11 } };
   const PLOT_CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ["select2d", "lasso2d"] };
 
   /** Time-ordered samples of one series; drops anything not newer than what it holds (replays). */
@@ -33,7 +34,8 @@
 
   /** Keeps the time axes of every registered plot in step (one run, or bench + twin of a pair). */
   class TimeAxes {
-    constructor() { this.divs = []; this.busy = false; this.range = null; }
+    // `range` is the window every time plot shows now (live redraws keep it); `home` the initial one
+    constructor() { this.divs = []; this.busy = false; this.range = null; this.home = null; }
     add(div) {
       this.divs.push(div);
       div.on("plotly_relayout", (ev) => {
@@ -41,8 +43,9 @@
         let update = null;
         if (ev["xaxis.range[0]"] !== undefined) update = { "xaxis.range": [ev["xaxis.range[0]"], ev["xaxis.range[1]"]] };
         else if (ev["xaxis.range"]) update = { "xaxis.range": ev["xaxis.range"] };
-        else if (ev["xaxis.autorange"]) update = this.range ? { "xaxis.range": this.range } : { "xaxis.autorange": true };
+        else if (ev["xaxis.autorange"]) update = this.home ? { "xaxis.range": this.home } : { "xaxis.autorange": true };
         if (!update) return;
+        this.range = update["xaxis.range"] ? [...update["xaxis.range"]] : null;
         this.busy = true;
         Promise.all(this.divs.filter((d) => d !== div).map((d) => Plotly.relayout(d, update)))
           .finally(() => { this.busy = false; });
@@ -52,6 +55,7 @@
     cover(runs) {
       const lo = Math.min(0, ...runs.map((r) => -(r.prep_s || 0)));
       const hi = Math.max(...runs.map((r) => (r.progress && r.progress.t_end_s) || r.duration || 1));
+      this.home = [lo, hi];
       this.range = [lo, hi];
     }
   }
@@ -75,7 +79,7 @@
       xaxis: { title: { text: "t (s from the quench)" }, range: axes.range ? [...axes.range] : undefined, zeroline: false },
       yaxis: { title: { text: ytitle } },
       showlegend: true,
-      legend: { orientation: "h", y: -0.25, font: { size: 11 } },
+      legend: LEGEND,
       uirevision: "keep",  // user zoom survives the live redraws
       ...extra,
     };
@@ -153,7 +157,7 @@
       Plotly.newPlot(this.plotDiv("rdf"), [], {
         title: { text: "g(r; t)", font: { size: 14 }, x: 0.02 }, margin: { l: 55, r: 15, t: 32, b: 40 },
         xaxis: { title: { text: "r (mm)" } }, yaxis: { title: { text: "g" } }, uirevision: "keep",
-        legend: { orientation: "h", y: -0.25, font: { size: 11 } },
+        legend: LEGEND,
       }, PLOT_CONFIG);
       this.wireControls();
       this.renderHead();
@@ -442,7 +446,9 @@
       const traces = [{ x: s.t, y: s.v, type: "scatter", mode: "lines", line: { shape: "hv", color: "#2563eb" }, name: `N_c (${s.t.length})` }];
       const escapes = [...this.events.values()].filter((e) => e.kind === "cube_escaped").sort((a, b) => a.t_s - b.t_s);
       if (escapes.length) {
-        traces.push({ x: escapes.map((e) => e.t_s), y: escapes.map((_, i) => i + 1), mode: "markers", name: `escape events (${escapes.length})`,
+        // the twin's events carry N_c after the escape; a by-eye mark counts itself
+        const yOf = (e, i) => (e.detail && Number.isFinite(e.detail.n_c) ? e.detail.n_c : i + 1);
+        traces.push({ x: escapes.map((e) => e.t_s), y: escapes.map(yOf), mode: "markers", name: `escape events (${escapes.length})`,
           marker: { symbol: "x", size: 8, color: "#d92d20" },
           text: escapes.map((e) => (typeof e.detail === "string" ? e.detail : JSON.stringify(e.detail ?? ""))), hoverinfo: "x+y+text" });
       }
@@ -480,7 +486,7 @@
       return Plotly.react(this.plotDiv("rdf"), traces, {
         title: { text: "g(r; t)", font: { size: 14 }, x: 0.02 }, margin: { l: 55, r: 15, t: 32, b: 40 },
         xaxis: { title: { text: "r (mm)" } }, yaxis: { title: { text: "g" }, rangemode: "tozero" }, shapes, annotations,
-        uirevision: "keep", legend: { orientation: "h", y: -0.25, font: { size: 11 } },
+        uirevision: "keep", legend: LEGEND,
       }, PLOT_CONFIG);
     }
 
