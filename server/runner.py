@@ -138,8 +138,12 @@ class RunManager:
 
     # -- bench --------------------------------------------------------------------------------------
 
-    def _bench_options(self) -> dict:
-        return {"speedup": self.settings.sim_speedup} if self.settings.bench == "sim" else {}
+    def _open_bench(self):
+        from drivers.bench import BenchConfig, open_bench
+
+        if self.settings.bench == "sim":
+            return open_bench("sim", BenchConfig(speed=self.settings.sim_speedup))
+        return open_bench("real")
 
     def _run_bench(self, act: _Active, protocol: QuenchProtocol) -> None:
         run_id = act.run_id
@@ -147,10 +151,9 @@ class RunManager:
         status, error = "failed", None
         measured: list[tuple[np.ndarray, np.ndarray]] = []
         try:
-            from drivers.bench import open_bench
             from drivers.quench import QuenchProcedure
 
-            bench = open_bench(self.settings.bench, **self._bench_options())
+            bench = self._open_bench()
             ids = bench.identities()
             self._bench_ids = ids
             self.store.set_run(run_id, flush_first=False, status="running", started_at=utcnow(),
@@ -405,9 +408,7 @@ class RunManager:
             status.update(connected=True, identities=self._bench_ids)
             return status
         try:
-            from drivers.bench import open_bench
-
-            bench = open_bench(self.settings.bench, **self._bench_options())
+            bench = self._open_bench()
             try:
                 status.update(connected=True, identities=bench.identities())
             finally:

@@ -4,9 +4,9 @@ The limits a quench request is checked against, with why:
 
 - Γ (``gamma0``, ``gamma_f``): 0 ≤ Γ ≤ Γ_max = 6, the bench's safety ceiling (the quench procedure's
   default Γ_max).
-- Frequencies (``f0_hz``, ``f_hz``): 1 Hz ≤ f < 1600 Hz. The upper bound is half the ADXL345's
-  3200 Hz output data rate (above it Γ cannot be measured: aliasing); the lower bound keeps a Γ
-  window of whole periods within a second.
+- Frequencies (``f0_hz``, ``f_hz``): 1 Hz ≤ f ≤ 1500 Hz, the generators' limits on this bench
+  (``drivers.funcgen.GeneratorLimits``), which lie inside the accelerometer's: f must stay below half
+  the ADXL345's 3200 Hz output data rate (1600 Hz), above which Γ cannot be measured (aliasing).
 - ``prep_s``: 0 ≤ prep ≤ 600 s; ``duration``: 0 < duration ≤ 3600 s.
 - ``lattice``: 2 … 30 cubes per side (30 × 30 is the study's bench).
 """
@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 GAMMA_MAX = 6.0
 F_MIN_HZ = 1.0
-F_MAX_HZ = 1600.0  # exclusive: half the accelerometer's 3200 Hz data rate
+F_MAX_HZ = 1500.0  # the generators' ceiling (GeneratorLimits); the accelerometer allows < 1600 Hz
 PREP_MAX_S = 600.0
 DURATION_MAX_S = 3600.0
 LATTICE_MIN, LATTICE_MAX = 2, 30
@@ -58,9 +58,9 @@ class RunRequest(BaseModel):
                            description=f"Γ after the quench, 0 ≤ Γ_f ≤ {GAMMA_MAX}")
     gamma0: float = Field(default=1.68, ge=0.0, le=GAMMA_MAX, allow_inf_nan=False,
                           description=f"Γ during preparation, 0 ≤ Γ₀ ≤ {GAMMA_MAX}")
-    f0_hz: float = Field(default=125.0, ge=F_MIN_HZ, lt=F_MAX_HZ, allow_inf_nan=False,
-                         description=f"preparation frequency, Hz, {F_MIN_HZ} ≤ f < {F_MAX_HZ}")
-    f_hz: float | None = Field(default=None, ge=F_MIN_HZ, lt=F_MAX_HZ, allow_inf_nan=False,
+    f0_hz: float = Field(default=125.0, ge=F_MIN_HZ, le=F_MAX_HZ, allow_inf_nan=False,
+                         description=f"preparation frequency, Hz, {F_MIN_HZ} ≤ f ≤ {F_MAX_HZ}")
+    f_hz: float | None = Field(default=None, ge=F_MIN_HZ, le=F_MAX_HZ, allow_inf_nan=False,
                                description="quench frequency, Hz; default 78 (bench, paired), 60 (twin)")
     prep_s: float | None = Field(default=None, ge=0.0, le=PREP_MAX_S, allow_inf_nan=False,
                                  description="preparation time, s; default 5 (bench, paired), 0 (twin)")

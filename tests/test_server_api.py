@@ -36,7 +36,7 @@ def client(tmp_path):
     ({"kind": "twin", "gamma_f": 7.0}, "gamma_f", "6"),
     ({"kind": "twin", "gamma_f": -0.1}, "gamma_f", "0"),
     ({"kind": "bench", "gamma_f": 3.0, "gamma0": 9}, "gamma0", "6"),
-    ({"kind": "bench", "gamma_f": 3.0, "f_hz": 1600}, "f_hz", "1600"),
+    ({"kind": "bench", "gamma_f": 3.0, "f_hz": 1501}, "f_hz", "1500"),
     ({"kind": "bench", "gamma_f": 3.0, "f0_hz": 0.0}, "f0_hz", "1"),
     ({"kind": "twin", "gamma_f": 3.0, "duration": 0}, "duration", "0"),
     ({"kind": "twin", "gamma_f": 3.0, "duration": 1e6}, "duration", "3600"),
@@ -58,6 +58,14 @@ def test_bad_request_names_the_field_and_creates_nothing(client, body, field, al
     assert allowed.lower() in detail.lower(), detail
     assert [e["field"] for e in reply.json()["errors"]] == [field]
     assert client.get("/api/runs").json()["total"] == 0
+
+
+def test_frequency_ceiling_is_the_generators_and_below_the_accelerometers_nyquist():
+    from server.schemas import F_MAX_HZ, F_MIN_HZ
+
+    limits = pytest.importorskip("drivers.funcgen").GeneratorLimits()
+    assert (F_MIN_HZ, F_MAX_HZ) == (limits.f_min_hz, limits.f_max_hz)
+    assert F_MAX_HZ < 3200.0 / 2
 
 
 def test_unknown_run_is_404_everywhere(client):
