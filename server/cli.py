@@ -12,7 +12,7 @@ import sys
 
 from server import __version__
 
-COMMANDS = ["serve"]
+COMMANDS = ["serve", "quench"]
 
 
 def build_parser() -> argparse.ArgumentParser:
