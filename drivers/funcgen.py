@@ -94,7 +94,7 @@ class ManualGenerator:
     def safe(self) -> None:
         """Ask for the output off without waiting (never raises)."""
         try:
-            if self._notify:
+            if self._notify and self.setpoint[2]:
                 self._notify(f"Switch the output of {self.name} OFF")
             self.setpoint = (self.setpoint[0], self.setpoint[1], False)
             if self._operator:

@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         ports = (args.generator_port + [None, None])[:2]
         config = BenchConfig(generators=args.generators, relay_url=args.relay, accelerometer_url=args.accelerometer,
                              generator_urls=tuple(ports), speed=args.speed if args.bench == "sim" else 1.0,
-                             notify=lambda m: tqdm.write(f"operator: {m}"))
+                             notify=(lambda m: tqdm.write(f"operator: {m}")) if args.bench == "real" else None)
         bench = open_bench(args.bench, config)
     except (ProtocolError, InstrumentError, ValueError) as exc:
         print(f"shakelab: {exc}", file=sys.stderr)
