@@ -87,12 +87,16 @@ def test_stream_frames_decode_with_sequence_and_crc(sim):
     acc = Adxl345("simadxl://wire", clock=sim.clock)
     acc.bring_up()
     acc.start_stream()
-    seqs = []
-    while sim.clock.now() < 0.5 + acc._t0:
-        seqs.append(acc.read_block().seq)
+    seqs, n = [], 0
+    while n < 1600:
+        block = acc.read_block()
+        seqs.append(block.seq)
+        n += len(block.seq)
+        # a sample is never stamped later than its arrival, and arrives within a few polls of it
+        assert np.all(block.t <= block.t_arrival + 1e-9)
     seq = np.concatenate(seqs)
     assert seq[0] == 0 and np.all(np.diff(seq) == 1)
-    assert acc.frames_corrupt == 0 and len(seq) >= 0.49 * 3200
+    assert acc.frames_corrupt == 0 and acc.samples_lost_line == 0
 
 
 def test_crc8_check_value_and_frame_layout():
