@@ -21,7 +21,10 @@ import traceback
 
 
 def run_twin(spec: dict, out, stop) -> None:
-    """Run one twin quench described by ``spec`` (see :meth:`server.runner.RunManager._twin_spec`)."""
+    """Run one twin quench described by ``spec`` (see :meth:`server.runner.RunManager._twin_spec`).
+
+    Optional keys: ``materials`` (overrides of :class:`twin.scene.Materials` fields) and ``resume``
+    (continue from ``checkpoint_path`` when that file exists; used by :mod:`server.sweep`)."""
     parent = os.getppid()
     if spec.get("numba_cache_dir"):
         os.environ.setdefault("NUMBA_CACHE_DIR", spec["numba_cache_dir"])
@@ -69,10 +72,14 @@ def run_twin(spec: dict, out, stop) -> None:
         out.put(("progress", float(t_s), float(t_end_s), float(rtf)))
 
     try:
-        scene = Scene(lattice=(spec["lattice"], spec["lattice"]), model=spec["model"])
-        sim = Simulation(scene, protocol, seed=spec["seed"], frame_interval_s=spec["frame_interval_s"],
-                         on_frame=on_frame, frames_path=spec["frames_path"],
-                         checkpoint_path=spec.get("checkpoint_path"))
+        checkpoint = spec.get("checkpoint_path")
+        if spec.get("resume") and checkpoint and os.path.exists(checkpoint):
+            sim = _resumed(Simulation, spec, checkpoint, on_frame)
+        else:
+            scene = Scene(lattice=(spec["lattice"], spec["lattice"]), model=spec["model"],
+                          **_materials(spec))
+            sim = Simulation(scene, protocol, seed=spec["seed"], frame_interval_s=spec["frame_interval_s"],
+                             on_frame=on_frame, frames_path=spec["frames_path"], checkpoint_path=checkpoint)
         sim.run(should_stop=should_stop, on_progress=on_progress)
     except NumericalInstability as exc:
         out.put(("done", "failed", f"numerical instability: {exc}", _tau(state, protocol)))
@@ -83,6 +90,33 @@ def run_twin(spec: dict, out, stop) -> None:
         return
     status = "aborted" if should_stop() else "completed"
     out.put(("done", status, None, _tau(state, protocol)))
+
+
+def _materials(spec: dict) -> dict:
+    """``materials`` of the spec (field overrides of twin.scene.Materials, e.g. a calibration's)."""
+    if not spec.get("materials"):
+        return {}
+    from twin.scene import Materials
+
+    return {"materials": Materials(**spec["materials"])}
+
+
+def _resumed(simulation, spec: dict, checkpoint: str, on_frame):
+    """The run continued from its checkpoint. The frames the checkpoint had written are read back from
+    the frame file and fed to ``on_frame`` first, so the observables (escape tracker, melting detector)
+    and the messages restart exactly where an uninterrupted run would be."""
+    from twin.frames import FrameFile, load_checkpoint
+
+    _, arrays = load_checkpoint(checkpoint)
+    written = int(arrays["frames_written"][0])
+    frames = FrameFile(spec["frames_path"])
+    if len(frames) < written:
+        raise RuntimeError(f"{spec['frames_path']}: {len(frames)} frames, the checkpoint needs {written}")
+    for k, frame in enumerate(frames):
+        if k >= written:
+            break
+        on_frame(frame)
+    return simulation.resume(checkpoint, on_frame=on_frame, frames_path=spec["frames_path"])
 
 
 def _tau(state: dict, protocol) -> dict | None:
