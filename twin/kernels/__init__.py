@@ -1,0 +1,21 @@
+"""numba kernels of the twin: neighbour lists, contact forces, time integration.
+
+Plain functions over NumPy arrays (float64, SI units), compiled once into numba's on-disk cache.
+The engine (twin/engine.py) owns the arrays; nothing here keeps state of its own.
+"""
+
+# Layout of the float parameter vector ``prm`` every kernel receives (SI units).
+P_H, P_RS, P_KN, P_KT = 0, 1, 2, 3
+P_GN_CUBE, P_GT_CUBE, P_MU_CUBE = 4, 5, 6
+P_GN_WALL, P_GT_WALL, P_MU_WALL = 7, 8, 9
+P_MASS, P_INERTIA, P_LX, P_LY = 10, 11, 12, 13
+P_GX, P_GY, P_GZ, P_WALLS, P_MODEL = 14, 15, 16, 17, 18
+P_REBUILD, P_VLIM, P_FADE0, P_FADE1 = 19, 20, 21, 22
+N_PRM = 23
+
+EDGE_SLOTS = 12
+"""History slots per cube pair for edge–edge crossings (a face-to-face pair twisted by 45° needs 8)."""
+VERTEX_SLOTS = 16
+"""History slots per cube pair for vertex contacts: 8 vertices of each cube on the other."""
+WALL_SLOTS = 40
+"""History slots per cube for vertex–plane contacts: 8 vertices × 5 planes (floor, 4 walls)."""

@@ -1,0 +1,516 @@
+"""Contact forces between two cubes and between a cube and the floor or walls.
+
+Contacts of a cube pair (A = cube i, B = cube j):
+
+1. vertex–shape: each of the 16 vertex spheres against the other cube's shape. The distance from a
+   vertex centre p (in the other cube's body frame) to the other shape's skeleton is
+   - spherocube: |p - clamp(p, -h, h)| (distance to the solid core cube: face, edge or vertex region),
+   - wireframe:  the distance to the nearest of the 12 edge segments (the core's surface has no faces).
+   Overlap δ = 2 r_s - distance. Each term is a continuous function of the configuration and its force
+   is minus the gradient of ½ k_n δ² (the closest point of a convex set moves continuously), so these
+   terms conserve energy. A vertex touching a vertex is seen from both cubes (two terms, 2 k_n); a face
+   on a face is carried by the corners of the overlap rectangle (8 contacts when aligned), which makes
+   resting face contact stable and torque-correct.
+2. edge–edge crossings: two non-parallel edges whose closest points lie inside both edges (where no
+   vertex is near). Their force is faded in by w(s)·w(t) over the first and last r_s of each edge
+   (parameter s ∈ [0, 1] along the edge), where the vertex terms take over; this keeps the force
+   continuous but makes these terms not exactly conservative (the fade is applied to the force, not
+   to a potential). Parallel edges (|cos| > 0.95) are left to the vertex terms, which represent a
+   line contact by its two ends.
+
+Separating-axis pre-test: the cores' 6 face axes with a 2 r_s margin reject pairs that cannot touch
+before any vertex is examined.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+
+from twin.kernels import (
+    EDGE_SLOTS,
+    P_FADE0,
+    P_FADE1,
+    P_GN_CUBE,
+    P_GN_WALL,
+    P_GT_CUBE,
+    P_GT_WALL,
+    P_H,
+    P_KN,
+    P_KT,
+    P_LX,
+    P_LY,
+    P_MODEL,
+    P_MU_CUBE,
+    P_MU_WALL,
+    P_RS,
+    P_WALLS,
+)
+
+
+@numba.njit(cache=True)
+def contact_force(nx, ny, nz, cx, cy, cz, delta, w,
+                  xa0, xa1, xa2, va0, va1, va2, wa0, wa1, wa2,
+                  xb0, xb1, xb2, vb0, vb1, vb2, wb0, wb1, wb2,
+                  kn, gn, kt, gt, mu, dt, hist, p, s):
+    """Force on body b (N) at contact point c (m) with unit normal n pointing from a to b, overlap δ
+    (m) and weight w; updates the tangential spring hist[p, s] (m). Returns (F_x, F_y, F_z, energy J)."""
+    rbx, rby, rbz = cx - xb0, cy - xb1, cz - xb2
+    rax, ray, raz = cx - xa0, cy - xa1, cz - xa2
+    gx = (vb0 + wb1 * rbz - wb2 * rby) - (va0 + wa1 * raz - wa2 * ray)
+    gy = (vb1 + wb2 * rbx - wb0 * rbz) - (va1 + wa2 * rax - wa0 * raz)
+    gz = (vb2 + wb0 * rby - wb1 * rbx) - (va2 + wa0 * ray - wa1 * rax)
+    vn = gx * nx + gy * ny + gz * nz
+    fn = w * (kn * delta - gn * vn)
+    if fn < 0.0:
+        fn = 0.0
+    tx, ty, tz = gx - vn * nx, gy - vn * ny, gz - vn * nz
+    h0, h1, h2 = hist[p, s, 0], hist[p, s, 1], hist[p, s, 2]
+    old = h0 * h0 + h1 * h1 + h2 * h2
+    if old > 0.0:
+        # the spring turns with the contact plane: drop its normal part, keep its length
+        hn = h0 * nx + h1 * ny + h2 * nz
+        h0 -= hn * nx
+        h1 -= hn * ny
+        h2 -= hn * nz
+        new = h0 * h0 + h1 * h1 + h2 * h2
+        if new > 0.0:
+            sc = math.sqrt(old / new)
+            h0 *= sc
+            h1 *= sc
+            h2 *= sc
+    h0 += tx * dt
+    h1 += ty * dt
+    h2 += tz * dt
+    fx = -w * (kt * h0 + gt * tx)
+    fy = -w * (kt * h1 + gt * ty)
+    fz = -w * (kt * h2 + gt * tz)
+    ft2 = fx * fx + fy * fy + fz * fz
+    lim = mu * fn
+    if ft2 > lim * lim:
+        # sliding: Coulomb limit, and the spring shortened to what the limit can hold
+        sc = lim / math.sqrt(ft2)
+        fx *= sc
+        fy *= sc
+        fz *= sc
+        h0 = -(fx / w + gt * tx) / kt
+        h1 = -(fy / w + gt * ty) / kt
+        h2 = -(fz / w + gt * tz) / kt
+    hist[p, s, 0] = h0
+    hist[p, s, 1] = h1
+    hist[p, s, 2] = h2
+    energy = 0.5 * w * (kn * delta * delta + kt * (h0 * h0 + h1 * h1 + h2 * h2))
+    return fn * nx + fx, fn * ny + fy, fn * nz + fz, energy
+
+
+@numba.njit(cache=True)
+def closest_on_shape(px, py, pz, h, model):
+    """Closest point of a cube's skeleton to the point p (body frame, m): the solid core cube for the
+    spherocube (model 0), the 12 edge segments for the wireframe (model 1)."""
+    qx = min(max(px, -h), h)
+    qy = min(max(py, -h), h)
+    qz = min(max(pz, -h), h)
+    if model == 0:
+        return qx, qy, qz
+    sx = h if px >= 0.0 else -h
+    sy = h if py >= 0.0 else -h
+    sz = h if pz >= 0.0 else -h
+    # nearest edge along x, along y, along z: keep the free coordinate, put the others on the edge
+    d_x = (py - sy) ** 2 + (pz - sz) ** 2 + (px - qx) ** 2
+    d_y = (px - sx) ** 2 + (pz - sz) ** 2 + (py - qy) ** 2
+    d_z = (px - sx) ** 2 + (py - sy) ** 2 + (pz - qz) ** 2
+    if d_x <= d_y and d_x <= d_z:
+        return qx, sy, sz
+    if d_y <= d_z:
+        return sx, qy, sz
+    return sx, sy, qz
+
+
+@numba.njit(cache=True)
+def fade(u, u0, u1):
+    """Weight of an edge–edge contact at edge parameter u ∈ [0, 1]: 0 within u0 of an end, 1 beyond u1."""
+    v = min(u, 1.0 - u)
+    if v <= u0:
+        return 0.0
+    if v >= u1:
+        return 1.0
+    x = (v - u0) / (u1 - u0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@numba.njit(cache=True)
+def _outcode(px, py, pz, lim):
+    c = 0
+    if px > lim:
+        c |= 1
+    elif px < -lim:
+        c |= 2
+    if py > lim:
+        c |= 4
+    elif py < -lim:
+        c |= 8
+    if pz > lim:
+        c |= 16
+    elif pz < -lim:
+        c |= 32
+    return c
+
+
+@numba.njit(cache=True)
+def _edge_ends(e):
+    a = e // 4
+    m = e % 4
+    o1 = (a + 1) % 3
+    o2 = (a + 2) % 3
+    base = ((m & 1) << o1) | (((m >> 1) & 1) << o2)
+    return base, base | (1 << a)
+
+
+@numba.njit(cache=True)
+def pair_forces(p, i, j, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehist, pact,
+                pf, pti, ptj, pov, pen, bloc, pm):
+    """All contacts between cubes i < j (pair slot p): writes the force on i (pf[p], N), the torques
+    on i and j (pti[p], ptj[p], N m), the largest overlap seen (pov[p], running max, m) and the elastic
+    energy (pen[p], J). Race-free: it writes only slot p."""
+    h = prm[P_H]
+    rs = prm[P_RS]
+    two_rs = 2.0 * rs
+    model = int(prm[P_MODEL])
+    kn, kt = prm[P_KN], prm[P_KT]
+    gn, gt, mu = prm[P_GN_CUBE], prm[P_GT_CUBE], prm[P_MU_CUBE]
+    xi0, xi1, xi2 = pos[i, 0], pos[i, 1], pos[i, 2]
+    xj0, xj1, xj2 = pos[j, 0], pos[j, 1], pos[j, 2]
+    c0, c1, c2 = xj0 - xi0, xj1 - xi1, xj2 - xi2
+    reach = 2.0 * (math.sqrt(3.0) * h + rs)
+    separated = c0 * c0 + c1 * c1 + c2 * c2 > reach * reach
+    if not separated:
+        for a in range(3):
+            for b in range(3):
+                pm[p, 3 * a + b] = R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b] + R[i, 2, a] * R[j, 2, b]
+            pm[p, 9 + a] = R[i, 0, a] * c0 + R[i, 1, a] * c1 + R[i, 2, a] * c2
+            pm[p, 12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
+        for a in range(3):
+            rb = h * (abs(pm[p, 3 * a + 0]) + abs(pm[p, 3 * a + 1]) + abs(pm[p, 3 * a + 2]))
+            ra = h * (abs(pm[p, a]) + abs(pm[p, 3 + a]) + abs(pm[p, 6 + a]))
+            if abs(pm[p, 9 + a]) > h + rb + two_rs or abs(pm[p, 12 + a]) > h + ra + two_rs:
+                separated = True
+                break
+    for a in range(3):
+        pf[p, a] = 0.0
+        pti[p, a] = 0.0
+        ptj[p, a] = 0.0
+    pen[p] = 0.0
+    if separated:
+        if pact[p]:
+            for s in range(vhist.shape[1]):
+                for a in range(3):
+                    vhist[p, s, a] = 0.0
+            for s in range(EDGE_SLOTS):
+                ekey[p, s] = -1
+                for a in range(3):
+                    ehist[p, s, a] = 0.0
+            pact[p] = 0
+        return
+    vi0, vi1, vi2 = vel[i, 0], vel[i, 1], vel[i, 2]
+    vj0, vj1, vj2 = vel[j, 0], vel[j, 1], vel[j, 2]
+    wi0, wi1, wi2 = omg[i, 0], omg[i, 1], omg[i, 2]
+    wj0, wj1, wj2 = omg[j, 0], omg[j, 1], omg[j, 2]
+    fi0 = fi1 = fi2 = 0.0
+    ti0 = ti1 = ti2 = 0.0
+    tj0 = tj1 = tj2 = 0.0
+    ovmax = pov[p]
+    energy = 0.0
+    any_contact = False
+    code_lim = h + two_rs
+    codes_a = 0  # 6-bit outcodes of i's vertices in j's frame, packed
+    codes_b = 0  # of j's vertices in i's frame
+    for side in range(2):
+        # side 0: vertices of j on i's shape (frame of i); side 1: vertices of i on j's shape
+        for k in range(8):
+            vx = h * (2.0 * (k & 1) - 1.0)
+            vy = h * (2.0 * ((k >> 1) & 1) - 1.0)
+            vz = h * (2.0 * ((k >> 2) & 1) - 1.0)
+            if side == 0:
+                px = pm[p, 9] + pm[p, 0] * vx + pm[p, 1] * vy + pm[p, 2] * vz
+                py = pm[p, 10] + pm[p, 3] * vx + pm[p, 4] * vy + pm[p, 5] * vz
+                pz = pm[p, 11] + pm[p, 6] * vx + pm[p, 7] * vy + pm[p, 8] * vz
+                bloc[p, k, 0] = px
+                bloc[p, k, 1] = py
+                bloc[p, k, 2] = pz
+                codes_b |= _outcode(px, py, pz, code_lim) << (6 * k)
+            else:
+                px = pm[p, 12] + pm[p, 0] * vx + pm[p, 3] * vy + pm[p, 6] * vz
+                py = pm[p, 13] + pm[p, 1] * vx + pm[p, 4] * vy + pm[p, 7] * vz
+                pz = pm[p, 14] + pm[p, 2] * vx + pm[p, 5] * vy + pm[p, 8] * vz
+                codes_a |= _outcode(px, py, pz, code_lim) << (6 * k)
+            slot = side * 8 + k
+            if abs(px) > code_lim or abs(py) > code_lim or abs(pz) > code_lim:
+                vhist[p, slot, 0] = 0.0
+                vhist[p, slot, 1] = 0.0
+                vhist[p, slot, 2] = 0.0
+                continue
+            qx, qy, qz = closest_on_shape(px, py, pz, h, model)
+            dx, dy, dz = px - qx, py - qy, pz - qz
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 >= two_rs * two_rs:
+                vhist[p, slot, 0] = 0.0
+                vhist[p, slot, 1] = 0.0
+                vhist[p, slot, 2] = 0.0
+                continue
+            any_contact = True
+            if d2 < 1e-30:
+                # vertex centre on the other's skeleton: far beyond any sane overlap, reported upstream
+                ovmax = max(ovmax, two_rs)
+                continue
+            dist = math.sqrt(d2)
+            delta = two_rs - dist
+            ovmax = max(ovmax, delta)
+            lx, ly, lz = dx / dist, dy / dist, dz / dist
+            if side == 0:
+                # normal from i's shape to j's vertex, in the lab frame; force on j
+                nx = R[i, 0, 0] * lx + R[i, 0, 1] * ly + R[i, 0, 2] * lz
+                ny = R[i, 1, 0] * lx + R[i, 1, 1] * ly + R[i, 1, 2] * lz
+                nz = R[i, 2, 0] * lx + R[i, 2, 1] * ly + R[i, 2, 2] * lz
+                cx = W[j, k, 0] - 0.5 * dist * nx
+                cy = W[j, k, 1] - 0.5 * dist * ny
+                cz = W[j, k, 2] - 0.5 * dist * nz
+                fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                                               xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
+                                               xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
+                                               kn, gn, kt, gt, mu, dt, vhist, p, slot)
+                fx, fy, fz = -fx, -fy, -fz  # on i
+            else:
+                nx = R[j, 0, 0] * lx + R[j, 0, 1] * ly + R[j, 0, 2] * lz
+                ny = R[j, 1, 0] * lx + R[j, 1, 1] * ly + R[j, 1, 2] * lz
+                nz = R[j, 2, 0] * lx + R[j, 2, 1] * ly + R[j, 2, 2] * lz
+                cx = W[i, k, 0] - 0.5 * dist * nx
+                cy = W[i, k, 1] - 0.5 * dist * ny
+                cz = W[i, k, 2] - 0.5 * dist * nz
+                fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                                               xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
+                                               xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
+                                               kn, gn, kt, gt, mu, dt, vhist, p, slot)
+            energy += en
+            fi0 += fx
+            fi1 += fy
+            fi2 += fz
+            ri0, ri1, ri2 = cx - xi0, cy - xi1, cz - xi2
+            rj0, rj1, rj2 = cx - xj0, cy - xj1, cz - xj2
+            ti0 += ri1 * fz - ri2 * fy
+            ti1 += ri2 * fx - ri0 * fz
+            ti2 += ri0 * fy - ri1 * fx
+            tj0 -= rj1 * fz - rj2 * fy
+            tj1 -= rj2 * fx - rj0 * fz
+            tj2 -= rj0 * fy - rj1 * fx
+
+    # edge–edge crossings, in i's frame (its edges are axis-aligned there)
+    u0, u1 = prm[P_FADE0], prm[P_FADE1]
+    touched = 0
+    interior = h - 2.0 * h * u0
+    for eb in range(12):
+        kb0, kb1 = _edge_ends(eb)
+        if (codes_b >> (6 * kb0)) & (codes_b >> (6 * kb1)) & 63:
+            continue
+        bax = eb // 4
+        q00, q01, q02 = bloc[p, kb0, 0], bloc[p, kb0, 1], bloc[p, kb0, 2]
+        d20, d21, d22 = bloc[p, kb1, 0] - q00, bloc[p, kb1, 1] - q01, bloc[p, kb1, 2] - q02
+        for ea in range(12):
+            ka0, ka1 = _edge_ends(ea)
+            if (codes_a >> (6 * ka0)) & (codes_a >> (6 * ka1)) & 63:
+                continue
+            aax = ea // 4
+            if abs(pm[p, 3 * aax + bax]) > 0.95:
+                continue
+            o1 = (aax + 1) % 3
+            o2 = (aax + 2) % 3
+            m = ea % 4
+            f1 = h * (2.0 * (m & 1) - 1.0)
+            f2 = h * (2.0 * ((m >> 1) & 1) - 1.0)
+            qa_lo = min(bloc[p, kb0, aax], bloc[p, kb1, aax])
+            qa_hi = max(bloc[p, kb0, aax], bloc[p, kb1, aax])
+            if qa_lo > interior or qa_hi < -interior:
+                continue
+            if min(bloc[p, kb0, o1], bloc[p, kb1, o1]) > f1 + two_rs:
+                continue
+            if max(bloc[p, kb0, o1], bloc[p, kb1, o1]) < f1 - two_rs:
+                continue
+            if min(bloc[p, kb0, o2], bloc[p, kb1, o2]) > f2 + two_rs:
+                continue
+            if max(bloc[p, kb0, o2], bloc[p, kb1, o2]) < f2 - two_rs:
+                continue
+            # closest points of P(s) = P0 + s d1 (i's edge) and Q(t) = Q0 + t d2 (j's edge)
+            if aax == 0:
+                pa0, pa1, pa2 = -h, f1, f2
+            elif aax == 1:
+                pa0, pa1, pa2 = f2, -h, f1
+            else:
+                pa0, pa1, pa2 = f1, f2, -h
+            r0, r1, r2 = pa0 - q00, pa1 - q01, pa2 - q02
+            aa = 4.0 * h * h
+            ee = d20 * d20 + d21 * d21 + d22 * d22
+            if aax == 0:
+                bb = 2.0 * h * d20
+                cc = 2.0 * h * r0
+            elif aax == 1:
+                bb = 2.0 * h * d21
+                cc = 2.0 * h * r1
+            else:
+                bb = 2.0 * h * d22
+                cc = 2.0 * h * r2
+            ff = d20 * r0 + d21 * r1 + d22 * r2
+            den = aa * ee - bb * bb
+            s = min(max((bb * ff - cc * ee) / den, 0.0), 1.0)
+            t = (bb * s + ff) / ee
+            if t < 0.0:
+                t = 0.0
+                s = min(max(-cc / aa, 0.0), 1.0)
+            elif t > 1.0:
+                t = 1.0
+                s = min(max((bb - cc) / aa, 0.0), 1.0)
+            w = fade(s, u0, u1) * fade(t, u0, u1)
+            if w == 0.0:
+                continue
+            if aax == 0:
+                pa0 += 2.0 * h * s
+            elif aax == 1:
+                pa1 += 2.0 * h * s
+            else:
+                pa2 += 2.0 * h * s
+            dx = q00 + t * d20 - pa0
+            dy = q01 + t * d21 - pa1
+            dz = q02 + t * d22 - pa2
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 >= two_rs * two_rs:
+                continue
+            any_contact = True
+            if d2 < 1e-30:
+                ovmax = max(ovmax, two_rs)
+                continue
+            dist = math.sqrt(d2)
+            delta = two_rs - dist
+            ovmax = max(ovmax, delta)
+            key = ea * 12 + eb
+            slot = -1
+            free = -1
+            for sl in range(EDGE_SLOTS):
+                if ekey[p, sl] == key:
+                    slot = sl
+                    break
+                if free < 0 and ekey[p, sl] < 0:
+                    free = sl
+            if slot < 0:
+                if free < 0:
+                    continue  # more crossings than slots: cannot happen for two convex cubes
+                slot = free
+                ekey[p, slot] = key
+                ehist[p, slot, 0] = 0.0
+                ehist[p, slot, 1] = 0.0
+                ehist[p, slot, 2] = 0.0
+            touched |= 1 << slot
+            lx, ly, lz = dx / dist, dy / dist, dz / dist
+            nx = R[i, 0, 0] * lx + R[i, 0, 1] * ly + R[i, 0, 2] * lz
+            ny = R[i, 1, 0] * lx + R[i, 1, 1] * ly + R[i, 1, 2] * lz
+            nz = R[i, 2, 0] * lx + R[i, 2, 1] * ly + R[i, 2, 2] * lz
+            mx, my, mz = pa0 + 0.5 * dx, pa1 + 0.5 * dy, pa2 + 0.5 * dz
+            cx = xi0 + R[i, 0, 0] * mx + R[i, 0, 1] * my + R[i, 0, 2] * mz
+            cy = xi1 + R[i, 1, 0] * mx + R[i, 1, 1] * my + R[i, 1, 2] * mz
+            cz = xi2 + R[i, 2, 0] * mx + R[i, 2, 1] * my + R[i, 2, 2] * mz
+            fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, w,
+                                           xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
+                                           xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
+                                           kn, gn, kt, gt, mu, dt, ehist, p, slot)
+            fx, fy, fz = -fx, -fy, -fz
+            energy += en
+            fi0 += fx
+            fi1 += fy
+            fi2 += fz
+            ri0, ri1, ri2 = cx - xi0, cy - xi1, cz - xi2
+            rj0, rj1, rj2 = cx - xj0, cy - xj1, cz - xj2
+            ti0 += ri1 * fz - ri2 * fy
+            ti1 += ri2 * fx - ri0 * fz
+            ti2 += ri0 * fy - ri1 * fx
+            tj0 -= rj1 * fz - rj2 * fy
+            tj1 -= rj2 * fx - rj0 * fz
+            tj2 -= rj0 * fy - rj1 * fx
+    for sl in range(EDGE_SLOTS):
+        if ekey[p, sl] >= 0 and not (touched >> sl) & 1:
+            ekey[p, sl] = -1
+            ehist[p, sl, 0] = 0.0
+            ehist[p, sl, 1] = 0.0
+            ehist[p, sl, 2] = 0.0
+    pf[p, 0], pf[p, 1], pf[p, 2] = fi0, fi1, fi2
+    pti[p, 0], pti[p, 1], pti[p, 2] = ti0, ti1, ti2
+    ptj[p, 0], ptj[p, 1], ptj[p, 2] = tj0, tj1, tj2
+    pov[p] = ovmax
+    pen[p] = energy
+    pact[p] = 1 if any_contact else 0
+
+
+@numba.njit(cache=True)
+def wall_forces(i, pos, vel, omg, W, prm, dt, zf, vf, whist, wov):
+    """Vertex spheres of cube i against the floor (height zf m, velocity vf m/s) and the 4 walls.
+    Returns force (N), torque (N m) on the cube and the elastic energy (J); updates wov[i] (running max
+    overlap, m)."""
+    rs = prm[P_RS]
+    kn, kt = prm[P_KN], prm[P_KT]
+    gn, gt, mu = prm[P_GN_WALL], prm[P_GT_WALL], prm[P_MU_WALL]
+    lx, ly = prm[P_LX], prm[P_LY]
+    walls = prm[P_WALLS] > 0.5
+    x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
+    v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
+    w0, w1, w2 = omg[i, 0], omg[i, 1], omg[i, 2]
+    f0 = f1 = f2 = 0.0
+    t0 = t1 = t2 = 0.0
+    energy = 0.0
+    ovmax = wov[i]
+    for k in range(8):
+        px, py, pz = W[i, k, 0], W[i, k, 1], W[i, k, 2]
+        for plane in range(5):
+            slot = 5 * k + plane
+            nx = ny = nz = 0.0
+            pv = 0.0
+            if plane == 0:
+                delta = rs - (pz - zf)
+                nz = 1.0
+                pv = vf
+                cx, cy, cz = px, py, zf
+            elif not walls:
+                delta = -1.0
+                cx = cy = cz = 0.0
+            elif plane == 1:
+                delta = rs - px
+                nx = 1.0
+                cx, cy, cz = 0.0, py, pz
+            elif plane == 2:
+                delta = rs - (lx - px)
+                nx = -1.0
+                cx, cy, cz = lx, py, pz
+            elif plane == 3:
+                delta = rs - py
+                ny = 1.0
+                cx, cy, cz = px, 0.0, pz
+            else:
+                delta = rs - (ly - py)
+                ny = -1.0
+                cx, cy, cz = px, ly, pz
+            if delta <= 0.0:
+                whist[i, slot, 0] = 0.0
+                whist[i, slot, 1] = 0.0
+                whist[i, slot, 2] = 0.0
+                continue
+            ovmax = max(ovmax, delta)
+            fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                                           cx, cy, cz, 0.0, 0.0, pv, 0.0, 0.0, 0.0,
+                                           x0, x1, x2, v0, v1, v2, w0, w1, w2,
+                                           kn, gn, kt, gt, mu, dt, whist, i, slot)
+            energy += en
+            f0 += fx
+            f1 += fy
+            f2 += fz
+            r0, r1, r2 = cx - x0, cy - x1, cz - x2
+            t0 += r1 * fz - r2 * fy
+            t1 += r2 * fx - r0 * fz
+            t2 += r0 * fy - r1 * fx
+    wov[i] = ovmax
+    return f0, f1, f2, t0, t1, t2, energy
