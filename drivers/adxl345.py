@@ -35,7 +35,7 @@ FIFO_STREAM = 0b10 << 6
 MEASURE = 0x08
 
 # sample marks in StreamBlock.marks
-MARK_GAP = 1       # frames missing before this sample (line loss or corrupt frames)
+MARK_GAP = 1  # frames missing before this sample (line loss or corrupt frames)
 MARK_OVERFLOW = 2  # FIFO overflow before this sample
 
 
@@ -52,8 +52,9 @@ class StreamBlock:
 
 
 class Adxl345:
-    def __init__(self, url: str, clock: WallClock | None = None, timeout_s: float = 0.5,
-                 name: str = "accelerometer"):
+    def __init__(
+        self, url: str, clock: WallClock | None = None, timeout_s: float = 0.5, name: str = "accelerometer"
+    ):
         self.url, self.name, self.timeout_s = url, name, timeout_s
         self.clock = clock or WallClock()
         self.port = open_port(url, name, baudrate=wire.BAUDRATE, timeout=timeout_s)
@@ -79,8 +80,10 @@ class Adxl345:
         except (serial.SerialException, OSError) as exc:
             raise self._io_error(f"command {line!r}", exc) from None
         if not reply.endswith(b"\n"):
-            raise InstrumentError(self.name, f"bridge did not answer {line!r} within {self.timeout_s} s "
-                                             f"(read time-out on {self.url})")
+            raise InstrumentError(
+                self.name,
+                f"bridge did not answer {line!r} within {self.timeout_s} s (read time-out on {self.url})",
+            )
         text = reply.decode("ascii", "replace").strip()
         if text.startswith("ERR"):
             raise InstrumentError(self.name, f"bridge refused {line!r}: {text[3:].strip()}")
@@ -98,8 +101,9 @@ class Adxl345:
         if verify:
             back = self.read_registers(addr)[0]
             if back != value:
-                raise InstrumentError(self.name, f"register 0x{addr:02X} reads 0x{back:02X} after "
-                                                 f"writing 0x{value:02X}")
+                raise InstrumentError(
+                    self.name, f"register 0x{addr:02X} reads 0x{back:02X} after writing 0x{value:02X}"
+                )
 
     def bring_up(self, odr_hz: float = 3200.0, range_g: int = 8) -> None:
         """Check the sensor and configure it for the bench: full resolution, FIFO stream, measuring."""
@@ -116,8 +120,9 @@ class Adxl345:
         self.bridge_id = self.command("?")
         devid = self.read_registers(DEVID)[0]
         if devid != 0xE5:
-            raise InstrumentError(self.name, f"DEVID reads 0x{devid:02X}, an ADXL345 reads 0xE5 "
-                                             "(wrong sensor or wiring)")
+            raise InstrumentError(
+                self.name, f"DEVID reads 0x{devid:02X}, an ADXL345 reads 0xE5 (wrong sensor or wiring)"
+            )
         self.write_register(POWER_CTL, 0x00)  # standby while configuring
         self.write_register(BW_RATE, RATE_CODES[odr_hz])
         self.write_register(DATA_FORMAT, FULL_RES | RANGE_CODES[range_g])
@@ -132,11 +137,18 @@ class Adxl345:
         return -(2**half) * LSB_G, (2**half - 1) * LSB_G
 
     def identity(self) -> dict:
-        return {"model": "ADXL345 via serial bridge", "bridge": self.bridge_id, "port": self.url,
-                "connected": bool(self.port and self.port.is_open), "odr_hz": self.odr_hz,
-                "range_g": self.range_g, "frames_ok": self.frames_ok, "frames_corrupt": self.frames_corrupt,
-                "samples_lost_line": self.samples_lost_line,
-                "samples_lost_overflow": self.samples_lost_overflow}
+        return {
+            "model": "ADXL345 via serial bridge",
+            "bridge": self.bridge_id,
+            "port": self.url,
+            "connected": bool(self.port and self.port.is_open),
+            "odr_hz": self.odr_hz,
+            "range_g": self.range_g,
+            "frames_ok": self.frames_ok,
+            "frames_corrupt": self.frames_corrupt,
+            "samples_lost_line": self.samples_lost_line,
+            "samples_lost_overflow": self.samples_lost_overflow,
+        }
 
     # -- streaming --------------------------------------------------------------------------------
     def start_stream(self) -> None:
@@ -147,7 +159,7 @@ class Adxl345:
         self.streaming = True
         self._buf = bytearray()
         self._t0 = t_send
-        self._last_seq = None     # last unwrapped seq delivered
+        self._last_seq = None  # last unwrapped seq delivered
 
     def stop_stream(self) -> None:
         """Stop streaming and discard frames still in flight (never raises on a dead line)."""
@@ -170,8 +182,11 @@ class Adxl345:
             raise self._io_error("reading the stream", exc) from None
         t_arr = self.clock.now()
         if not data:
-            raise InstrumentError(self.name, f"no stream data for {self.timeout_s} s (read time-out on "
-                                             f"{self.url}: bridge stalled or sensor stopped)")
+            raise InstrumentError(
+                self.name,
+                f"no stream data for {self.timeout_s} s (read time-out on "
+                f"{self.url}: bridge stalled or sensor stopped)",
+            )
         self._buf += data
         return self._parse(t_arr)
 
@@ -180,7 +195,7 @@ class Adxl345:
         chunks = []
         pos = 0
         while len(buf) - pos >= wire.FRAME_SIZE:
-            if buf[pos:pos + 2] != wire.SYNC:
+            if buf[pos : pos + 2] != wire.SYNC:
                 j = buf.find(wire.SYNC, pos + 1)
                 self.frames_corrupt += 1  # bytes of a damaged frame
                 if j < 0:
@@ -189,7 +204,7 @@ class Adxl345:
                 pos = j
                 continue
             m = (len(buf) - pos) // wire.FRAME_SIZE
-            raw = np.frombuffer(bytes(buf[pos:pos + m * wire.FRAME_SIZE]), dtype=np.uint8).reshape(m, -1)
+            raw = np.frombuffer(bytes(buf[pos : pos + m * wire.FRAME_SIZE]), dtype=np.uint8).reshape(m, -1)
             sync_ok = (raw[:, 0] == 0xA5) & (raw[:, 1] == 0x5A)
             n_ok = m if sync_ok.all() else int(np.argmin(sync_ok))  # frames up to the first lost sync
             raw = raw[:n_ok]

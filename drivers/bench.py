@@ -70,8 +70,11 @@ class BenchConfig:
             raise SetpointError("bench", f"gamma_max={self.gamma_max}: allowed 0 < Γ_max <= 10")
         unknown = set(self.faults) - {"relay", "accelerometer", "generator 1", "generator 2"}
         if unknown:
-            raise SetpointError("bench", f"faults for unknown instruments {sorted(unknown)}: allowed relay, "
-                                         "accelerometer, generator 1, generator 2")
+            raise SetpointError(
+                "bench",
+                f"faults for unknown instruments {sorted(unknown)}: allowed relay, "
+                "accelerometer, generator 1, generator 2",
+            )
 
 
 class _SetpointSelector:
@@ -94,8 +97,13 @@ class VirtualGenerator:
     def identity(self) -> dict:
         d = self.selector.channel.identity()
         f, v, on = self.setpoint
-        d.update({"interface": d["interface"] + ", setpoint-switched", "selected": self.selector.selected == self.slot,
-                  "setpoint": {"f_hz": f, "vpp": v, "output": on}})
+        d.update(
+            {
+                "interface": d["interface"] + ", setpoint-switched",
+                "selected": self.selector.selected == self.slot,
+                "setpoint": {"f_hz": f, "vpp": v, "output": on},
+            }
+        )
         return d
 
     def set_sine(self, f_hz: float, vpp: float) -> None:
@@ -126,9 +134,17 @@ class VirtualGenerator:
 
 
 class Bench:
-    def __init__(self, config: BenchConfig, clock: WallClock, generators, relay, accelerometer,
-                 sim: simbench.SimBench | None = None, selector: _SetpointSelector | None = None,
-                 closers=()):
+    def __init__(
+        self,
+        config: BenchConfig,
+        clock: WallClock,
+        generators,
+        relay,
+        accelerometer,
+        sim: simbench.SimBench | None = None,
+        selector: _SetpointSelector | None = None,
+        closers=(),
+    ):
         self.config, self.clock = config, clock
         self.generators = {1: generators[0], 2: generators[1]}
         self.relay, self.accelerometer, self.sim = relay, accelerometer, sim
@@ -169,8 +185,12 @@ class Bench:
 
     def identities(self) -> dict:
         out = {"bench": self.kind, "generators": self.config.generators, "closed": self.closed}
-        for key, inst in (("generator 1", self.generators[1]), ("generator 2", self.generators[2]),
-                          ("relay", self.relay), ("accelerometer", self.accelerometer)):
+        for key, inst in (
+            ("generator 1", self.generators[1]),
+            ("generator 2", self.generators[2]),
+            ("relay", self.relay),
+            ("accelerometer", self.accelerometer),
+        ):
             if inst is None:
                 out[key] = None
                 continue
@@ -232,8 +252,12 @@ def open_bench(kind: str = "sim", config: BenchConfig | None = None) -> Bench:
     sim = None
     if kind == "sim":
         clock = SimClock(cfg.speed)
-        sim = simbench.SimBench(f"bench-{next(_COUNTER)}", clock=clock, shaker_params=cfg.shaker,
-                                wiring="direct" if cfg.generators == "direct" else "relay")
+        sim = simbench.SimBench(
+            f"bench-{next(_COUNTER)}",
+            clock=clock,
+            shaker_params=cfg.shaker,
+            wiring="direct" if cfg.generators == "direct" else "relay",
+        )
         simbench.register(sim)
 
         def url(scheme: str, key: str, extra: str = "") -> str:
@@ -244,7 +268,10 @@ def open_bench(kind: str = "sim", config: BenchConfig | None = None) -> Bench:
         accel_url = url("simadxl", "accelerometer")
         d = f"dialect={cfg.scpi_dialect}"
         if cfg.generators == "scpi":
-            gen_urls = (url("simscpi", "generator 1", f"{d}&slot=1"), url("simscpi", "generator 2", f"{d}&slot=2"))
+            gen_urls = (
+                url("simscpi", "generator 1", f"{d}&slot=1"),
+                url("simscpi", "generator 2", f"{d}&slot=2"),
+            )
         elif cfg.generators in ("scpi2ch", "direct"):
             both = {**cfg.faults}
             q = "&".join(x for x in (f"{d}&slot=1&channels=2", both.get("generator 1", "")) if x)
@@ -274,12 +301,24 @@ def open_bench(kind: str = "sim", config: BenchConfig | None = None) -> Bench:
             ops = [None, None]
             if sim is not None:
                 ops = [lambda f, v, on, s=s: sim.set_generator(s, f_hz=f, vpp=v, on=on) for s in (1, 2)]
-            gens = [ManualGenerator(f"generator {s}", _yes if sim is not None else None,
-                                    notify=cfg.notify, operator=ops[s - 1], limits=cfg.limits,
-                                    model=("Pasco PI-9587C", "Pasco PI-8127")[s - 1]) for s in (1, 2)]
+            gens = [
+                ManualGenerator(
+                    f"generator {s}",
+                    _yes if sim is not None else None,
+                    notify=cfg.notify,
+                    operator=ops[s - 1],
+                    limits=cfg.limits,
+                    model=("Pasco PI-9587C", "Pasco PI-8127")[s - 1],
+                )
+                for s in (1, 2)
+            ]
         elif cfg.generators == "scpi":
-            insts = [ScpiInstrument(gen_urls[i], cfg.scpi_dialect, name=f"generator {i + 1}",
-                                    timeout_s=cfg.timeout_s) for i in (0, 1)]
+            insts = [
+                ScpiInstrument(
+                    gen_urls[i], cfg.scpi_dialect, name=f"generator {i + 1}", timeout_s=cfg.timeout_s
+                )
+                for i in (0, 1)
+            ]
             opened += insts
             gens = [insts[i].channel(1, name=f"generator {i + 1}", limits=cfg.limits) for i in (0, 1)]
             closers += insts

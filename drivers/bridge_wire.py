@@ -31,8 +31,17 @@ FRAME_SIZE = 14
 FLAG_OVERFLOW = 0x01
 """Set on the first frame after the sensor's FIFO overflowed (samples were lost before it)."""
 
-FRAME_DTYPE = np.dtype([("sync", "<u2"), ("seq", "<u4"), ("x", "<i2"), ("y", "<i2"), ("z", "<i2"),
-                        ("flags", "u1"), ("crc", "u1")])
+FRAME_DTYPE = np.dtype(
+    [
+        ("sync", "<u2"),
+        ("seq", "<u4"),
+        ("x", "<i2"),
+        ("y", "<i2"),
+        ("z", "<i2"),
+        ("flags", "u1"),
+        ("crc", "u1"),
+    ]
+)
 assert FRAME_DTYPE.itemsize == FRAME_SIZE
 
 

@@ -34,12 +34,24 @@ class GeneratorLimits:
     vpp_ceiling: float = 5.0
 
     def check(self, name: str, f_hz: float, vpp: float) -> None:
-        if not isinstance(f_hz, (int, float)) or math.isnan(f_hz) or not self.f_min_hz <= f_hz <= self.f_max_hz:
-            raise SetpointError(name, f"frequency {f_hz!r} Hz refused: allowed {self.f_min_hz:g}.."
-                                      f"{self.f_max_hz:g} Hz")
-        if not isinstance(vpp, (int, float)) or math.isnan(vpp) or not self.vpp_min <= vpp <= self.vpp_ceiling:
-            raise SetpointError(name, f"amplitude {vpp!r} Vpp refused: allowed {self.vpp_min:g}.."
-                                      f"{self.vpp_ceiling:g} Vpp (the amplitude ceiling)")
+        if (
+            not isinstance(f_hz, (int, float))
+            or math.isnan(f_hz)
+            or not self.f_min_hz <= f_hz <= self.f_max_hz
+        ):
+            raise SetpointError(
+                name, f"frequency {f_hz!r} Hz refused: allowed {self.f_min_hz:g}..{self.f_max_hz:g} Hz"
+            )
+        if (
+            not isinstance(vpp, (int, float))
+            or math.isnan(vpp)
+            or not self.vpp_min <= vpp <= self.vpp_ceiling
+        ):
+            raise SetpointError(
+                name,
+                f"amplitude {vpp!r} Vpp refused: allowed {self.vpp_min:g}.."
+                f"{self.vpp_ceiling:g} Vpp (the amplitude ceiling)",
+            )
 
 
 class ManualGenerator:
@@ -55,10 +67,15 @@ class ManualGenerator:
     with (f_hz, vpp, on) after each confirmed step: the simulated bench's hands on the knobs.
     """
 
-    def __init__(self, name: str, confirm: Callable[[str], bool] | None,
-                 notify: Callable[[str], None] | None = None,
-                 operator: Callable[[float, float, bool], None] | None = None,
-                 limits: GeneratorLimits | None = None, model: str = "Pasco PI-9587C"):
+    def __init__(
+        self,
+        name: str,
+        confirm: Callable[[str], bool] | None,
+        notify: Callable[[str], None] | None = None,
+        operator: Callable[[float, float, bool], None] | None = None,
+        limits: GeneratorLimits | None = None,
+        model: str = "Pasco PI-9587C",
+    ):
         self.name, self.model = name, model
         self.limits = limits or GeneratorLimits()
         self._confirm, self._notify, self._operator = confirm, notify, operator
@@ -67,8 +84,13 @@ class ManualGenerator:
 
     def identity(self) -> dict:
         f, v, on = self.setpoint
-        return {"model": self.model, "interface": "manual (operator-confirmed)", "port": None,
-                "connected": True, "setpoint": {"f_hz": f, "vpp": v, "output": on}}
+        return {
+            "model": self.model,
+            "interface": "manual (operator-confirmed)",
+            "port": None,
+            "connected": True,
+            "setpoint": {"f_hz": f, "vpp": v, "output": on},
+        }
 
     def _ask(self, message: str) -> None:
         if self._confirm is None:
@@ -122,8 +144,14 @@ class ScpiInstrument:
     caused it.
     """
 
-    def __init__(self, url: str, dialect: str = "keysight", name: str = "generator",
-                 timeout_s: float = 1.0, baudrate: int = 115200):
+    def __init__(
+        self,
+        url: str,
+        dialect: str = "keysight",
+        name: str = "generator",
+        timeout_s: float = 1.0,
+        baudrate: int = 115200,
+    ):
         if dialect not in ("keysight", "rigol"):
             raise SetpointError(name, f"dialect={dialect!r}: must be 'keysight' or 'rigol'")
         self.url, self.dialect, self.name, self.timeout_s = url, dialect, name, timeout_s
@@ -145,7 +173,9 @@ class ScpiInstrument:
         except (serial.SerialException, OSError) as exc:
             raise InstrumentError(self.name, f"reading the reply to {command!r} failed: {exc}") from None
         if not line.endswith(b"\n"):
-            raise InstrumentError(self.name, f"no reply to {command!r} within {self.timeout_s} s on {self.url}")
+            raise InstrumentError(
+                self.name, f"no reply to {command!r} within {self.timeout_s} s on {self.url}"
+            )
         return line.decode("ascii", "replace").strip()
 
     def errors(self) -> list[str]:
@@ -158,7 +188,7 @@ class ScpiInstrument:
                 raise InstrumentError(self.name, f"unreadable SYST:ERR? reply {reply!r}")
             if int(m.group(1)) == 0:
                 return found
-            found.append(f"{m.group(1)},\"{m.group(2)}\"")
+            found.append(f'{m.group(1)},"{m.group(2)}"')
         return found
 
     def checked(self, *commands: str) -> None:
@@ -195,9 +225,14 @@ class ScpiChannel:
 
     def identity(self) -> dict:
         f, v, on = self.setpoint
-        return {"model": self.inst.idn, "interface": f"SCPI ({self.inst.dialect})", "port": self.inst.url,
-                "channel": self.n, "connected": bool(self.inst.port.is_open),
-                "setpoint": {"f_hz": f, "vpp": v, "output": on}}
+        return {
+            "model": self.inst.idn,
+            "interface": f"SCPI ({self.inst.dialect})",
+            "port": self.inst.url,
+            "channel": self.n,
+            "connected": bool(self.inst.port.is_open),
+            "setpoint": {"f_hz": f, "vpp": v, "output": on},
+        }
 
     def set_sine(self, f_hz: float, vpp: float) -> None:
         self.limits.check(self.name, f_hz, vpp)

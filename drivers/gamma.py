@@ -55,9 +55,20 @@ def _lsq(t, a, w):
     return coef, float(resid @ resid), x
 
 
-def estimate_gamma(t, a_g, f_hz: float | None = None, *, odr_hz: float, clip_g: tuple[float, float] | None = None,
-                   lsb_g: float = 0.0039, gap: bool | None = None, overflow: bool = False,
-                   min_samples: int = 16, min_periods: float = 2.0, alias_fraction: float = 0.8) -> GammaEstimate:
+def estimate_gamma(
+    t,
+    a_g,
+    f_hz: float | None = None,
+    *,
+    odr_hz: float,
+    clip_g: tuple[float, float] | None = None,
+    lsb_g: float = 0.0039,
+    gap: bool | None = None,
+    overflow: bool = False,
+    min_samples: int = 16,
+    min_periods: float = 2.0,
+    alias_fraction: float = 0.8,
+) -> GammaEstimate:
     """Estimate Γ from samples at times ``t`` (s) of vertical acceleration ``a_g`` (g).
 
     ``odr_hz``: the data rate (for the aliasing and gap checks). ``clip_g``: (low, high) readable
@@ -80,7 +91,11 @@ def estimate_gamma(t, a_g, f_hz: float | None = None, *, odr_hz: float, clip_g: 
         flags.append("gap")
     if overflow:
         flags.append("overflow")
-    if clip_g is not None and n and (a.max() >= clip_g[1] - 0.5 * lsb_g or a.min() <= clip_g[0] + 0.5 * lsb_g):
+    if (
+        clip_g is not None
+        and n
+        and (a.max() >= clip_g[1] - 0.5 * lsb_g or a.min() <= clip_g[0] + 0.5 * lsb_g)
+    ):
         flags.append("clipped")
     if f_hz is not None and f_hz >= alias_fraction * odr_hz / 2:
         flags.append("aliasing")
@@ -117,7 +132,9 @@ def estimate_gamma(t, a_g, f_hz: float | None = None, *, odr_hz: float, clip_g: 
     else:
         var = float(cov[1, 1])
     f_sigma = math.sqrt(max(cov[3, 3], 0.0)) / (2 * math.pi) if f_hz is None else 0.0
-    return GammaEstimate(gamma, math.sqrt(max(var, 0.0)), w / (2 * math.pi), f_sigma, float(c), n, tuple(flags))
+    return GammaEstimate(
+        gamma, math.sqrt(max(var, 0.0)), w / (2 * math.pi), f_sigma, float(c), n, tuple(flags)
+    )
 
 
 def _estimate_frequency(tc: np.ndarray, a: np.ndarray, odr_hz: float) -> float | None:
@@ -134,6 +151,10 @@ def _estimate_frequency(tc: np.ndarray, a: np.ndarray, odr_hz: float) -> float |
         return None
     f0 = freqs[k]
     bin_hz = 1.0 / (n * dt)
-    res = minimize_scalar(lambda f: _lsq(tc, a, 2 * math.pi * f)[1], bounds=(max(f0 - bin_hz, 1e-6), f0 + bin_hz),
-                          method="bounded", options={"xatol": 1e-6 * f0})
+    res = minimize_scalar(
+        lambda f: _lsq(tc, a, 2 * math.pi * f)[1],
+        bounds=(max(f0 - bin_hz, 1e-6), f0 + bin_hz),
+        method="bounded",
+        options={"xatol": 1e-6 * f0},
+    )
     return float(res.x)

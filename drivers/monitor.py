@@ -34,8 +34,9 @@ class WindowGamma:
 
 
 class GammaMonitor:
-    def __init__(self, accel: Adxl345, window_s: float = 0.1,
-                 on_window: Callable[[WindowGamma], None] | None = None):
+    def __init__(
+        self, accel: Adxl345, window_s: float = 0.1, on_window: Callable[[WindowGamma], None] | None = None
+    ):
         if not window_s > 0:
             raise ValueError(f"window_s={window_s}: must be > 0 s")
         self.accel, self.window_s, self.on_window = accel, window_s, on_window
@@ -90,9 +91,15 @@ class GammaMonitor:
             if t[-1] < we:
                 break
             sel = (t >= self._ws) & (t < we)
-            est = estimate_gamma(t[sel], z[sel], f, odr_hz=self.accel.odr_hz, clip_g=self.accel.clip_g,
-                                 gap=bool(np.any(m[sel] & MARK_GAP)) or None,
-                                 overflow=bool(np.any(m[sel] & MARK_OVERFLOW)))
+            est = estimate_gamma(
+                t[sel],
+                z[sel],
+                f,
+                odr_hz=self.accel.odr_hz,
+                clip_g=self.accel.clip_g,
+                gap=bool(np.any(m[sel] & MARK_GAP)) or None,
+                overflow=bool(np.any(m[sel] & MARK_OVERFLOW)),
+            )
             w = WindowGamma(self._ws, we, est)
             self.windows.append(w)
             done.append(w)

@@ -46,19 +46,29 @@ class QuenchError(Exception):
     instrument = "bench"
 
 
+def _named(instrument: str, message: str) -> str:
+    return message if message.startswith(f"{instrument}:") else f"{instrument}: {message}"
+
+
 class InstrumentFault(QuenchError):
+    """An instrument failed or refused during the run."""
+
     def __init__(self, instrument: str, message: str):
-        super().__init__(message)
+        super().__init__(_named(instrument, message))
         self.instrument = instrument
 
 
 class GammaNotReached(QuenchError):
+    """Γ did not settle at Γ₀ or did not reach Γ_f in time."""
+
     instrument = "accelerometer"
 
 
 class InvalidSetpoint(QuenchError, ValueError):
+    """A protocol or setting refused before it was sent."""
+
     def __init__(self, instrument: str, message: str):
-        super().__init__(message)
+        super().__init__(_named(instrument, message))
         self.instrument = instrument
 
 
@@ -87,13 +97,22 @@ class QuenchResult:
 
 
 class QuenchProcedure:
-    def __init__(self, bench: Bench, protocol: QuenchProtocol,
-                 on_samples: Callable[[list[GammaSample]], None] | None = None,
-                 on_event: Callable[[str, float, dict], None] | None = None,
-                 on_progress: Callable[[float, float, str], None] | None = None,
-                 confirm: Callable[[str], bool] | None = None, gamma_tolerance: float = 0.05,
-                 window_s: float = 0.1, steady_windows: int = 5, prepare_timeout_s: float = 30.0,
-                 reach_timeout_s: float = 1.0, probe_gamma: float = 0.5, max_corrupt_fraction: float = 0.01):
+    def __init__(
+        self,
+        bench: Bench,
+        protocol: QuenchProtocol,
+        on_samples: Callable[[list[GammaSample]], None] | None = None,
+        on_event: Callable[[str, float, dict], None] | None = None,
+        on_progress: Callable[[float, float, str], None] | None = None,
+        confirm: Callable[[str], bool] | None = None,
+        gamma_tolerance: float = 0.05,
+        window_s: float = 0.1,
+        steady_windows: int = 5,
+        prepare_timeout_s: float = 30.0,
+        reach_timeout_s: float = 1.0,
+        probe_gamma: float = 0.5,
+        max_corrupt_fraction: float = 0.01,
+    ):
         self.bench, self.protocol = bench, protocol
         self.on_samples = on_samples or (lambda s: None)
         self.on_event = on_event or (lambda k, t, d: None)
@@ -123,19 +142,28 @@ class QuenchProcedure:
         acc = self.bench.accelerometer
         total = acc.frames_ok + acc.frames_corrupt
         if total > 3200 * 0.1 and acc.frames_corrupt > self.max_corrupt_fraction * total:
-            raise InstrumentError("accelerometer", f"{acc.frames_corrupt} of {total} stream frames corrupt "
-                                                   f"(CRC or sync), more than {self.max_corrupt_fraction:.1%}")
+            raise InstrumentError(
+                "accelerometer",
+                f"{acc.frames_corrupt} of {total} stream frames corrupt "
+                f"(CRC or sync), more than {self.max_corrupt_fraction:.1%}",
+            )
         if acc.overflows:
-            raise InstrumentError("accelerometer", f"sensor FIFO overflowed: {acc.samples_lost_overflow} "
-                                                   "samples lost (the host read too slowly)")
+            raise InstrumentError(
+                "accelerometer",
+                f"sensor FIFO overflowed: {acc.samples_lost_overflow} "
+                "samples lost (the host read too slowly)",
+            )
 
     # -- validation -------------------------------------------------------------------------------
     def validate(self) -> None:
         """Refuse a protocol this bench cannot run, before anything is sent."""
         p, cfg = self.protocol, self.bench.config
         if len(p.segments) != 2 or p.quench_index != 1:
-            raise InvalidSetpoint("bench", "the bench runs a preparation segment then one quench segment "
-                                           f"(got {len(p.segments)} segments, quench_index={p.quench_index})")
+            raise InvalidSetpoint(
+                "bench",
+                "the bench runs a preparation segment then one quench segment "
+                f"(got {len(p.segments)} segments, quench_index={p.quench_index})",
+            )
         lim = cfg.limits
         nyq = 0.8 * cfg.odr_hz / 2
         for slot, seg in zip((1, 2), p.segments, strict=True):
@@ -145,9 +173,12 @@ class QuenchProcedure:
             if seg.gamma <= 0:
                 raise InvalidSetpoint(name, f"Γ={seg.gamma} refused: must be > 0")
             if not lim.f_min_hz <= seg.f_hz <= min(lim.f_max_hz, nyq):
-                raise InvalidSetpoint(name, f"f={seg.f_hz} Hz refused: allowed {lim.f_min_hz:g}.."
-                                            f"{min(lim.f_max_hz, nyq):g} Hz (generator limits and 0.4 × the "
-                                            f"accelerometer's {cfg.odr_hz:g} Hz data rate)")
+                raise InvalidSetpoint(
+                    name,
+                    f"f={seg.f_hz} Hz refused: allowed {lim.f_min_hz:g}.."
+                    f"{min(lim.f_max_hz, nyq):g} Hz (generator limits and 0.4 × the "
+                    f"accelerometer's {cfg.odr_hz:g} Hz data rate)",
+                )
         if not p.segments[1].duration_s > 0:
             raise InvalidSetpoint("bench", "the quench segment needs a duration > 0 s")
 
@@ -171,7 +202,9 @@ class QuenchProcedure:
     def _deliver(self, ws: list[WindowGamma], t_ref: float) -> None:
         if not ws:
             return
-        samples = [GammaSample(w.t_mid - t_ref, w.estimate.gamma, w.estimate.sigma, w.estimate.flags) for w in ws]
+        samples = [
+            GammaSample(w.t_mid - t_ref, w.estimate.gamma, w.estimate.sigma, w.estimate.flags) for w in ws
+        ]
         self.n_samples += len(samples)
         self.on_samples(samples)
 
@@ -185,7 +218,11 @@ class QuenchProcedure:
     def _progress(self, t_abs: float, message: str, force: bool = False) -> None:
         if force or t_abs - self._last_progress >= 0.25:
             self._last_progress = t_abs
-            t_s = t_abs - self._t_quench if self._t_quench is not None else -self.protocol.segments[0].duration_s
+            t_s = (
+                t_abs - self._t_quench
+                if self._t_quench is not None
+                else -self.protocol.segments[0].duration_s
+            )
             self.on_progress(t_s, self.protocol.t_end, message)
 
     def _last_gamma_text(self) -> str:
@@ -230,7 +267,9 @@ class QuenchProcedure:
         self._event("safe", t_end, {"problems": problems, "status": "failed" if failure else status})
         if failure is not None:
             if problems:
-                failure.args = (f"{failure.args[0]}; the bench could not be made fully safe: {'; '.join(problems)}",)
+                failure.args = (
+                    f"{failure.args[0]}; the bench could not be made fully safe: {'; '.join(problems)}",
+                )
             raise failure
         self._progress(t_end, f"{status}: {self.n_samples} samples", force=True)
         return QuenchResult(status, self.n_samples, bench.identities(), self.protocol, self.events)
@@ -243,37 +282,60 @@ class QuenchProcedure:
         self._progress(clock.now(), f"calibrating generator 2 at {quench.f_hz:g} Hz", force=True)
         bench.select(2)
         target = min(self.probe_gamma, quench.gamma)
-        probe = cal.tune_amplitude(2, quench.f_hz, target, tolerance=0.02 * target,
-                                   vpp_start=0.02 * bench.generator(2).limits.vpp_ceiling)
+        probe = cal.tune_amplitude(
+            2,
+            quench.f_hz,
+            target,
+            tolerance=0.02 * target,
+            vpp_start=0.02 * bench.generator(2).limits.vpp_ceiling,
+        )
         vpp2 = probe.vpp * quench.gamma / probe.gamma
         lim = bench.generator(2).limits
         if vpp2 > lim.vpp_ceiling:
-            raise InvalidSetpoint("generator 2", f"Γ_f={quench.gamma} at {quench.f_hz:g} Hz needs {vpp2:.3g} Vpp "
-                                                 f"(measured {probe.gamma:.3f} at {probe.vpp:.3g} Vpp), above the "
-                                                 f"amplitude ceiling {lim.vpp_ceiling:g} Vpp")
+            raise InvalidSetpoint(
+                "generator 2",
+                f"Γ_f={quench.gamma} at {quench.f_hz:g} Hz needs {vpp2:.3f} Vpp "
+                f"(measured {probe.gamma:.3f} at {probe.vpp:.3g} Vpp), above the "
+                f"amplitude ceiling {lim.vpp_ceiling:g} Vpp",
+            )
         t_rel = bench.select(1)
         self.monitor.set_frequency(prep.f_hz, t_rel)
         bench.generator(2).set_sine(quench.f_hz, vpp2)
-        self._event("calibrated", clock.now(), {"generator": 2, "f_hz": quench.f_hz, "vpp": vpp2,
-                                                "probe_gamma": probe.gamma, "probe_vpp": probe.vpp})
+        self._event(
+            "calibrated",
+            clock.now(),
+            {
+                "generator": 2,
+                "f_hz": quench.f_hz,
+                "vpp": vpp2,
+                "probe_gamma": probe.gamma,
+                "probe_vpp": probe.vpp,
+            },
+        )
         # generator 1 at Γ₀, closed loop
-        self._progress(clock.now(), f"tuning generator 1 to Γ₀ = {prep.gamma:g} at {prep.f_hz:g} Hz", force=True)
-        p1 = cal.tune_amplitude(1, prep.f_hz, prep.gamma, tolerance=0.1 * self.tol,
-                                vpp_start=probe.vpp * 0.5)
-        self._event("tuned", clock.now(), {"generator": 1, "f_hz": prep.f_hz, "vpp": p1.vpp, "gamma": p1.gamma})
+        self._progress(
+            clock.now(), f"tuning generator 1 to Γ₀ = {prep.gamma:g} at {prep.f_hz:g} Hz", force=True
+        )
+        p1 = cal.tune_amplitude(1, prep.f_hz, prep.gamma, tolerance=0.1 * self.tol, vpp_start=probe.vpp * 0.5)
+        self._event(
+            "tuned", clock.now(), {"generator": 1, "f_hz": prep.f_hz, "vpp": p1.vpp, "gamma": p1.gamma}
+        )
         # steady within tolerance
         deadline = clock.now() + self.prepare_timeout_s
         start = len(self.monitor.windows)
         while True:
             self._check()
             self.monitor.poll()
-            recent = [w.estimate for w in self.monitor.windows[start:]][-self.steady_windows:]
+            recent = [w.estimate for w in self.monitor.windows[start:]][-self.steady_windows :]
             if len(recent) == self.steady_windows and all(
-                    e.gamma is not None and abs(e.gamma - prep.gamma) <= self.tol for e in recent):
+                e.gamma is not None and abs(e.gamma - prep.gamma) <= self.tol for e in recent
+            ):
                 break
             if clock.now() > deadline:
-                raise GammaNotReached(f"accelerometer: Γ did not settle at {prep.gamma} ± {self.tol} within "
-                                      f"{self.prepare_timeout_s} s with generator 1 ({self._last_gamma_text()})")
+                raise GammaNotReached(
+                    f"accelerometer: Γ did not settle at {prep.gamma} ± {self.tol} within "
+                    f"{self.prepare_timeout_s} s with generator 1 ({self._last_gamma_text()})"
+                )
             self._progress(clock.now(), f"preparing: {self._last_gamma_text()}")
         t_prepared = clock.now()
         self._event("prepared", t_prepared, {"gamma0": prep.gamma, "f0_hz": prep.f_hz})
@@ -290,8 +352,9 @@ class QuenchProcedure:
         self._t_quench = t_q
         self.monitor.set_frequency(quench.f_hz, t_q)
         self._release_held(t_q)
-        self._emit_event("relay_switched", 0.0, {"from": 1, "to": 2, "f_hz": quench.f_hz,
-                                                 "gamma_f": quench.gamma})
+        self._emit_event(
+            "relay_switched", 0.0, {"from": 1, "to": 2, "f_hz": quench.f_hz, "gamma_f": quench.gamma}
+        )
         reached = False
         t_end = t_q + quench.duration_s
         while self.monitor.last_t < t_end:
@@ -299,15 +362,22 @@ class QuenchProcedure:
             new = self.monitor.poll()
             if not reached:
                 for w in new:
-                    if w.t_start >= t_q and w.estimate.gamma is not None and \
-                            abs(w.estimate.gamma - quench.gamma) <= self.tol:
+                    if (
+                        w.t_start >= t_q
+                        and w.estimate.gamma is not None
+                        and abs(w.estimate.gamma - quench.gamma) <= self.tol
+                    ):
                         reached = True
-                        self._emit_event("gamma_reached", w.t_mid - t_q, {"gamma": w.estimate.gamma,
-                                                                           "sigma": w.estimate.sigma})
+                        self._emit_event(
+                            "gamma_reached",
+                            w.t_mid - t_q,
+                            {"gamma": w.estimate.gamma, "sigma": w.estimate.sigma},
+                        )
                         break
                 if not reached and self.monitor.last_t - t_q > self.reach_timeout_s:
                     raise GammaNotReached(
                         f"accelerometer: Γ did not reach Γ_f = {quench.gamma} ± {self.tol} within "
                         f"{self.reach_timeout_s} s of the quench ({self._last_gamma_text()}); did the relay "
-                        f"switch and is generator 2 on its setting?")
+                        f"switch and is generator 2 on its setting?"
+                    )
             self._progress(clock.now(), self._last_gamma_text())

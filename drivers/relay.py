@@ -27,8 +27,9 @@ def command_bytes(channel: int, state: int) -> bytes:
 
 
 class UsbRelay:
-    def __init__(self, url: str, channel: int = 1, readback: bool = False, timeout_s: float = 0.5,
-                 name: str = "relay"):
+    def __init__(
+        self, url: str, channel: int = 1, readback: bool = False, timeout_s: float = 0.5, name: str = "relay"
+    ):
         if not 1 <= channel <= 8:
             raise SetpointError(name, f"channel={channel}: must be 1..8")
         self.name, self.url, self.channel, self.readback = name, url, channel, readback
@@ -37,9 +38,14 @@ class UsbRelay:
         self.energised = False
 
     def identity(self) -> dict:
-        return {"model": "CH340 USB relay module", "port": self.url, "channel": self.channel,
-                "readback": self.readback, "connected": bool(self.port and self.port.is_open),
-                "energised": self.energised}
+        return {
+            "model": "CH340 USB relay module",
+            "port": self.url,
+            "channel": self.channel,
+            "readback": self.readback,
+            "connected": bool(self.port and self.port.is_open),
+            "energised": self.energised,
+        }
 
     def _send(self, data: bytes) -> None:
         try:
@@ -54,8 +60,11 @@ class UsbRelay:
         if self.readback:
             state = self.query()
             if state != self.energised:
-                raise InstrumentError(self.name, f"commanded {'on' if energise else 'off'} but the module "
-                                                 f"reports {'on' if state else 'off'}")
+                raise InstrumentError(
+                    self.name,
+                    f"commanded {'on' if energise else 'off'} but the module "
+                    f"reports {'on' if state else 'off'}",
+                )
 
     def energise(self) -> None:
         """COM → NO."""
@@ -76,9 +85,12 @@ class UsbRelay:
         except (serial.SerialException, OSError) as exc:
             raise InstrumentError(self.name, f"status query on {self.url} failed: {exc}") from None
         if len(reply) < 4:
-            raise InstrumentError(self.name, f"no answer to the status query "
-                                             f"({command_bytes(self.channel, 2).hex(' ')}) within "
-                                             f"{self.timeout_s} s on {self.url}")
+            raise InstrumentError(
+                self.name,
+                f"no answer to the status query "
+                f"({command_bytes(self.channel, 2).hex(' ')}) within "
+                f"{self.timeout_s} s on {self.url}",
+            )
         if reply[0] != 0xA0 or reply[1] != self.channel or (sum(reply[:3]) & 0xFF) != reply[3]:
             raise InstrumentError(self.name, f"malformed status reply {reply.hex(' ')}")
         return reply[2] == 1

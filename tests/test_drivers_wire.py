@@ -28,10 +28,16 @@ def test_relay_on_off_and_status_bytes(sim):
     relay = UsbRelay("simrelay://wire?readback=1", readback=True)
     relay.energise()
     relay.release()
-    assert tx(relay.port) == [bytes.fromhex("A0 01 01 A2"), bytes.fromhex("A0 01 02 A3"),
-                              bytes.fromhex("A0 01 00 A1"), bytes.fromhex("A0 01 02 A3")]
-    assert [d for k, d in relay.port.wire_log if k == "rx"] == [bytes.fromhex("A0 01 01 A2"),
-                                                               bytes.fromhex("A0 01 00 A1")]
+    assert tx(relay.port) == [
+        bytes.fromhex("A0 01 01 A2"),
+        bytes.fromhex("A0 01 02 A3"),
+        bytes.fromhex("A0 01 00 A1"),
+        bytes.fromhex("A0 01 02 A3"),
+    ]
+    assert [d for k, d in relay.port.wire_log if k == "rx"] == [
+        bytes.fromhex("A0 01 01 A2"),
+        bytes.fromhex("A0 01 00 A1"),
+    ]
     assert command_bytes(2, 1) == bytes.fromhex("A0 02 01 A3")
 
 
@@ -72,8 +78,13 @@ def test_adxl345_bring_up_register_writes(sim):
     assert writes == ["W 2D 00", "W 2C 0F", "W 31 0A", "W 38 90", "W 2D 08"]
     assert lines[:3] == [b"S 0\n", b"?\n", b"R 00 1\n"]
     # every write is verified by reading the register back
-    assert [x for x in lines if x.startswith(b"R ")][1:] == [b"R 2D 1\n", b"R 2C 1\n", b"R 31 1\n", b"R 38 1\n",
-                                                             b"R 2D 1\n"]
+    assert [x for x in lines if x.startswith(b"R ")][1:] == [
+        b"R 2D 1\n",
+        b"R 2C 1\n",
+        b"R 31 1\n",
+        b"R 38 1\n",
+        b"R 2D 1\n",
+    ]
     assert acc.clip_g == pytest.approx((-2048 * 0.0039, 2047 * 0.0039))
 
 
@@ -101,7 +112,9 @@ def test_stream_frames_decode_with_sequence_and_crc(sim):
 
 def test_crc8_check_value_and_frame_layout():
     assert wire.crc8(b"123456789") == 0xF4  # the CRC-8 (poly 0x07) check value
-    raw = wire.encode_frames(np.array([7], np.uint32), np.array([[1, -2, 256]], np.int16), np.array([1], np.uint8))
+    raw = wire.encode_frames(
+        np.array([7], np.uint32), np.array([[1, -2, 256]], np.int16), np.array([1], np.uint8)
+    )
     assert raw[:13] == bytes.fromhex("A5 5A 07 00 00 00 01 00 FE FF 00 01 01")
     assert raw[13] == wire.crc8(raw[2:13])
 
@@ -112,15 +125,27 @@ def test_scpi_setting_followed_by_error_queue_check(sim):
     inst.port.wire_log.clear()
     ch.set_sine(125.0, 1.0)
     ch.output(True)
-    assert tx(inst.port) == [b"SOUR1:FREQ 125\n", b"SOUR1:VOLT 1\n", b"SYST:ERR?\n", b"OUTP1 1\n", b"SYST:ERR?\n"]
+    assert tx(inst.port) == [
+        b"SOUR1:FREQ 125\n",
+        b"SOUR1:VOLT 1\n",
+        b"SYST:ERR?\n",
+        b"OUTP1 1\n",
+        b"SYST:ERR?\n",
+    ]
     assert sim.generators[1].f_hz == 125.0 and sim.generators[1].on
 
 
 def test_scpi_opening_dialogue(sim):
     inst = ScpiInstrument("simscpi://wire?slot=1", name="generator 1")
     inst.channel(1)
-    assert tx(inst.port) == [b"*IDN?\n", b"*CLS\n", b"SOUR1:FUNC SIN\n", b"SOUR1:VOLT:UNIT VPP\n",
-                             b"OUTP1:LOAD INF\n", b"SYST:ERR?\n"]
+    assert tx(inst.port) == [
+        b"*IDN?\n",
+        b"*CLS\n",
+        b"SOUR1:FUNC SIN\n",
+        b"SOUR1:VOLT:UNIT VPP\n",
+        b"OUTP1:LOAD INF\n",
+        b"SYST:ERR?\n",
+    ]
     assert inst.idn.startswith("Keysight Technologies,33522B")
 
 
@@ -136,7 +161,9 @@ def test_scpi_rigol_dialect(sim):
 
 def test_scpi_error_from_the_instrument_is_raised_with_the_command(sim):
     inst = ScpiInstrument("simscpi://wire?slot=1", name="generator 1")
-    with pytest.raises(InstrumentError, match=r"generator 1: refused 'SOUR1:VOLT 50'.*-222,\"Data out of range\""):
+    with pytest.raises(
+        InstrumentError, match=r"generator 1: refused 'SOUR1:VOLT 50'.*-222,\"Data out of range\""
+    ):
         inst.checked("SOUR1:VOLT 50")
     assert inst.errors() == []  # the queue was drained
 
@@ -145,8 +172,11 @@ def test_invalid_setpoints_refused_before_anything_is_sent(sim):
     inst = ScpiInstrument("simscpi://wire?slot=1", name="generator 1")
     ch = inst.channel(1, name="generator 1")
     inst.port.wire_log.clear()
-    for f, v, match in ((-5.0, 1.0, "frequency -5.0 Hz refused"), (125.0, 7.0, "above|allowed 0.001..5 Vpp"),
-                        (float("nan"), 1.0, "frequency nan")):
+    for f, v, match in (
+        (-5.0, 1.0, "frequency -5.0 Hz refused"),
+        (125.0, 7.0, "above|allowed 0.001..5 Vpp"),
+        (float("nan"), 1.0, "frequency nan"),
+    ):
         with pytest.raises(SetpointError, match=match):
             ch.set_sine(f, v)
     assert tx(inst.port) == []

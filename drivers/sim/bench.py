@@ -105,8 +105,9 @@ class SimBench:
         self.relay_log: list[tuple[float, bool]] = []
 
     # -- generators -------------------------------------------------------------------------------
-    def set_generator(self, slot: int, f_hz: float | None = None, vpp: float | None = None,
-                      on: bool | None = None) -> None:
+    def set_generator(
+        self, slot: int, f_hz: float | None = None, vpp: float | None = None, on: bool | None = None
+    ) -> None:
         """Change generator ``slot`` now (simulated time)."""
         with self.lock:
             t = self.clock.now()

@@ -64,8 +64,9 @@ class SimPort(SerialBase):
             try:
                 opts[key] = allowed[key](values[-1])
             except ValueError:
-                raise SerialException(f"{self.scheme}:// option {key}={values[-1]!r}: "
-                                      f"must be {allowed[key].__name__}") from None
+                raise SerialException(
+                    f"{self.scheme}:// option {key}={values[-1]!r}: must be {allowed[key].__name__}"
+                ) from None
         self.opts = opts
 
     def _reconfigure_port(self) -> None:
@@ -80,8 +81,9 @@ class SimPort(SerialBase):
         drop = self.opts.get("drop_after")
         if drop is not None and self.bench.clock.now() - self._t_open >= drop:
             self.on_unplugged()
-            raise SerialException(f"{self.scheme}://{self.bench.name}: device disconnected "
-                                  "(read failed: no such device)")
+            raise SerialException(
+                f"{self.scheme}://{self.bench.name}: device disconnected (read failed: no such device)"
+            )
 
     def stalled(self) -> bool:
         s0 = self.opts.get("stall_after")
@@ -104,8 +106,11 @@ class SimPort(SerialBase):
         while True:
             with self._io_lock:
                 self.pump()
-                if len(self._rx) >= size or self._timeout == 0 or (
-                        deadline is not None and clock.now() >= deadline):
+                if (
+                    len(self._rx) >= size
+                    or self._timeout == 0
+                    or (deadline is not None and clock.now() >= deadline)
+                ):
                     out = bytes(self._rx[:size])
                     del self._rx[:size]
                     if len(out) <= 64:

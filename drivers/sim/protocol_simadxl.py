@@ -69,9 +69,11 @@ class Serial(SimPort):
                     raise ValueError("register range outside 0x00..0x3F or n outside 1..64")
                 if addr <= DATAX0 < addr + n:
                     counts = s.sample_counts(np.array([self.bench.clock.now()]))[0]
-                    s.regs[DATAX0:DATAX0 + 6] = counts.astype("<i2").tobytes()
+                    s.regs[DATAX0 : DATAX0 + 6] = counts.astype("<i2").tobytes()
                 s.regs[FIFO_STATUS] = 0
-                self.reply(("OK " + " ".join(f"{s.read(a):02X}" for a in range(addr, addr + n)) + "\n").encode())
+                self.reply(
+                    ("OK " + " ".join(f"{s.read(a):02X}" for a in range(addr, addr + n)) + "\n").encode()
+                )
             elif parts[:1] == ["W"] and len(parts) == 3:
                 addr, value = int(parts[1], 16), int(parts[2], 16)
                 if not (0 <= addr < 64 and 0 <= value <= 0xFF):

@@ -21,8 +21,10 @@ from drivers.sim.port import SimPort
 
 F_MIN, F_MAX = 1e-6, 20e6
 V_MIN, V_MAX = 1e-3, 10.0
-_IDN = {"keysight": "Keysight Technologies,33522B,SIM00001,5.03-3.15-2.00-58-00",
-        "rigol": "Rigol Technologies,DG1022Z,SIMDG0001,00.03.00"}
+_IDN = {
+    "keysight": "Keysight Technologies,33522B,SIM00001,5.03-3.15-2.00-58-00",
+    "rigol": "Rigol Technologies,DG1022Z,SIMDG0001,00.03.00",
+}
 
 
 class Serial(SimPort):
@@ -34,6 +36,7 @@ class Serial(SimPort):
         if self.dialect not in _IDN:
             self.is_open = False
             from serial import SerialException
+
             raise SerialException(f"simscpi:// dialect={self.dialect!r}: must be keysight or rigol")
         slot = self.opts.get("slot", 1)
         nch = self.opts.get("channels", 1)
@@ -134,8 +137,9 @@ class Serial(SimPort):
                 return
             if m.group(3):
                 on = b.generators[slot].on
-                self.reply((("ON" if on else "OFF") if self.dialect == "rigol" else str(int(on))).encode()
-                           + b"\n")
+                self.reply(
+                    (("ON" if on else "OFF") if self.dialect == "rigol" else str(int(on))).encode() + b"\n"
+                )
             elif m.group(2):
                 if arg.upper() not in ("INF", "INFINITY", "50"):
                     self._err(-224, "Illegal parameter value")

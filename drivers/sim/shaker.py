@@ -90,8 +90,8 @@ class Shaker:
 
     def set_drive(self, t: float, amplitude_v: float, f_hz: float, phase: float) -> None:
         i = bisect.bisect_left(self._starts, t)
-        del self._starts[max(i, 1):]
-        del self._pieces[max(i, 1):]
+        del self._starts[max(i, 1) :]
+        del self._pieces[max(i, 1) :]
         z0, v0 = self._state_scalar(t)
         w = 2.0 * math.pi * f_hz
         h = self.params.response(f_hz) if amplitude_v else 0j
@@ -124,8 +124,9 @@ class Shaker:
             cs, sn = np.cos(self._wd * s), np.sin(self._wd * s)
             ph = np.exp(1j * w * s)
             zi = (zc * ph).imag + e * (c1 * cs + c2 * sn)
-            vi = (1j * w * zc * ph).imag + e * ((-self._alpha * c1 + self._wd * c2) * cs
-                                                 + (-self._alpha * c2 - self._wd * c1) * sn)
+            vi = (1j * w * zc * ph).imag + e * (
+                (-self._alpha * c1 + self._wd * c2) * cs + (-self._alpha * c2 - self._wd * c1) * sn
+            )
             drive = u * np.sin(w * s + phi)
             z[m], v[m] = zi, vi
             a[m] = p.k * drive - (p.omega0 / p.q) * vi - p.omega0**2 * zi

@@ -23,13 +23,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--prep", type=float, default=5.0, help="shaking at Γ₀ once steady, s (default 5)")
     p.add_argument("--duration", type=float, default=120.0, help="logging after the quench, s (default 120)")
     p.add_argument("--bench", choices=("sim", "real"), default="sim", help="simulated or real bench")
-    p.add_argument("--generators", choices=("manual", "scpi", "scpi2ch", "direct"), default="manual",
-                   help="generator wiring (default manual: operator-set generators and the relay)")
+    p.add_argument(
+        "--generators",
+        choices=("manual", "scpi", "scpi2ch", "direct"),
+        default="manual",
+        help="generator wiring (default manual: operator-set generators and the relay)",
+    )
     p.add_argument("--relay", help="relay port (real bench), e.g. /dev/ttyUSB0")
     p.add_argument("--accelerometer", help="ADXL345 bridge port (real bench), e.g. /dev/ttyACM0")
-    p.add_argument("--generator-port", action="append", default=[], help="SCPI generator port(s) (real bench)")
-    p.add_argument("--speed", type=float, default=1.0,
-                   help="simulated bench only: simulated seconds per real second (default 1: real time)")
+    p.add_argument(
+        "--generator-port", action="append", default=[], help="SCPI generator port(s) (real bench)"
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="simulated bench only: simulated seconds per real second (default 1: real time)",
+    )
     p.add_argument("--tolerance", type=float, default=0.05, help="Γ tolerance (default 0.05)")
     p.add_argument("--out", help="CSV path (default quench-<UTC time>.csv)")
     p.set_defaults(func=run)
@@ -45,22 +55,32 @@ def run(args: argparse.Namespace) -> int:
     from drivers.quench import QuenchError, QuenchProcedure
 
     try:
-        protocol = QuenchProtocol.quench(args.gamma0, args.gamma_f, f0_hz=args.f0, f_hz=args.f,
-                                         prep_s=args.prep, duration_s=args.duration)
+        protocol = QuenchProtocol.quench(
+            args.gamma0, args.gamma_f, f0_hz=args.f0, f_hz=args.f, prep_s=args.prep, duration_s=args.duration
+        )
         if not args.prep > 0:
             raise ProtocolError(f"--prep={args.prep}: the bench needs a preparation time > 0 s")
         ports = (args.generator_port + [None, None])[:2]
-        config = BenchConfig(generators=args.generators, relay_url=args.relay, accelerometer_url=args.accelerometer,
-                             generator_urls=tuple(ports), speed=args.speed if args.bench == "sim" else 1.0,
-                             notify=(lambda m: tqdm.write(f"operator: {m}")) if args.bench == "real" else None)
+        config = BenchConfig(
+            generators=args.generators,
+            relay_url=args.relay,
+            accelerometer_url=args.accelerometer,
+            generator_urls=tuple(ports),
+            speed=args.speed if args.bench == "sim" else 1.0,
+            notify=(lambda m: tqdm.write(f"operator: {m}")) if args.bench == "real" else None,
+        )
         bench = open_bench(args.bench, config)
     except (ProtocolError, InstrumentError, ValueError) as exc:
         print(f"shakelab: {exc}", file=sys.stderr)
         return 2
     path = args.out or f"quench-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}.csv"
     log = GammaCsv(path, protocol, bench.identities())
-    bar = tqdm(total=round(protocol.t_end - protocol.t_start, 1), unit="s", desc="preparing",
-               bar_format="{desc} {percentage:3.0f}%|{bar}| t={postfix}")
+    bar = tqdm(
+        total=round(protocol.t_end - protocol.t_start, 1),
+        unit="s",
+        desc="preparing",
+        bar_format="{desc} {percentage:3.0f}%|{bar}| t={postfix}",
+    )
     done = [0.0]
 
     def progress(t_s: float, t_end_s: float, message: str) -> None:
@@ -74,8 +94,15 @@ def run(args: argparse.Namespace) -> int:
         bar.clear()
         return input(f"{message} — done? [y/N] ").strip().lower() in ("y", "yes")
 
-    proc = QuenchProcedure(bench, protocol, on_samples=log.samples, on_event=log.event, on_progress=progress,
-                           confirm=None if args.bench == "sim" else confirm, gamma_tolerance=args.tolerance)
+    proc = QuenchProcedure(
+        bench,
+        protocol,
+        on_samples=log.samples,
+        on_event=log.event,
+        on_progress=progress,
+        confirm=None if args.bench == "sim" else confirm,
+        gamma_tolerance=args.tolerance,
+    )
     got = []
 
     def stop(signum, frame):

@@ -1,0 +1,178 @@
+"""The quench against the simulated bench, through the real drivers and pyserial (simulated clock)."""
+
+import threading
+
+import numpy as np
+import pytest
+
+from drivers.bench import BenchConfig, open_bench
+from drivers.calibrate import Calibrator
+from drivers.errors import SetpointError
+from drivers.monitor import GammaMonitor
+from drivers.protocol import QuenchProtocol
+from drivers.quench import InvalidSetpoint, QuenchProcedure
+
+SPEED = 40.0
+
+
+def run_quench(gamma_f, generators="manual", prep_s=1.0, duration_s=3.0, **kw):
+    bench = open_bench("sim", BenchConfig(generators=generators, speed=SPEED))
+    samples, events = [], []
+    proc = QuenchProcedure(
+        bench,
+        QuenchProtocol.quench(1.68, gamma_f, prep_s=prep_s, duration_s=duration_s),
+        on_samples=samples.extend,
+        on_event=lambda k, t, d: events.append((k, t, d)),
+        **kw,
+    )
+    try:
+        result = proc.run()
+        safe = bench.sim.is_safe()
+    finally:
+        bench.close()
+    return result, samples, events, safe
+
+
+def check_gamma_log(samples, events, gamma_f, duration_s, tol=0.05):
+    t_prep = next(t for k, t, _ in events if k == "prepared")
+    t = np.array([s.t_s for s in samples])
+    g = np.array([np.nan if s.gamma is None else s.gamma for s in samples])
+    before = (t > t_prep) & (t < 0)
+    after = t > 1.0
+    assert before.sum() >= 8 and after.sum() >= 0.9 * (duration_s - 1.0) / 0.11
+    assert np.all(np.abs(g[before] - 1.68) <= tol), g[before]
+    assert np.all(np.abs(g[after] - gamma_f) <= tol), g[after]
+    return t, g
+
+
+@pytest.mark.parametrize("gamma_f", [2.6, 3.36, 4.4])
+def test_quench_reaches_targets(gamma_f):
+    result, samples, events, safe = run_quench(gamma_f)
+    assert result.status == "completed" and result.n_samples == len(samples)
+    check_gamma_log(samples, events, gamma_f, 3.0)
+    kinds = [k for k, _, _ in events]
+    assert kinds.index("prepared") < kinds.index("relay_switched") < kinds.index("gamma_reached")
+    assert dict((k, t) for k, t, _ in events)["relay_switched"] == 0.0
+    assert safe
+    t = [s.t_s for s in samples]
+    assert t == sorted(t) and t[0] < -1.0 and t[-1] > 2.8
+
+
+@pytest.mark.parametrize("generators", ["scpi", "scpi2ch", "direct"])
+def test_quench_with_scpi_generators(generators):
+    result, samples, events, safe = run_quench(3.36, generators=generators, duration_s=2.0)
+    assert result.status == "completed" and safe
+    check_gamma_log(samples, events, 3.36, 2.0)
+    assert result.identities["generator 2"]["setpoint"]["output"] is False
+
+
+def test_default_bench_gives_the_studys_gammas_at_one_volt():
+    bench = open_bench("sim", BenchConfig(generators="scpi", speed=SPEED))
+    try:
+        mon = GammaMonitor(bench.accelerometer)
+        cal = Calibrator(bench, mon)
+        bench.accelerometer.start_stream()
+        bench.select(1)
+        g1 = cal.measure(1, 125.0, 1.0)
+        bench.select(2)
+        g2 = cal.measure(2, 78.0, 1.0)
+    finally:
+        bench.close()
+    assert g1.gamma == pytest.approx(1.68, abs=0.01)
+    assert g2.gamma == pytest.approx(3.36, abs=0.01)
+
+
+def test_plate_motion_continuous_through_a_relay_switch():
+    bench = open_bench("sim", BenchConfig(generators="scpi", speed=SPEED))
+    try:
+        sim = bench.sim
+        for slot, f in ((1, 125.0), (2, 78.0)):
+            bench.generator(slot).set_sine(f, 1.0)
+            bench.generator(slot).output(True)
+        bench.clock.sleep(0.3)
+        t_sw = bench.select(2)
+        t = np.linspace(t_sw - 0.005, t_sw + 0.05, 200001)
+        z, v, a = sim.shaker.state(t)
+        dt = t[1] - t[0]
+        # no jumps: steps bounded by the largest velocity/acceleration times the step
+        assert np.max(np.abs(np.diff(z))) <= np.max(np.abs(v)) * dt * 1.01
+        assert np.max(np.abs(np.diff(v))) <= np.max(np.abs(a)) * dt * 1.01
+    finally:
+        bench.close()
+
+
+def test_abort_from_another_thread_ends_safe_with_data_kept():
+    bench = open_bench("sim", BenchConfig(speed=10.0))
+    samples = []
+    proc = QuenchProcedure(
+        bench, QuenchProtocol.quench(1.68, 3.36, prep_s=1.0, duration_s=60.0), on_samples=samples.extend
+    )
+
+    def abort_after_quench(kind, t_s, detail):
+        if kind == "gamma_reached":
+            threading.Timer(0.05, proc.abort).start()
+
+    proc.on_event = abort_after_quench
+    try:
+        result = proc.run()
+        assert result.status == "aborted"
+        assert bench.sim.is_safe()
+        assert samples and samples[0].t_s < 0 and 0 < samples[-1].t_s < 30
+    finally:
+        bench.close()
+
+
+def test_invalid_setpoints_refused_before_anything_is_sent():
+    bench = open_bench("sim", BenchConfig(generators="scpi", speed=SPEED))
+    try:
+        ports = [bench.generators[s].inst.port for s in (1, 2)]
+        for p in ports:
+            p.wire_log.clear()
+        for proto, match in (
+            (QuenchProtocol.quench(1.68, 6.5), "Γ=6.5 refused: above Γ_max=6"),
+            (QuenchProtocol.quench(1.68, 3.0, f_hz=1400.0), "f=1400.0 Hz refused"),
+            (QuenchProtocol.quench(0.0, 3.0), "Γ=0.0 refused"),
+        ):
+            with pytest.raises(InvalidSetpoint, match=match):
+                QuenchProcedure(bench, proto).run()
+        assert all(len(p.wire_log) == 0 for p in ports)
+        assert bench.accelerometer.streaming is False
+    finally:
+        bench.close()
+
+
+def test_amplitude_above_ceiling_refused_with_what_it_would_need():
+    bench = open_bench("sim", BenchConfig(speed=SPEED))
+    bench.generators[2].limits = type(bench.generators[2].limits)(vpp_ceiling=0.9)
+    try:
+        with pytest.raises(InvalidSetpoint, match=r"generator 2: Γ_f=3.36 at 78 Hz needs (0.99|1.00)\d Vpp.*ceiling 0.9 Vpp"):
+            QuenchProcedure(bench, QuenchProtocol.quench(1.68, 3.36, prep_s=0.5, duration_s=1.0)).run()
+        assert bench.sim.is_safe()
+    finally:
+        bench.close()
+
+
+def test_calibrator_never_exceeds_gamma_max():
+    bench = open_bench("sim", BenchConfig(generators="scpi", speed=SPEED))
+    try:
+        mon = GammaMonitor(bench.accelerometer)
+        cal = Calibrator(bench, mon, gamma_max=3.0)
+        bench.accelerometer.start_stream()
+        bench.select(2)
+        with pytest.raises(SetpointError, match="allowed 0 < Γ <= Γ_max=3.0"):
+            cal.tune_amplitude(2, 78.0, 3.5, 0.02)
+        p = cal.tune_amplitude(2, 78.0, 2.9, 0.02, vpp_start=0.05)
+        assert p.gamma == pytest.approx(2.9, abs=0.02)
+        assert max(q.gamma for q in cal.points) <= 3.0
+        bench.select(1)
+        cal.points.clear()
+        f = cal.tune_frequency(1, 1.0, 2.0, f_lo=95.0, f_hi=125.0)
+        assert f.gamma == pytest.approx(2.0, abs=0.02) and 95.0 < f.f_hz < 125.0 and f.vpp == 1.0
+        assert max(q.gamma for q in cal.points) <= 3.0
+        cal.points.clear()
+        # at 1 Vpp, 90 Hz would give Γ ≈ 3.08 > Γ_max: found at a quarter of the amplitude, refused
+        with pytest.raises(SetpointError, match=r"at 1 Vpp, 90 Hz would give Γ ≈ 3.0"):
+            cal.tune_frequency(1, 1.0, 2.0, f_lo=90.0, f_hi=125.0)
+        assert max(q.gamma for q in cal.points) < 1.0
+    finally:
+        bench.close()
