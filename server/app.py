@@ -7,6 +7,7 @@ active are marked ``interrupted``; the control token is resolved (see :mod:`serv
 from __future__ import annotations
 
 import logging
+import re
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
@@ -33,12 +34,15 @@ def explain_validation(exc: RequestValidationError) -> tuple[str, list[dict]]:
         loc = [str(x) for x in err.get("loc", ()) if x not in ("body", "query", "path", "header")]
         field = ".".join(loc) or "body"
         msg = err.get("msg", "invalid").removeprefix("Value error, ")
+        named = re.match(r"^([a-z_0-9]+): (.*)$", msg, re.S)
+        if field == "body" and named:
+            field, msg = named.groups()
         ctx = err.get("ctx") or {}
         if err.get("type") == "extra_forbidden":
             msg = "is not a field of this request"
         elif err.get("type") == "literal_error" and "expected" in ctx:
             msg = f"must be one of {ctx['expected']}"
-        got = err.get("input")
+        got = err.get("input") if not named else None
         shown = "" if isinstance(got, dict | list) or got is None else f" (got {got!r})"
         errors.append({"field": field, "message": f"{msg}{shown}"})
     return "; ".join(f"{e['field']}: {e['message']}" for e in errors), errors

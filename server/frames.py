@@ -19,7 +19,10 @@ def frame_view(ref) -> dict:
     except (OSError, IndexError, KeyError, ValueError) as exc:
         raise HTTPException(status_code=404, detail=f"frame {ref.k} cannot be read from {ref.path}: "
                                                     f"{exc}") from None
-    res = LayerObservables(side=frame.side, box=frame.box).compute(frame)
+    from server.twin_worker import rdf_range
+
+    obs = LayerObservables(side=frame.side, box=frame.box, r_max=rdf_range(frame.side, frame.box))
+    res = obs.compute(frame)
     pos = frame.positions
     return {"k": ref.k, "t_s": float(frame.t), "side": float(frame.side),
             "box": [float(b) for b in frame.box],

@@ -51,6 +51,18 @@ TWIN_FRAME_INTERVAL_S = 1.0 / 30.0
 ABORT_WAIT_S = 20.0
 
 
+SMALL_SCENE_CUBES = 100
+"""Scenes up to this many cubes run on one numba thread: their kernels are too short for threads to
+pay (measured here: 16 cubes ran 20× faster on one thread than on two busy cores)."""
+
+
+def twin_threads(lattice: int, max_workers: int) -> int:
+    """numba threads per twin worker: the cores shared among the workers that may run at once."""
+    if lattice * lattice <= SMALL_SCENE_CUBES:
+        return 1
+    return max(1, (os.cpu_count() or 1) // max_workers)
+
+
 class BenchBusy(RuntimeError):
     """A bench run is active; ``run_id`` is its id."""
 
@@ -162,38 +174,41 @@ class RunManager:
             def on_samples(samples) -> None:
                 if not samples:
                     return
-                t = np.array([s.t_s for s in samples], dtype=float)
-                g = np.array([s.gamma for s in samples], dtype=float)
-                sig = np.array([np.nan if s.sigma is None else s.sigma for s in samples], dtype=float)
+                t = np.array([x.t_s for x in samples], dtype=float)
+                g = np.array([np.nan if x.gamma is None else x.gamma for x in samples], dtype=float)
+                sig = np.array([np.nan if x.sigma is None else x.sigma for x in samples], dtype=float)
                 self.store.append_samples(run_id, "gamma", t, g, sig)
+                flags = np.array([flag_bits(x.flags) for x in samples], dtype=float)
+                flagged = flags > 0
+                if flagged.any():
+                    self.store.append_samples(run_id, "gamma_flags", t[flagged], flags[flagged])
                 if act.partner is not None and not act.partner.twin_started:
                     measured.append((t, g))
                     self._maybe_start_paired_twin(act, protocol, measured, ended=False)
 
-            def on_event(*args, **kwargs) -> None:
-                t_s, kind, detail = _event_fields(args, kwargs)
-                self.store.add_event(run_id, t_s, kind, detail, "bench")
+            def on_event(kind: str, t_s: float, detail: dict) -> None:
+                self.store.add_event(run_id, float(t_s), kind, detail, "bench")
 
-            def on_progress(*args, **kwargs) -> None:
-                self.store.update_run_batched(run_id, progress=_progress_fields(args, kwargs))
+            def on_progress(t_s: float, t_end_s: float, message: str) -> None:
+                speed = self.settings.sim_speedup if self.settings.bench == "sim" else 1.0
+                self.store.update_run_batched(run_id, progress={
+                    "t_s": float(t_s), "t_end_s": float(t_end_s), "rtf": speed,
+                    "eta_s": max(0.0, (t_end_s - t_s) / speed), "message": message})
 
-            def confirm(*args, **kwargs) -> bool:
-                # a simulated generator is set by the simulation itself; a real manual one needs the
-                # operator, which the service cannot ask yet: refuse rather than pretend
-                text = " ".join(str(a) for a in args) or str(kwargs)
-                if self.settings.bench == "sim":
-                    self.store.add_event(run_id, None, "note", {"text": f"confirmed (simulated): {text}"},
-                                         "service")
-                    return True
+            def confirm(message: str) -> bool:
+                # a real manual generator needs the operator, whom the service cannot ask yet:
+                # refuse (the run fails saying so) rather than pretend the knob was turned
+                self.store.add_event(run_id, None, "note", {"text": f"operator asked: {message}"}, "service")
                 return False
 
             proc = QuenchProcedure(bench, protocol, on_samples=on_samples, on_event=on_event,
-                                   on_progress=on_progress, confirm=confirm)
+                                   on_progress=on_progress,
+                                   confirm=None if self.settings.bench == "sim" else confirm)
             act.proc = proc
             if act.abort.is_set():
                 proc.abort()
-            proc.run()
-            status = "aborted" if act.abort.is_set() else "completed"
+            result = proc.run()
+            status = "aborted" if act.abort.is_set() or result.status == "aborted" else result.status
         except ImportError as exc:
             error = f"the bench drivers are not installed: {exc}"
         except Exception as exc:  # noqa: BLE001 - the run is marked failed with the reason
@@ -210,12 +225,13 @@ class RunManager:
                         status = "failed" if status == "completed" else status
             with self._lock:
                 self._bench_run = None
+            self.store.flush()  # the last progress holds the time the run covered
             run = self.store.get_run(run_id)
             extra = {}
             if run is not None and run.tau_m_s is None:
                 covered = (run.progress or {}).get("t_s")
                 extra = {"tau_m_censored": True,
-                         "tau_m_lower_s": float(covered) if covered is not None else run.duration}
+                         "tau_m_lower_s": max(0.0, float(covered)) if covered is not None else 0.0}
             self._finish(act, status, error, **extra)
             partner = act.partner
             if partner is not None and not partner.twin_started:
@@ -262,7 +278,8 @@ class RunManager:
                 "preset": run.preset, "seed": run.seed, "frame_interval_s": TWIN_FRAME_INTERVAL_S,
                 "frames_path": str(folder / f"run-{run.id}.frames"),
                 "checkpoint_path": str(folder / f"run-{run.id}.checkpoint"),
-                "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "rdf_every": 10}
+                "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "rdf_every": 10,
+                "threads": twin_threads(run.lattice, self.settings.max_twin_workers)}
 
     def _run_twin(self, act: _Active, protocol: dict) -> None:
         run_id = act.run_id
@@ -342,7 +359,7 @@ class RunManager:
             self.store.add_frame(run_id, k, t_s, spec["frames_path"])
         elif kind == "progress":
             _, t_s, t_end_s, rtf = msg
-            eta = (t_end_s - t_s) / rtf if rtf and rtf > 0 else None
+            eta = max(0.0, (t_end_s - t_s) / rtf) if rtf and rtf > 0 else None
             self.store.update_run_batched(run_id, progress={"t_s": t_s, "t_end_s": t_end_s, "rtf": rtf,
                                                             "eta_s": eta})
 
@@ -433,30 +450,16 @@ class RunManager:
                 self._finish(a, "interrupted", "the service was shut down while this run was active")
 
 
-def _event_fields(args, kwargs) -> tuple[float | None, str, dict | None]:
-    """(t_s, kind, detail) from the procedure's event callback, an object or plain arguments."""
-    if len(args) == 1 and not kwargs and not isinstance(args[0], str):
-        ev = args[0]
-        if isinstance(ev, dict):
-            return ev.get("t_s"), str(ev.get("kind", "event")), ev.get("detail")
-        detail = getattr(ev, "detail", None)
-        return getattr(ev, "t_s", None), str(getattr(ev, "kind", type(ev).__name__)), (
-            detail if isinstance(detail, dict) or detail is None else {"text": str(detail)})
-    kw = dict(kwargs)
-    kind = kw.pop("kind", args[0] if args else "event")
-    t_s = kw.pop("t_s", args[1] if len(args) > 1 else None)
-    detail = kw.pop("detail", args[2] if len(args) > 2 else None) or (kw or None)
-    return t_s, str(kind), detail if isinstance(detail, dict) or detail is None else {"text": str(detail)}
+GAMMA_FLAGS = ("gap", "overflow", "clipped", "aliasing", "too_few_samples")
+"""Bits of the ``gamma_flags`` series (bit i set: flag GAMMA_FLAGS[i]; bit 7: a flag not listed).
+The series holds only windows with at least one flag; see drivers.gamma for their meaning."""
 
 
-def _progress_fields(args, kwargs) -> dict:
-    names = ("t_s", "t_end_s", "rtf", "eta_s")
-    values = dict(zip(names, args, strict=False))
-    values.update({k: v for k, v in kwargs.items() if k in names})
-    if len(args) == 1 and not isinstance(args[0], int | float):
-        ev = args[0]
-        values = {k: (ev.get(k) if isinstance(ev, dict) else getattr(ev, k, None)) for k in names}
-    return {k: (float(values[k]) if values.get(k) is not None else None) for k in names}
+def flag_bits(flags) -> int:
+    bits = 0
+    for f in flags or ():
+        bits |= 1 << GAMMA_FLAGS.index(f) if f in GAMMA_FLAGS else 1 << 7
+    return bits
 
 
-__all__ = ["BenchBusy", "RunManager", "FINAL_STATUSES"]
+__all__ = ["BenchBusy", "RunManager", "FINAL_STATUSES", "GAMMA_FLAGS"]

@@ -4,9 +4,11 @@ The limits a quench request is checked against, with why:
 
 - Γ (``gamma0``, ``gamma_f``): 0 ≤ Γ ≤ Γ_max = 6, the bench's safety ceiling (the quench procedure's
   default Γ_max).
-- Frequencies (``f0_hz``, ``f_hz``): 1 Hz ≤ f ≤ 1500 Hz, the generators' limits on this bench
-  (``drivers.funcgen.GeneratorLimits``), which lie inside the accelerometer's: f must stay below half
-  the ADXL345's 3200 Hz output data rate (1600 Hz), above which Γ cannot be measured (aliasing).
+- Frequencies (``f0_hz``, ``f_hz``): 1 Hz ≤ f ≤ 1280 Hz. The generators allow 1 … 1500 Hz
+  (``drivers.funcgen.GeneratorLimits``); the accelerometer's Γ windows need f below half its
+  3200 Hz data rate, and the quench procedure keeps a margin: f ≤ 0.4 × 3200 Hz = 1280 Hz.
+- Bench and paired runs need Γ₀, Γ_f > 0 and a preparation (``prep_s`` > 0): the bench prepares at
+  Γ₀ before it switches to Γ_f.
 - ``prep_s``: 0 ≤ prep ≤ 600 s; ``duration``: 0 < duration ≤ 3600 s.
 - ``lattice``: 2 … 30 cubes per side (30 × 30 is the study's bench).
 """
@@ -16,11 +18,11 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 GAMMA_MAX = 6.0
 F_MIN_HZ = 1.0
-F_MAX_HZ = 1500.0  # the generators' ceiling (GeneratorLimits); the accelerometer allows < 1600 Hz
+F_MAX_HZ = 1280.0  # 0.4 × the accelerometer's 3200 Hz rate (the procedure's aliasing margin), < 1500 Hz
 PREP_MAX_S = 600.0
 DURATION_MAX_S = 3600.0
 LATTICE_MIN, LATTICE_MAX = 2, 30
@@ -79,6 +81,19 @@ class RunRequest(BaseModel):
             raise ValueError(f"unknown preset {value!r}; allowed: {', '.join(allowed)}")
         return value
 
+    @model_validator(mode="after")
+    def _bench_can_run_it(self) -> RunRequest:
+        # "<field>: <message>" lets the 422 handler name the field (see server.app.explain_validation)
+        if self.kind in ("bench", "paired"):
+            if self.prep_s is not None and self.prep_s <= 0:
+                raise ValueError("prep_s: must be > 0 for bench and paired runs (the bench prepares at Γ₀ "
+                                 f"before the quench); allowed 0 < prep_s ≤ {PREP_MAX_S:g} s")
+            for name in ("gamma0", "gamma_f"):
+                if getattr(self, name) <= 0:
+                    raise ValueError(f"{name}: must be > 0 for bench and paired runs (a generator cannot be "
+                                     f"tuned to Γ = 0); allowed 0 < Γ ≤ {GAMMA_MAX:g}")
+        return self
+
     def resolved(self) -> dict:
         """The request with the kind's defaults filled in."""
         values = self.model_dump()
@@ -104,6 +119,7 @@ class Progress(BaseModel):
     t_end_s: float | None = None
     rtf: float | None = None
     eta_s: float | None = None
+    message: str | None = None
 
 
 class TauM(BaseModel):
@@ -213,7 +229,7 @@ def run_out(run) -> dict:
         "created_at": _utc(run.created_at), "started_at": _utc(run.started_at),
         "ended_at": _utc(run.ended_at),
         "error": run.error, "linked_run_id": run.linked_run_id,
-        "progress": {k: progress.get(k) for k in ("t_s", "t_end_s", "rtf", "eta_s")},
+        "progress": {k: progress.get(k) for k in ("t_s", "t_end_s", "rtf", "eta_s", "message")},
         "tau_m": {"value_s": run.tau_m_s, "censored": bool(run.tau_m_censored),
                   "lower_bound_s": run.tau_m_lower_s},
         "n_escaped": run.n_escaped or 0,

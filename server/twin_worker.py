@@ -47,7 +47,8 @@ def run_twin(spec: dict, out, stop) -> None:
 
     def on_frame(frame) -> None:
         if state["obs"] is None:
-            state["obs"] = LayerObservables(side=frame.side, box=frame.box)
+            state["obs"] = LayerObservables(side=frame.side, box=frame.box,
+                                            r_max=rdf_range(frame.side, frame.box))
             state["tracker"] = EscapeTracker(side=frame.side)
             state["det"] = MeltingDetector()
         k = state["k"]
@@ -117,6 +118,12 @@ def _resumed(simulation, spec: dict, checkpoint: str, on_frame):
             break
         on_frame(frame)
     return simulation.resume(checkpoint, on_frame=on_frame, frames_path=spec["frames_path"])
+
+
+def rdf_range(side: float, box) -> float:
+    """g(r) range, m: 10 d, or less in a box too small for it (the edge correction is exact only up to
+    the smaller side of the region the centres can reach, box − d)."""
+    return min(10.0 * side, 0.999 * (min(box) - side))
 
 
 def _tau(state: dict, protocol) -> dict | None:

@@ -36,7 +36,9 @@ def client(tmp_path):
     ({"kind": "twin", "gamma_f": 7.0}, "gamma_f", "6"),
     ({"kind": "twin", "gamma_f": -0.1}, "gamma_f", "0"),
     ({"kind": "bench", "gamma_f": 3.0, "gamma0": 9}, "gamma0", "6"),
-    ({"kind": "bench", "gamma_f": 3.0, "f_hz": 1501}, "f_hz", "1500"),
+    ({"kind": "bench", "gamma_f": 3.0, "f_hz": 1281}, "f_hz", "1280"),
+    ({"kind": "bench", "gamma_f": 3.0, "prep_s": 0}, "prep_s", "> 0"),
+    ({"kind": "paired", "gamma_f": 0.0}, "gamma_f", "> 0"),
     ({"kind": "bench", "gamma_f": 3.0, "f0_hz": 0.0}, "f0_hz", "1"),
     ({"kind": "twin", "gamma_f": 3.0, "duration": 0}, "duration", "0"),
     ({"kind": "twin", "gamma_f": 3.0, "duration": 1e6}, "duration", "3600"),
@@ -60,12 +62,14 @@ def test_bad_request_names_the_field_and_creates_nothing(client, body, field, al
     assert client.get("/api/runs").json()["total"] == 0
 
 
-def test_frequency_ceiling_is_the_generators_and_below_the_accelerometers_nyquist():
+def test_frequency_ceiling_is_the_bench_procedures():
     from server.schemas import F_MAX_HZ, F_MIN_HZ
 
     limits = pytest.importorskip("drivers.funcgen").GeneratorLimits()
-    assert (F_MIN_HZ, F_MAX_HZ) == (limits.f_min_hz, limits.f_max_hz)
-    assert F_MAX_HZ < 3200.0 / 2
+    config = pytest.importorskip("drivers.bench").BenchConfig()
+    assert F_MIN_HZ == limits.f_min_hz
+    # the quench procedure's own ceiling: the generators' and 0.4 × the accelerometer's data rate
+    assert F_MAX_HZ == min(limits.f_max_hz, 0.8 * config.odr_hz / 2)
 
 
 def test_unknown_run_is_404_everywhere(client):
