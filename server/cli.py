@@ -12,7 +12,7 @@ import sys
 
 from server import __version__
 
-COMMANDS = ["serve", "quench"]
+COMMANDS = ["serve", "quench", "sweep"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,147 @@
+"""``shakelab sweep``: twin quenches over a grid of Γ_f, run on Dask, stored in the service's database.
+
+    shakelab sweep --gamma-f 3.3:4.5:0.15 --realizations 5 --lattice 16 --preset standard --duration 220
+    shakelab sweep --resume sweep-1a2b3c4d5e          # continue a stopped sweep
+    shakelab sweep --list
+
+By default a LocalCluster with one worker process per core (one thread each) runs the tasks;
+``--scheduler tcp://host:8786`` uses an existing cluster instead (its workers need this repository
+installed and the data directory on a shared file system). Runs go to ``SHAKELAB_DATABASE_URL`` (the
+service's store). Started again with the same parameters — or with ``--resume NAME`` — a sweep skips
+completed runs and resumes checkpointed ones. Ctrl-C (or SIGTERM) stops it: running tasks checkpoint
+and their runs become ``interrupted``, to be resumed next time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sweep", help="run twin quenches over a Γ_f grid on Dask (resumable)")
+    p.add_argument("--gamma-f", help="Γ_f grid: start:stop:step (stop included) or a list a,b,c")
+    p.add_argument("--realizations", type=int, default=5, help="runs per Γ_f (default 5)")
+    p.add_argument("--lattice", type=int, default=16, help="cubes per side (default 16)")
+    p.add_argument("--model", default="spherocube", help="spherocube (default) or wireframe")
+    p.add_argument("--preset", default="standard", help="the twin's accuracy preset (default standard)")
+    p.add_argument("--duration", type=float, default=220.0,
+                   help="simulated time after the quench, s (default 220, the study's t_max)")
+    p.add_argument("--f", type=float, default=60.0, help="shaking frequency, Hz (default 60, the study's)")
+    p.add_argument("--prep", type=float, default=0.0,
+                   help="preparation at Γ₀ before the quench, s (default 0: start at Γ_f, as the study)")
+    p.add_argument("--gamma0", type=float, default=1.68, help="preparation Γ₀ (default 1.68)")
+    p.add_argument("--f0", type=float, default=125.0, help="preparation frequency, Hz (default 125)")
+    p.add_argument("--seed", type=int, default=0, help="base seed of the realizations (default 0)")
+    p.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a twin.scene.Materials field, e.g. friction_cube=0.235 (repeatable)")
+    p.add_argument("--name", help="the sweep's name (default: derived from its parameters)")
+    p.add_argument("--resume", metavar="NAME", help="continue the stored sweep NAME with its parameters")
+    p.add_argument("--list", action="store_true", help="list the stored sweeps and their runs' states")
+    p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    p.add_argument("--scheduler", help="an existing Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--retry-failed", action="store_true", help="rerun failed runs too")
+    p.add_argument("--plan-only", action="store_true", help="create the sweep's runs and exit")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _materials(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--material {item!r}: write FIELD=VALUE, e.g. friction_cube=0.235")
+        try:
+            out[key.strip()] = json.loads(value)
+        except ValueError:
+            raise ValueError(f"--material {item!r}: VALUE must be a number") from None
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from server.database import make_engine, migrate
+    from server.settings import SettingsError, load_settings
+    from server.store import Store
+    from server.sweep import (
+        SweepControl,
+        SweepError,
+        SweepSpec,
+        close_client,
+        parse_gamma_f,
+        plan_sweep,
+        run_sweep,
+        stored_spec,
+        sweep_client,
+        sweep_names,
+        sweep_summary,
+    )
+
+    try:
+        settings = load_settings()
+        settings.check_writable()
+    except SettingsError as exc:
+        print(f"shakelab: {exc}", file=sys.stderr)
+        return 2
+    engine = make_engine(settings.resolved_database_url)
+    migrate(engine)
+    store = Store(engine)
+    store.start()
+    try:
+        if args.list:
+            for name in sweep_names(store):
+                s = sweep_summary(store, name)
+                counts = ", ".join(f"{k} {v}" for k, v in sorted(s["counts"].items()))
+                print(f"{name}: lattice {s['spec']['lattice']}, duration {s['spec']['duration_s']} s, "
+                      f"preset {s['spec']['preset']}; {counts}")
+            return 0
+        try:
+            if args.resume:
+                spec = stored_spec(store, args.resume)
+            elif args.gamma_f:
+                spec = SweepSpec(gamma_f=parse_gamma_f(args.gamma_f), realizations=args.realizations,
+                                 lattice=args.lattice, model=args.model, preset=args.preset,
+                                 duration_s=args.duration, f_hz=args.f, gamma0=args.gamma0, f0_hz=args.f0,
+                                 prep_s=args.prep, seed=args.seed, materials=_materials(args.material),
+                                 name=args.name)
+            else:
+                print("shakelab sweep: give --gamma-f (a new or grown sweep), --resume NAME or --list",
+                      file=sys.stderr)
+                return 2
+            if args.plan_only:
+                runs = plan_sweep(store, spec)
+                print(json.dumps({"name": spec.sweep_name, "run_ids": [r.run_id for r in runs]}))
+                return 0
+            client = sweep_client(args.scheduler, args.workers)
+        except (SweepError, ValueError) as exc:
+            print(f"shakelab sweep: {exc}", file=sys.stderr)
+            return 2
+        control = SweepControl()
+
+        def on_term(_signo, _frame):
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, on_term)
+        n_done = 0
+        try:
+            print(f"shakelab sweep: {spec.sweep_name}: {len(spec.gamma_f)} Γ_f × {spec.realizations} "
+                  f"realizations, lattice {spec.lattice}, {spec.duration_s:g} s, preset {spec.preset}",
+                  flush=True)
+            outcome = run_sweep(store, spec, settings.data_dir, client, progress=not args.no_progress,
+                                control=control, retry_failed=args.retry_failed)
+            n_done = sum(1 for s in outcome.finished.values() if s == "completed")
+            print(f"shakelab sweep: {outcome.name}: {outcome.planned} runs, {len(outcome.skipped)} already "
+                  f"done, {len(outcome.resumed)} resumed from checkpoints, {n_done} completed now, "
+                  f"{sum(1 for s in outcome.finished.values() if s == 'failed')} failed, "
+                  f"{outcome.wall_s:.1f} s", flush=True)
+        except KeyboardInterrupt:
+            print(f"shakelab sweep: stopped; resume with: shakelab sweep --resume {spec.sweep_name}",
+                  file=sys.stderr)
+            return 130
+        finally:
+            close_client(client)
+        return 0
+    finally:
+        store.close()

@@ -1,0 +1,768 @@
+"""Γ_f sweeps: many independent twin quenches run as Dask tasks, each stored as it completes.
+
+A sweep is a grid of Γ_f values times a number of realizations (seeds) at one lattice size, model,
+preset, duration and material set. Usage::
+
+    spec = SweepSpec(gamma_f=parse_gamma_f("3.3:4.5:0.15"), realizations=5, lattice=16)
+    with Store(engine) as store, sweep_client() as client:     # LocalCluster, one worker per core
+        outcome = run_sweep(store, spec, data_dir, client)
+
+**Storage.** Every run of a sweep is an ordinary twin run of the service's store (table ``runs``, kind
+``twin``), created ``queued`` when the sweep is planned, so the dashboards and ``/api/fits`` see them.
+Its membership is a ``sweep`` event (source ``sweep``, ``detail``: ``{sweep, realization, spec}``),
+which is how a later start finds the runs again. A run's data (Φ_s and N_c series, escape and melting
+events, g(r) snapshots, frame references, τ_m) is written by the client when its task returns, in one
+batch; until then the run shows ``running`` with its progress.
+
+**Resuming.** Started again with the same spec (or ``resume_sweep(name)``), a sweep skips the runs that
+are ``completed`` (and ``failed`` ones, which would fail the same way: the engine is deterministic),
+and reruns the others. A run whose checkpoint file exists continues from it
+(:func:`server.twin_worker.run_twin` with ``resume``): the engine restores the identical state, and
+the frames the checkpoint had written are replayed through the observables, so the stored result is
+that of an uninterrupted run. Partial data a stopped client may have left is deleted first.
+
+**Tasks.** A task runs :func:`server.twin_worker.run_twin` (the same code as a service twin run) with
+numba limited to ``threads`` threads (default 1: one worker per core, one thread each). Frame files and
+checkpoints live under ``<data dir>/sweeps/<name>/``; a remote cluster (``--scheduler``) needs that
+folder on a file system its workers share. Progress travels as worker events (topic
+``shakelab-sweep``) to the client's progress bar and to each run's ``progress`` column.
+
+**Stopping.** :meth:`SweepControl.stop` (Ctrl-C on the command line) sets a Dask ``Event``; the tasks
+see it within ~1 s, write a checkpoint and return; their runs become ``interrupted`` with an error
+saying they are resumable. A worker killed outright loses at most the last checkpoint interval
+(1 s of simulated time, the engine's default).
+
+Units: SI; Γ dimensionless; durations in s of simulated time after the quench.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import threading
+import time
+from collections import defaultdict
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy import delete, select
+from sqlalchemy.orm import Session
+
+from drivers.protocol import QuenchProtocol
+from server.database import utcnow
+from server.schemas import DURATION_MAX_S, F_MAX_HZ, F_MIN_HZ, GAMMA_MAX, LATTICE_MAX, LATTICE_MIN
+from server.store import Store
+from server.tables import Event, FrameRef, RdfSnapshot, Run, SeriesChunk
+
+log = logging.getLogger("shakelab.sweep")
+
+PROGRESS_TOPIC = "shakelab-sweep"
+"""Worker-event topic of the tasks' progress messages."""
+
+FRAME_INTERVAL_S = 1.0 / 30.0
+"""Frame interval of sweep runs, s: the study's camera rate, as for the service's twin runs."""
+
+MAX_POINTS = 2000
+"""Most runs one sweep may plan (a typo in a range should not create a million runs)."""
+
+STOP_POLL_S = 1.0
+"""How often a task asks the scheduler whether the sweep was stopped, s of wall time."""
+
+SKIPPED_STATUSES = ("completed", "failed")
+
+STOP_WAIT_S = 60.0
+"""How long a stopped sweep waits for its tasks to checkpoint and return, s."""
+
+
+class SweepError(ValueError):
+    """A sweep that cannot be planned or run; the message names the value and what is allowed."""
+
+
+# ------------------------------------------------------------------ the grid -------------------------
+
+
+def parse_gamma_f(text: str) -> tuple[float, ...]:
+    """Γ_f values from ``start:stop:step`` (stop included when it lies on the grid) or ``a,b,c``.
+
+    >>> parse_gamma_f("3.3:3.6:0.15")
+    (3.3, 3.45, 3.6)
+    """
+    text = str(text).strip()
+    if not text:
+        raise SweepError("gamma_f: empty; give start:stop:step (e.g. 3.3:4.5:0.15) or a list a,b,c")
+    try:
+        if ":" in text:
+            parts = [float(p) for p in text.split(":")]
+            if len(parts) != 3:
+                raise SweepError(f"gamma_f={text!r}: a range is start:stop:step, three numbers")
+            start, stop, step = parts
+            if not all(math.isfinite(v) for v in parts):
+                raise SweepError(f"gamma_f={text!r}: start, stop and step must be finite numbers")
+            if step <= 0:
+                raise SweepError(f"gamma_f={text!r}: step must be > 0")
+            if stop < start:
+                raise SweepError(f"gamma_f={text!r}: stop must not be below start")
+            count = int(math.floor((stop - start) / step + 1e-9)) + 1
+            if count > MAX_POINTS:
+                raise SweepError(f"gamma_f={text!r}: {count} values; at most {MAX_POINTS}")
+            values = [start + i * step for i in range(count)]
+        else:
+            values = [float(p) for p in text.split(",") if p.strip()]
+    except ValueError as exc:
+        if isinstance(exc, SweepError):
+            raise
+        raise SweepError(f"gamma_f={text!r}: not numbers; give start:stop:step or a list a,b,c") from None
+    return check_gamma_f(values)
+
+
+def check_gamma_f(values) -> tuple[float, ...]:
+    """Γ_f values rounded to 1e-9 (so that 3.3 + 2·0.15 is the 3.6 a user typed), sorted, distinct."""
+    out = sorted({round(float(v), 9) for v in values})
+    if not out:
+        raise SweepError("gamma_f: no values; give at least one Γ_f")
+    bad = [v for v in out if not (math.isfinite(v) and 0.0 < v <= GAMMA_MAX)]
+    if bad:
+        raise SweepError(f"gamma_f: {bad[:5]} outside the allowed 0 < Γ_f ≤ {GAMMA_MAX:g}")
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """What a sweep runs. Everything but ``gamma_f`` and ``realizations`` is the sweep's identity:
+    its name defaults to a hash of it, so the same command finds the same sweep again and a sweep can
+    grow by more Γ_f or realizations.
+
+    gamma_f            Γ_f values
+    realizations       runs per Γ_f (1 … 100), each from its own seed
+    lattice            cubes per side
+    model              "spherocube" or "wireframe"
+    preset             the twin's accuracy preset (recorded; the twin's defaults until presets exist)
+    duration_s         simulated time after the quench, s
+    f_hz               shaking frequency after the quench, Hz (the study's simulations: 60)
+    gamma0, f0_hz, prep_s  preparation before the quench (prep_s = 0: the run starts at Γ_f)
+    seed               base seed; run seeds are derived from (seed, Γ_f, realization)
+    materials          overrides of twin.scene.Materials fields (a calibration's contact parameters)
+    name               the sweep's name; None: derived from the identity
+    """
+
+    gamma_f: tuple[float, ...]
+    realizations: int = 5
+    lattice: int = 16
+    model: str = "spherocube"
+    preset: str = "standard"
+    duration_s: float = 220.0
+    f_hz: float = 60.0
+    gamma0: float = 1.68
+    f0_hz: float = 125.0
+    prep_s: float = 0.0
+    seed: int = 0
+    materials: dict = field(default_factory=dict)
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "gamma_f", check_gamma_f(self.gamma_f))
+        object.__setattr__(self, "materials", dict(self.materials or {}))
+        if not (isinstance(self.realizations, int) and 1 <= self.realizations <= 100):
+            raise SweepError(f"realizations={self.realizations!r}: allowed 1 … 100")
+        if len(self.gamma_f) * self.realizations > MAX_POINTS:
+            raise SweepError(f"{len(self.gamma_f)} Γ_f × {self.realizations} realizations: at most "
+                             f"{MAX_POINTS} runs per sweep")
+        if not (isinstance(self.lattice, int) and LATTICE_MIN <= self.lattice <= LATTICE_MAX):
+            raise SweepError(f"lattice={self.lattice!r}: allowed {LATTICE_MIN} … {LATTICE_MAX} cubes "
+                             "per side")
+        from twin.shapes import MODELS
+
+        if self.model not in MODELS:
+            raise SweepError(f"model={self.model!r}: allowed {', '.join(MODELS)}")
+        from server.schemas import twin_presets
+
+        if self.preset not in twin_presets():
+            raise SweepError(f"preset={self.preset!r}: allowed {', '.join(twin_presets())}")
+        if not (math.isfinite(self.duration_s) and 0 < self.duration_s <= DURATION_MAX_S):
+            raise SweepError(f"duration={self.duration_s!r}: allowed 0 < duration ≤ {DURATION_MAX_S:g} s")
+        for name in ("f_hz", "f0_hz"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and F_MIN_HZ <= v <= F_MAX_HZ):
+                raise SweepError(f"{name}={v!r}: allowed {F_MIN_HZ:g} … {F_MAX_HZ:g} Hz")
+        if not (math.isfinite(self.gamma0) and 0 <= self.gamma0 <= GAMMA_MAX):
+            raise SweepError(f"gamma0={self.gamma0!r}: allowed 0 … {GAMMA_MAX:g}")
+        if not (math.isfinite(self.prep_s) and 0 <= self.prep_s <= 600):
+            raise SweepError(f"prep_s={self.prep_s!r}: allowed 0 … 600 s")
+        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**31):
+            raise SweepError(f"seed={self.seed!r}: allowed 0 … 2³¹−1")
+        if self.materials:
+            from twin.scene import Materials
+
+            known = set(Materials.__dataclass_fields__)
+            unknown = sorted(set(self.materials) - known)
+            if unknown:
+                raise SweepError(f"materials: {unknown} are not fields of twin.scene.Materials; allowed: "
+                                 f"{', '.join(sorted(known))}")
+            try:
+                Materials(**self.materials)
+            except (TypeError, ValueError) as exc:
+                raise SweepError(f"materials: {exc}") from None
+        if self.name is not None and not _valid_name(self.name):
+            raise SweepError(f"name={self.name!r}: 1 … 64 characters of letters, digits, '-', '_', '.'")
+
+    def identity(self) -> dict:
+        """The fields that define the sweep (JSON-able; stored with every run)."""
+        out = asdict(self)
+        for k in ("gamma_f", "realizations", "name"):
+            out.pop(k)
+        out["materials"] = dict(sorted(self.materials.items()))
+        return out
+
+    @property
+    def sweep_name(self) -> str:
+        if self.name:
+            return self.name
+        blob = json.dumps(self.identity(), sort_keys=True).encode()
+        return f"sweep-{hashlib.sha1(blob).hexdigest()[:10]}"
+
+    def protocol(self, gamma_f: float) -> QuenchProtocol:
+        return QuenchProtocol.quench(self.gamma0, gamma_f, self.f0_hz, self.f_hz, self.prep_s,
+                                     self.duration_s)
+
+    def run_seed(self, gamma_f: float, realization: int) -> int:
+        """The seed of one run: distinct for every (Γ_f, realization), the same at every start."""
+        blob = f"{self.seed}:{gamma_f:.9f}:{realization}".encode()
+        return int.from_bytes(hashlib.sha1(blob).digest()[:4], "little") & 0x7FFFFFFF
+
+    def points(self) -> list[tuple[float, int]]:
+        return [(g, r) for g in self.gamma_f for r in range(self.realizations)]
+
+
+def _valid_name(name: str) -> bool:
+    return 1 <= len(name) <= 64 and all(c.isalnum() or c in "-_." for c in name)
+
+
+# ------------------------------------------------------------------ planning ------------------------
+
+
+@dataclass
+class PlannedRun:
+    """One run of a sweep as the store holds it."""
+
+    run_id: int
+    gamma_f: float
+    realization: int
+    seed: int
+    status: str
+
+
+def sweep_runs(store: Store, name: str) -> list[tuple[Run, dict]]:
+    """The runs of sweep ``name`` with their ``sweep`` event detail, oldest first."""
+    q = select(Event).where(Event.kind == "sweep", Event.source == "sweep").order_by(Event.id)
+    with Session(store.engine, expire_on_commit=False) as s:
+        events = [e for e in s.scalars(q) if (e.detail or {}).get("sweep") == name]
+        runs = {r.id: r for r in s.scalars(select(Run).where(Run.id.in_([e.run_id for e in events])))}
+    return [(runs[e.run_id], e.detail) for e in events if e.run_id in runs]
+
+
+def sweep_names(store: Store) -> list[str]:
+    """Names of every sweep in the store, in the order they were first planned."""
+    q = select(Event.detail).where(Event.kind == "sweep", Event.source == "sweep").order_by(Event.id)
+    seen: dict[str, None] = {}
+    with Session(store.engine) as s:
+        for detail in s.scalars(q):
+            if detail and detail.get("sweep"):
+                seen.setdefault(detail["sweep"], None)
+    return list(seen)
+
+
+def plan_sweep(store: Store, spec: SweepSpec) -> list[PlannedRun]:
+    """Create the runs of ``spec`` that the store does not hold yet; return all of its runs.
+
+    Raises SweepError when a sweep of this name exists with another identity (lattice, duration, …)."""
+    name = spec.sweep_name
+    ident = spec.identity()
+    existing = sweep_runs(store, name)
+    for _, detail in existing[:1]:
+        if detail.get("spec") != ident:
+            raise SweepError(f"sweep {name!r} exists with other parameters "
+                             f"({_diff(detail.get('spec'), ident)}); choose another --name or repeat "
+                             "the sweep's own parameters")
+    have = {(round(r.gamma_f, 9), d["realization"]): r for r, d in existing}
+    missing = [(g, k) for g, k in spec.points() if (g, k) not in have]
+    if missing:
+        rows = []
+        for g, k in missing:
+            proto = spec.protocol(g).to_dict()
+            proto["label"] = f"sweep {name}"
+            rows.append(dict(kind="twin", role="twin", status="queued", gamma0=spec.gamma0, gamma_f=g,
+                             f0_hz=spec.f0_hz, f_hz=spec.f_hz, prep_s=spec.prep_s, duration=spec.duration_s,
+                             lattice=spec.lattice, model=spec.model, preset=spec.preset,
+                             seed=spec.run_seed(g, k), protocol=proto))
+        # runs and their membership in one transaction: a crash leaves no run outside its sweep
+        with Session(store.engine, expire_on_commit=False) as s, s.begin():
+            runs = [Run(created_at=utcnow(), tau_m_censored=False, n_escaped=0, **row) for row in rows]
+            s.add_all(runs)
+            s.flush()
+            for run, (_, k) in zip(runs, missing, strict=True):
+                s.add(Event(run_id=run.id, t_s=None, kind="sweep", source="sweep", created_at=utcnow(),
+                            detail={"sweep": name, "realization": k, "spec": ident}))
+        for run, (g, k) in zip(runs, missing, strict=True):
+            have[(g, k)] = run
+    wanted = set(spec.points())
+    out = [PlannedRun(r.id, round(r.gamma_f, 9), k, r.seed, r.status) for (g, k), r in have.items()
+           if (g, k) in wanted]
+    return sorted(out, key=lambda p: (p.gamma_f, p.realization))
+
+
+def stored_spec(store: Store, name: str) -> SweepSpec:
+    """The spec of an existing sweep: its identity plus every Γ_f and realization planned so far."""
+    runs = sweep_runs(store, name)
+    if not runs:
+        known = sweep_names(store)
+        raise SweepError(f"no sweep named {name!r}; known: {', '.join(known) if known else 'none'}")
+    ident = dict(runs[0][1]["spec"])
+    gammas = sorted({round(r.gamma_f, 9) for r, _ in runs})
+    reals = max(d["realization"] for _, d in runs) + 1
+    return SweepSpec(gamma_f=tuple(gammas), realizations=reals, name=name, **ident)
+
+
+def _diff(old: dict | None, new: dict) -> str:
+    old = old or {}
+    keys = sorted(set(old) | set(new))
+    return ", ".join(f"{k}: {old.get(k)!r} here, {new.get(k)!r} asked" for k in keys
+                     if old.get(k) != new.get(k))
+
+
+def clear_run_data(store: Store, run_id: int) -> None:
+    """Delete what a run recorded (series, events other than its ``sweep`` membership, g(r), frame
+    references), so that a rerun or a resumed run is stored exactly once."""
+    store.flush()
+    with Session(store.engine) as s, s.begin():
+        s.execute(delete(SeriesChunk).where(SeriesChunk.run_id == run_id))
+        s.execute(delete(Event).where(Event.run_id == run_id, Event.kind != "sweep"))
+        s.execute(delete(RdfSnapshot).where(RdfSnapshot.run_id == run_id))
+        s.execute(delete(FrameRef).where(FrameRef.run_id == run_id))
+
+
+# ------------------------------------------------------------------ one task ------------------------
+
+
+def run_files(data_dir: str | os.PathLike, name: str, run_id: int) -> tuple[Path, Path]:
+    """(frame file, checkpoint file) of a sweep run."""
+    folder = Path(data_dir) / "sweeps" / name
+    return folder / f"run-{run_id}.frames", folder / f"run-{run_id}.checkpoint"
+
+
+def task_spec(spec: SweepSpec, run: PlannedRun, data_dir, *, threads: int = 1) -> dict:
+    """What :func:`run_point` needs (the keys of :func:`server.twin_worker.run_twin` and a few more)."""
+    frames, checkpoint = run_files(data_dir, spec.sweep_name, run.run_id)
+    frames.parent.mkdir(parents=True, exist_ok=True)
+    return {"run_id": run.run_id, "sweep": spec.sweep_name, "protocol": spec.protocol(run.gamma_f).to_dict(),
+            "lattice": spec.lattice, "model": spec.model, "preset": spec.preset, "seed": run.seed,
+            "frame_interval_s": FRAME_INTERVAL_S, "frames_path": str(frames),
+            "checkpoint_path": str(checkpoint), "resume": True, "materials": spec.materials,
+            "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "rdf_every": 10, "threads": threads,
+            "t_end_s": spec.duration_s}
+
+
+class _Collector:
+    """The ``out`` queue of run_twin inside a task: keeps what the store needs, forwards progress."""
+
+    def __init__(self, spec: dict, publish):
+        self.spec = spec
+        self.publish = publish
+        self.samples: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
+        self.events: list = []
+        self.rdf: list = []
+        self.frames: list = []
+        self.done: tuple | None = None
+        self.progress: dict | None = None
+        self._last_sent = 0.0
+
+    def put(self, msg: tuple) -> None:
+        kind = msg[0]
+        if kind == "samples":
+            ts, vs = self.samples[msg[1]]
+            ts.extend(msg[2])
+            vs.extend(msg[3])
+        elif kind == "event":
+            self.events.append((msg[1], msg[2], msg[3]))
+        elif kind == "rdf":
+            self.rdf.append((msg[1], np.asarray(msg[2]), np.asarray(msg[3])))
+        elif kind == "frame":
+            self.frames.append((msg[1], msg[2]))
+        elif kind == "progress":
+            _, t_s, t_end_s, rtf = msg
+            self.progress = {"t_s": t_s, "t_end_s": t_end_s, "rtf": rtf,
+                             "eta_s": (t_end_s - t_s) / rtf if rtf > 0 else None}
+            now = time.monotonic()
+            if self.publish is not None and (now - self._last_sent >= 1.0 or t_s >= t_end_s):
+                self._last_sent = now
+                self.publish({"run_id": self.spec["run_id"], "sweep": self.spec["sweep"], **self.progress})
+        elif kind == "done":
+            self.done = msg
+
+    def result(self) -> dict:
+        status, error, tau = self.done[1:] if self.done else ("failed", "the twin returned no result", None)
+        return {"run_id": self.spec["run_id"], "status": status, "error": error, "tau_m": tau,
+                "samples": {k: (np.asarray(t), np.asarray(v)) for k, (t, v) in self.samples.items()},
+                "events": self.events, "rdf": self.rdf, "frames": self.frames,
+                "frames_path": self.spec["frames_path"], "progress": self.progress}
+
+
+class _StopFlag:
+    """``stop.is_set()`` for run_twin: the sweep's Dask Event, asked at most every STOP_POLL_S."""
+
+    def __init__(self, event_name: str | None):
+        self.name = event_name
+        self._event = None
+        self._checked = 0.0
+        self._set = False
+
+    def is_set(self) -> bool:
+        if self.name is None or self._set:
+            return self._set
+        now = time.monotonic()
+        if now - self._checked < STOP_POLL_S:
+            return False
+        self._checked = now
+        try:
+            if self._event is None:
+                from distributed import Event as DaskEvent
+
+                self._event = DaskEvent(self.name)
+            self._set = bool(self._event.is_set())
+        except Exception:  # noqa: BLE001 - no scheduler to ask (task run outside Dask): never stopped
+            self.name = None
+        return self._set
+
+
+def run_point(spec: dict, stop_event: str | None = None) -> dict:
+    """One sweep run, as a Dask task (or a plain call): the twin from its checkpoint when there is one,
+    else from the start; returns what :func:`store_result` writes."""
+    if spec.get("numba_cache_dir"):
+        os.environ.setdefault("NUMBA_CACHE_DIR", spec["numba_cache_dir"])
+    import numba
+
+    from server.twin_worker import run_twin
+
+    # one worker per core, one thread each: numba must not fan out over the cores of its neighbours
+    numba.set_num_threads(max(1, min(int(spec.get("threads") or 1), numba.config.NUMBA_NUM_THREADS)))
+    publish = None
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+
+        def publish(msg: dict) -> None:
+            worker.log_event(PROGRESS_TOPIC, msg)
+    except (ImportError, ValueError):
+        pass  # not inside a Dask worker
+    out = _Collector(spec, publish)
+    if publish is not None:
+        publish({"run_id": spec["run_id"], "sweep": spec["sweep"], "t_s": None, "t_end_s": spec["t_end_s"],
+                 "started": True})
+    run_twin(spec, out, _StopFlag(stop_event))
+    return out.result()
+
+
+# ------------------------------------------------------------------ storing -------------------------
+
+
+def store_result(store: Store, result: dict) -> str:
+    """Write a task's result to the store; returns the run's final status.
+
+    A run the sweep stopped (``aborted`` by run_twin) is not stored: it becomes ``interrupted`` and is
+    resumed from its checkpoint by the next start."""
+    run_id = result["run_id"]
+    status = result["status"]
+    progress = result.get("progress")
+    if status == "aborted":
+        covered = (progress or {}).get("t_s")
+        where = f" at t = {covered:.3f} s" if covered is not None else ""
+        store.set_run(run_id, status="interrupted", ended_at=utcnow(), progress=progress,
+                      error=f"the sweep was stopped{where}; start it again to resume from the checkpoint")
+        return "interrupted"
+    for name, (t, v) in result["samples"].items():
+        store.append_samples(run_id, name, t, v)
+    n_escaped = 0
+    for t_s, kind, detail in result["events"]:
+        store.add_event(run_id, t_s, kind, detail, "twin")
+        n_escaped += kind == "cube_escaped"
+    for t_s, r, g in result["rdf"]:
+        store.add_rdf(run_id, t_s, r, g)
+    for k, t_s in result["frames"]:
+        store.add_frame(run_id, k, t_s, result["frames_path"])
+    values = {"status": status, "error": result["error"], "ended_at": utcnow(), "n_escaped": n_escaped,
+              "frames_path": result["frames_path"]}
+    if progress is not None:
+        values["progress"] = progress
+    tau = result.get("tau_m")
+    if tau is not None:
+        values.update(tau_m_s=tau["value_s"], tau_m_censored=bool(tau["censored"]),
+                      tau_m_lower_s=tau["lower_bound_s"])
+    store.set_run(run_id, **values)
+    return status
+
+
+# ------------------------------------------------------------------ the sweep -----------------------
+
+
+@dataclass
+class SweepOutcome:
+    """What one start of a sweep did: run ids by what happened to them."""
+
+    name: str
+    planned: int
+    skipped: list[int] = field(default_factory=list)
+    resumed: list[int] = field(default_factory=list)
+    finished: dict[int, str] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class SweepControl:
+    """Stops a sweep that is running in another thread (the REST route, Ctrl-C)."""
+
+    def __init__(self) -> None:
+        self.stopped = threading.Event()
+        self.event_name: str | None = None
+        self._client = None
+
+    def stop(self) -> None:
+        self.stopped.set()
+        if self._client is not None and self.event_name is not None:
+            try:
+                from distributed import Event as DaskEvent
+
+                DaskEvent(self.event_name, client=self._client).set()
+            except Exception:  # noqa: BLE001 - the cluster is gone already: nothing left to stop
+                log.warning("sweep: could not reach the scheduler to stop the tasks")
+
+
+def sweep_client(scheduler: str | None = None, workers: int | None = None):
+    """A Dask client: on ``scheduler`` (``tcp://host:port``), or on a LocalCluster with ``workers``
+    processes (default: one per core), one thread each. Close it (``with``) to stop the cluster."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ucx://")):
+            raise SweepError(f"scheduler={scheduler!r}: give the scheduler's address, e.g. tcp://host:8786")
+        return Client(scheduler, timeout="20s")
+    n = workers or os.cpu_count() or 1
+    if not (isinstance(n, int) and 1 <= n <= 1024):
+        raise SweepError(f"workers={workers!r}: allowed 1 … 1024 worker processes")
+    # numba's thread count is limited in each task (run_point), not by NUMBA_NUM_THREADS: kernels
+    # cached under another NUMBA_NUM_THREADS refuse to load with it
+    env = {"NUMBA_CACHE_DIR": os.environ["NUMBA_CACHE_DIR"]} if os.environ.get("NUMBA_CACHE_DIR") else {}
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                           env=env)
+    client = Client(cluster)
+    client._shakelab_cluster = cluster  # closed with the client (see close_client)
+    return client
+
+
+def close_client(client) -> None:
+    cluster = getattr(client, "_shakelab_cluster", None)
+    client.close()
+    if cluster is not None:
+        cluster.close()
+
+
+def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool = True,
+              control: SweepControl | None = None, retry_failed: bool = False,
+              on_result=None) -> SweepOutcome:
+    """Plan ``spec`` (creating missing runs), then run every run not done yet on ``client``.
+
+    progress       show a tqdm bar over the sweep's simulated seconds
+    control        a SweepControl to stop the sweep from another thread
+    retry_failed   rerun ``failed`` runs too (by default they are skipped, like completed ones)
+    on_result      callback(run_id, status) after each run is stored
+    """
+    from distributed import as_completed
+
+    t0 = time.perf_counter()
+    name = spec.sweep_name
+    planned = plan_sweep(store, spec)
+    skip = ("completed",) if retry_failed else SKIPPED_STATUSES
+    outcome = SweepOutcome(name=name, planned=len(planned))
+    todo = []
+    for run in planned:
+        if run.status in skip:
+            outcome.skipped.append(run.run_id)
+            continue
+        clear_run_data(store, run.run_id)
+        _, checkpoint = run_files(data_dir, name, run.run_id)
+        start_t = _checkpoint_time(checkpoint)
+        if start_t is not None:
+            outcome.resumed.append(run.run_id)
+        store.set_run(run.run_id, status="queued", error=None, ended_at=None, tau_m_s=None,
+                      tau_m_censored=False, tau_m_lower_s=None, n_escaped=0)
+        todo.append((run, start_t or 0.0))
+    if not todo:
+        outcome.wall_s = time.perf_counter() - t0
+        return outcome
+
+    control = control or SweepControl()
+    control.event_name = f"shakelab-stop-{name}-{os.getpid()}-{int(time.time() * 1e3)}"
+    control._client = client
+    total = spec.duration_s * len(todo)
+    reached = {run.run_id: t for run, t in todo}
+    started: set[int] = set()
+    lock = threading.Lock()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(total, 3), unit="sim s", desc=name, dynamic_ncols=True,
+                   bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
+        bar.update(round(sum(reached.values()), 3))
+
+    def on_progress(event) -> None:
+        msg = event[1] if isinstance(event, tuple) else event
+        if not isinstance(msg, dict) or msg.get("sweep") != name:
+            return
+        run_id = msg.get("run_id")
+        with lock:
+            if run_id not in reached:
+                return
+            if run_id not in started:
+                started.add(run_id)
+                store.set_run(run_id, flush_first=False, status="running", started_at=utcnow())
+            t_s = msg.get("t_s")
+            if t_s is None:
+                return
+            gain = max(0.0, t_s - reached[run_id])
+            reached[run_id] = max(reached[run_id], t_s)
+            if bar is not None and gain:
+                bar.update(round(gain, 3))
+        store.update_run_batched(run_id, progress={k: msg.get(k) for k in ("t_s", "t_end_s", "rtf", "eta_s")})
+
+    client.subscribe_topic(PROGRESS_TOPIC, on_progress)
+    specs = [task_spec(spec, run, data_dir) for run, _ in todo]
+    futures = [client.submit(run_point, s, control.event_name, pure=False,
+                             key=f"shakelab-{name}-run-{s['run_id']}-{int(time.time() * 1e3)}")
+               for s in specs]
+    by_key = {f.key: s["run_id"] for f, s in zip(futures, specs, strict=True)}
+    pending = as_completed(futures)
+
+    def collect(fut) -> None:
+        run_id = by_key[fut.key]
+        try:
+            result = fut.result()
+        except Exception as exc:  # noqa: BLE001 - a task that died is a failed run, the sweep goes on
+            result = {"run_id": run_id, "status": "aborted" if control.stopped.is_set() else "failed",
+                      "samples": {}, "events": [], "rdf": [], "frames": [], "frames_path": None,
+                      "tau_m": None, "progress": None,
+                      "error": f"the task failed: {type(exc).__name__}: {exc}"}
+        status = store_result(store, result)
+        outcome.finished[run_id] = status
+        with lock:
+            reached.pop(run_id, None)
+        if on_result is not None:
+            on_result(run_id, status)
+
+    interrupted = False
+    try:
+        try:
+            for fut in pending:
+                collect(fut)
+                if control.stopped.is_set():
+                    break
+        except KeyboardInterrupt:
+            interrupted = True
+            control.stop()
+        if control.stopped.is_set():
+            # the tasks see the stop within ~1 s, checkpoint and return: store what comes back
+            deadline = time.monotonic() + STOP_WAIT_S
+            for fut in futures:
+                if by_key[fut.key] in outcome.finished:
+                    continue
+                try:
+                    fut.result(timeout=max(0.1, deadline - time.monotonic()))
+                except Exception:  # noqa: BLE001 - collected (as failed or stopped) just below
+                    pass
+                if fut.done():
+                    collect(fut)
+            for fut in futures:
+                if not fut.done():
+                    fut.cancel()
+            stop_unfinished(store, [r for r in by_key.values() if r not in outcome.finished],
+                            "the sweep was stopped before this run returned; start it again to resume")
+    finally:
+        try:
+            client.unsubscribe_topic(PROGRESS_TOPIC)
+        except Exception:  # noqa: BLE001 - the client is going away anyway
+            pass
+        if bar is not None:
+            bar.close()
+        store.flush()
+    outcome.wall_s = time.perf_counter() - t0
+    if interrupted:
+        raise KeyboardInterrupt
+    outcome.wall_s = time.perf_counter() - t0
+    return outcome
+
+
+def stop_unfinished(store: Store, run_ids, reason: str) -> None:
+    """Mark runs that were handed out but never came back ``interrupted`` (resumable)."""
+    for run_id in run_ids:
+        run = store.get_run(run_id)
+        if run is not None and run.status in ("queued", "running"):
+            store.set_run(run_id, status="interrupted", ended_at=utcnow(), error=reason)
+
+
+def _checkpoint_time(path: Path) -> float | None:
+    """Time (s from the quench) a checkpoint file has reached, or None when there is none usable."""
+    if not path.exists():
+        return None
+    try:
+        from twin.frames import load_checkpoint
+
+        meta, arrays = load_checkpoint(path)
+        proto = QuenchProtocol.from_dict(meta["protocol"])
+        return float(proto.t_start + int(arrays["step"][0]) * float(meta["dt"]))
+    except Exception:  # noqa: BLE001 - an unreadable checkpoint is ignored: the run starts over
+        log.warning("sweep: checkpoint %s is unreadable; the run starts over", path)
+        path.unlink(missing_ok=True)
+        return None
+
+
+def sweep_summary(store: Store, name: str) -> dict:
+    """The sweep's identity and the state of each of its runs (the REST API's sweep object)."""
+    runs = sweep_runs(store, name)
+    if not runs:
+        raise SweepError(f"no sweep named {name!r}")
+    counts: dict[str, int] = defaultdict(int)
+    items = []
+    for run, detail in runs:
+        counts[run.status] += 1
+        items.append({"run_id": run.id, "gamma_f": run.gamma_f, "realization": detail["realization"],
+                      "seed": run.seed, "status": run.status, "tau_m_s": run.tau_m_s,
+                      "tau_m_censored": bool(run.tau_m_censored), "tau_m_lower_s": run.tau_m_lower_s,
+                      "n_escaped": run.n_escaped or 0, "progress": run.progress, "error": run.error})
+    return {"name": name, "spec": runs[0][1]["spec"], "counts": dict(counts), "runs": items}
+
+
+__all__ = [
+    "PlannedRun",
+    "SweepControl",
+    "SweepError",
+    "SweepOutcome",
+    "SweepSpec",
+    "clear_run_data",
+    "close_client",
+    "parse_gamma_f",
+    "plan_sweep",
+    "run_point",
+    "run_sweep",
+    "store_result",
+    "stored_spec",
+    "sweep_client",
+    "sweep_names",
+    "sweep_runs",
+    "sweep_summary",
+    "task_spec",
+]
