@@ -112,6 +112,13 @@ class Calibrator:
                 v_next = v * target / p.gamma
                 v_next = min(v_next, v * self.max_step, v * self.gamma_max / p.gamma)
             if v_next > lim.vpp_ceiling:
+                if v >= lim.vpp_ceiling and p.gamma <= 3 * p.sigma:
+                    raise InstrumentError(
+                        "accelerometer",
+                        f"no vibration measured with generator {slot} at {f_hz:g} Hz even at the ceiling "
+                        f"{lim.vpp_ceiling:g} Vpp (Γ={p.gamma:.4f} ± {p.sigma:.4f}): is the relay switching, "
+                        "the generator's output on and the amplifier powered?",
+                    )
                 if v >= lim.vpp_ceiling:
                     raise SetpointError(
                         f"generator {slot}",
@@ -167,7 +174,9 @@ class Calibrator:
             f = lo.f_hz + (t_probe - lo.gamma) * (hi.f_hz - lo.f_hz) / (hi.gamma - lo.gamma)
             f = min(max(f, min(lo.f_hz, hi.f_hz) + 1e-3), max(lo.f_hz, hi.f_hz) - 1e-3)
             p = self.measure(slot, f, v_probe)
-            if abs(p.gamma - t_probe) <= tolerance * probe_fraction:
+            if (
+                abs(p.gamma - t_probe) <= 0.5 * tolerance * probe_fraction
+            ):  # margin for the noise x 1/fraction
                 return self.measure(slot, f, vpp)
             if (p.gamma - t_probe) * (lo.gamma - t_probe) > 0:
                 lo = p

@@ -47,12 +47,23 @@ class GammaMonitor:
         self._ws: float | None = None  # start of the window being filled
         self.windows: list[WindowGamma] = []
         self.last_t = -math.inf
+        self.last_samples: tuple[np.ndarray, np.ndarray] | None = None  # (t, z) of the last window
 
     def set_frequency(self, f_hz: float, t_from: float) -> None:
         """From bench time ``t_from`` on, the plate is driven at ``f_hz``."""
         if self._changes and t_from < self._changes[-1][0]:
             raise ValueError("frequency changes must come in time order")
         self._changes.append((t_from, f_hz))
+
+    def diagnose(self) -> str:
+        """What the plate does in the last window, frequency not assumed (for error messages)."""
+        if self.last_samples is None or len(self.last_samples[0]) < 16:
+            return "no recent samples"
+        t, z = self.last_samples
+        e = estimate_gamma(t, z, None, odr_hz=self.accel.odr_hz, clip_g=self.accel.clip_g)
+        if e.gamma is None:
+            return f"no clear sine in the last window ({', '.join(e.flags)})"
+        return f"the plate shakes at {e.f_hz:.1f} Hz with Γ = {e.gamma:.3f}"
 
     def _f_at(self, t: float) -> tuple[float | None, float]:
         """(frequency at t, time of the next change after t or +inf)."""
@@ -100,6 +111,7 @@ class GammaMonitor:
                 gap=bool(np.any(m[sel] & MARK_GAP)) or None,
                 overflow=bool(np.any(m[sel] & MARK_OVERFLOW)),
             )
+            self.last_samples = (t[sel], z[sel])
             w = WindowGamma(self._ws, we, est)
             self.windows.append(w)
             done.append(w)

@@ -263,8 +263,11 @@ class QuenchProcedure:
         problems = bench.safe()
         acc.stop_stream()
         t_end = bench.clock.now()
-        self._release_held(self._t_quench if self._t_quench is not None else t_end)
-        self._event("safe", t_end, {"problems": problems, "status": "failed" if failure else status})
+        t_ref = self._t_quench if self._t_quench is not None else t_end
+        self._release_held(t_ref)
+        self._emit_event(
+            "safe", t_end - t_ref, {"problems": problems, "status": "failed" if failure else status}
+        )
         if failure is not None:
             if problems:
                 failure.args = (
@@ -356,11 +359,23 @@ class QuenchProcedure:
             "relay_switched", 0.0, {"from": 1, "to": 2, "f_hz": quench.f_hz, "gamma_f": quench.gamma}
         )
         reached = False
+        off_target = 0  # successive windows far from Γ_f after it was reached
         t_end = t_q + quench.duration_s
         while self.monitor.last_t < t_end:
             self._check()
             new = self.monitor.poll()
-            if not reached:
+            self._check()  # a damaged stream explains odd windows: report it first
+            if reached:
+                for w in new:
+                    g = w.estimate.gamma
+                    off_target = off_target + 1 if g is None or abs(g - quench.gamma) > 2 * self.tol else 0
+                    if off_target >= self.steady_windows:
+                        raise GammaNotReached(
+                            f"accelerometer: Γ left Γ_f = {quench.gamma} at t = {w.t_mid - t_q:.2f} s "
+                            f"({self._last_gamma_text()} at {quench.f_hz:g} Hz; {self.monitor.diagnose()}): "
+                            "relay released, generator 2 changed or the shaker failed"
+                        )
+            else:
                 for w in new:
                     if (
                         w.t_start >= t_q
@@ -377,7 +392,8 @@ class QuenchProcedure:
                 if not reached and self.monitor.last_t - t_q > self.reach_timeout_s:
                     raise GammaNotReached(
                         f"accelerometer: Γ did not reach Γ_f = {quench.gamma} ± {self.tol} within "
-                        f"{self.reach_timeout_s} s of the quench ({self._last_gamma_text()}); did the relay "
-                        f"switch and is generator 2 on its setting?"
+                        f"{self.reach_timeout_s} s of the quench "
+                        f"({self._last_gamma_text()} at {quench.f_hz:g} Hz; "
+                        f"{self.monitor.diagnose()}): did the relay switch, is generator 2 on its setting?"
                     )
             self._progress(clock.now(), self._last_gamma_text())

@@ -145,7 +145,9 @@ def test_amplitude_above_ceiling_refused_with_what_it_would_need():
     bench = open_bench("sim", BenchConfig(speed=SPEED))
     bench.generators[2].limits = type(bench.generators[2].limits)(vpp_ceiling=0.9)
     try:
-        with pytest.raises(InvalidSetpoint, match=r"generator 2: Γ_f=3.36 at 78 Hz needs (0.99|1.00)\d Vpp.*ceiling 0.9 Vpp"):
+        with pytest.raises(
+            InvalidSetpoint, match=r"generator 2: Γ_f=3.36 at 78 Hz needs (0.99|1.00)\d Vpp.*ceiling 0.9 Vpp"
+        ):
             QuenchProcedure(bench, QuenchProtocol.quench(1.68, 3.36, prep_s=0.5, duration_s=1.0)).run()
         assert bench.sim.is_safe()
     finally:

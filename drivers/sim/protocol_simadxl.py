@@ -7,7 +7,8 @@ last look (at the ODR, on the bench clock) become frames. The host side can hold
 the host reads too slowly the bridge cannot send, the sensor's 32-sample FIFO overwrites its oldest
 entries, and the next frame carries ``FLAG_OVERFLOW`` with ``seq`` advanced past the lost samples.
 
-Options: ``buffer=BYTES``, ``corrupt_every=K`` (flip a bit in every K-th frame), ``devid=0xNN``
+Options: ``buffer=BYTES``, ``corrupt_every=K`` (flip a bit in every K-th frame, from
+``corrupt_after=S`` seconds after the port opened on), ``devid=0xNN``
 (a wrong sensor), and the common ``drop_after``/``stall_after``/``stall_s`` (a stalled bridge sends
 nothing and answers nothing).
 """
@@ -28,7 +29,7 @@ VERSION = "1.0"
 
 class Serial(SimPort):
     scheme = "simadxl"
-    options = {"buffer": int, "corrupt_every": int, "devid": lambda s: int(s, 0)}
+    options = {"buffer": int, "corrupt_every": int, "corrupt_after": float, "devid": lambda s: int(s, 0)}
 
     def on_open(self) -> None:
         self.sensor = SimAdxl345(self.bench)
@@ -127,7 +128,7 @@ class Serial(SimPort):
         counts = self.sensor.sample_counts(t)
         data = bytearray(wire.encode_frames(ks.astype(np.uint32), counts, flags))
         k = self.opts.get("corrupt_every")
-        if k:
+        if k and self.bench.clock.now() - self._t_open >= self.opts.get("corrupt_after", 0.0):
             idx = np.arange(len(ks)) + self.frames_sent
             for j in np.nonzero((idx + 1) % k == 0)[0]:
                 data[j * wire.FRAME_SIZE + 7] ^= 0x10
