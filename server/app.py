@@ -19,7 +19,7 @@ from sqlalchemy import text
 from server import __version__
 from server.auth import resolve_token
 from server.database import make_engine, mark_interrupted, migrate
-from server.routes import bench, data, fits, runs, stream
+from server.routes import bench, data, fits, runs, stream, sweeps
 from server.settings import Settings, get_settings
 from server.store import Store
 from web import WEB_DIR
@@ -98,7 +98,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return {"status": "ok" if db_ok else "degraded", "version": __version__,
                 "database": db_ok, "bench": settings.bench}
 
-    for module in (runs, data, stream, fits, bench):
+    for module in (runs, data, stream, fits, bench, sweeps):
         app.include_router(module.router)
 
     @app.get("/", include_in_schema=False)

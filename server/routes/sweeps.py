@@ -1,0 +1,174 @@
+"""Sweeps: start a Γ_f sweep of twin runs (server.sweep) from the REST API, follow it, stop it.
+
+``POST /api/sweeps`` plans the sweep in the service's store at once (its runs appear ``queued``, the
+reply lists their ids) and starts ``shakelab sweep --resume NAME`` as a separate process on the same
+database: a sweep outlives requests and needs its own Dask cluster, which does not belong inside the
+web server's process. The process's output goes to ``<data dir>/sweeps/<name>/sweep.log``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi import Path as PathParam
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.auth import control
+from server.routes.common import store_of
+from server.schemas import DURATION_MAX_S, F_MAX_HZ, F_MIN_HZ, GAMMA_MAX, LATTICE_MAX, LATTICE_MIN
+
+router = APIRouter(prefix="/api/sweeps", tags=["sweeps"])
+
+SweepName = Annotated[str, PathParam(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$",
+                                     description="the sweep's name")]
+
+
+class SweepRequest(BaseModel):
+    """A sweep to start; the fields match ``shakelab sweep``'s flags."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "examples": [{"gamma_f": "3.6:4.4:0.4", "realizations": 2, "lattice": 6, "duration": 1.0}]})
+
+    gamma_f: str | list[float] = Field(description="start:stop:step (stop included), a,b,c, or a list; "
+                                                   f"0 < Γ_f ≤ {GAMMA_MAX:g}")
+    realizations: int = Field(default=5, ge=1, le=100, description="runs per Γ_f")
+    lattice: int = Field(default=16, ge=LATTICE_MIN, le=LATTICE_MAX, description="cubes per side")
+    model: str = Field(default="spherocube", description="spherocube or wireframe")
+    preset: str = Field(default="standard", description="the twin's accuracy preset")
+    duration: float = Field(default=220.0, gt=0.0, le=DURATION_MAX_S, allow_inf_nan=False,
+                            description="simulated time after the quench, s")
+    f_hz: float = Field(default=60.0, ge=F_MIN_HZ, le=F_MAX_HZ, allow_inf_nan=False,
+                        description="shaking frequency, Hz")
+    seed: int = Field(default=0, ge=0, le=2**31 - 1, description="base seed of the realizations")
+    materials: dict[str, float] = Field(default_factory=dict,
+                                        description="overrides of twin.scene.Materials fields")
+    name: str | None = Field(default=None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")
+    workers: int | None = Field(default=None, ge=1, le=1024,
+                                description="LocalCluster worker processes (default: one per core)")
+    scheduler: str | None = Field(default=None, max_length=200,
+                                  description="an existing Dask scheduler, tcp://host:port")
+
+
+def _processes(request: Request) -> dict:
+    procs = getattr(request.app.state, "sweep_processes", None)
+    if procs is None:
+        procs = request.app.state.sweep_processes = {}
+    return procs
+
+
+def _running(request: Request, name: str) -> bool:
+    proc = _processes(request).get(name)
+    return proc is not None and proc.poll() is None
+
+
+@router.post("", status_code=202, dependencies=[Depends(control)],
+             responses={409: {"description": "this sweep is running already"},
+                        422: {"description": "a parameter is not allowed"}})
+def start_sweep(body: SweepRequest, request: Request) -> dict:
+    """Plan the sweep (its runs are created ``queued``) and start it in its own process."""
+    from server.sweep import SweepError, SweepSpec, check_gamma_f, parse_gamma_f, plan_sweep
+
+    settings = request.app.state.settings
+    store = store_of(request)
+    try:
+        gammas = parse_gamma_f(body.gamma_f) if isinstance(body.gamma_f, str) else check_gamma_f(body.gamma_f)
+        spec = SweepSpec(gamma_f=gammas, realizations=body.realizations, lattice=body.lattice,
+                         model=body.model, preset=body.preset, duration_s=body.duration, f_hz=body.f_hz,
+                         seed=body.seed, materials=body.materials, name=body.name)
+        if body.scheduler is not None and not body.scheduler.startswith(("tcp://", "tls://")):
+            raise SweepError(f"scheduler={body.scheduler!r}: give the scheduler's address, tcp://host:port")
+    except SweepError as exc:
+        raise HTTPException(status_code=422, detail=str(exc)) from None
+    name = spec.sweep_name
+    if _running(request, name):
+        raise HTTPException(status_code=409, detail=f"sweep {name} is running already; stop it first")
+    try:
+        runs = plan_sweep(store, spec)
+    except SweepError as exc:
+        raise HTTPException(status_code=422, detail=str(exc)) from None
+    folder = Path(settings.data_dir) / "sweeps" / name
+    folder.mkdir(parents=True, exist_ok=True)
+    log_path = folder / "sweep.log"
+    cmd = [sys.executable, "-m", "server.cli", "sweep", "--resume", name, "--no-progress"]
+    if body.scheduler:
+        cmd += ["--scheduler", body.scheduler]
+    elif body.workers:
+        cmd += ["--workers", str(body.workers)]
+    env = dict(os.environ, SHAKELAB_DATABASE_URL=settings.resolved_database_url,
+               SHAKELAB_DATA_DIR=str(settings.data_dir))
+    launcher = getattr(request.app.state, "sweep_launcher", None) or launch
+    proc = launcher(cmd, env, log_path)
+    if proc is None:
+        return {"name": name, "run_ids": [r.run_id for r in runs], "pid": None, "log": None,
+                "running": False}
+    _processes(request)[name] = proc
+    return {"name": name, "run_ids": [r.run_id for r in runs], "pid": proc.pid, "log": str(log_path),
+            "running": True}
+
+
+def launch(cmd: list[str], env: dict, log_path: Path) -> subprocess.Popen:
+    """Start the sweep's process (the default ``app.state.sweep_launcher``).
+
+    A replacement launcher takes the same arguments and returns a ``Popen``-like object, or None for
+    "planned, not started" (the API fuzzing test uses that so it starts no computations)."""
+    with open(log_path, "ab") as log:
+        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                cwd=str(Path(__file__).resolve().parents[2]), start_new_session=True)
+
+
+@router.get("")
+def list_sweeps(request: Request) -> dict:
+    """Every sweep in the store with the count of its runs by status."""
+    from server.sweep import sweep_names, sweep_summary
+
+    store = store_of(request)
+    items = []
+    for name in sweep_names(store):
+        s = sweep_summary(store, name)
+        items.append({"name": name, "spec": s["spec"], "counts": s["counts"],
+                      "running": _running(request, name)})
+    return {"items": items}
+
+
+@router.get("/{name}", responses={404: {"description": "unknown sweep"}})
+def get_sweep(name: SweepName, request: Request) -> dict:
+    """The sweep's parameters and each run's status, τ_m and progress."""
+    from server.sweep import SweepError, sweep_summary
+
+    try:
+        out = sweep_summary(store_of(request), name)
+    except SweepError as exc:
+        raise HTTPException(status_code=404, detail=str(exc)) from None
+    out["running"] = _running(request, name)
+    return out
+
+
+@router.post("/{name}/stop", dependencies=[Depends(control)],
+             responses={404: {"description": "unknown sweep"}})
+def stop_sweep(name: SweepName, request: Request) -> dict:
+    """Stop a sweep this service started: its tasks checkpoint, their runs become ``interrupted`` and
+    are resumed by the next start. Waits up to 90 s for the process to end."""
+    from server.sweep import SweepError, sweep_summary
+
+    store = store_of(request)
+    try:
+        sweep_summary(store, name)
+    except SweepError as exc:
+        raise HTTPException(status_code=404, detail=str(exc)) from None
+    proc = _processes(request).get(name)
+    if proc is not None and proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=90)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+    out = sweep_summary(store, name)
+    out["running"] = _running(request, name)
+    return out
