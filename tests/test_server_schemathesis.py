@@ -37,6 +37,7 @@ class RecordingRunnerDouble:
 def app(tmp_path_factory):
     app = create_app(Settings(data_dir=tmp_path_factory.mktemp("fuzz"), token=TOKEN, bench="sim"))
     app.state.runner = RecordingRunnerDouble(app.state.runner)
+    app.state.sweep_launcher = lambda cmd, env, log_path: None  # POST /api/sweeps plans, starts nothing
     store = app.state.store
     store.create_runs([dict(kind="twin", role="twin", status="completed", gamma0=1.68, gamma_f=3.5,
                             f0_hz=125.0, f_hz=60.0, prep_s=0.0, duration=5.0, lattice=4, model="spherocube",
