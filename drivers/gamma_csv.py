@@ -4,13 +4,15 @@
 lines where they happen, and the last ``#`` line the run's status. Columns: ``t_s`` (s from the
 quench, negative during preparation), ``gamma`` (empty when the window gave no trustworthy
 value), ``sigma`` (its standard uncertainty) and ``flags`` (``|``-separated). Read it back with
-``numpy.genfromtxt(path, delimiter=",", names=True, comments="#")`` or pandas' ``comment="#"``.
+:func:`read_gamma_csv` or pandas' ``read_csv(path, comment="#")``.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+
+import numpy as np
 
 from drivers.protocol import QuenchProtocol
 
@@ -39,3 +41,27 @@ class GammaCsv:
         if not self._f.closed:
             self._f.write(f"# status: {status}\n")
             self._f.close()
+
+
+def read_gamma_csv(path: str | Path) -> dict:
+    """The log as {"protocol", "identities", "events", "status", "t_s", "gamma", "sigma", "flags"};
+    gamma and sigma are float arrays with NaN where the window gave no value."""
+    meta = {"protocol": None, "identities": None, "events": [], "status": None}
+    rows = []
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        if line.startswith("# protocol: "):
+            meta["protocol"] = json.loads(line[len("# protocol: ") :])
+        elif line.startswith("# identities: "):
+            meta["identities"] = json.loads(line[len("# identities: ") :])
+        elif line.startswith("# event: "):
+            kind, t, detail = line[len("# event: ") :].split(" ", 2)
+            meta["events"].append((kind, float(t.removeprefix("t_s=")), json.loads(detail)))
+        elif line.startswith("# status: "):
+            meta["status"] = line[len("# status: ") :]
+        elif line and not line.startswith("#") and not line.startswith("t_s,"):
+            rows.append(line.split(","))
+    meta["t_s"] = np.array([float(r[0]) for r in rows])
+    meta["gamma"] = np.array([float(r[1]) if r[1] else np.nan for r in rows])
+    meta["sigma"] = np.array([float(r[2]) if r[2] else np.nan for r in rows])
+    meta["flags"] = [tuple(r[3].split("|")) if r[3] else () for r in rows]
+    return meta
