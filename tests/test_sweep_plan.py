@@ -1,0 +1,146 @@
+"""Sweep planning without running anything: the Γ_f grid, the spec's checks, runs created once in the
+service's store (and grown, never duplicated), storing a task's result, clearing a rerun's data, and
+the command line's plan-only and error paths."""
+
+import json
+
+import numpy as np
+import pytest
+
+from server.cli import main
+from server.database import make_engine, migrate
+from server.store import Store
+from server.sweep import (
+    SweepError,
+    SweepSpec,
+    clear_run_data,
+    parse_gamma_f,
+    plan_sweep,
+    store_result,
+    stored_spec,
+    sweep_runs,
+    sweep_summary,
+)
+
+
+@pytest.fixture
+def store(tmp_path):
+    engine = make_engine(f"sqlite:///{tmp_path / 'sweep.db'}")
+    migrate(engine)
+    s = Store(engine)
+    yield s
+    s.close()
+
+
+def test_range_includes_its_stop_and_rounds_away_float_noise():
+    values = parse_gamma_f("3.3:4.5:0.15")
+    assert len(values) == 9
+    assert values[0] == 3.3 and values[-1] == 4.5 and values[2] == 3.6
+    assert parse_gamma_f("4.0, 3.5,3.5") == (3.5, 4.0)
+
+
+@pytest.mark.parametrize(("text", "says"), [
+    ("3.3:4.5:0", "step must be > 0"),
+    ("4.5:3.3:0.1", "stop must not be below start"),
+    ("3.3:4.5", "three numbers"),
+    ("a,b", "not numbers"),
+    ("3.0,7.0", "0 < Γ_f ≤ 6"),
+    ("0:6:0.001", "at most"),
+    ("", "empty"),
+])
+def test_bad_ranges_say_what_is_wrong(text, says):
+    with pytest.raises(SweepError, match="gamma_f") as err:
+        parse_gamma_f(text)
+    assert says in str(err.value)
+
+
+@pytest.mark.parametrize(("over", "field"), [
+    ({"lattice": 1}, "lattice"), ({"realizations": 0}, "realizations"), ({"duration_s": 0.0}, "duration"),
+    ({"model": "sphere"}, "model"), ({"preset": "turbo"}, "preset"), ({"f_hz": 0.1}, "f_hz"),
+    ({"materials": {"stiffness": 1.0}}, "materials"), ({"materials": {"friction_cube": -1}}, "friction_cube"),
+    ({"name": "a b"}, "name"),
+])
+def test_spec_refuses_bad_values_by_name(over, field):
+    with pytest.raises(SweepError, match=field):
+        SweepSpec(**{"gamma_f": (3.5,), **over})
+
+
+def test_plan_creates_each_run_once_and_grows(store):
+    spec = SweepSpec(gamma_f=(3.5, 4.0), realizations=2, lattice=6, duration_s=0.5)
+    first = plan_sweep(store, spec)
+    assert len(first) == 4 and all(p.status == "queued" for p in first)
+    assert len({p.seed for p in first}) == 4, "every realization needs its own initial state"
+    again = plan_sweep(store, spec)
+    assert [p.run_id for p in again] == [p.run_id for p in first]
+    bigger = SweepSpec(gamma_f=(3.5, 4.0, 4.5), realizations=3, lattice=6, duration_s=0.5)
+    assert bigger.sweep_name == spec.sweep_name  # Γ_f and realizations are not the sweep's identity
+    grown = plan_sweep(store, bigger)
+    assert len(grown) == 9
+    assert {p.run_id for p in first} <= {p.run_id for p in grown}
+    assert len(sweep_runs(store, spec.sweep_name)) == 9
+    run = store.get_run(first[0].run_id)
+    assert (run.kind, run.lattice, run.duration, run.f_hz, run.prep_s) == ("twin", 6, 0.5, 60.0, 0.0)
+    assert run.protocol["segments"][0]["gamma"] == 3.5
+    back = stored_spec(store, spec.sweep_name)
+    assert back.gamma_f == (3.5, 4.0, 4.5) and back.realizations == 3 and back.identity() == spec.identity()
+
+
+def test_same_name_with_other_parameters_is_refused(store):
+    plan_sweep(store, SweepSpec(gamma_f=(3.5,), realizations=1, lattice=6, duration_s=0.5, name="mine"))
+    with pytest.raises(SweepError, match="lattice: 6 here, 8 asked"):
+        plan_sweep(store, SweepSpec(gamma_f=(3.5,), realizations=1, lattice=8, duration_s=0.5, name="mine"))
+
+
+def _result(run_id, status="completed"):
+    t = np.arange(5) / 30.0
+    return {"run_id": run_id, "status": status, "error": None,
+            "tau_m": {"value_s": None, "censored": True, "lower_bound_s": 0.13},
+            "samples": {"phi_s": (t, np.array([1.0, 1.0, 0.9, 0.8, 0.8])),
+                        "n_c": (t, np.array([0, 0, 1, 1, 2.0]))},
+            "events": [(0.07, "cube_escaped", {"cube": 3, "n_c": 1}),
+                       (0.13, "cube_escaped", {"cube": 5, "n_c": 2})],
+            "rdf": [(0.0, np.linspace(0, 1e-2, 4), np.ones(4))],
+            "frames": [(k, float(t[k])) for k in range(5)],
+            "frames_path": "/nowhere/run.frames",
+            "progress": {"t_s": 0.13, "t_end_s": 0.13, "rtf": 0.1, "eta_s": 0.0}}
+
+
+def test_store_result_then_clear_keeps_only_the_membership(store):
+    spec = SweepSpec(gamma_f=(3.5,), realizations=1, lattice=6, duration_s=0.13)
+    run_id = plan_sweep(store, spec)[0].run_id
+    assert store_result(store, _result(run_id)) == "completed"
+    run = store.get_run(run_id)
+    assert (run.status, run.n_escaped, run.tau_m_censored, run.tau_m_lower_s) == ("completed", 2, True, 0.13)
+    assert store.count_samples(run_id, "phi_s") == 5
+    assert len(store.read_frames(run_id)) == 5 and len(store.read_rdf(run_id)) == 1
+    assert [e.kind for e in store.read_events(run_id)] == ["sweep", "cube_escaped", "cube_escaped"]
+    clear_run_data(store, run_id)
+    assert store.count_samples(run_id, "phi_s") == 0 and store.read_frames(run_id) == []
+    assert [e.kind for e in store.read_events(run_id)] == ["sweep"]
+
+
+def test_a_stopped_task_is_left_interrupted_and_stores_nothing(store):
+    spec = SweepSpec(gamma_f=(3.5,), realizations=1, lattice=6, duration_s=0.13)
+    run_id = plan_sweep(store, spec)[0].run_id
+    assert store_result(store, _result(run_id, status="aborted")) == "interrupted"
+    run = store.get_run(run_id)
+    assert run.status == "interrupted" and "resume" in run.error
+    assert store.count_samples(run_id, "phi_s") == 0
+    assert sweep_summary(store, spec.sweep_name)["counts"] == {"interrupted": 1}
+
+
+def test_cli_plans_and_reports_bad_flags(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("SHAKELAB_DATA_DIR", str(tmp_path))
+    monkeypatch.delenv("SHAKELAB_DATABASE_URL", raising=False)
+    assert main(["sweep", "--gamma-f", "3.5:4.0:0.25", "--realizations", "2", "--lattice", "6",
+                 "--duration", "1", "--material", "friction_cube=0.235", "--plan-only"]) == 0
+    planned = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert len(planned["run_ids"]) == 6
+    assert main(["sweep", "--list"]) == 0
+    assert f"{planned['name']}: lattice 6" in capsys.readouterr().out
+    assert main(["sweep", "--gamma-f", "3.5:3.0:0.1"]) == 2
+    assert "stop must not be below start" in capsys.readouterr().err
+    assert main(["sweep", "--gamma-f", "3.5", "--material", "friction_cube"]) == 2
+    assert "FIELD=VALUE" in capsys.readouterr().err
+    assert main(["sweep", "--resume", "nope"]) == 2
+    assert planned["name"] in capsys.readouterr().err  # the known sweeps are listed
