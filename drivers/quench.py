@@ -125,6 +125,7 @@ class QuenchProcedure:
         self.probe_gamma, self.max_corrupt_fraction = probe_gamma, max_corrupt_fraction
         self._abort = threading.Event()
         self._t_quench: float | None = None
+        self._t_planned: float | None = None
         self._held: list[WindowGamma] = []
         self._held_events: list[tuple[str, float, dict]] = []
         self.n_samples = 0
@@ -218,11 +219,14 @@ class QuenchProcedure:
     def _progress(self, t_abs: float, message: str, force: bool = False) -> None:
         if force or t_abs - self._last_progress >= 0.25:
             self._last_progress = t_abs
-            t_s = (
-                t_abs - self._t_quench
-                if self._t_quench is not None
-                else -self.protocol.segments[0].duration_s
-            )
+            # before the quench, t_s counts down to the planned quench once prepared; until then it
+            # stays at the protocol's start (−prep_s)
+            if self._t_quench is not None:
+                t_s = t_abs - self._t_quench
+            elif self._t_planned is not None:
+                t_s = min(t_abs - self._t_planned, 0.0)
+            else:
+                t_s = self.protocol.t_start
             self.on_progress(t_s, self.protocol.t_end, message)
 
     def _last_gamma_text(self) -> str:
@@ -292,6 +296,10 @@ class QuenchProcedure:
             tolerance=0.02 * target,
             vpp_start=0.02 * bench.generator(2).limits.vpp_ceiling,
         )
+        # the probe's Γ is scaled up by Γ_f/probe: measure it longer so its error stays small
+        probe = Calibrator(bench, self.monitor, measure_s=1.0, check=self._check).measure(
+            2, quench.f_hz, probe.vpp
+        )
         vpp2 = probe.vpp * quench.gamma / probe.gamma
         lim = bench.generator(2).limits
         if vpp2 > lim.vpp_ceiling:
@@ -341,6 +349,7 @@ class QuenchProcedure:
                 )
             self._progress(clock.now(), f"preparing: {self._last_gamma_text()}")
         t_prepared = clock.now()
+        self._t_planned = t_prepared + prep.duration_s
         self._event("prepared", t_prepared, {"gamma0": prep.gamma, "f0_hz": prep.f_hz})
         while clock.now() < t_prepared + prep.duration_s:
             self._check()

@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         total=round(protocol.t_end - protocol.t_start, 1),
         unit="s",
         desc="preparing",
-        bar_format="{desc} {percentage:3.0f}%|{bar}| t={postfix}",
+        bar_format="{percentage:3.0f}%|{bar}| {desc}",
     )
     done = [0.0]
 
@@ -87,8 +87,7 @@ def run(args: argparse.Namespace) -> int:
         pos = min(max(t_s - protocol.t_start, 0.0), t_end_s - protocol.t_start)
         bar.update(round(pos - done[0], 3))
         done[0] = pos
-        bar.set_description_str("quench" if t_s >= 0 and "prepar" not in message else "preparing")
-        bar.set_postfix_str(f"{t_s:+.1f} s  {message}")
+        bar.set_description_str(f"t = {t_s:+7.1f} s of {t_end_s:g} s  {message}")
 
     def confirm(message: str) -> bool:
         bar.clear()
