@@ -12,6 +12,7 @@
   const PLOT_CONFIG = { responsive: true, displaylogo: false };
   const FINISHED = new Set(["completed", "aborted", "interrupted"]);
   const REFRESH_MS = 4000;
+  const MAX_EVENT_READS = 200;  // τ_{N_c} without a fit reads each run's events: keep that bounded
   let lastKey = "";
 
   const params = new URLSearchParams(location.search);
@@ -25,7 +26,8 @@
   }
 
   async function pointsFromRuns(sel) {
-    // the same rule as the service's fit: finished runs; a run without τ_m is a lower bound
+    // the same rule as the service's fit (server/routes/fits.py): finished runs; a run without τ_m
+    // is a lower bound; τ_{N_c=k} is the k-th escape, censored at the time the run covered
     const items = [];
     for (let offset = 0; ; offset += 500) {
       const page = await S.get(`/api/runs${S.query({ kind: sel.kind, limit: 500, offset })}`);
@@ -33,15 +35,57 @@
       if (items.length >= page.total || !page.items.length) break;
     }
     const pts = [];
-    for (const r of items) {
-      if (sel.model && r.model !== sel.model) continue;
-      if (sel.lattice && String(r.lattice) !== String(sel.lattice)) continue;
+    const chosen = items.filter((r) => (!sel.model || r.model === sel.model)
+      && (!sel.lattice || String(r.lattice) === String(sel.lattice)));
+    if (sel.n_c) {
+      const k = +sel.n_c;
+      const finished = chosen.filter((r) => FINISHED.has(r.status)).slice(0, MAX_EVENT_READS);
+      const lists = await Promise.all(finished.map((r) => S.get(`/api/runs/${r.id}/events`).catch(() => ({ items: [] }))));
+      finished.forEach((r, i) => {
+        const esc = lists[i].items.filter((e) => e.kind === "cube_escaped" && e.t_s != null).map((e) => e.t_s).sort((a, b) => a - b);
+        if (esc.length >= k) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: esc[k - 1], censored: false });
+        else {
+          const covered = (r.progress && r.progress.t_s) || (r.tau_m && r.tau_m.lower_bound_s) || r.duration;
+          pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: covered, censored: true });
+        }
+      });
+      return pts;
+    }
+    for (const r of chosen) {
       const tau = r.tau_m || {};
       if (!FINISHED.has(r.status) && tau.value_s == null) continue;
       if (tau.value_s != null) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: tau.value_s, censored: false });
       else if (tau.lower_bound_s != null) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: tau.lower_bound_s, censored: true });
     }
     return pts;
+  }
+
+  // The fit is expensive for the service (profile likelihoods, band draws): ask for it only when the
+  // selection or the finished runs changed, and never twice at once.
+  let inFlight = false;
+  let lastSignature = "";
+
+  async function runsSignature(sel) {
+    const page = await S.get(`/api/runs${S.query({ kind: sel.kind, limit: 500 })}`);
+    return JSON.stringify([sel, page.total, page.items.filter((r) => FINISHED.has(r.status) || (r.tau_m && r.tau_m.value_s != null))
+      .map((r) => [r.id, r.status, r.tau_m, r.n_escaped])]);
+  }
+
+  async function refresh(force = false) {
+    if (inFlight) return;
+    inFlight = true;
+    try {
+      const sel = selection();
+      const signature = await runsSignature(sel);
+      if (force || signature !== lastSignature) {
+        await load();
+        lastSignature = signature;
+      }
+    } catch (e) {
+      summary.textContent = `could not read the runs: ${e.message}`;
+    } finally {
+      inFlight = false;
+    }
   }
 
   async function load() {
@@ -54,7 +98,7 @@
       points = fit.points;
     } catch (e) {
       why = e.detail && typeof e.detail === "string" ? e.detail : e.message;
-      points = sel.n_c ? [] : await pointsFromRuns(sel).catch(() => []);
+      points = await pointsFromRuns(sel).catch(() => []);
     }
     const key = JSON.stringify([sel, fit, points, why]);
     if (key === lastKey) return;   // nothing new: keep the user's zoom and hover
@@ -64,7 +108,10 @@
 
   function interval(ci, name) {
     const v = ci && ci[name];
-    return v ? `[${S.num(v[0], 4)}, ${S.num(v[1], 4)}]` : "–";
+    if (!v) return "";
+    // an end the likelihood does not close within the search range is reported open (null)
+    const end = (x, side) => (x == null ? `open ${side}` : S.num(x, 4));
+    return `[${end(v[0], "below")}, ${end(v[1], "above")}]`;
   }
 
   function render(sel, fit, points, why) {
@@ -142,8 +189,11 @@
         line: { color: "#667085", dash: "dash" } });
     }
     const el = document.getElementById("plot-linear");
-    Plotly.react(el, traces, layout(`${what} against Γ_f (linear)`, "Γ_f", `${what} (s)`, {
-      shapes, yaxis: { title: { text: `${what} (s)` }, rangemode: "tozero" } }), PLOT_CONFIG);
+    // the law diverges at Γ_c: scale to the runs, not to the curve's climb
+    const top = Math.max(0, ...points.map((p) => p.tau_s));
+    const yaxis = { title: { text: `${what} (s)` }, rangemode: "tozero" };
+    if (top > 0) yaxis.range = [0, 1.25 * top];
+    Plotly.react(el, traces, layout(`${what} against Γ_f (linear)`, "Γ_f", `${what} (s)`, { shapes, yaxis }), PLOT_CONFIG);
   }
 
   function drawLogLog(what, fit, points) {
@@ -175,7 +225,7 @@
       if (p && p.customdata !== undefined) location.href = `/web/run.html?id=${encodeURIComponent(p.customdata)}`;
     });
   }
-  form.addEventListener("input", () => load());
-  load();
-  setInterval(load, REFRESH_MS);
+  form.addEventListener("input", () => { lastSignature = ""; refresh(); });
+  refresh();
+  setInterval(refresh, REFRESH_MS);
 })();
