@@ -459,11 +459,14 @@ def run_point(spec: dict, stop_event: str | None = None) -> dict:
     except (ImportError, ValueError):
         pass  # not inside a Dask worker
     out = _Collector(spec, publish)
+    resumed_from = checkpoint_time(Path(spec["checkpoint_path"])) if spec.get("resume") else None
     if publish is not None:
         publish({"run_id": spec["run_id"], "sweep": spec["sweep"], "t_s": None, "t_end_s": spec["t_end_s"],
                  "started": True})
     run_twin(spec, out, _StopFlag(stop_event))
-    return out.result()
+    result = out.result()
+    result["resumed_from_s"] = resumed_from
+    return result
 
 
 # ------------------------------------------------------------------ storing -------------------------
@@ -483,6 +486,9 @@ def store_result(store: Store, result: dict) -> str:
         store.set_run(run_id, status="interrupted", ended_at=utcnow(), progress=progress,
                       error=f"the sweep was stopped{where}; start it again to resume from the checkpoint")
         return "interrupted"
+    if result.get("resumed_from_s") is not None:
+        store.add_event(run_id, None, "note", {"text": f"resumed from its checkpoint at t = "
+                                                       f"{result['resumed_from_s']:.4f} s"}, "sweep")
     for name, (t, v) in result["samples"].items():
         store.append_samples(run_id, name, t, v)
     n_escaped = 0
@@ -595,7 +601,7 @@ def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool
             continue
         clear_run_data(store, run.run_id)
         _, checkpoint = run_files(data_dir, name, run.run_id)
-        start_t = _checkpoint_time(checkpoint)
+        start_t = checkpoint_time(checkpoint)
         if start_t is not None:
             outcome.resumed.append(run.run_id)
         store.set_run(run.run_id, status="queued", error=None, ended_at=None, tau_m_s=None,
@@ -714,7 +720,7 @@ def stop_unfinished(store: Store, run_ids, reason: str) -> None:
             store.set_run(run_id, status="interrupted", ended_at=utcnow(), error=reason)
 
 
-def _checkpoint_time(path: Path) -> float | None:
+def checkpoint_time(path: Path) -> float | None:
     """Time (s from the quench) a checkpoint file has reached, or None when there is none usable."""
     if not path.exists():
         return None

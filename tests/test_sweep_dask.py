@@ -1,0 +1,144 @@
+"""The CI-sized sweep through Dask's LocalCluster with the real twin: two Γ_f, two realizations, a
+6 × 6 lattice, fractions of a second each. Every run ends stored in the service's tables; a second
+start skips them all; a sweep stopped mid-run leaves its run interrupted with a checkpoint, and the
+next start resumes it to exactly the result of the uninterrupted run with the same seed."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from server.database import make_engine, migrate
+from server.store import Store
+from server.sweep import (
+    SweepControl,
+    SweepSpec,
+    checkpoint_time,
+    close_client,
+    run_files,
+    run_sweep,
+    sweep_client,
+    sweep_runs,
+)
+
+pytestmark = pytest.mark.slow
+
+DURATION_S = 0.3
+CI = dict(gamma_f=(3.8, 4.6), realizations=2, lattice=6, duration_s=DURATION_S)
+
+
+@pytest.fixture(scope="module")
+def client():
+    c = sweep_client(workers=2)
+    yield c
+    close_client(c)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sweep")
+    engine = make_engine(f"sqlite:///{folder / 'shakelab.db'}")
+    migrate(engine)
+    store = Store(engine, flush_interval_s=0.05)
+    store.start()
+    yield store, folder
+    store.close()
+
+
+def _series(store, run_id, name):
+    s = store.read_series(run_id, name)
+    return s.t, s.v
+
+
+@pytest.fixture(scope="module")
+def ci_sweep(client, world):
+    store, folder = world
+    spec = SweepSpec(**CI)
+    outcome = run_sweep(store, spec, folder, client, progress=False)
+    return spec, outcome
+
+
+def test_ci_sweep_stores_every_run(ci_sweep, world):
+    store, _ = world
+    spec, outcome = ci_sweep
+    assert outcome.planned == 4 and outcome.skipped == [] and outcome.resumed == []
+    assert sorted(outcome.finished.values()) == ["completed"] * 4, outcome.finished
+    n_frames = int(round(DURATION_S * 30)) + 1  # 30 frames/s and the frame at t = 0
+    for run, detail in sweep_runs(store, spec.sweep_name):
+        assert run.status == "completed", run.error
+        assert run.lattice == 6 and run.duration == DURATION_S
+        t, phi = _series(store, run.id, "phi_s")
+        assert t.size == n_frames and np.all(np.diff(t) > 0)
+        assert t[0] == 0.0 and t[-1] == pytest.approx(DURATION_S, abs=1e-4)
+        assert phi[0] == 1.0, "the study's initial lattice is a perfect crystal"
+        assert np.all((phi >= 0) & (phi <= 1))
+        assert len(store.read_frames(run.id)) == n_frames
+        assert store.read_rdf(run.id), "g(r) snapshots are stored"
+        assert run.tau_m_s is None and run.tau_m_censored and run.tau_m_lower_s == pytest.approx(
+            DURATION_S, abs=1e-3), "0.3 s cannot melt the crystal: τ_m is a lower bound"
+        assert run.progress["t_s"] == pytest.approx(DURATION_S, abs=1e-4)
+        assert detail["realization"] in (0, 1)
+    seeds = {r.seed for r, _ in sweep_runs(store, spec.sweep_name)}
+    assert len(seeds) == 4
+
+
+def test_second_start_skips_completed_runs(ci_sweep, client, world):
+    store, folder = world
+    spec, first = ci_sweep
+    counts = {r: store.count_samples(r, "phi_s") for r in first.finished}
+    again = run_sweep(store, spec, folder, client, progress=False)
+    assert sorted(again.skipped) == sorted(first.finished) and again.finished == {}
+    assert {r: store.count_samples(r, "phi_s") for r in first.finished} == counts
+
+
+def test_stopped_sweep_resumes_to_the_uninterrupted_result(ci_sweep, client, world):
+    store, folder = world
+    spec, _ = ci_sweep
+    # same parameters, other name: the same seeds, so run (Γ_f, realization 0) must come out identical
+    resumable = SweepSpec(gamma_f=(CI["gamma_f"][0],), realizations=1, lattice=6, duration_s=DURATION_S,
+                          name="stop-and-resume")
+    control = SweepControl()
+    box = {}
+
+    def first_start():
+        box["outcome"] = run_sweep(store, resumable, folder, client, progress=False, control=control)
+
+    worker = threading.Thread(target=first_start)
+    worker.start()
+    run_id = None
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        runs = sweep_runs(store, "stop-and-resume")
+        if runs:
+            run_id = runs[0][0].id
+            reached = (store.get_run(run_id).progress or {}).get("t_s")
+            if reached is not None and reached >= 0.1:
+                break
+        time.sleep(0.1)
+    control.stop()
+    worker.join(timeout=120)
+    assert not worker.is_alive()
+    assert box["outcome"].finished == {run_id: "interrupted"}
+    run = store.get_run(run_id)
+    assert run.status == "interrupted" and "resume" in run.error
+    assert store.count_samples(run_id, "phi_s") == 0, "a stopped run stores nothing until it is resumed"
+    _, checkpoint = run_files(folder, "stop-and-resume", run_id)
+    reached = checkpoint_time(checkpoint)
+    assert reached is not None and 0.1 <= reached < DURATION_S, reached
+
+    second = run_sweep(store, resumable, folder, client, progress=False)
+    assert second.resumed == [run_id] and second.finished == {run_id: "completed"}
+    notes = [e.detail["text"] for e in store.read_events(run_id) if e.kind == "note"]
+    assert notes == [f"resumed from its checkpoint at t = {reached:.4f} s"]
+    ref = next(r for r, d in sweep_runs(store, spec.sweep_name)
+               if r.gamma_f == CI["gamma_f"][0] and d["realization"] == 0)
+    assert store.get_run(run_id).seed == ref.seed
+    for name in ("phi_s", "n_c"):
+        t_a, v_a = _series(store, ref.id, name)
+        t_b, v_b = _series(store, run_id, name)
+        np.testing.assert_array_equal(t_b, t_a)
+        np.testing.assert_array_equal(v_b, v_a)
+    esc = [(e.t_s, e.detail["cube"]) for e in store.read_events(ref.id) if e.kind == "cube_escaped"]
+    assert esc == [(e.t_s, e.detail["cube"]) for e in store.read_events(run_id) if e.kind == "cube_escaped"]
+    assert [f.t_s for f in store.read_frames(run_id)] == [f.t_s for f in store.read_frames(ref.id)]
