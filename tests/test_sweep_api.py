@@ -1,0 +1,73 @@
+"""Sweeps through the REST API on a real SQLite file: refused requests name the field and create
+nothing, control needs the token, and a tiny sweep started with POST /api/sweeps runs in its own
+process (a one-worker LocalCluster) and ends with its run completed in the service's own store."""
+
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.settings import Settings
+
+TOKEN = "sweep-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+@pytest.fixture
+def client(tmp_path):
+    with TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN, flush_interval_s=0.05))) as c:
+        yield c
+
+
+@pytest.mark.parametrize(("body", "says"), [
+    ({"gamma_f": "4:3:0.1"}, "stop must not be below start"),
+    ({"gamma_f": [7.0]}, "0 < Γ_f ≤ 6"),
+    ({"gamma_f": "3.5", "lattice": 1}, "lattice"),
+    ({"gamma_f": "3.5", "preset": "turbo"}, "preset"),
+    ({"gamma_f": "3.5", "materials": {"stiffness": 1.0}}, "stiffness"),
+    ({"gamma_f": "3.5", "scheduler": "localhost:8786"}, "tcp://"),
+    ({"gamma_f": "3.5", "speed": 2}, "not a field"),
+])
+def test_refused_sweeps_say_why_and_create_nothing(client, body, says):
+    reply = client.post("/api/sweeps", json=body, headers=AUTH)
+    assert reply.status_code == 422, reply.text
+    assert says in reply.json()["detail"]
+    assert client.get("/api/runs").json()["total"] == 0
+    assert client.get("/api/sweeps").json()["items"] == []
+
+
+def test_control_needs_the_token_and_unknown_sweeps_are_404(client):
+    assert client.post("/api/sweeps", json={"gamma_f": "3.5"}).status_code == 401
+    assert client.get("/api/sweeps/nothing-here").status_code == 404
+    assert client.post("/api/sweeps/nothing-here/stop", headers=AUTH).status_code == 404
+
+
+@pytest.mark.slow
+def test_started_sweep_runs_to_completion_in_the_service_store(client):
+    body = {"gamma_f": [4.2], "realizations": 1, "lattice": 4, "duration": 0.1, "workers": 1,
+            "name": "api-sweep"}
+    reply = client.post("/api/sweeps", json=body, headers=AUTH)
+    assert reply.status_code == 202, reply.text
+    started = reply.json()
+    assert started["name"] == "api-sweep" and len(started["run_ids"]) == 1 and started["running"]
+    run_id = started["run_ids"][0]
+    assert client.get(f"/api/runs/{run_id}").json()["status"] in ("queued", "running", "completed")
+    assert client.post("/api/sweeps", json=body, headers=AUTH).status_code in (409, 202)
+    deadline = time.monotonic() + 150
+    state = None
+    while time.monotonic() < deadline:
+        state = client.get("/api/sweeps/api-sweep").json()
+        if not state["running"]:
+            break
+        time.sleep(0.5)
+    log = open(started["log"]).read()
+    assert state is not None and not state["running"], log[-2000:]
+    assert state["counts"] == {"completed": 1}, log[-2000:]
+    run = client.get(f"/api/runs/{run_id}").json()
+    assert run["status"] == "completed" and run["lattice"] == 4 and run["kind"] == "twin"
+    series = client.get(f"/api/runs/{run_id}/series/phi_s").json()
+    assert len(series["t"]) == 4  # frames at 0, 1/30, 2/30, 3/30 s
+    assert run["tau_m"]["censored"] is True
+    listed = client.get("/api/sweeps").json()["items"]
+    assert [s["name"] for s in listed] == ["api-sweep"] and listed[0]["spec"]["lattice"] == 4
