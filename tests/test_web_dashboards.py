@@ -31,6 +31,9 @@ TOKEN = "browser-test-token"
 # A twin quench small enough for the test budget, long enough (seconds of wall time) to watch it live.
 LIVE_RUN = {"gamma_f": "3.6", "duration": "0.6", "lattice": "4", "preset": ""}
 LONG_RUN = {"kind": "twin", "gamma_f": 3.6, "duration": 120.0, "lattice": 4}
+# A simulated bench quench of a few seconds (real time): 1 s at Γ₀, then 3 s at Γ_f.
+BENCH_PREP_S, BENCH_DURATION_S = 1.0, 3.0
+BENCH_RUN = {"gamma_f": "3.4", "prep_s": str(BENCH_PREP_S), "duration": str(BENCH_DURATION_S)}
 
 
 def _free_port() -> int:
@@ -125,6 +128,30 @@ def _fill_quench(pg, kind: str, fields: dict) -> None:
         pg.fill(f'[name="{name}"]', value)
 
 
+def _watch(pg, drop_when: str, timeout_s: float = 90) -> list[dict]:
+    """Poll the run page until the run is over; cut its stream once, when series ``drop_when``
+    ("gamma" or "phi") first has points while the run is running. Returns what was seen."""
+    seen = []
+    dropped = False
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        state = pg.evaluate("""() => {
+            const root = document.querySelector('[data-status]');
+            const n = (name) => +(document.querySelector(`[data-plot="${name}"]`)?.dataset.points || 0);
+            return {status: root ? root.dataset.status : null, gamma: n('gamma'), phi: n('phi_s')};
+        }""")
+        seen.append(state)
+        if state["status"] == "running" and state[drop_when] > 0 and not dropped:
+            # cut the stream as a network failure would; the page must resume without gaps
+            pg.evaluate("window.shakelabViews[0].stream.drop()")
+            dropped = True
+        if state["status"] not in (None, "queued", "running"):
+            break
+        time.sleep(0.1)
+    assert dropped, f"never saw {drop_when} points while running: {seen[-5:]}"
+    return seen
+
+
 def test_invalid_form_shows_the_services_message_next_to_the_field(service, page):
     page.goto(f"{service}/web/quench.html")
     _fill_quench(page, "twin", {"gamma_f": "9", "lattice": "1"})
@@ -156,35 +183,21 @@ def test_twin_run_from_the_form_streams_live_completes_and_is_tabled_and_fitted(
     page.wait_for_url("**/web/run.html?id=*")
     run_id = int(page.url.rsplit("=", 1)[1])
 
-    # Watch the page while the run goes: Γ and Φ_s points must appear before the run is over.
-    seen = []
-    dropped = False
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
-        state = page.evaluate("""() => {
-            const root = document.querySelector('[data-status]');
-            const n = (name) => +(document.querySelector(`[data-plot="${name}"]`)?.dataset.points || 0);
-            return {status: root ? root.dataset.status : null, gamma: n('gamma'), phi: n('phi_s')};
-        }""")
-        seen.append(state)
-        if state["status"] == "running" and state["gamma"] > 0 and not dropped:
-            # cut the stream as a network failure would; the page must resume without gaps
-            page.evaluate("window.shakelabViews[0].stream.drop()")
-            dropped = True
-        if state["status"] not in (None, "queued", "running"):
-            break
-        time.sleep(0.1)
+    # Watch the page while the run goes: Φ_s points must appear, in several steps, before it is over.
+    seen = _watch(page, drop_when="phi")
     final = seen[-1]["status"]
     assert final == "completed", f"run {run_id} ended {final}; watched {seen[-5:]}"
     live = [s for s in seen if s["status"] == "running"]
-    assert any(s["gamma"] > 0 and s["phi"] > 0 for s in live), f"no points while running: {live[-5:]}"
-    assert len({s["gamma"] for s in live if s["gamma"] > 0}) >= 2, "Γ points did not arrive in several steps"
-    assert dropped
+    assert len({s["phi"] for s in live if s["phi"] > 0}) >= 2, f"Φ_s did not arrive live: {live[-5:]}"
+    # The twin's Γ is its commanded floor motion: the service streams no Γ samples for a twin run
+    # (server/twin_worker.py sends phi_s and n_c), so the page draws the protocol's Γ as the line.
+    names = page.evaluate("document.querySelector('[data-plot=\"gamma\"]').data.map((tr) => tr.name)")
+    assert "Γ commanded (protocol)" in names
 
     # After the end (and one dropped connection) the page holds exactly the stored series: no gap, no repeat.
     page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'ended'")
     page.wait_for_timeout(600)  # one redraw period
-    for name in ("gamma", "phi_s"):
+    for name in ("phi_s", "n_c"):
         stored = _api(service, "GET", f"/api/runs/{run_id}/series/{name}").json()
         shown = page.evaluate(f"window.shakelabViews[0].series['{name}'].t")
         assert len(stored["t"]) > 0
@@ -248,3 +261,36 @@ def test_live_jmak_overlay_recovers_a_known_decay(service, page):
     assert got["full"]["k"] == pytest.approx(0.4, rel=2e-3)
     assert got["full"]["t0"] == pytest.approx(3.0, abs=0.01)
     assert "not decayed" in got["early"]["reason"]
+
+
+def test_bench_run_from_the_form_streams_gamma_and_takes_by_eye_marks(service, page):
+    page.goto(f"{service}/web/quench.html")
+    page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+    _fill_quench(page, "bench", BENCH_RUN)
+    page.click("#start")
+    page.wait_for_url("**/web/run.html?id=*")
+    run_id = int(page.url.rsplit("=", 1)[1])
+    page.wait_for_selector('[data-status="running"]', timeout=30_000)
+    page.wait_for_function("+document.querySelector('[data-plot=\"gamma\"]').dataset.points > 0")
+    page.click('[data-role="mark-escaped"]')  # while the bench runs: the current time of the run
+    page.wait_for_function("document.querySelector('[data-role=\"marks-state\"]').textContent"
+                           ".startsWith('cube_escaped marked')")
+    page.fill('[data-role="note-text"]', "cube 17 hopped onto its neighbour")
+    page.click('[data-role="mark-note"]')
+    page.wait_for_function("document.querySelector('[data-role=\"marks-state\"]').textContent.startsWith('note')")
+    seen = _watch(page, drop_when="gamma")
+    assert seen[-1]["status"] == "completed", seen[-5:]
+    live = [s for s in seen if s["status"] == "running"]
+    assert len({s["gamma"] for s in live if s["gamma"] > 0}) >= 2, f"Γ did not arrive live: {live[-5:]}"
+    page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'ended'")
+    page.wait_for_timeout(600)
+    stored = _api(service, "GET", f"/api/runs/{run_id}/series/gamma").json()
+    assert page.evaluate("window.shakelabViews[0].series.gamma.t") == pytest.approx(stored["t"])
+    events = _api(service, "GET", f"/api/runs/{run_id}/events").json()["items"]
+    marks = [e for e in events if e["kind"] in ("cube_escaped", "note")]
+    assert [e["kind"] for e in marks] == ["cube_escaped", "note"]
+    assert -BENCH_PREP_S <= marks[0]["t_s"] <= BENCH_DURATION_S
+    assert marks[1]["detail"]["text"] == "cube 17 hopped onto its neighbour"
+    names = page.evaluate("document.querySelector('[data-plot=\"n_c\"]').data.map((tr) => tr.name)")
+    assert "escape events (1)" in names
+    _shot(page, "run-bench-completed")
