@@ -10,7 +10,7 @@ from server.routes.common import finite_list
 def frame_view(ref) -> dict:
     """``GET /api/runs/{id}/frames/{k}`` for the frame reference ``ref`` (a ``frames`` row)."""
     try:
-        from twin.frames import read_frames  # noqa: I001 - sorted once twin.frames lands
+        from twin.frames import read_frames
         from twin.observables import LayerObservables
     except ImportError as exc:
         raise HTTPException(status_code=503, detail=f"frames cannot be read here: {exc}") from None

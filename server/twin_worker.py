@@ -34,7 +34,7 @@ def run_twin(spec: dict, out, stop) -> None:
         return stop.is_set() or os.getppid() != parent
 
     try:
-        from drivers.protocol import QuenchProtocol  # noqa: I001 - sorted once twin lands
+        from drivers.protocol import QuenchProtocol
         from twin.engine import NumericalInstability, Simulation
         from twin.observables import EscapeTracker, LayerObservables, MeltingDetector
         from twin.scene import Scene

@@ -129,10 +129,9 @@ def test_bench_abort_leaves_it_safe_and_keeps_the_data(client):
 
 
 def test_twin_run_stores_the_observables_of_the_frames_it_wrote(client):
+    from server.twin_worker import rdf_range
     from twin.frames import read_frames
     from twin.observables import EscapeTracker, LayerObservables
-
-    from server.twin_worker import rdf_range
 
     run_id = client.post("/api/runs", json={"kind": "twin", "gamma_f": 3.5, "duration": 0.1, "lattice": 3},
                          headers=AUTH).json()["id"]

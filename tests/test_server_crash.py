@@ -1,0 +1,101 @@
+"""Crash test: the service (a real ``shakelab serve`` process) is killed with SIGKILL while a twin run
+and a bench run are live. At the next start both runs are ``interrupted``, their data is kept, and
+each series has lost at most the one batch the writer had not yet committed.
+
+What the service had accepted is known from the store's sample trace (``SHAKELAB_SAMPLE_TRACE``: one
+line "wall-time run series cumulative-count" per accepted batch of samples, written with ``os.write``
+so it survives the kill). Every sample accepted more than one flush interval (plus the commit's own
+time) before the kill must be in the database."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.settings import Settings
+
+pytest.importorskip("drivers.quench")
+pytest.importorskip("twin.engine")
+
+ROOT = Path(__file__).resolve().parents[1]
+FLUSH_S = 0.5
+COMMIT_SLACK_S = 0.3  # a batch's own commit time on a busy 2-core machine
+TOKEN = "crash-token"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_for(check, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if check():
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
+    port = _free_port()
+    trace = tmp_path / "samples.trace"
+    env = dict(os.environ, SHAKELAB_DATA_DIR=str(tmp_path), SHAKELAB_PORT=str(port), SHAKELAB_TOKEN=TOKEN,
+               SHAKELAB_SIM_SPEEDUP="5", SHAKELAB_FLUSH_INTERVAL_S=str(FLUSH_S),
+               SHAKELAB_SAMPLE_TRACE=str(trace))
+    service = subprocess.Popen([sys.executable, "-m", "server.cli", "serve"], cwd=ROOT, env=env,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    try:
+        with httpx.Client(base_url=base, timeout=10) as http:
+            _wait_for(lambda: http.get("/api/health").status_code == 200, 60, "the service")
+            twin = http.post("/api/runs", json={"kind": "twin", "gamma_f": 3.5, "duration": 60, "lattice": 3},
+                             headers=auth).json()["id"]
+            bench = http.post("/api/runs", headers=auth, json={
+                "kind": "bench", "gamma_f": 3.36, "prep_s": 1, "duration": 600}).json()["id"]
+            _wait_for(lambda: len(http.get(f"/api/runs/{twin}/series/phi_s").json()["t"]) >= 3, 120,
+                      "twin samples")
+            _wait_for(lambda: (http.get(f"/api/runs/{bench}").json()["progress"]["t_s"] or -1) > 1.0, 60,
+                      "bench samples after the quench")
+            assert {http.get(f"/api/runs/{i}").json()["status"] for i in (twin, bench)} == {"running"}
+            # the waits above end just after a commit; kill mid-interval, with samples uncommitted
+            time.sleep(2.3 * FLUSH_S)
+    finally:
+        t_kill = time.time()
+        os.killpg(service.pid, signal.SIGKILL)  # the service and its twin worker, no clean-up
+        service.wait(timeout=30)
+
+    accepted = defaultdict(list)  # (run, series) -> [(wall time, cumulative count)]
+    for line in trace.read_text().splitlines():
+        t, run, name, total = line.split()
+        accepted[(int(run), name)].append((float(t), int(total)))
+
+    with TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN))) as client:
+        for run_id in (twin, bench):
+            run = client.get(f"/api/runs/{run_id}").json()
+            assert run["status"] == "interrupted"
+            assert "stopped" in run["error"]
+        checked = 0
+        for (run_id, name), points in accepted.items():
+            stored = len(client.get(f"/api/runs/{run_id}/series/{name}").json()["t"])
+            produced = points[-1][1]
+            must_have = max([n for t, n in points if t <= t_kill - FLUSH_S - COMMIT_SLACK_S], default=0)
+            assert must_have <= stored <= produced, (run_id, name, must_have, stored, produced)
+            # the store commits whole batches of whole deliveries
+            assert stored == 0 or stored in {n for _, n in points}
+            checked += name in ("gamma", "phi_s") and stored > 0
+        assert checked == 2, accepted.keys()
