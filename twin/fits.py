@@ -1,0 +1,636 @@
+"""Fits of the melting data: τ_m(Γ_f) by censored maximum likelihood, and the JMAK law for Φ_s(t).
+
+Usage::
+
+    fit = fit_melting_time(gamma_f, tau_s, censored)     # one entry per run
+    fit.gamma_c, fit.nu, fit.A, fit.ci["nu"], fit.alternative.aic
+    tau, lo, hi = fit.curve(np.linspace(3.25, 3.6, 100))
+    jmak = fit_jmak(t_s, phi_s, gamma_free=False)        # k (1/s), t0 (s), gamma
+
+**Melting time.** τ = A (Γ_f − Γ_c)^(−ν) is the *median* melting time at Γ_f; runs scatter around
+it log-normally, ln τ = ln A − ν ln(Γ_f − Γ_c) + σ ε with ε ~ N(0, 1), σ the same at every Γ_f.
+A run that ended before melting (``censored``) contributes the probability that it would have
+melted later than its τ (its lower bound), P(τ > τ_i) = Φ((μ_i − ln τ_i)/σ) — it is neither dropped
+nor treated as a melting time, which would bias ν. Below Γ_c the crystal never melts: a censored run
+there contributes probability 1 (consistent with the limit Γ_f ↓ Γ_c, where μ → ∞), and a melted run
+there is impossible, so Γ_c is searched below the lowest Γ_f at which a run melted and above
+``gamma_c_min`` (default 1: below Γ = 1 the cubes never leave the floor).
+
+Confidence intervals are profile-likelihood intervals: all values v of a parameter with
+2 [ℓ_max − max ℓ(· | parameter = v)] ≤ χ²₁(level). An interval that reaches the search range
+without closing is reported open (None on that side). The correlation of Γ_c and ν and the standard
+errors come from the observed information (numerical Hessian of the log-likelihood).
+
+The alternative law (default Arrhenius-like, τ = B exp(c/Γ_f), no divergence) is fitted by the same
+likelihood with the same censoring; AIC = 2k − 2ℓ for both, so ``fit.delta_aic`` = AIC_power −
+AIC_alternative < 0 favours the power law. The same function fits τ_{N_c}(Γ_f): pass the times of
+the N_c-th escape, censored where fewer than N_c cubes escaped.
+
+Units: τ and t in s, k in 1/s, Γ dimensionless.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import optimize, stats
+from scipy.special import log_ndtr
+
+__all__ = [
+    "AlternativeFit",
+    "FitError",
+    "JMAKFit",
+    "MeltingTimeFit",
+    "fit_jmak",
+    "fit_melting_time",
+    "simulate_melting_times",
+]
+
+_LOG_2PI = math.log(2 * math.pi)
+_LNS_BOUNDS = (math.log(1e-3), math.log(20.0))
+_LOG_TAU_INF = 700.0
+
+
+class FitError(ValueError):
+    """The data cannot determine the fit; the message says what is missing and what would help."""
+
+
+# ------------------------------------------------------------ likelihood ------------------------------
+
+
+def _censored_lognormal_nll(mu, dmu, lns, y, cens, active):
+    """Negative log-likelihood and gradient for log-times y with medians e^mu and log-scatter e^lns.
+
+    dmu    (n, k) derivatives of mu with respect to the law's k parameters
+    cens   (n,) bool, y is a lower bound
+    active (n,) bool, the law gives a finite time (inactive censored runs contribute 0; an inactive
+           melted run makes the parameters impossible)
+    """
+    if np.any(~cens & ~active):
+        return math.inf, np.zeros(dmu.shape[1] + 1)
+    sig = math.exp(lns)
+    m = ~cens
+    c = cens & active
+    z = np.zeros_like(y)
+    z[active] = (y[active] - mu[active]) / sig
+    zm = z[m]
+    zc = z[c]
+    log_surv = log_ndtr(-zc)
+    nll = float(np.sum(lns + 0.5 * _LOG_2PI + 0.5 * zm**2 + y[m]) - np.sum(log_surv))
+    # hazard ratio φ(z)/Φ(−z), computed in logs so that it stays finite deep in the tail
+    lam = np.exp(-0.5 * zc**2 - 0.5 * _LOG_2PI - log_surv)
+    d_mu = np.zeros_like(y)
+    d_mu[m] = -zm / sig
+    d_mu[c] = -lam / sig
+    d_lns = float(np.sum(1.0 - zm**2) - np.sum(lam * zc))
+    return nll, np.append(d_mu @ dmu, d_lns)
+
+
+class _PowerLaw:
+    """μ = ln A − ν ln(Γ − Γ_c); parameters (Γ_c, ν, ln A)."""
+
+    names = ("gamma_c", "nu", "ln_A")
+
+    @staticmethod
+    def mu(p, g):
+        gc, nu, lna = p
+        active = g > gc
+        x = np.log(np.where(active, g - gc, 1.0))
+        mu = lna - nu * x
+        d_gc = np.where(active, nu / np.where(active, g - gc, 1.0), 0.0)
+        jac = np.column_stack([d_gc, -x, np.ones_like(g)])
+        return mu, jac, active
+
+
+class _Arrhenius:
+    """μ = ln B + c/Γ; parameters (ln B, c)."""
+
+    names = ("ln_B", "c")
+    label = "arrhenius: tau = B exp(c / gamma_f)"
+
+    @staticmethod
+    def mu(p, g):
+        return p[0] + p[1] / g, np.column_stack([np.ones_like(g), 1 / g]), np.ones(g.shape, dtype=bool)
+
+
+class _Exponential:
+    """μ = ln B − c Γ; parameters (ln B, c)."""
+
+    names = ("ln_B", "c")
+    label = "exponential: tau = B exp(-c gamma_f)"
+
+    @staticmethod
+    def mu(p, g):
+        return p[0] - p[1] * g, np.column_stack([np.ones_like(g), -g]), np.ones(g.shape, dtype=bool)
+
+
+_ALTERNATIVES = {"arrhenius": _Arrhenius, "exponential": _Exponential}
+
+
+class _Problem:
+    """One data set and one law: the negative log-likelihood over (law parameters, ln σ)."""
+
+    def __init__(self, law, g, y, cens, bounds):
+        self.law, self.g, self.y, self.cens = law, g, y, cens
+        self.bounds = list(bounds) + [_LNS_BOUNDS]
+
+    def nll(self, p):
+        mu, jac, active = self.law.mu(p[:-1], self.g)
+        return _censored_lognormal_nll(mu, jac, p[-1], self.y, self.cens, active)
+
+    def minimise(self, start, fixed: dict[int, float] | None = None):
+        """Minimum of the NLL over the parameters not in ``fixed`` (index → value)."""
+        fixed = fixed or {}
+        free = [i for i in range(len(start)) if i not in fixed]
+        full = np.array(start, dtype=float)
+        for i, v in fixed.items():
+            full[i] = v
+
+        def f(q):
+            full[free] = q
+            val, grad = self.nll(full)
+            return val, grad[free]
+
+        x0 = np.clip(full[free], [self.bounds[i][0] for i in free], [self.bounds[i][1] for i in free])
+        res = optimize.minimize(f, x0, jac=True, method="TNC", bounds=[self.bounds[i] for i in free],
+                                options={"maxfun": 2000, "ftol": 1e-12, "gtol": 1e-8})
+        out = full.copy()
+        out[free] = res.x
+        return float(res.fun), out
+
+    def minimise_global(self, warm, fixed: dict[int, float], gc_grid):
+        """Like :meth:`minimise` with Γ_c (index 0) free, but safe against the likelihood's several
+        valleys in Γ_c: the warm start competes with the best point of a Γ_c grid (each point with
+        Γ_c held, where the rest is a well-behaved censored regression), and the winner is polished."""
+        best_val, best_p = self.minimise(warm, fixed)
+        grid_best = (math.inf, None)
+        start = np.array(warm, dtype=float)
+        for gc in gc_grid:
+            start[0] = gc
+            val, p = self.minimise(start, {**fixed, 0: gc})
+            if val < grid_best[0]:
+                grid_best = (val, p)
+        if grid_best[0] < best_val:
+            val, p = self.minimise(grid_best[1], fixed)
+            best_val, best_p = (val, p) if val <= grid_best[0] else grid_best
+        return best_val, best_p
+
+    def hessian(self, p):
+        h = np.empty((p.size, p.size))
+        for i in range(p.size):
+            step = 1e-5 * max(1.0, abs(p[i]))
+            up, dn = p.copy(), p.copy()
+            up[i] += step
+            dn[i] -= step
+            h[i] = (self.nll(up)[1] - self.nll(dn)[1]) / (2 * step)
+        return 0.5 * (h + h.T)
+
+
+def _ols_start(x, y):
+    """Least-squares line y = a + b x and its residual scatter, as a starting point."""
+    if x.size < 2 or np.ptp(x) == 0:
+        return float(np.mean(y)), 0.0, 0.3
+    b, a = np.polyfit(x, y, 1)
+    s = float(np.std(y - a - b * x)) if x.size > 2 else 0.3
+    return float(a), float(b), max(s, 0.05)
+
+
+def _profile_interval(prob, p_hat, nll_min, index, scale, crit, lo_bound, hi_bound, gc_grid=None):
+    """Profile-likelihood interval of parameter ``index``; None on a side that does not close.
+
+    With ``gc_grid`` the profile searches Γ_c globally at each value (see ``minimise_global``)."""
+
+    def excess(v, start):
+        if gc_grid is None:
+            val, p = prob.minimise(start, {index: v})
+        else:
+            val, p = prob.minimise_global(start, {index: v}, gc_grid)
+        return val - nll_min - crit / 2, p
+
+    out = []
+    for direction, bound in ((-1, lo_bound), (1, hi_bound)):
+        start = p_hat
+        v_in, step = p_hat[index], scale
+        found = None
+        for _ in range(40):
+            v_out = v_in + direction * step
+            if (v_out - bound) * direction >= 0:
+                v_out = bound - direction * 1e-9 * max(1.0, abs(bound))
+                e_out, p_out = excess(v_out, start)
+                if e_out > 0:
+                    found = (v_in, v_out, start)
+                break
+            e_out, p_out = excess(v_out, start)
+            if e_out > 0:
+                found = (v_in, v_out, start)
+                break
+            v_in, start, step = v_out, p_out, step * 1.6
+        if found is None:
+            out.append(None)
+            continue
+        a, b, start = found
+        root = optimize.brentq(lambda v, s=start: excess(v, s)[0], a, b, xtol=1e-7 * max(1, abs(a)))
+        out.append(float(root))
+    return tuple(out)
+
+
+# ------------------------------------------------------------ melting time ----------------------------
+
+
+@dataclass
+class AlternativeFit:
+    """A competing law fitted to the same runs: ``name`` (with its formula), ``params``, ``aic``."""
+
+    name: str
+    params: dict
+    aic: float
+    log_likelihood: float
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "params": self.params, "aic": self.aic,
+                "log_likelihood": self.log_likelihood}
+
+
+@dataclass
+class MeltingTimeFit:
+    """τ = A (Γ_f − Γ_c)^(−ν) fitted to runs (see the module docstring).
+
+    gamma_c, nu, A     maximum-likelihood values (A in s)
+    sigma              log-normal scatter of τ at fixed Γ_f (standard deviation of ln τ)
+    ci                 {"gamma_c", "nu", "A", "sigma"}: (lo, hi) profile-likelihood intervals at ``ci_level``;
+                       None on a side that stays open within the search range
+    stderr             standard errors of gamma_c, nu, ln_A, ln_sigma from the observed information
+    corr_gamma_c_nu    correlation of the Γ_c and ν estimates
+    aic, log_likelihood, alternative, delta_aic (AIC_power − AIC_alternative)
+    gamma_f, tau_s, censored   the runs fitted
+    """
+
+    gamma_c: float
+    nu: float
+    A: float
+    sigma: float
+    ci: dict
+    ci_level: float
+    stderr: dict
+    corr_gamma_c_nu: float
+    log_likelihood: float
+    aic: float
+    alternative: AlternativeFit
+    gamma_f: np.ndarray
+    tau_s: np.ndarray
+    censored: np.ndarray
+    gamma_c_range: tuple[float, float]
+    _cov: np.ndarray = field(repr=False, default=None)
+
+    @property
+    def delta_aic(self) -> float:
+        return self.aic - self.alternative.aic
+
+    @property
+    def n_melted(self) -> int:
+        return int((~self.censored).sum())
+
+    def median_tau(self, gamma_f) -> np.ndarray:
+        """A (Γ_f − Γ_c)^(−ν), s; inf at and below Γ_c."""
+        g = np.asarray(gamma_f, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(g > self.gamma_c, self.A * np.abs(g - self.gamma_c) ** (-self.nu), np.inf)
+
+    def curve(self, gamma_f_grid, n_draws: int = 4000, seed: int = 0):
+        """The fitted median τ on ``gamma_f_grid`` with a pointwise band at ``ci_level``, s.
+
+        The band comes from parameter draws from the estimates' asymptotic normal distribution,
+        restricted to Γ_c below the lowest melted Γ_f; a draw with Γ_c ≥ Γ_f contributes τ = ∞, so
+        the upper edge is inf where Γ_c cannot be excluded. Returns (tau, lo, hi) arrays.
+        """
+        g = np.asarray(gamma_f_grid, dtype=float)
+        if g.ndim != 1 or g.size == 0 or not np.all(np.isfinite(g)):
+            raise FitError("gamma_f_grid must be a non-empty 1-D array of finite Γ_f values")
+        rng = np.random.default_rng(seed)
+        mean = np.array([self.gamma_c, self.nu, math.log(self.A)])
+        draws = rng.multivariate_normal(mean, self._cov[:3, :3], size=n_draws, method="eigh")
+        draws = draws[draws[:, 0] < self.gamma_c_range[1]]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gap = g[None, :] - draws[:, :1]
+            log_tau = np.where(gap > 0, draws[:, 2:3] - draws[:, 1:2] * np.log(np.abs(gap)), np.inf)
+        # a stand-in for τ = ∞ that percentiles can interpolate through; mapped back to inf below
+        log_tau = np.minimum(log_tau, _LOG_TAU_INF)
+        tail = (1 - self.ci_level) / 2 * 100
+        lo, hi = np.percentile(log_tau, [tail, 100 - tail], axis=0)
+        lo, hi = (np.where(v >= _LOG_TAU_INF, np.inf, np.exp(v)) for v in (lo, hi))
+        return self.median_tau(g), lo, hi
+
+    def to_dict(self, gamma_f_grid=None) -> dict:
+        """JSON-able summary (the API's melting-time fit); inf and open interval ends become None."""
+
+        def num(v):
+            return None if v is None or not math.isfinite(v) else float(v)
+
+        if gamma_f_grid is None:
+            top = float(self.gamma_f.max())
+            gamma_f_grid = np.linspace(self.gamma_c + 0.02 * (top - self.gamma_c), top, 60)
+        tau, lo, hi = self.curve(gamma_f_grid)
+        return {
+            "gamma_c": self.gamma_c,
+            "nu": self.nu,
+            "A": self.A,
+            "sigma": self.sigma,
+            "ci": {k: [num(a), num(b)] for k, (a, b) in self.ci.items()},
+            "ci_level": self.ci_level,
+            "stderr": {k: num(v) for k, v in self.stderr.items()},
+            "corr_gamma_c_nu": num(self.corr_gamma_c_nu),
+            "log_likelihood": self.log_likelihood,
+            "aic": self.aic,
+            "alternative": self.alternative.to_dict(),
+            "delta_aic": self.delta_aic,
+            "n_runs": int(self.gamma_f.size),
+            "n_melted": self.n_melted,
+            "gamma_c_range": list(self.gamma_c_range),
+            "curve": {
+                "gamma_f": [float(v) for v in gamma_f_grid],
+                "tau_s": [num(v) for v in tau],
+                "lo": [num(v) for v in lo],
+                "hi": [num(v) for v in hi],
+            },
+        }
+
+
+def _runs(gamma_f, tau_s, censored):
+    arrays = []
+    for name, v in (("gamma_f", gamma_f), ("tau_s", tau_s), ("censored", censored)):
+        a = np.asarray(v)
+        if a.ndim != 1:
+            raise FitError(f"{name} has shape {a.shape}: must be a 1-D array with one entry per run")
+        arrays.append(a)
+    g, tau, cens = arrays
+    if g.size == 0:
+        raise FitError("no runs: gamma_f, tau_s and censored are empty; give one entry per run")
+    if not (g.size == tau.size == cens.size):
+        raise FitError(
+            f"gamma_f, tau_s, censored have lengths {g.size}, {tau.size}, {cens.size}: must be equal"
+        )
+    try:
+        g = g.astype(float)
+        tau = tau.astype(float)
+    except (TypeError, ValueError) as exc:
+        raise FitError("gamma_f and tau_s must be numbers") from exc
+    if cens.dtype != bool:
+        if not np.all(np.isin(cens, (0, 1))):
+            raise FitError("censored must hold booleans (True: the run ended before melting)")
+        cens = cens.astype(bool)
+    for name, a in (("gamma_f", g), ("tau_s", tau)):
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise FitError(
+                f"{name} is NaN or infinite for runs {bad.tolist()[:10]}: every run needs a finite value "
+                "(a run that did not melt gives its duration as tau_s with censored=True)"
+            )
+    if np.any(g <= 0):
+        raise FitError(f"gamma_f must be > 0; got {g[g <= 0][:5].tolist()}")
+    if np.any(tau <= 0):
+        raise FitError(f"tau_s must be > 0 s; got {tau[tau <= 0][:5].tolist()}")
+    return g, tau, cens
+
+
+def fit_melting_time(
+    gamma_f,
+    tau_s,
+    censored,
+    *,
+    gamma_c_min: float = 1.0,
+    alternative: str = "arrhenius",
+    ci_level: float = 0.95,
+    compute_ci: tuple[str, ...] = ("gamma_c", "nu", "A", "sigma"),
+) -> MeltingTimeFit:
+    """Fit τ = A (Γ_f − Γ_c)^(−ν) to runs by censored log-normal maximum likelihood.
+
+    gamma_f      (n,) Γ_f of each run
+    tau_s        (n,) melting time of each run, s; for a censored run its lower bound (run duration)
+    censored     (n,) bool, True where the run ended before melting
+    gamma_c_min  lowest Γ_c considered
+    alternative  "arrhenius" (τ = B e^{c/Γ_f}) or "exponential" (τ = B e^{−c Γ_f}), fitted for AIC
+    ci_level     confidence level of the profile-likelihood intervals
+    compute_ci   which intervals to compute (profiling costs a few hundred likelihood fits each)
+
+    Raises FitError when the runs cannot identify Γ_c, ν and A.
+    """
+    g, tau, cens = _runs(gamma_f, tau_s, censored)
+    if alternative not in _ALTERNATIVES:
+        raise FitError(f"alternative={alternative!r}: must be one of {sorted(_ALTERNATIVES)}")
+    if not 0 < ci_level < 1:
+        raise FitError(f"ci_level={ci_level!r}: must lie in (0, 1), e.g. 0.95")
+    unknown = set(compute_ci) - {"gamma_c", "nu", "A", "sigma"}
+    if unknown:
+        raise FitError(f"compute_ci names {sorted(unknown)}: allowed are gamma_c, nu, A, sigma")
+    melted = ~cens
+    n_melted = int(melted.sum())
+    if n_melted == 0:
+        raise FitError(
+            f"all {g.size} runs are censored (none melted by its end), so nothing fixes the time scale: "
+            "run longer, or add runs at larger Γ_f where the crystal melts within the run"
+        )
+    levels = np.unique(g[melted])
+    if levels.size < 3:
+        raise FitError(
+            f"runs melted at only {levels.size} distinct Γ_f ({', '.join(f'{v:g}' for v in levels)}); Γ_c, ν "
+            "and A need melted runs at 3 or more Γ_f: add runs at other Γ_f above Γ_c (or run the censored "
+            "ones longer)"
+        )
+    if n_melted < 5:
+        raise FitError(
+            f"only {n_melted} runs melted; the law and its scatter have 4 parameters, so at least 5 melted "
+            "runs are needed: add realizations at the Γ_f already used"
+        )
+    g_top = float(g[melted].min())
+    if not math.isfinite(gamma_c_min) or g_top <= gamma_c_min:
+        raise FitError(
+            f"no Γ_c candidate: Γ_c must lie below the lowest Γ_f at which a run melted ({g_top:g}) and "
+            f"above gamma_c_min={gamma_c_min:g}; give runs that melted at Γ_f above gamma_c_min or lower "
+            "gamma_c_min"
+        )
+    y = np.log(tau)
+    span = g_top - gamma_c_min
+    gc_hi = g_top - 1e-6 * span
+    prob = _Problem(_PowerLaw, g, y, cens, [(gamma_c_min, gc_hi), (1e-3, 50.0), (-60.0, 60.0)])
+
+    # start: the profile over a grid of Γ_c, each from a least-squares line through the melted runs
+    grid = g_top - span * np.geomspace(1e-3, 1.0, 24)
+    best = (math.inf, None)
+    for gc in grid:
+        a, b, s = _ols_start(np.log(g[melted] - gc), y[melted])
+        start = np.array([gc, max(-b, 1e-2), a, math.log(s)])
+        val, p = prob.minimise(start, {0: gc})
+        if val < best[0]:
+            best = (val, p)
+    nll_min, p_hat = prob.minimise(best[1])
+    if nll_min > best[0]:
+        nll_min, p_hat = best
+    hess = prob.hessian(p_hat)
+    try:
+        cov = np.linalg.inv(hess)
+        if np.any(np.diag(cov) <= 0):
+            raise np.linalg.LinAlgError
+    except np.linalg.LinAlgError:
+        cov = np.linalg.pinv(hess)
+    se = np.sqrt(np.abs(np.diag(cov)))
+    corr = float(cov[0, 1] / (se[0] * se[1])) if se[0] > 0 and se[1] > 0 else math.nan
+
+    profile_grid = g_top - span * np.geomspace(1e-3, 1.0, 10)
+    crit = float(stats.chi2.ppf(ci_level, 1))
+    ci = {}
+    index = {"gamma_c": 0, "nu": 1, "A": 2, "sigma": 3}
+    for name in compute_ci:
+        i = index[name]
+        lo_b, hi_b = prob.bounds[i]
+        scale = se[i] if 0 < se[i] < abs(hi_b - lo_b) else 0.05 * (hi_b - lo_b)
+        lo, hi = _profile_interval(prob, p_hat, nll_min, i, scale, crit, lo_b, hi_b,
+                                   None if i == 0 else profile_grid)
+        if name in ("A", "sigma"):
+            lo = None if lo is None else math.exp(lo)
+            hi = None if hi is None else math.exp(hi)
+        ci[name] = (lo, hi)
+
+    alt_law = _ALTERNATIVES[alternative]
+    alt = _Problem(alt_law, g, y, cens, [(-200.0, 200.0), (-1e3, 1e3)])
+    x_alt = 1 / g if alt_law is _Arrhenius else -g
+    a, b, s = _ols_start(x_alt[melted], y[melted])
+    alt_nll, alt_p = alt.minimise(np.array([a, b, math.log(s)]))
+    alternative_fit = AlternativeFit(
+        name=alt_law.label,
+        params={"B": math.exp(alt_p[0]), "c": float(alt_p[1]), "sigma": math.exp(alt_p[2])},
+        aic=2 * 3 + 2 * alt_nll,
+        log_likelihood=-alt_nll,
+    )
+    return MeltingTimeFit(
+        gamma_c=float(p_hat[0]),
+        nu=float(p_hat[1]),
+        A=math.exp(p_hat[2]),
+        sigma=math.exp(p_hat[3]),
+        ci=ci,
+        ci_level=ci_level,
+        stderr=dict(zip(("gamma_c", "nu", "ln_A", "ln_sigma"), (float(v) for v in se), strict=True)),
+        corr_gamma_c_nu=corr,
+        log_likelihood=-nll_min,
+        aic=2 * 4 + 2 * nll_min,
+        alternative=alternative_fit,
+        gamma_f=g,
+        tau_s=tau,
+        censored=cens,
+        gamma_c_range=(float(gamma_c_min), g_top),
+        _cov=cov,
+    )
+
+
+def simulate_melting_times(rng, gamma_f, A, gamma_c, nu, sigma, t_max_s):
+    """Synthetic runs from the model of :func:`fit_melting_time`, for tests and worked examples.
+
+    rng       numpy Generator; gamma_f (n,) Γ_f of each run; A (s), gamma_c, nu the law;
+    sigma     log-normal scatter; t_max_s run duration, s: runs not melted by then are censored
+    Returns (gamma_f, tau_s, censored): tau_s is the melting time, or t_max_s where censored.
+    """
+    g = np.asarray(gamma_f, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        median = np.where(g > gamma_c, A * np.abs(g - gamma_c) ** (-nu), np.inf)
+    tau = median * np.exp(sigma * rng.standard_normal(g.size))
+    censored = tau > t_max_s
+    return g, np.where(censored, float(t_max_s), tau), censored
+
+
+# ------------------------------------------------------------ JMAK ------------------------------------
+
+
+@dataclass
+class JMAKFit:
+    """Φ_s(t) = 1 for t < t0, exp(−(k (t − t0))^γ) after.
+
+    k (1/s), t0 (s), gamma (Avrami exponent; 1 when fixed), stderr {k, t0, gamma} (gamma's is 0 when
+    fixed), rms residual of Φ_s, n points.
+    """
+
+    k: float
+    t0: float
+    gamma: float
+    stderr: dict
+    rms: float
+    n: int
+    gamma_free: bool
+
+    def __call__(self, t_s) -> np.ndarray:
+        return _jmak(np.asarray(t_s, dtype=float), self.k, self.t0, self.gamma)
+
+    def to_dict(self) -> dict:
+        return {"k": self.k, "t0": self.t0, "gamma": self.gamma, "stderr": dict(self.stderr), "rms": self.rms,
+                "n": self.n, "gamma_free": self.gamma_free}
+
+
+def _jmak(t, k, t0, gamma):
+    s = np.maximum(t - t0, 0.0)
+    return np.exp(-((k * s) ** gamma))
+
+
+def fit_jmak(t_s, phi_s, gamma_free: bool = True, *, min_decay: float = 0.2) -> JMAKFit:
+    """Least-squares fit of the JMAK law to a solid-fraction series.
+
+    t_s        (n,) times, s, strictly increasing
+    phi_s      (n,) solid fraction, in [0, 1]
+    gamma_free fit the Avrami exponent γ (True) or fix γ = 1 (False)
+    min_decay  Φ_s must fall below 1 − min_decay somewhere, or there is no decay to fit
+    """
+    t = np.asarray(t_s, dtype=float)
+    phi = np.asarray(phi_s, dtype=float)
+    if t.ndim != 1 or phi.ndim != 1 or t.size != phi.size:
+        raise FitError(f"t_s and phi_s must be 1-D arrays of equal length; got shapes {t.shape}, {phi.shape}")
+    n_par = 3 if gamma_free else 2
+    if t.size < n_par + 2:
+        raise FitError(f"{t.size} samples: the JMAK fit needs at least {n_par + 2}; record Φ_s more often")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(phi))):
+        raise FitError("t_s or phi_s holds NaN or infinite values; drop those samples")
+    if np.any(np.diff(t) <= 0):
+        i = int(np.flatnonzero(np.diff(t) <= 0)[0])
+        raise FitError(f"t_s must increase strictly; t_s[{i + 1}]={t[i + 1]} follows t_s[{i}]={t[i]}")
+    if np.any((phi < -1e-9) | (phi > 1 + 1e-9)):
+        raise FitError("phi_s must lie in [0, 1] (a solid fraction)")
+    if phi.min() > 1 - min_decay:
+        raise FitError(
+            f"Φ_s never decays: its lowest value is {phi.min():.3g}, above {1 - min_decay:g}; the crystal "
+            "has not started to melt in this series — run longer or at larger Γ_f"
+        )
+    decayed = np.flatnonzero(phi < 1 - min_decay / 2)
+    if decayed.size < 2:
+        raise FitError("Φ_s has fewer than 2 samples inside its decay; record Φ_s more often during melting")
+
+    def residual(p):
+        gamma = p[2] if gamma_free else 1.0
+        return _jmak(t, p[0], p[1], gamma) - phi
+
+    span = t[-1] - t[0]
+    t_half = t[int(np.flatnonzero(phi <= 0.5 * (1 + phi.min()))[0])]
+    best = None
+    for t0 in np.linspace(t[0], t_half, 8)[:-1]:
+        k0 = 1.0 / max(t_half - t0, 1e-9 * max(span, 1.0)) * 0.7
+        p0 = [k0, t0, 1.0] if gamma_free else [k0, t0]
+        lo = [0.0, t[0] - span, 0.05][:n_par]
+        hi = [np.inf, t[-1], 20.0][:n_par]
+        res = optimize.least_squares(residual, p0, bounds=(lo, hi), method="trf", x_scale="jac")
+        if best is None or res.cost < best.cost:
+            best = res
+    p = best.x
+    dof = max(t.size - n_par, 1)
+    s2 = 2 * best.cost / dof
+    jtj = best.jac.T @ best.jac
+    try:
+        cov = np.linalg.inv(jtj) * s2
+    except np.linalg.LinAlgError:
+        cov = np.linalg.pinv(jtj) * s2
+    err = np.sqrt(np.abs(np.diag(cov)))
+    return JMAKFit(
+        k=float(p[0]),
+        t0=float(p[1]),
+        gamma=float(p[2]) if gamma_free else 1.0,
+        stderr={"k": float(err[0]), "t0": float(err[1]), "gamma": float(err[2]) if gamma_free else 0.0},
+        rms=float(math.sqrt(2 * best.cost / t.size)),
+        n=int(t.size),
+        gamma_free=gamma_free,
+    )
