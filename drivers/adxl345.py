@@ -173,10 +173,15 @@ class Adxl345:
         except Exception:
             pass
 
-    def read_block(self) -> StreamBlock:
-        """Everything that has arrived (waits up to the time-out for the first frame)."""
+    def read_block(self, min_s: float = 0.01) -> StreamBlock:
+        """Everything that has arrived, at least ``min_s`` seconds of stream when it is flowing
+        (fewer, larger reads cost the host less); waits up to the time-out for the first frame."""
         try:
             n = self.port.in_waiting
+            want = int(min_s * self.odr_hz) * wire.FRAME_SIZE
+            if n < want:
+                self.clock.sleep((want - n) / (wire.FRAME_SIZE * self.odr_hz))
+                n = self.port.in_waiting
             data = self.port.read(n) if n >= wire.FRAME_SIZE else self.port.read(max(n, wire.FRAME_SIZE))
         except (serial.SerialException, OSError) as exc:
             raise self._io_error("reading the stream", exc) from None

@@ -101,7 +101,7 @@ class GammaMonitor:
             we = min(self._ws + periods / f, nxt)
             if t[-1] < we:
                 break
-            sel = (t >= self._ws) & (t < we)
+            sel = slice(*np.searchsorted(t, [self._ws, we]))  # t is increasing: no full scans
             est = estimate_gamma(
                 t[sel],
                 z[sel],
@@ -118,6 +118,6 @@ class GammaMonitor:
             if self.on_window:
                 self.on_window(w)
             self._ws = we
-        keep = t >= self._ws
+        keep = slice(np.searchsorted(t, self._ws), None)
         self._t, self._z, self._m = [t[keep]], [z[keep]], [m[keep]]
         return done
