@@ -40,6 +40,8 @@ SPEED_LIMIT_M_S = 5.0
 """A cube faster than this (m/s; ~30× the fastest plate at Γ = 6, 60 Hz) means energy is growing."""
 SKIN = 0.1
 """Neighbour-list skin as a fraction of d."""
+PARALLEL_MIN_CUBES = 64
+"""Below this many cubes the serial kernels run: starting threads would cost more than they save."""
 
 
 class NumericalInstability(RuntimeError):
@@ -105,6 +107,8 @@ class Simulation:
                                "Use a smaller dt, or force_dt=True to run it anyway.")
         self.dt = float(dt)
         self.threads = threads
+        n_cubes = scene.n if initial is None else initial.n
+        self.parallel = threads != 1 and n_cubes >= PARALLEL_MIN_CUBES
         self.on_frame = on_frame
         self.frames_path = frames_path
         self.checkpoint_path = checkpoint_path
@@ -117,6 +121,9 @@ class Simulation:
         self._cutoff = 2.0 * (math.sqrt(3.0) * mat.half_core + mat.r_s) + SKIN * mat.side_m
 
         n = scene.n if initial is None else initial.n
+        if _resume is not None:
+            n = _resume["pos"].shape[0]
+        self.flags = np.zeros(n, dtype=np.int64)
         if _resume is None:
             state = initial if initial is not None else scene.initial_state(self.seed)
             if state.n != n:
@@ -133,7 +140,7 @@ class Simulation:
             self.frames_written = 0
             self.ov_past = np.zeros(1)
             self.R = np.empty((n, 3, 3))
-            self.W = np.empty((n, 8, 3))
+            self.W = np.empty((n, 9, 3))
             poses(self.pos, self.quat, self.R, self.W, self.prm)
             self._new_pairs(carry=False)
         else:
@@ -145,12 +152,11 @@ class Simulation:
             self.frames_written = int(a["frames_written"][0])
             n = self.pos.shape[0]
             self.R = np.empty((n, 3, 3))
-            self.W = np.empty((n, 8, 3))
+            self.W = np.empty((n, 9, 3))
             poses(self.pos, self.quat, self.R, self.W, self.prm)
             self._alloc_pair_scratch()
         self.n = n
         self.wen = np.zeros(n)
-        self.flags = np.zeros(n, dtype=np.int64)
         self._out = np.zeros(3)
         self.floor_z = plate_state(self.table, self.t)[0]
         if _resume is None:
@@ -232,7 +238,7 @@ class Simulation:
                               self.R, self.W, self.pairs, self.nb_start, self.nb_entry, self.vhist,
                               self.ekey, self.ehist, self.pact, self.pf, self.pti, self.ptj, self.pov,
                               self.pen, self.bloc, self.pm, self.whist, self.wov, self.wen, self.prm,
-                              self.table, 0.0)
+                              self.table, self.flags)
 
     # ----------------------------------------------------------------- state
     @property
@@ -320,7 +326,7 @@ class Simulation:
                     self.omg, self.frc, self.trq, self.R, self.W, self.ref, self.pairs, self.nb_start,
                     self.nb_entry, self.vhist, self.ekey, self.ehist, self.pact, self.pf, self.pti,
                     self.ptj, self.pov, self.pen, self.bloc, self.pm, self.whist, self.wov, self.wen,
-                    self.prm, self.table, self.flags, self._out)
+                    self.prm, self.table, self.flags, self._out, self.parallel)
             done, status, zf = int(self._out[0]), int(self._out[1]), self._out[2]
             self.step += done
             done_total += done

@@ -2,7 +2,16 @@
 
 Plain functions over NumPy arrays (float64, SI units), compiled once into numba's on-disk cache.
 The engine (twin/engine.py) owns the arrays; nothing here keeps state of its own.
+
+OpenMP threads wait passively between parallel loops (unless OMP_WAIT_POLICY is set already): the
+engine runs two parallel loops per time step, and on a machine whose cores are shared with other work
+(the lab PC serves the dashboards; CI runs tests side by side) spinning threads were measured to make
+each loop 100-1000× slower.
 """
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # Layout of the float parameter vector ``prm`` every kernel receives (SI units).
 P_H, P_RS, P_KN, P_KT = 0, 1, 2, 3

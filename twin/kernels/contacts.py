@@ -168,349 +168,389 @@ def _edge_ends(e):
 
 
 @numba.njit(cache=True)
-def pair_forces(p, i, j, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehist, pact,
-                pf, pti, ptj, pov, pen, bloc, pm):
-    """All contacts between cubes i < j (pair slot p): writes the force on i (pf[p], N), the torques
-    on i and j (pti[p], ptj[p], N m), the largest overlap seen (pov[p], running max, m) and the elastic
-    energy (pen[p], J). Race-free: it writes only slot p."""
+def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehist, pact,
+               pf, pti, ptj, pov, pen, bloc, pm):
+    """All contacts of the listed pairs p_lo ≤ p < p_hi (cubes i < j, pair slot p): writes the force
+    on i (pf[p], N), the torques on i and j (pti[p], ptj[p], N m), the largest overlap seen (pov[p],
+    running max, m) and the elastic energy (pen[p], J). Race-free: it writes only its pairs' slots.
+    (One call per block of pairs: a call with this many array arguments costs about as much as a
+    pair's contact tests.)"""
     h = prm[P_H]
     rs = prm[P_RS]
     two_rs = 2.0 * rs
     model = int(prm[P_MODEL])
     kn, kt = prm[P_KN], prm[P_KT]
     gn, gt, mu = prm[P_GN_CUBE], prm[P_GT_CUBE], prm[P_MU_CUBE]
-    xi0, xi1, xi2 = pos[i, 0], pos[i, 1], pos[i, 2]
-    xj0, xj1, xj2 = pos[j, 0], pos[j, 1], pos[j, 2]
-    c0, c1, c2 = xj0 - xi0, xj1 - xi1, xj2 - xi2
-    reach = 2.0 * (math.sqrt(3.0) * h + rs)
-    separated = c0 * c0 + c1 * c1 + c2 * c2 > reach * reach
-    if not separated:
-        for a in range(3):
-            for b in range(3):
-                pm[p, 3 * a + b] = R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b] + R[i, 2, a] * R[j, 2, b]
-            pm[p, 9 + a] = R[i, 0, a] * c0 + R[i, 1, a] * c1 + R[i, 2, a] * c2
-            pm[p, 12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
-        for a in range(3):
-            rb = h * (abs(pm[p, 3 * a + 0]) + abs(pm[p, 3 * a + 1]) + abs(pm[p, 3 * a + 2]))
-            ra = h * (abs(pm[p, a]) + abs(pm[p, 3 + a]) + abs(pm[p, 6 + a]))
-            if abs(pm[p, 9 + a]) > h + rb + two_rs or abs(pm[p, 12 + a]) > h + ra + two_rs:
-                separated = True
-                break
-    for a in range(3):
-        pf[p, a] = 0.0
-        pti[p, a] = 0.0
-        ptj[p, a] = 0.0
-    pen[p] = 0.0
-    if separated:
-        if pact[p]:
-            for s in range(vhist.shape[1]):
+    for p in range(p_lo, p_hi):
+        i = pairs[p, 0]
+        j = pairs[p, 1]
+        xi0, xi1, xi2 = pos[i, 0], pos[i, 1], pos[i, 2]
+        xj0, xj1, xj2 = pos[j, 0], pos[j, 1], pos[j, 2]
+        c0, c1, c2 = xj0 - xi0, xj1 - xi1, xj2 - xi2
+        had = pact[p]
+        # lab-frame bounding boxes first (3 comparisons), then the separating-axis test on 6 face axes
+        separated = (abs(c0) > W[i, 8, 0] + W[j, 8, 0] + two_rs
+                     or abs(c1) > W[i, 8, 1] + W[j, 8, 1] + two_rs
+                     or abs(c2) > W[i, 8, 2] + W[j, 8, 2] + two_rs)
+        if not separated:
+            for a in range(3):
+                for b in range(3):
+                    pm[p, 3 * a + b] = (R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b]
+                                        + R[i, 2, a] * R[j, 2, b])
+                pm[p, 9 + a] = R[i, 0, a] * c0 + R[i, 1, a] * c1 + R[i, 2, a] * c2
+                pm[p, 12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
+            for a in range(3):
+                rb = h * (abs(pm[p, 3 * a + 0]) + abs(pm[p, 3 * a + 1]) + abs(pm[p, 3 * a + 2]))
+                ra = h * (abs(pm[p, a]) + abs(pm[p, 3 + a]) + abs(pm[p, 6 + a]))
+                if abs(pm[p, 9 + a]) > h + rb + two_rs or abs(pm[p, 12 + a]) > h + ra + two_rs:
+                    separated = True
+                    break
+        if separated:
+            if had:
                 for a in range(3):
-                    vhist[p, s, a] = 0.0
-            for s in range(EDGE_SLOTS):
-                ekey[p, s] = -1
-                for a in range(3):
-                    ehist[p, s, a] = 0.0
-            pact[p] = 0
-        return
-    vi0, vi1, vi2 = vel[i, 0], vel[i, 1], vel[i, 2]
-    vj0, vj1, vj2 = vel[j, 0], vel[j, 1], vel[j, 2]
-    wi0, wi1, wi2 = omg[i, 0], omg[i, 1], omg[i, 2]
-    wj0, wj1, wj2 = omg[j, 0], omg[j, 1], omg[j, 2]
-    fi0 = fi1 = fi2 = 0.0
-    ti0 = ti1 = ti2 = 0.0
-    tj0 = tj1 = tj2 = 0.0
-    ovmax = pov[p]
-    energy = 0.0
-    any_contact = False
-    code_lim = h + two_rs
-    codes_a = 0  # 6-bit outcodes of i's vertices in j's frame, packed
-    codes_b = 0  # of j's vertices in i's frame
-    for side in range(2):
-        # side 0: vertices of j on i's shape (frame of i); side 1: vertices of i on j's shape
-        for k in range(8):
-            vx = h * (2.0 * (k & 1) - 1.0)
-            vy = h * (2.0 * ((k >> 1) & 1) - 1.0)
-            vz = h * (2.0 * ((k >> 2) & 1) - 1.0)
-            if side == 0:
-                px = pm[p, 9] + pm[p, 0] * vx + pm[p, 1] * vy + pm[p, 2] * vz
-                py = pm[p, 10] + pm[p, 3] * vx + pm[p, 4] * vy + pm[p, 5] * vz
-                pz = pm[p, 11] + pm[p, 6] * vx + pm[p, 7] * vy + pm[p, 8] * vz
-                bloc[p, k, 0] = px
-                bloc[p, k, 1] = py
-                bloc[p, k, 2] = pz
-                codes_b |= _outcode(px, py, pz, code_lim) << (6 * k)
-            else:
-                px = pm[p, 12] + pm[p, 0] * vx + pm[p, 3] * vy + pm[p, 6] * vz
-                py = pm[p, 13] + pm[p, 1] * vx + pm[p, 4] * vy + pm[p, 7] * vz
-                pz = pm[p, 14] + pm[p, 2] * vx + pm[p, 5] * vy + pm[p, 8] * vz
-                codes_a |= _outcode(px, py, pz, code_lim) << (6 * k)
-            slot = side * 8 + k
-            if abs(px) > code_lim or abs(py) > code_lim or abs(pz) > code_lim:
-                vhist[p, slot, 0] = 0.0
-                vhist[p, slot, 1] = 0.0
-                vhist[p, slot, 2] = 0.0
+                    pf[p, a] = 0.0
+                    pti[p, a] = 0.0
+                    ptj[p, a] = 0.0
+                pen[p] = 0.0
+                for s in range(vhist.shape[1]):
+                    for a in range(3):
+                        vhist[p, s, a] = 0.0
+                for s in range(EDGE_SLOTS):
+                    ekey[p, s] = -1
+                    for a in range(3):
+                        ehist[p, s, a] = 0.0
+                pact[p] = 0
+            continue
+        vi0, vi1, vi2 = vel[i, 0], vel[i, 1], vel[i, 2]
+        vj0, vj1, vj2 = vel[j, 0], vel[j, 1], vel[j, 2]
+        wi0, wi1, wi2 = omg[i, 0], omg[i, 1], omg[i, 2]
+        wj0, wj1, wj2 = omg[j, 0], omg[j, 1], omg[j, 2]
+        fi0 = fi1 = fi2 = 0.0
+        ti0 = ti1 = ti2 = 0.0
+        tj0 = tj1 = tj2 = 0.0
+        ovmax = pov[p]
+        energy = 0.0
+        active = 0
+        code_lim = h + two_rs
+        codes_a = 0  # 6-bit outcodes of i's vertices in j's frame, packed
+        codes_b = 0  # of j's vertices in i's frame
+        for side in range(2):
+            # side 0: vertices of j on i's shape (frame of i); side 1: vertices of i on j's shape
+            for k in range(8):
+                vx = h * (2.0 * (k & 1) - 1.0)
+                vy = h * (2.0 * ((k >> 1) & 1) - 1.0)
+                vz = h * (2.0 * ((k >> 2) & 1) - 1.0)
+                if side == 0:
+                    px = pm[p, 9] + pm[p, 0] * vx + pm[p, 1] * vy + pm[p, 2] * vz
+                    py = pm[p, 10] + pm[p, 3] * vx + pm[p, 4] * vy + pm[p, 5] * vz
+                    pz = pm[p, 11] + pm[p, 6] * vx + pm[p, 7] * vy + pm[p, 8] * vz
+                    bloc[p, k, 0] = px
+                    bloc[p, k, 1] = py
+                    bloc[p, k, 2] = pz
+                    codes_b |= _outcode(px, py, pz, code_lim) << (6 * k)
+                else:
+                    px = pm[p, 12] + pm[p, 0] * vx + pm[p, 3] * vy + pm[p, 6] * vz
+                    py = pm[p, 13] + pm[p, 1] * vx + pm[p, 4] * vy + pm[p, 7] * vz
+                    pz = pm[p, 14] + pm[p, 2] * vx + pm[p, 5] * vy + pm[p, 8] * vz
+                    codes_a |= _outcode(px, py, pz, code_lim) << (6 * k)
+                slot = side * 8 + k
+                touching = not (abs(px) > code_lim or abs(py) > code_lim or abs(pz) > code_lim)
+                if touching:
+                    qx, qy, qz = closest_on_shape(px, py, pz, h, model)
+                    dx, dy, dz = px - qx, py - qy, pz - qz
+                    d2 = dx * dx + dy * dy + dz * dz
+                    touching = d2 < two_rs * two_rs
+                if not touching:
+                    if (had >> slot) & 1:
+                        vhist[p, slot, 0] = 0.0
+                        vhist[p, slot, 1] = 0.0
+                        vhist[p, slot, 2] = 0.0
+                    continue
+                active |= 1 << slot
+                if d2 < 1e-30:
+                    # vertex centre on the other's skeleton: far beyond any sane overlap, reported upstream
+                    ovmax = max(ovmax, two_rs)
+                    continue
+                dist = math.sqrt(d2)
+                delta = two_rs - dist
+                ovmax = max(ovmax, delta)
+                lx, ly, lz = dx / dist, dy / dist, dz / dist
+                if side == 0:
+                    # normal from i's shape to j's vertex, in the lab frame; force on j
+                    nx = R[i, 0, 0] * lx + R[i, 0, 1] * ly + R[i, 0, 2] * lz
+                    ny = R[i, 1, 0] * lx + R[i, 1, 1] * ly + R[i, 1, 2] * lz
+                    nz = R[i, 2, 0] * lx + R[i, 2, 1] * ly + R[i, 2, 2] * lz
+                    cx = W[j, k, 0] - 0.5 * dist * nx
+                    cy = W[j, k, 1] - 0.5 * dist * ny
+                    cz = W[j, k, 2] - 0.5 * dist * nz
+                    fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                                                   xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
+                                                   xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
+                                                   kn, gn, kt, gt, mu, dt, vhist, p, slot)
+                    fx, fy, fz = -fx, -fy, -fz  # on i
+                else:
+                    nx = R[j, 0, 0] * lx + R[j, 0, 1] * ly + R[j, 0, 2] * lz
+                    ny = R[j, 1, 0] * lx + R[j, 1, 1] * ly + R[j, 1, 2] * lz
+                    nz = R[j, 2, 0] * lx + R[j, 2, 1] * ly + R[j, 2, 2] * lz
+                    cx = W[i, k, 0] - 0.5 * dist * nx
+                    cy = W[i, k, 1] - 0.5 * dist * ny
+                    cz = W[i, k, 2] - 0.5 * dist * nz
+                    fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                                                   xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
+                                                   xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
+                                                   kn, gn, kt, gt, mu, dt, vhist, p, slot)
+                energy += en
+                fi0 += fx
+                fi1 += fy
+                fi2 += fz
+                ri0, ri1, ri2 = cx - xi0, cy - xi1, cz - xi2
+                rj0, rj1, rj2 = cx - xj0, cy - xj1, cz - xj2
+                ti0 += ri1 * fz - ri2 * fy
+                ti1 += ri2 * fx - ri0 * fz
+                ti2 += ri0 * fy - ri1 * fx
+                tj0 -= rj1 * fz - rj2 * fy
+                tj1 -= rj2 * fx - rj0 * fz
+                tj2 -= rj0 * fy - rj1 * fx
+
+        # edge–edge crossings, in i's frame (its edges are axis-aligned there)
+        u0, u1 = prm[P_FADE0], prm[P_FADE1]
+        touched = 0
+        interior = h - 2.0 * h * u0
+        cand_a = 0  # i's edges that may reach j's core (not both ends beyond one face of it)
+        cand_b = 0
+        for e in range(12):
+            k0, k1 = _edge_ends(e)
+            if not ((codes_a >> (6 * k0)) & (codes_a >> (6 * k1)) & 63):
+                cand_a |= 1 << e
+            if not ((codes_b >> (6 * k0)) & (codes_b >> (6 * k1)) & 63):
+                cand_b |= 1 << e
+        if cand_a == 0:
+            cand_b = 0
+        for eb in range(12):
+            if not (cand_b >> eb) & 1:
                 continue
-            qx, qy, qz = closest_on_shape(px, py, pz, h, model)
-            dx, dy, dz = px - qx, py - qy, pz - qz
-            d2 = dx * dx + dy * dy + dz * dz
-            if d2 >= two_rs * two_rs:
-                vhist[p, slot, 0] = 0.0
-                vhist[p, slot, 1] = 0.0
-                vhist[p, slot, 2] = 0.0
-                continue
-            any_contact = True
-            if d2 < 1e-30:
-                # vertex centre on the other's skeleton: far beyond any sane overlap, reported upstream
-                ovmax = max(ovmax, two_rs)
-                continue
-            dist = math.sqrt(d2)
-            delta = two_rs - dist
-            ovmax = max(ovmax, delta)
-            lx, ly, lz = dx / dist, dy / dist, dz / dist
-            if side == 0:
-                # normal from i's shape to j's vertex, in the lab frame; force on j
+            kb0, kb1 = _edge_ends(eb)
+            bax = eb // 4
+            q00, q01, q02 = bloc[p, kb0, 0], bloc[p, kb0, 1], bloc[p, kb0, 2]
+            d20, d21, d22 = bloc[p, kb1, 0] - q00, bloc[p, kb1, 1] - q01, bloc[p, kb1, 2] - q02
+            for ea in range(12):
+                if not (cand_a >> ea) & 1:
+                    continue
+                aax = ea // 4
+                if abs(pm[p, 3 * aax + bax]) > 0.95:
+                    continue
+                o1 = (aax + 1) % 3
+                o2 = (aax + 2) % 3
+                m = ea % 4
+                f1 = h * (2.0 * (m & 1) - 1.0)
+                f2 = h * (2.0 * ((m >> 1) & 1) - 1.0)
+                qa_lo = min(bloc[p, kb0, aax], bloc[p, kb1, aax])
+                qa_hi = max(bloc[p, kb0, aax], bloc[p, kb1, aax])
+                if qa_lo > interior or qa_hi < -interior:
+                    continue
+                if min(bloc[p, kb0, o1], bloc[p, kb1, o1]) > f1 + two_rs:
+                    continue
+                if max(bloc[p, kb0, o1], bloc[p, kb1, o1]) < f1 - two_rs:
+                    continue
+                if min(bloc[p, kb0, o2], bloc[p, kb1, o2]) > f2 + two_rs:
+                    continue
+                if max(bloc[p, kb0, o2], bloc[p, kb1, o2]) < f2 - two_rs:
+                    continue
+                # closest points of P(s) = P0 + s d1 (i's edge) and Q(t) = Q0 + t d2 (j's edge)
+                if aax == 0:
+                    pa0, pa1, pa2 = -h, f1, f2
+                elif aax == 1:
+                    pa0, pa1, pa2 = f2, -h, f1
+                else:
+                    pa0, pa1, pa2 = f1, f2, -h
+                r0, r1, r2 = pa0 - q00, pa1 - q01, pa2 - q02
+                aa = 4.0 * h * h
+                ee = d20 * d20 + d21 * d21 + d22 * d22
+                if aax == 0:
+                    bb = 2.0 * h * d20
+                    cc = 2.0 * h * r0
+                elif aax == 1:
+                    bb = 2.0 * h * d21
+                    cc = 2.0 * h * r1
+                else:
+                    bb = 2.0 * h * d22
+                    cc = 2.0 * h * r2
+                ff = d20 * r0 + d21 * r1 + d22 * r2
+                den = aa * ee - bb * bb
+                s = min(max((bb * ff - cc * ee) / den, 0.0), 1.0)
+                t = (bb * s + ff) / ee
+                if t < 0.0:
+                    t = 0.0
+                    s = min(max(-cc / aa, 0.0), 1.0)
+                elif t > 1.0:
+                    t = 1.0
+                    s = min(max((bb - cc) / aa, 0.0), 1.0)
+                w = fade(s, u0, u1) * fade(t, u0, u1)
+                if w == 0.0:
+                    continue
+                if aax == 0:
+                    pa0 += 2.0 * h * s
+                elif aax == 1:
+                    pa1 += 2.0 * h * s
+                else:
+                    pa2 += 2.0 * h * s
+                dx = q00 + t * d20 - pa0
+                dy = q01 + t * d21 - pa1
+                dz = q02 + t * d22 - pa2
+                d2 = dx * dx + dy * dy + dz * dz
+                if d2 >= two_rs * two_rs:
+                    continue
+                active |= 1 << 16
+                if d2 < 1e-30:
+                    ovmax = max(ovmax, two_rs)
+                    continue
+                dist = math.sqrt(d2)
+                delta = two_rs - dist
+                ovmax = max(ovmax, delta)
+                key = ea * 12 + eb
+                slot = -1
+                free = -1
+                for sl in range(EDGE_SLOTS):
+                    if ekey[p, sl] == key:
+                        slot = sl
+                        break
+                    if free < 0 and ekey[p, sl] < 0:
+                        free = sl
+                if slot < 0:
+                    if free < 0:
+                        continue  # more crossings than slots: cannot happen for two convex cubes
+                    slot = free
+                    ekey[p, slot] = key
+                    ehist[p, slot, 0] = 0.0
+                    ehist[p, slot, 1] = 0.0
+                    ehist[p, slot, 2] = 0.0
+                touched |= 1 << slot
+                lx, ly, lz = dx / dist, dy / dist, dz / dist
                 nx = R[i, 0, 0] * lx + R[i, 0, 1] * ly + R[i, 0, 2] * lz
                 ny = R[i, 1, 0] * lx + R[i, 1, 1] * ly + R[i, 1, 2] * lz
                 nz = R[i, 2, 0] * lx + R[i, 2, 1] * ly + R[i, 2, 2] * lz
-                cx = W[j, k, 0] - 0.5 * dist * nx
-                cy = W[j, k, 1] - 0.5 * dist * ny
-                cz = W[j, k, 2] - 0.5 * dist * nz
-                fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                mx, my, mz = pa0 + 0.5 * dx, pa1 + 0.5 * dy, pa2 + 0.5 * dz
+                cx = xi0 + R[i, 0, 0] * mx + R[i, 0, 1] * my + R[i, 0, 2] * mz
+                cy = xi1 + R[i, 1, 0] * mx + R[i, 1, 1] * my + R[i, 1, 2] * mz
+                cz = xi2 + R[i, 2, 0] * mx + R[i, 2, 1] * my + R[i, 2, 2] * mz
+                fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, w,
                                                xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
                                                xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
-                                               kn, gn, kt, gt, mu, dt, vhist, p, slot)
-                fx, fy, fz = -fx, -fy, -fz  # on i
-            else:
-                nx = R[j, 0, 0] * lx + R[j, 0, 1] * ly + R[j, 0, 2] * lz
-                ny = R[j, 1, 0] * lx + R[j, 1, 1] * ly + R[j, 1, 2] * lz
-                nz = R[j, 2, 0] * lx + R[j, 2, 1] * ly + R[j, 2, 2] * lz
-                cx = W[i, k, 0] - 0.5 * dist * nx
-                cy = W[i, k, 1] - 0.5 * dist * ny
-                cz = W[i, k, 2] - 0.5 * dist * nz
-                fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
-                                               xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
-                                               xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
-                                               kn, gn, kt, gt, mu, dt, vhist, p, slot)
-            energy += en
-            fi0 += fx
-            fi1 += fy
-            fi2 += fz
-            ri0, ri1, ri2 = cx - xi0, cy - xi1, cz - xi2
-            rj0, rj1, rj2 = cx - xj0, cy - xj1, cz - xj2
-            ti0 += ri1 * fz - ri2 * fy
-            ti1 += ri2 * fx - ri0 * fz
-            ti2 += ri0 * fy - ri1 * fx
-            tj0 -= rj1 * fz - rj2 * fy
-            tj1 -= rj2 * fx - rj0 * fz
-            tj2 -= rj0 * fy - rj1 * fx
-
-    # edge–edge crossings, in i's frame (its edges are axis-aligned there)
-    u0, u1 = prm[P_FADE0], prm[P_FADE1]
-    touched = 0
-    interior = h - 2.0 * h * u0
-    for eb in range(12):
-        kb0, kb1 = _edge_ends(eb)
-        if (codes_b >> (6 * kb0)) & (codes_b >> (6 * kb1)) & 63:
-            continue
-        bax = eb // 4
-        q00, q01, q02 = bloc[p, kb0, 0], bloc[p, kb0, 1], bloc[p, kb0, 2]
-        d20, d21, d22 = bloc[p, kb1, 0] - q00, bloc[p, kb1, 1] - q01, bloc[p, kb1, 2] - q02
-        for ea in range(12):
-            ka0, ka1 = _edge_ends(ea)
-            if (codes_a >> (6 * ka0)) & (codes_a >> (6 * ka1)) & 63:
-                continue
-            aax = ea // 4
-            if abs(pm[p, 3 * aax + bax]) > 0.95:
-                continue
-            o1 = (aax + 1) % 3
-            o2 = (aax + 2) % 3
-            m = ea % 4
-            f1 = h * (2.0 * (m & 1) - 1.0)
-            f2 = h * (2.0 * ((m >> 1) & 1) - 1.0)
-            qa_lo = min(bloc[p, kb0, aax], bloc[p, kb1, aax])
-            qa_hi = max(bloc[p, kb0, aax], bloc[p, kb1, aax])
-            if qa_lo > interior or qa_hi < -interior:
-                continue
-            if min(bloc[p, kb0, o1], bloc[p, kb1, o1]) > f1 + two_rs:
-                continue
-            if max(bloc[p, kb0, o1], bloc[p, kb1, o1]) < f1 - two_rs:
-                continue
-            if min(bloc[p, kb0, o2], bloc[p, kb1, o2]) > f2 + two_rs:
-                continue
-            if max(bloc[p, kb0, o2], bloc[p, kb1, o2]) < f2 - two_rs:
-                continue
-            # closest points of P(s) = P0 + s d1 (i's edge) and Q(t) = Q0 + t d2 (j's edge)
-            if aax == 0:
-                pa0, pa1, pa2 = -h, f1, f2
-            elif aax == 1:
-                pa0, pa1, pa2 = f2, -h, f1
-            else:
-                pa0, pa1, pa2 = f1, f2, -h
-            r0, r1, r2 = pa0 - q00, pa1 - q01, pa2 - q02
-            aa = 4.0 * h * h
-            ee = d20 * d20 + d21 * d21 + d22 * d22
-            if aax == 0:
-                bb = 2.0 * h * d20
-                cc = 2.0 * h * r0
-            elif aax == 1:
-                bb = 2.0 * h * d21
-                cc = 2.0 * h * r1
-            else:
-                bb = 2.0 * h * d22
-                cc = 2.0 * h * r2
-            ff = d20 * r0 + d21 * r1 + d22 * r2
-            den = aa * ee - bb * bb
-            s = min(max((bb * ff - cc * ee) / den, 0.0), 1.0)
-            t = (bb * s + ff) / ee
-            if t < 0.0:
-                t = 0.0
-                s = min(max(-cc / aa, 0.0), 1.0)
-            elif t > 1.0:
-                t = 1.0
-                s = min(max((bb - cc) / aa, 0.0), 1.0)
-            w = fade(s, u0, u1) * fade(t, u0, u1)
-            if w == 0.0:
-                continue
-            if aax == 0:
-                pa0 += 2.0 * h * s
-            elif aax == 1:
-                pa1 += 2.0 * h * s
-            else:
-                pa2 += 2.0 * h * s
-            dx = q00 + t * d20 - pa0
-            dy = q01 + t * d21 - pa1
-            dz = q02 + t * d22 - pa2
-            d2 = dx * dx + dy * dy + dz * dz
-            if d2 >= two_rs * two_rs:
-                continue
-            any_contact = True
-            if d2 < 1e-30:
-                ovmax = max(ovmax, two_rs)
-                continue
-            dist = math.sqrt(d2)
-            delta = two_rs - dist
-            ovmax = max(ovmax, delta)
-            key = ea * 12 + eb
-            slot = -1
-            free = -1
-            for sl in range(EDGE_SLOTS):
-                if ekey[p, sl] == key:
-                    slot = sl
-                    break
-                if free < 0 and ekey[p, sl] < 0:
-                    free = sl
-            if slot < 0:
-                if free < 0:
-                    continue  # more crossings than slots: cannot happen for two convex cubes
-                slot = free
-                ekey[p, slot] = key
-                ehist[p, slot, 0] = 0.0
-                ehist[p, slot, 1] = 0.0
-                ehist[p, slot, 2] = 0.0
-            touched |= 1 << slot
-            lx, ly, lz = dx / dist, dy / dist, dz / dist
-            nx = R[i, 0, 0] * lx + R[i, 0, 1] * ly + R[i, 0, 2] * lz
-            ny = R[i, 1, 0] * lx + R[i, 1, 1] * ly + R[i, 1, 2] * lz
-            nz = R[i, 2, 0] * lx + R[i, 2, 1] * ly + R[i, 2, 2] * lz
-            mx, my, mz = pa0 + 0.5 * dx, pa1 + 0.5 * dy, pa2 + 0.5 * dz
-            cx = xi0 + R[i, 0, 0] * mx + R[i, 0, 1] * my + R[i, 0, 2] * mz
-            cy = xi1 + R[i, 1, 0] * mx + R[i, 1, 1] * my + R[i, 1, 2] * mz
-            cz = xi2 + R[i, 2, 0] * mx + R[i, 2, 1] * my + R[i, 2, 2] * mz
-            fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, w,
-                                           xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
-                                           xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
-                                           kn, gn, kt, gt, mu, dt, ehist, p, slot)
-            fx, fy, fz = -fx, -fy, -fz
-            energy += en
-            fi0 += fx
-            fi1 += fy
-            fi2 += fz
-            ri0, ri1, ri2 = cx - xi0, cy - xi1, cz - xi2
-            rj0, rj1, rj2 = cx - xj0, cy - xj1, cz - xj2
-            ti0 += ri1 * fz - ri2 * fy
-            ti1 += ri2 * fx - ri0 * fz
-            ti2 += ri0 * fy - ri1 * fx
-            tj0 -= rj1 * fz - rj2 * fy
-            tj1 -= rj2 * fx - rj0 * fz
-            tj2 -= rj0 * fy - rj1 * fx
-    for sl in range(EDGE_SLOTS):
-        if ekey[p, sl] >= 0 and not (touched >> sl) & 1:
-            ekey[p, sl] = -1
-            ehist[p, sl, 0] = 0.0
-            ehist[p, sl, 1] = 0.0
-            ehist[p, sl, 2] = 0.0
-    pf[p, 0], pf[p, 1], pf[p, 2] = fi0, fi1, fi2
-    pti[p, 0], pti[p, 1], pti[p, 2] = ti0, ti1, ti2
-    ptj[p, 0], ptj[p, 1], ptj[p, 2] = tj0, tj1, tj2
-    pov[p] = ovmax
-    pen[p] = energy
-    pact[p] = 1 if any_contact else 0
+                                               kn, gn, kt, gt, mu, dt, ehist, p, slot)
+                fx, fy, fz = -fx, -fy, -fz
+                energy += en
+                fi0 += fx
+                fi1 += fy
+                fi2 += fz
+                ri0, ri1, ri2 = cx - xi0, cy - xi1, cz - xi2
+                rj0, rj1, rj2 = cx - xj0, cy - xj1, cz - xj2
+                ti0 += ri1 * fz - ri2 * fy
+                ti1 += ri2 * fx - ri0 * fz
+                ti2 += ri0 * fy - ri1 * fx
+                tj0 -= rj1 * fz - rj2 * fy
+                tj1 -= rj2 * fx - rj0 * fz
+                tj2 -= rj0 * fy - rj1 * fx
+        for sl in range(EDGE_SLOTS):
+            if (had >> 16) & 1 and ekey[p, sl] >= 0 and not (touched >> sl) & 1:
+                ekey[p, sl] = -1
+                ehist[p, sl, 0] = 0.0
+                ehist[p, sl, 1] = 0.0
+                ehist[p, sl, 2] = 0.0
+        pf[p, 0], pf[p, 1], pf[p, 2] = fi0, fi1, fi2
+        pti[p, 0], pti[p, 1], pti[p, 2] = ti0, ti1, ti2
+        ptj[p, 0], ptj[p, 1], ptj[p, 2] = tj0, tj1, tj2
+        pov[p] = ovmax
+        pen[p] = energy
+        pact[p] = active
 
 
 @numba.njit(cache=True)
-def wall_forces(i, pos, vel, omg, W, prm, dt, zf, vf, whist, wov):
-    """Vertex spheres of cube i against the floor (height zf m, velocity vf m/s) and the 4 walls.
-    Returns force (N), torque (N m) on the cube and the elastic energy (J); updates wov[i] (running max
-    overlap, m)."""
+def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, trq, wen):
+    """Vertex spheres of cubes c_lo ≤ i < c_hi against the floor (height zf m, velocity vf m/s) and the
+    4 walls: writes the force (frc[i], N), torque (trq[i], N m) and elastic energy (wen[i], J) and
+    updates wov[i] (running max overlap, m)."""
     rs = prm[P_RS]
     kn, kt = prm[P_KN], prm[P_KT]
     gn, gt, mu = prm[P_GN_WALL], prm[P_GT_WALL], prm[P_MU_WALL]
     lx, ly = prm[P_LX], prm[P_LY]
     walls = prm[P_WALLS] > 0.5
-    x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
-    v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
-    w0, w1, w2 = omg[i, 0], omg[i, 1], omg[i, 2]
-    f0 = f1 = f2 = 0.0
-    t0 = t1 = t2 = 0.0
-    energy = 0.0
-    ovmax = wov[i]
-    for k in range(8):
-        px, py, pz = W[i, k, 0], W[i, k, 1], W[i, k, 2]
-        for plane in range(5):
-            slot = 5 * k + plane
-            nx = ny = nz = 0.0
-            pv = 0.0
-            if plane == 0:
-                delta = rs - (pz - zf)
-                nz = 1.0
-                pv = vf
-                cx, cy, cz = px, py, zf
-            elif not walls:
-                delta = -1.0
-                cx = cy = cz = 0.0
-            elif plane == 1:
-                delta = rs - px
-                nx = 1.0
-                cx, cy, cz = 0.0, py, pz
-            elif plane == 2:
-                delta = rs - (lx - px)
-                nx = -1.0
-                cx, cy, cz = lx, py, pz
-            elif plane == 3:
-                delta = rs - py
-                ny = 1.0
-                cx, cy, cz = px, 0.0, pz
-            else:
-                delta = rs - (ly - py)
-                ny = -1.0
-                cx, cy, cz = px, ly, pz
-            if delta <= 0.0:
-                whist[i, slot, 0] = 0.0
-                whist[i, slot, 1] = 0.0
-                whist[i, slot, 2] = 0.0
-                continue
-            ovmax = max(ovmax, delta)
-            fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
-                                           cx, cy, cz, 0.0, 0.0, pv, 0.0, 0.0, 0.0,
-                                           x0, x1, x2, v0, v1, v2, w0, w1, w2,
-                                           kn, gn, kt, gt, mu, dt, whist, i, slot)
-            energy += en
-            f0 += fx
-            f1 += fy
-            f2 += fz
-            r0, r1, r2 = cx - x0, cy - x1, cz - x2
-            t0 += r1 * fz - r2 * fy
-            t1 += r2 * fx - r0 * fz
-            t2 += r0 * fy - r1 * fx
-    wov[i] = ovmax
-    return f0, f1, f2, t0, t1, t2, energy
+    for i in range(c_lo, c_hi):
+        x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
+        v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
+        w0, w1, w2 = omg[i, 0], omg[i, 1], omg[i, 2]
+        f0 = f1 = f2 = 0.0
+        t0 = t1 = t2 = 0.0
+        energy = 0.0
+        ovmax = wov[i]
+        ex, ey, ez = W[i, 8, 0] + rs, W[i, 8, 1] + rs, W[i, 8, 2] + rs
+        reach = 0  # planes the cube's bounding box touches
+        if x2 - ez < zf:
+            reach |= 1
+        if walls:
+            if x0 - ex < 0.0:
+                reach |= 2
+            if x0 + ex > lx:
+                reach |= 4
+            if x1 - ey < 0.0:
+                reach |= 8
+            if x1 + ey > ly:
+                reach |= 16
+        for k in range(8):
+            px, py, pz = W[i, k, 0], W[i, k, 1], W[i, k, 2]
+            for plane in range(5):
+                slot = 5 * k + plane
+                if not (reach >> plane) & 1:
+                    if whist[i, slot, 0] != 0.0 or whist[i, slot, 1] != 0.0 or whist[i, slot, 2] != 0.0:
+                        whist[i, slot, 0] = 0.0
+                        whist[i, slot, 1] = 0.0
+                        whist[i, slot, 2] = 0.0
+                    continue
+                nx = ny = nz = 0.0
+                pv = 0.0
+                if plane == 0:
+                    delta = rs - (pz - zf)
+                    nz = 1.0
+                    pv = vf
+                    cx, cy, cz = px, py, zf
+                elif not walls:
+                    delta = -1.0
+                    cx = cy = cz = 0.0
+                elif plane == 1:
+                    delta = rs - px
+                    nx = 1.0
+                    cx, cy, cz = 0.0, py, pz
+                elif plane == 2:
+                    delta = rs - (lx - px)
+                    nx = -1.0
+                    cx, cy, cz = lx, py, pz
+                elif plane == 3:
+                    delta = rs - py
+                    ny = 1.0
+                    cx, cy, cz = px, 0.0, pz
+                else:
+                    delta = rs - (ly - py)
+                    ny = -1.0
+                    cx, cy, cz = px, ly, pz
+                if delta <= 0.0:
+                    if whist[i, slot, 0] != 0.0 or whist[i, slot, 1] != 0.0 or whist[i, slot, 2] != 0.0:
+                        whist[i, slot, 0] = 0.0
+                        whist[i, slot, 1] = 0.0
+                        whist[i, slot, 2] = 0.0
+                    continue
+                ovmax = max(ovmax, delta)
+                fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                                               cx, cy, cz, 0.0, 0.0, pv, 0.0, 0.0, 0.0,
+                                               x0, x1, x2, v0, v1, v2, w0, w1, w2,
+                                               kn, gn, kt, gt, mu, dt, whist, i, slot)
+                energy += en
+                f0 += fx
+                f1 += fy
+                f2 += fz
+                r0, r1, r2 = cx - x0, cy - x1, cz - x2
+                t0 += r1 * fz - r2 * fy
+                t1 += r2 * fx - r0 * fz
+                t2 += r0 * fy - r1 * fx
+        wov[i] = ovmax
+        frc[i, 0], frc[i, 1], frc[i, 2] = f0, f1, f2
+        trq[i, 0], trq[i, 1], trq[i, 2] = t0, t1, t2
+        wen[i] = energy

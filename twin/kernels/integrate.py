@@ -22,7 +22,7 @@ from numba import prange
 
 from drivers.protocol import plate_state
 from twin.kernels import P_GX, P_GY, P_GZ, P_H, P_INERTIA, P_MASS, P_REBUILD, P_VLIM
-from twin.kernels.contacts import pair_forces, wall_forces
+from twin.kernels.contacts import pair_block, wall_block
 
 STATUS_OK, STATUS_BAD, STATUS_REBUILD = 0, 1, 2
 
@@ -45,32 +45,38 @@ def _pose(i, pos, quat, R, W, h):
         vz = h * (2.0 * ((k >> 2) & 1) - 1.0)
         for a in range(3):
             W[i, k, a] = pos[i, a] + R[i, a, 0] * vx + R[i, a, 1] * vy + R[i, a, 2] * vz
+    for a in range(3):
+        # row 8: half-extents of the skeleton's lab-frame bounding box (add r_s for the surface)
+        W[i, 8, a] = h * (abs(R[i, a, 0]) + abs(R[i, a, 1]) + abs(R[i, a, 2]))
 
 
-@numba.njit(cache=True, parallel=True)
-def poses(pos, quat, R, W, prm):
-    """Rotation matrices R (N,3,3) and lab-frame vertex centres W (N,8,3) of every cube."""
-    for i in prange(pos.shape[0]):
-        _pose(i, pos, quat, R, W, prm[P_H])
-
-
-@numba.njit(cache=True, parallel=True)
-def forces(t, dt, pos, vel, omg, frc, trq, R, W, pairs, nb_start, nb_entry, vhist, ekey, ehist, pact,
-           pf, pti, ptj, pov, pen, bloc, pm, whist, wov, wen, prm, table, kick):
-    """Contact and gravity forces (frc, N) and torques (trq, N m) at time t; with kick > 0 also the
-    closing half kick v += kick·F/m, ω += kick·τ/I. Returns the floor height (m)."""
-    zf, vf, _ = plate_state(table, t)
-    for p in prange(pairs.shape[0]):
-        pair_forces(p, pairs[p, 0], pairs[p, 1], pos, vel, omg, R, W, prm, dt, vhist, ekey, ehist,
-                    pact, pf, pti, ptj, pov, pen, bloc, pm)
+@numba.njit(cache=True)
+def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc, trq, R, W, ref,
+                nb_start, nb_entry, pf, pti, ptj, prm, flags):
+    """Cubes c_lo ≤ c < c_hi: with ``gather``, add gravity and the cube's pair slots to its wall forces
+    (already in frc, trq) and close the step with a half kick by t_kick s; with ``drift`` also open the
+    next step (half kick, drift by dt, new pose) and flag the cube if it needs a new neighbour list (2)
+    or went too fast / NaN (1)."""
     m = prm[P_MASS]
     inertia = prm[P_INERTIA]
-    for c in prange(pos.shape[0]):
-        f0, f1, f2, t0, t1, t2, en = wall_forces(c, pos, vel, omg, W, prm, dt, zf, vf, whist, wov)
-        wen[c] = en
-        f0 += m * prm[P_GX]
-        f1 += m * prm[P_GY]
-        f2 += m * prm[P_GZ]
+    h = prm[P_H]
+    vlim2 = prm[P_VLIM] * prm[P_VLIM]
+    reb2 = prm[P_REBUILD] * prm[P_REBUILD]
+    half = 0.5 * dt
+    for c in range(c_lo, c_hi):
+        if not gather:
+            for a in range(3):
+                vel[c, a] += half * frc[c, a] / m
+                omg[c, a] += half * trq[c, a] / inertia
+                pos[c, a] += dt * vel[c, a]
+            _rotate(c, dt, quat, omg)
+            _pose(c, pos, quat, R, W, h)
+            flags[c] = 0
+            continue
+        f0 = frc[c, 0] + m * prm[P_GX]
+        f1 = frc[c, 1] + m * prm[P_GY]
+        f2 = frc[c, 2] + m * prm[P_GZ]
+        t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
         for e in range(nb_start[c], nb_start[c + 1]):
             p = nb_entry[e] >> 1
             if nb_entry[e] & 1:
@@ -89,75 +95,149 @@ def forces(t, dt, pos, vel, omg, frc, trq, R, W, pairs, nb_start, nb_entry, vhis
                 t2 += pti[p, 2]
         frc[c, 0], frc[c, 1], frc[c, 2] = f0, f1, f2
         trq[c, 0], trq[c, 1], trq[c, 2] = t0, t1, t2
-        if kick > 0.0:
-            for a in range(3):
-                vel[c, a] += kick * frc[c, a] / m
-                omg[c, a] += kick * trq[c, a] / inertia
-    return zf
-
-
-@numba.njit(cache=True, parallel=True)
-def _drift(dt, pos, vel, quat, omg, frc, trq, R, W, ref, prm, flags):
-    m = prm[P_MASS]
-    inertia = prm[P_INERTIA]
-    half = 0.5 * dt
-    rebuild2 = prm[P_REBUILD] * prm[P_REBUILD]
-    vlim2 = prm[P_VLIM] * prm[P_VLIM]
-    for c in prange(pos.shape[0]):
+        kick = t_kick + half if drift else t_kick
         for a in range(3):
-            vel[c, a] += half * frc[c, a] / m
-            omg[c, a] += half * trq[c, a] / inertia
+            vel[c, a] += kick * frc[c, a] / m
+            omg[c, a] += kick * trq[c, a] / inertia
+        if not drift:
+            continue
+        for a in range(3):
             pos[c, a] += dt * vel[c, a]
-        ox, oy, oz = omg[c, 0] * dt, omg[c, 1] * dt, omg[c, 2] * dt
-        ang = math.sqrt(ox * ox + oy * oy + oz * oz)
-        if ang > 0.0:
-            sa = math.sin(0.5 * ang) / ang
-            dw, dx, dy, dz = math.cos(0.5 * ang), sa * ox, sa * oy, sa * oz
-            w, x, y, z = quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3]
-            nw = dw * w - dx * x - dy * y - dz * z
-            nx = dw * x + dx * w + dy * z - dz * y
-            ny = dw * y - dx * z + dy * w + dz * x
-            nz = dw * z + dx * y - dy * x + dz * w
-            norm = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-            quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = nw * norm, nx * norm, ny * norm, nz * norm
-        _pose(c, pos, quat, R, W, prm[P_H])
+        _rotate(c, dt, quat, omg)
+        _pose(c, pos, quat, R, W, h)
         d0, d1, d2 = pos[c, 0] - ref[c, 0], pos[c, 1] - ref[c, 1], pos[c, 2] - ref[c, 2]
         v2 = vel[c, 0] ** 2 + vel[c, 1] ** 2 + vel[c, 2] ** 2
         flag = 0
         if not (v2 < vlim2):  # also catches NaN
             flag = STATUS_BAD
-        elif d0 * d0 + d1 * d1 + d2 * d2 > rebuild2:
+        elif d0 * d0 + d1 * d1 + d2 * d2 > reb2:
             flag = STATUS_REBUILD
         flags[c] = flag
 
 
 @numba.njit(cache=True)
+def _rotate(c, dt, quat, omg):
+    """q ← exp(½ dt ω) ⊗ q: rotation by the angle |ω| dt about ω (lab frame), renormalised."""
+    ox, oy, oz = omg[c, 0] * dt, omg[c, 1] * dt, omg[c, 2] * dt
+    ang = math.sqrt(ox * ox + oy * oy + oz * oz)
+    if ang > 0.0:
+        sa = math.sin(0.5 * ang) / ang
+        dw, dx, dy, dz = math.cos(0.5 * ang), sa * ox, sa * oy, sa * oz
+        w, x, y, z = quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3]
+        nw = dw * w - dx * x - dy * y - dz * z
+        nx = dw * x + dx * w + dy * z - dz * y
+        ny = dw * y - dx * z + dy * w + dz * x
+        nz = dw * z + dx * y - dy * x + dz * w
+        norm = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = nw * norm, nx * norm, ny * norm, nz * norm
+
+
+PAIR_BLOCK = 64
+CUBE_BLOCK = 32
+
+
+# The two loops of a step exist twice: parallel (prange over blocks of pairs, then of cubes) and
+# serial (for small scenes, where starting threads costs more than it saves). Same bodies, same
+# results, whatever the number of threads.
+
+@numba.njit(cache=True, parallel=True)
+def _pairs_par(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc,
+               pm, prm):
+    n = pairs.shape[0]
+    for b in prange((n + PAIR_BLOCK - 1) // PAIR_BLOCK):
+        pair_block(b * PAIR_BLOCK, min(n, (b + 1) * PAIR_BLOCK), pairs, pos, vel, omg, R, W, prm, dt,
+                   vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc, pm)
+
+
+@numba.njit(cache=True)
+def _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc,
+               pm, prm):
+    pair_block(0, pairs.shape[0], pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehist, pact, pf,
+               pti, ptj, pov, pen, bloc, pm)
+
+
+@numba.njit(cache=True, parallel=True)
+def _cubes_par(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry, pf,
+               pti, ptj, whist, wov, wen, prm, zf, vf, flags):
+    n = pos.shape[0]
+    for b in prange((n + CUBE_BLOCK - 1) // CUBE_BLOCK):
+        lo, hi = b * CUBE_BLOCK, min(n, (b + 1) * CUBE_BLOCK)
+        wall_block(lo, hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, trq, wen)
+        _cube_block(lo, hi, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
+                    nb_entry, pf, pti, ptj, prm, flags)
+
+
+@numba.njit(cache=True)
+def _cubes_ser(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry, pf,
+               pti, ptj, whist, wov, wen, prm, zf, vf, flags):
+    n = pos.shape[0]
+    wall_block(0, n, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, trq, wen)
+    _cube_block(0, n, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry,
+                pf, pti, ptj, prm, flags)
+
+
+@numba.njit(cache=True)
+def poses(pos, quat, R, W, prm):
+    """Rotation matrices R (N,3,3), lab-frame vertex centres W[:, :8] and bounding half-extents of the
+    skeleton W[:, 8] (N,9,3) of every cube."""
+    for i in range(pos.shape[0]):
+        _pose(i, pos, quat, R, W, prm[P_H])
+
+
+@numba.njit(cache=True)
+def forces(t, dt, pos, vel, omg, frc, trq, R, W, pairs, nb_start, nb_entry, vhist, ekey, ehist, pact,
+           pf, pti, ptj, pov, pen, bloc, pm, whist, wov, wen, prm, table, flags):
+    """Forces (frc, N) and torques (trq, N m) at time t without moving anything (the run's start).
+    Returns the floor height (m)."""
+    zf, vf, _ = plate_state(table, t)
+    _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc,
+               pm, prm)
+    _cubes_ser(0.0, dt, False, pos, vel, pos, omg, frc, trq, R, W, pos, nb_start, nb_entry, pf, pti,
+               ptj, whist, wov, wen, prm, zf, vf, flags)
+    return zf
+
+
+@numba.njit(cache=True)
 def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, ref, pairs, nb_start,
             nb_entry, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc, pm, whist, wov, wen, prm,
-            table, flags, out):
-    """Up to ``n_steps`` velocity-Verlet steps from step number step0 (t = t_origin + step·dt).
+            table, flags, out, parallel):
+    """Up to ``n_steps`` velocity-Verlet steps from step number step0 (t = t_origin + step·dt), from
+    full-step velocities and the forces of step0 to the same at the last step done.
 
-    Stops early after a step in which a cube moved beyond the neighbour list's reach (status 2: the
-    caller rebuilds the list and calls again) or went faster than the speed limit / became NaN
-    (status 1). Writes (steps done, status, floor height) into ``out``."""
+    The closing half kick of one step and the opening half kick and drift of the next run in the same
+    loop over cubes: two loops (pairs, cubes) per step. Stops early after a step in which a cube moved
+    beyond the neighbour list's reach (status 2: the caller rebuilds the list and calls again) or went
+    faster than the speed limit / became NaN (status 1). Writes (steps done, status, floor height)
+    into ``out``."""
     zf = 0.0
+    n = pos.shape[0]
+    # the first step's opening half kick and drift: a pass with no force to add and no closing kick
+    _cube_block(0, n, 0.0, dt, True, False, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
+                nb_entry, pf, pti, ptj, prm, flags)
     for s in range(n_steps):
-        _drift(dt, pos, vel, quat, omg, frc, trq, R, W, ref, prm, flags)
         t = t_origin + (step0 + s + 1) * dt
-        zf = forces(t, dt, pos, vel, omg, frc, trq, R, W, pairs, nb_start, nb_entry, vhist, ekey,
-                    ehist, pact, pf, pti, ptj, pov, pen, bloc, pm, whist, wov, wen, prm, table,
-                    0.5 * dt)
+        zf, vf, _ = plate_state(table, t)
+        if parallel:
+            _pairs_par(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen,
+                       bloc, pm, prm)
+        else:
+            _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen,
+                       bloc, pm, prm)
         status = 0
-        for c in range(pos.shape[0]):
+        for c in range(n):
             if flags[c] > status:
                 status = flags[c]
-                if status == STATUS_BAD:
-                    break
-        if not math.isfinite(frc[0, 0] + frc[pos.shape[0] - 1, 2]):
+        last = s == n_steps - 1 or status != 0
+        # closing half kick; unless this is the chunk's last step also the next step's kick and drift
+        if parallel:
+            _cubes_par(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
+                       nb_entry, pf, pti, ptj, whist, wov, wen, prm, zf, vf, flags)
+        else:
+            _cubes_ser(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
+                       nb_entry, pf, pti, ptj, whist, wov, wen, prm, zf, vf, flags)
+        if not math.isfinite(frc[0, 0] + frc[n - 1, 2]):
             status = STATUS_BAD
-        if status != 0:
+        if last:
             out[0], out[1], out[2] = s + 1, status, zf
             return
     out[0], out[1], out[2] = n_steps, 0, zf
-
-
