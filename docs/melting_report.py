@@ -1,0 +1,372 @@
+"""Generate docs/melting.md and its figures from the twin sweeps stored in a shakelab database.
+
+    SHAKELAB_DATA_DIR=data/melting .venv/bin/python docs/melting_report.py --sweep melting-6x6 \
+        [--friction-sweep NAME] [--out docs/melting.md] [--figures docs/figures]
+
+Everything in the report is computed here from what the store holds (runs, Φ_s and N_c series, escape
+events, g(r) snapshots); nothing is typed in by hand except the experiment's numbers it compares with
+(from the study, see shared/brief/physics.md). Needs matplotlib (the ``docs`` extra).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+EXPERIMENT = {"gamma_c": 3.225, "nu": 1.8, "A": 2.5}
+EXPERIMENT_NC = {1: {"a": 1.4, "gamma": 3.245, "nu": 1.35}, 6: {"a": 1.8, "gamma": 3.24, "nu": 1.6}}
+
+
+def load(store, name: str) -> tuple[dict, list[dict]]:
+    """The sweep's spec and one dict per run with everything the report uses."""
+    from server.sweep import sweep_runs
+
+    runs = sweep_runs(store, name)
+    if not runs:
+        raise SystemExit(f"melting_report: no sweep named {name!r} in the database")
+    spec = runs[0][1]["spec"]
+    out = []
+    for run, detail in runs:
+        phi = store.read_series(run.id, "phi_s")
+        esc = sorted(e.t_s for e in store.read_events(run.id)
+                     if e.kind == "cube_escaped" and e.t_s is not None)
+        wall = None
+        if run.started_at is not None and run.ended_at is not None:
+            wall = (run.ended_at - run.started_at).total_seconds()
+        covered = (run.progress or {}).get("t_s")
+        out.append({"id": run.id, "gamma_f": run.gamma_f, "realization": detail["realization"],
+                    "seed": run.seed, "status": run.status, "lattice": run.lattice, "preset": run.preset,
+                    "duration": run.duration, "tau_m": run.tau_m_s, "censored": bool(run.tau_m_censored),
+                    "tau_lower": run.tau_m_lower_s, "escapes": esc, "t": phi.t, "phi": phi.v,
+                    "rdf": store.read_rdf(run.id), "wall_s": wall, "covered_s": covered,
+                    "rtf": (run.progress or {}).get("rtf")})
+    return spec, out
+
+
+def melting_points(runs: list[dict], n_c: int | None):
+    """(Γ_f, τ, censored) over finished runs: τ_m, or the time of the n_c-th escape."""
+    g, tau, cens = [], [], []
+    for r in runs:
+        if r["status"] != "completed":
+            continue
+        if n_c is None:
+            if r["tau_m"] is not None:
+                g.append(r["gamma_f"]), tau.append(r["tau_m"]), cens.append(False)
+            elif r["tau_lower"] is not None:
+                g.append(r["gamma_f"]), tau.append(r["tau_lower"]), cens.append(True)
+        elif len(r["escapes"]) >= n_c:
+            g.append(r["gamma_f"]), tau.append(r["escapes"][n_c - 1]), cens.append(False)
+        else:
+            g.append(r["gamma_f"]), tau.append(r["covered_s"] or r["duration"]), cens.append(True)
+    return np.array(g), np.array(tau), np.array(cens, dtype=bool)
+
+
+def try_fit(g, tau, cens):
+    from twin.fits import FitError, fit_melting_time
+
+    if g.size == 0:
+        return None, "no finished runs"
+    try:
+        return fit_melting_time(g, tau, cens), None
+    except FitError as exc:
+        return None, str(exc)
+
+
+def fmt_ci(ci, digits=3):
+    lo, hi = ci
+    f = f"{{:.{digits}g}}"
+    return f"[{'open' if lo is None else f.format(lo)}, {'open' if hi is None else f.format(hi)}]"
+
+
+def plot_tau(plt, path, runs, fits_by_nc, title):
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, n_c in zip(axes, (None, "nc"), strict=True):
+        if n_c is None:
+            g, tau, cens = melting_points(runs, None)
+            series = [(None, g, tau, cens, "k")]
+            ax.set_title("τ_m(Γ_f)")
+        else:
+            colors = plt.cm.viridis(np.linspace(0, 0.9, 6))
+            series = [(k, *melting_points(runs, k), colors[k - 1]) for k in range(1, 7)]
+            ax.set_title("τ_{N_c}(Γ_f), N_c = 1 … 6")
+        for k, g, tau, cens, color in series:
+            jitter = 0.0 if k is None else (k - 3.5) * 0.012
+            label = "τ_m" if k is None else f"N_c = {k}"
+            ax.plot(g[~cens] + jitter, tau[~cens], "o", color=color, label=label)
+            ax.plot(g[cens] + jitter, tau[cens], "^", color=color, mfc="none",
+                    label=None if k is not None else "censored: τ > bound")
+            fit = fits_by_nc.get(k)
+            if fit is not None:
+                grid = np.linspace(fit.gamma_c + 0.01, max(g.max(), fit.gamma_c + 0.1), 200)
+                med, lo, hi = fit.curve(grid)
+                ax.plot(grid, med, "-", color=color)
+                if k is None:
+                    ax.fill_between(grid, lo, np.where(np.isfinite(hi), hi, np.nan), color=color,
+                                    alpha=0.15, label="95 % band")
+        ax.set_yscale("log")
+        ax.set_xlabel("Γ_f")
+        ax.set_ylabel("time, s")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def jmak_fits(r):
+    from twin.fits import FitError, fit_jmak
+
+    out = {}
+    for free in (True, False):
+        try:
+            out[free] = fit_jmak(r["t"], r["phi"], gamma_free=free)
+        except FitError as exc:
+            out[free] = str(exc)
+    return out
+
+
+def plot_phi(plt, path, chosen, title):
+    fig, axes = plt.subplots(1, len(chosen), figsize=(4 * len(chosen), 3.6), squeeze=False)
+    for ax, (r, fits) in zip(axes[0], chosen, strict=True):
+        ax.plot(r["t"], r["phi"], ".", ms=2, color="0.4", label="twin Φ_s")
+        for free, style in ((True, "-"), (False, "--")):
+            fit = fits[free]
+            if not isinstance(fit, str):
+                lab = f"JMAK γ={fit.gamma:.2f}" if free else "JMAK γ=1"
+                ax.plot(r["t"], fit(r["t"]), style, label=f"{lab}, k={fit.k:.3g}/s, t0={fit.t0:.2f} s")
+        ax.set_title(f"Γ_f = {r['gamma_f']:g} (run {r['id']}, seed {r['seed']})", fontsize=9)
+        ax.set_xlabel("t, s")
+        ax.set_ylabel("Φ_s")
+        ax.set_ylim(-0.02, 1.05)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_rdf(plt, path, chosen, side, title):
+    fig, axes = plt.subplots(1, len(chosen), figsize=(4 * len(chosen), 3.6), squeeze=False)
+    for ax, r in zip(axes[0], chosen, strict=True):
+        snaps = r["rdf"]
+        picks = sorted({0, len(snaps) // 2, len(snaps) - 1}) if snaps else []
+        for i in picks:
+            s = snaps[i]
+            rr = np.frombuffer(s.r, dtype="<f8") / side
+            gg = np.frombuffer(s.g, dtype="<f8")
+            ax.plot(rr, gg, label=f"t = {s.t_s:.1f} s")
+        for x in (1, math.sqrt(2), 2):
+            ax.axvline(x, color="0.8", lw=0.8)
+        ax.set_title(f"Γ_f = {r['gamma_f']:g} (run {r['id']})", fontsize=9)
+        ax.set_xlabel("r / d")
+        ax.set_ylabel("g(r)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _at_bound(fit, t) -> bool:
+    """A JMAK fit whose t0 or γ ended on the bounds of fit_jmak's search: the data did not fix it."""
+    span = float(t[-1] - t[0])
+    return (fit.t0 <= t[0] - 0.99 * span or fit.t0 >= t[-1] - 1e-9
+            or (fit.gamma_free and (fit.gamma <= 0.051 or fit.gamma >= 19.9)))
+
+
+def fit_lines(fit, err, what, ref=None) -> list[str]:
+    if fit is None:
+        return [f"- {what}: **no fit** — {err}"]
+    line = (f"- {what}: Γ_c = {fit.gamma_c:.4g} {fmt_ci(fit.ci['gamma_c'], 4)}, ν = {fit.nu:.3g} "
+            f"{fmt_ci(fit.ci['nu'])}, A = {fit.A:.3g} s {fmt_ci(fit.ci['A'])}, σ = {fit.sigma:.2g}; "
+            f"{fit.n_melted} of {fit.gamma_f.size} runs uncensored; ΔAIC (power − {fit.alternative.name}) = "
+            f"{fit.delta_aic:.2f}")
+    if ref:
+        line += f" (experiment: {', '.join(f'{k} = {v}' for k, v in ref.items())})"
+    return [line]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sweep", required=True, help="the sweep the report is about")
+    ap.add_argument("--friction-sweep", help="the same sweep with halved μ_m (friction_cube), if run")
+    ap.add_argument("--database-url", help="default: the service's SHAKELAB_DATABASE_URL / data dir")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "melting.md"))
+    ap.add_argument("--figures", default=str(ROOT / "docs" / "figures"))
+    ap.add_argument("--command", default=None, help="the command line to print as how to reproduce")
+    args = ap.parse_args(argv)
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from server.database import make_engine
+    from server.settings import load_settings
+    from server.store import Store
+    from twin.scene import Materials
+    from twin.stability import step_bound
+
+    url = args.database_url or load_settings().resolved_database_url
+    store = Store(make_engine(url))
+    spec, runs = load(store, args.sweep)
+    figs = Path(args.figures)
+    figs.mkdir(parents=True, exist_ok=True)
+    mat = Materials(**spec["materials"])
+    bound = step_bound(mat)
+    title = (f"twin sweep {args.sweep}: {spec['lattice']}×{spec['lattice']} {spec['model']}, preset "
+             f"{spec['preset']}, {spec['duration_s']:g} s per run, f = {spec['f_hz']:g} Hz")
+    gam = sorted({r["gamma_f"] for r in runs})
+    done = [r for r in runs if r["status"] == "completed"]
+    lines = [
+        "# Melting time of the twin: τ_m(Γ_f), τ_{N_c}, Φ_s(t), g(r; t)",
+        "",
+        f"Generated by `docs/melting_report.py` on {datetime.now(UTC):%Y-%m-%d %H:%M} UTC from the runs of "
+        f"sweep `{args.sweep}` in the store. Reproduce:",
+        "",
+        "```bash",
+        args.command or f"python docs/melting_report.py --sweep {args.sweep}",
+        "```",
+        "",
+        "## What was run",
+        "",
+        f"- Lattice **{spec['lattice']} × {spec['lattice']}** ({spec['lattice'] ** 2} cubes; the "
+        f"study: 30 × 30), model `{spec['model']}`, preset `{spec['preset']}` (no accuracy presets exist "
+        f"yet: the twin's defaults, time step dt = {bound.dt_recommended:.3g} s = the recommended step "
+        f"of twin.stability; "
+        f"stability bound {bound.dt_bound:.3g} s).",
+        f"- Every run: Γ_f held for **{spec['duration_s']:g} s** of simulated time from the quench "
+        f"(prep_s = {spec['prep_s']:g}: the run starts at Γ_f from the study's lattice, as its simulations), "
+        f"f = {spec['f_hz']:g} Hz, frames at 30 /s. The study ran up to 220 s.",
+        f"- Γ_f = {', '.join(f'{g:g}' for g in gam)}; {len(runs)} runs, {len(done)} completed.",
+        f"- Materials: {', '.join(f'{k} = {v:g}' for k, v in mat.to_dict().items())} "
+        f"({'overrides: ' + str(spec['materials']) if spec['materials'] else 'the twin defaults'}).",
+        "",
+        "Every point of every figure below is one of these runs:",
+        "",
+        "| run | Γ_f | real. | seed | lattice | preset | duration, s | status | τ_m, s | N_c at end "
+        "| wall, s | rtf |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in sorted(runs, key=lambda r: (r["gamma_f"], r["realization"])):
+        tau = ("—" if r["status"] != "completed" else
+               f"{r['tau_m']:.2f}" if r["tau_m"] is not None else f"> {r['tau_lower']:.2f} (censored)")
+        wall = "—" if r["wall_s"] is None else f"{r['wall_s']:.0f}"
+        rtf = "—" if r["rtf"] is None else f"{r['rtf']:.3f}"
+        lines.append(f"| {r['id']} | {r['gamma_f']:g} | {r['realization']} | {r['seed']} | {r['lattice']} | "
+                     f"{r['preset']} | {r['duration']:g} | {r['status']} | {tau} | {len(r['escapes'])} | "
+                     f"{wall} | {rtf} |")
+    walls = [r["wall_s"] for r in done if r["wall_s"]]
+    rtfs = [r["rtf"] for r in done if r["rtf"]]
+    if walls:
+        lines += ["", f"Time per run: median {np.median(walls):.0f} s of wall time for "
+                      f"{spec['duration_s']:g} s simulated (real-time factor median "
+                      f"{np.median(rtfs):.3f} per worker, one numba thread, on the 2 shared cores of the "
+                      "development machine while other work ran). A 16 × 16 run "
+                      "costs about (256/36)× more per simulated second."]
+
+    # -- τ_m and τ_Nc
+    fits = {}
+    errs = {}
+    for k in (None, 1, 2, 3, 4, 5, 6):
+        fits[k], errs[k] = try_fit(*melting_points(runs, k))
+    plot_tau(plt, figs / "melting_tau.png", runs, fits, title)
+    lines += ["", "## τ_m(Γ_f) and τ_{N_c}(Γ_f)", "", "![τ_m and τ_Nc](figures/melting_tau.png)", "",
+              "Censored maximum likelihood (`twin.fits.fit_melting_time`: log-normal scatter, a run that "
+              "ended before melting counts as τ > its duration), 95 % profile-likelihood intervals:", ""]
+    lines += fit_lines(fits[None], errs[None], "τ_m", EXPERIMENT)
+    for k in range(1, 7):
+        ref = EXPERIMENT_NC.get(k)
+        lines += fit_lines(fits[k], errs[k], f"τ_{{N_c={k}}}",
+                           {"γ": ref["gamma"], "ν": ref["nu"], "a": ref["a"]} if ref else None)
+    n_melt = sum(1 for r in done if r["tau_m"] is not None)
+    lines += ["", f"{n_melt} of {len(done)} completed runs reached the melting criterion (Φ_s ≤ 0.2 held "
+                  "for 2 s, `twin.observables.MeltingDetector`)."]
+
+    # -- Φ_s with JMAK
+    by_g = {}
+    for r in done:
+        by_g.setdefault(r["gamma_f"], []).append(r)
+    picks_g = [gam[0], gam[len(gam) // 2], gam[-1]] if len(gam) >= 3 else gam
+    chosen = []
+    for g in picks_g:
+        if g in by_g:
+            r = min(by_g[g], key=lambda r: r["realization"])
+            chosen.append((r, jmak_fits(r)))
+    lines += ["", "## Φ_s(t) with JMAK fits", ""]
+    if chosen:
+        plot_phi(plt, figs / "melting_phi.png", chosen, title)
+        lines += ["![Φ_s](figures/melting_phi.png)", "",
+                  "| Γ_f | run | fit | k, 1/s | t0, s | γ | rms |", "|---|---|---|---|---|---|---|"]
+        for r, f in chosen:
+            for free in (True, False):
+                fit = f[free]
+                name = "γ free" if free else "γ = 1"
+                if isinstance(fit, str):
+                    lines.append(f"| {r['gamma_f']:g} | {r['id']} | {name} | no fit: {fit} | | | |")
+                elif _at_bound(fit, r["t"]):
+                    lines.append(f"| {r['gamma_f']:g} | {r['id']} | {name} | not identified: t0 = "
+                                 f"{fit.t0:.3g} s or γ = {fit.gamma:.3g} sits on its search bound (no decay "
+                                 "to fit) | | | |")
+                else:
+                    lines.append(f"| {r['gamma_f']:g} | {r['id']} | {name} | {fit.k:.3g} ± "
+                                 f"{fit.stderr['k']:.2g} | {fit.t0:.3g} ± {fit.stderr['t0']:.2g} | "
+                                 f"{fit.gamma:.3g} | {fit.rms:.3f} |")
+    # -- g(r; t)
+    gc = fits[None].gamma_c if fits[None] is not None else EXPERIMENT["gamma_c"]
+    below = [g for g in gam if g < gc and g in by_g]
+    above = [g for g in gam if g > gc and g in by_g]
+    rdf_g = (below[-1:] + above[:1] + above[-1:]) if above else below[-1:]
+    rdf_runs = [min(by_g[g], key=lambda r: r["realization"]) for g in dict.fromkeys(rdf_g)]
+    lines += ["", "## g(r; t)", ""]
+    if rdf_runs:
+        plot_rdf(plt, figs / "melting_rdf.png", rdf_runs, mat.side_m, title)
+        src = ("the twin's fitted Γ_c" if fits[None] is not None
+               else "the experiment's Γ_c = 3.225 (no twin fit)")
+        lines += ["![g(r;t)](figures/melting_rdf.png)", "",
+                  f"Γ_f relative to {src} = {gc:.4g}: below {below[-1:] or 'none run'}, above "
+                  f"{above[:1] + above[-1:]}. Curves at the first, middle and last stored snapshot; the "
+                  f"range is limited to the box (box − d) by the exact edge correction."]
+
+    # -- halved friction
+    lines += ["", "## Halved cube–cube friction", ""]
+    if args.friction_sweep:
+        fspec, fruns = load(store, args.friction_sweep)
+        ffit, ferr = try_fit(*melting_points(fruns, None))
+        lines += [f"Sweep `{args.friction_sweep}`: friction_cube = "
+                  f"{Materials(**fspec['materials']).friction_cube:g} (base {mat.friction_cube:g}), lattice "
+                  f"{fspec['lattice']}, {fspec['duration_s']:g} s per run."]
+        lines += fit_lines(ffit, ferr, "τ_m, halved μ_m")
+        for k in (1, 6):
+            f1, e1 = try_fit(*melting_points(fruns, k))
+            lines += fit_lines(f1, e1, f"τ_{{N_c={k}}}, halved μ_m")
+    else:
+        lines += ["Not run (see the report's last section)."]
+    out = Path(args.out)
+    out.write_text("\n".join(lines) + "\n" + _tail(out))
+    print(f"melting_report: wrote {out} and figures in {figs}")
+    store.close()
+    return 0
+
+
+def _tail(out: Path) -> str:
+    """The hand-written discussion that follows the generated part (kept across regenerations)."""
+    marker = "<!-- discussion: written by hand, kept by melting_report.py -->"
+    if out.exists() and marker in out.read_text():
+        return "\n" + marker + out.read_text().split(marker, 1)[1]
+    return "\n" + marker + "\n\n## Discussion\n\n(to be written)\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
