@@ -1,0 +1,103 @@
+"""``shakelab twin``: run the digital twin on a quench protocol from the command line.
+
+    shakelab twin --gamma-f 3.5 --duration 20 --lattice 10
+    shakelab twin --gamma-f 3.5 --gamma0 1.68 --prep-s 2 --f0-hz 125 --f-hz 78 --model wireframe
+    shakelab twin --resume data/twin.ckpt          # continue a stopped run where its checkpoint left it
+
+Shows a progress bar (simulated time, real-time factor, ETA) and writes the frames (twin.frames) and
+a checkpoint; Ctrl-C stops cleanly after the current chunk, leaving a checkpoint to resume from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("twin", help="run the twin (rigid-cube MD) on a quench protocol")
+    p.add_argument("--gamma-f", type=float, help="Γ after the quench (required unless --resume)")
+    p.add_argument("--gamma0", type=float, default=1.68, help="Γ of the preparation (default 1.68)")
+    p.add_argument("--f0-hz", type=float, default=125.0, help="preparation frequency, Hz (default 125)")
+    p.add_argument("--f-hz", type=float, default=60.0, help="frequency after the quench, Hz (default 60)")
+    p.add_argument("--prep-s", type=float, default=0.0,
+                   help="preparation time before the quench, s (default 0: start at Γ_f, as the study)")
+    p.add_argument("--duration", type=float, default=5.0, help="time after the quench, s (default 5)")
+    p.add_argument("--lattice", type=int, default=10, help="cubes per side (default 10)")
+    p.add_argument("--model", default="spherocube", help="spherocube (default) or wireframe")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial velocities (default 0)")
+    p.add_argument("--dt", type=float, default=None, help="time step, s (default: the recommended one)")
+    p.add_argument("--threads", type=int, default=None, help="numba threads (default: all cores)")
+    p.add_argument("--frame-interval", type=float, default=0.02, help="s between frames (default 0.02)")
+    p.add_argument("--frames", type=Path, default=None,
+                   help="frame file to write (default data/twin-g<Γ_f>-s<seed>.frames)")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="checkpoint file (default: the frame file's name with .ckpt)")
+    p.add_argument("--resume", type=Path, default=None, help="continue from this checkpoint")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from drivers.protocol import ProtocolError, QuenchProtocol
+    from twin.engine import NumericalInstability, Simulation, StepTooLarge
+    from twin.frames import FrameFileError
+    from twin.scene import Scene
+
+    try:
+        if args.resume is not None:
+            frames = args.frames or args.resume.with_suffix(".frames")
+            sim = Simulation.resume(args.resume, frames_path=frames, threads=args.threads)
+            ckpt = args.resume
+        else:
+            if args.gamma_f is None:
+                print("shakelab twin: --gamma-f is required (Γ after the quench, e.g. 3.5)",
+                      file=sys.stderr)
+                return 2
+            protocol = QuenchProtocol.quench(args.gamma0, args.gamma_f, f0_hz=args.f0_hz,
+                                             f_hz=args.f_hz, prep_s=args.prep_s,
+                                             duration_s=args.duration)
+            scene = Scene(lattice=(args.lattice, args.lattice), model=args.model)
+            frames = args.frames or Path("data") / f"twin-g{args.gamma_f:g}-s{args.seed}.frames"
+            ckpt = args.checkpoint or frames.with_suffix(".ckpt")
+            sim = Simulation(scene, protocol, seed=args.seed, dt=args.dt,
+                             frame_interval_s=args.frame_interval, frames_path=frames,
+                             checkpoint_path=ckpt, threads=args.threads)
+    except (ValueError, ProtocolError, StepTooLarge, FrameFileError, TypeError) as exc:
+        print(f"shakelab twin: {exc}", file=sys.stderr)
+        return 2
+
+    t0, t1 = sim.t, sim.protocol.t_end
+    print(f"shakelab twin: {sim.scene.n} cubes ({sim.scene.model}), t = {t0:g} → {t1:g} s, "
+          f"dt = {sim.dt:.3g} s ({sim.bound.describe()})", flush=True)
+    bar = tqdm(total=round(t1 - t0, 6), unit="s", unit_scale=False, dynamic_ncols=True,
+               bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s sim [{elapsed}<{remaining}] {postfix}")
+    interrupted = []
+
+    def progress(t: float, t_end: float, rtf: float) -> None:
+        bar.n = round(t - t0, 6)
+        bar.set_postfix_str(f"real-time factor {rtf:.3g}", refresh=False)
+        bar.refresh()
+
+    # Ctrl-C only raises a flag: the run stops between chunks with a consistent state and checkpoint
+    previous = signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
+    try:
+        summary = sim.run(on_progress=progress, should_stop=lambda: bool(interrupted))
+    except NumericalInstability as exc:
+        bar.close()
+        print(f"shakelab twin: numerical instability: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    bar.close()
+    if summary.stopped:
+        print(f"shakelab twin: interrupted at t = {sim.t:.4f} s; resume with --resume {ckpt}",
+              file=sys.stderr)
+        return 130
+    print(f"shakelab twin: reached t = {summary.t_s:.4f} s in {summary.wall_s:.1f} s "
+          f"({summary.steps} steps, max overlap {summary.max_overlap_m / sim.materials.side_m:.2e} d); "
+          f"frames: {frames}, checkpoint: {ckpt}")
+    return 0
