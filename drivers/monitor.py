@@ -99,6 +99,8 @@ class GammaMonitor:
                 continue
             periods = max(2, round(self.window_s * f))
             we = min(self._ws + periods / f, nxt)
+            if nxt - we < 2.0 / f:
+                we = nxt  # a known change close ahead: take the rest rather than leave a stub window
             if t[-1] < we:
                 break
             sel = slice(*np.searchsorted(t, [self._ws, we]))  # t is increasing: no full scans

@@ -37,7 +37,11 @@ def check_gamma_log(samples, events, gamma_f, duration_s, tol=0.05):
     t_prep = next(t for k, t, _ in events if k == "prepared")
     t = np.array([s.t_s for s in samples])
     g = np.array([np.nan if s.gamma is None else s.gamma for s in samples])
-    before = (t > t_prep) & (t < 0)
+    # once prepared, a window cut short by the switch (under 2 periods) says it has too few samples:
+    # at most one, right before t = 0
+    stub = np.array(["too_few_samples" in s.flags for s in samples]) & (t > t_prep)
+    assert stub.sum() <= 1 and all(-2 / 125.0 <= x < 0 for x in t[stub])
+    before = (t > t_prep) & (t < 0) & ~stub
     after = t > 1.0
     assert before.sum() >= 8 and after.sum() >= 0.9 * (duration_s - 1.0) / 0.11
     assert np.all(np.abs(g[before] - 1.68) <= tol), g[before]
