@@ -29,8 +29,9 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 TOKEN = "browser-test-token"
 # A twin quench small enough for the test budget, long enough (seconds of wall time) to watch it live.
-LIVE_RUN = {"gamma_f": "3.6", "duration": "0.6", "lattice": "4", "preset": ""}
-LONG_RUN = {"kind": "twin", "gamma_f": 3.6, "duration": 120.0, "lattice": 4}
+# (2 × 2 cubes for 3 s: ~90 frames over ~5 s of wall time on a quiet machine)
+LIVE_RUN = {"gamma_f": "3.6", "duration": "3", "lattice": "2"}
+LONG_RUN = {"kind": "twin", "gamma_f": 3.6, "duration": 120.0, "lattice": 2}
 # A simulated bench quench of a few seconds (real time): 1 s at Γ₀, then 3 s at Γ_f.
 BENCH_PREP_S, BENCH_DURATION_S = 1.0, 3.0
 BENCH_RUN = {"gamma_f": "3.4", "prep_s": str(BENCH_PREP_S), "duration": str(BENCH_DURATION_S)}
@@ -216,9 +217,9 @@ def test_twin_run_from_the_form_streams_live_completes_and_is_tabled_and_fitted(
     assert row.get_attribute("data-status") == "completed"
     assert row.locator("td.tau").inner_text() == tau_text
     _shot(page, "runs-table")
-    page.fill('[name="lattice"]', "5")  # a filter no run matches
+    page.fill('[name="lattice"]', "3")  # a filter no run matches
     page.wait_for_function(f"!document.querySelector('tr[data-run=\"{run_id}\"]')")
-    page.fill('[name="lattice"]', "4")
+    page.fill('[name="lattice"]', "2")
     row.wait_for()
 
     # and the melting-time page draws it as a point (a lower bound if it did not melt)
