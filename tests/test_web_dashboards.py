@@ -294,4 +294,5 @@ def test_bench_run_from_the_form_streams_gamma_and_takes_by_eye_marks(service, p
     assert marks[1]["detail"]["text"] == "cube 17 hopped onto its neighbour"
     names = page.evaluate("document.querySelector('[data-plot=\"n_c\"]').data.map((tr) => tr.name)")
     assert "escape events (1)" in names
+    assert "cube 17 hopped" in page.text_content('[data-role="events"] tr[data-kind="note"]')
     _shot(page, "run-bench-completed")

@@ -8,7 +8,9 @@
 
 const jmak = (() => {
   const MAX_POINTS = 2000;   // the fit runs on every redraw: decimate long series to keep it ~ms
-  const MIN_DECAY = 0.2;     // "fittable" once Φ_s has fallen by 20 % somewhere: before, k is unidentified
+  const MIN_DECAY = 0.2;     // "fittable" once Φ_s has fallen by 20 %: before, k is unidentified
+  const TAIL = 0.25;         // ... and stayed down: judged on the mean of the latest quarter, so one
+                             // dip of a small, fluctuating layer does not count as melting
   const MIN_AFTER = 8;       // and at least this many samples lie after t0
 
   function model(t, k, t0) { return t <= t0 ? 1 : Math.exp(-k * (t - t0)); }
@@ -46,9 +48,9 @@ const jmak = (() => {
     const stride = Math.max(1, Math.ceil(n0 / MAX_POINTS));
     const t = [], v = [];
     for (let i = 0; i < n0; i += stride) if (Number.isFinite(tIn[i]) && Number.isFinite(vIn[i])) { t.push(tIn[i]); v.push(vIn[i]); }
-    let vmin = Infinity;
-    for (const x of v) vmin = Math.min(vmin, x);
-    if (vmin > 1 - MIN_DECAY) return { reason: `Φ_s has not decayed yet (min ${vmin.toFixed(3)})` };
+    const tail = v.slice(Math.floor(v.length * (1 - TAIL)));
+    const recent = tail.reduce((a, x) => a + x, 0) / tail.length;
+    if (recent > 1 - MIN_DECAY) return { reason: `Φ_s has not decayed yet (mean of the latest quarter ${recent.toFixed(3)})` };
     const tmin = t[0], tmax = t[t.length - 1], span = tmax - tmin;
     if (!(span > 0)) return { reason: "all samples at one time" };
     // t0 on a grid first (the RSS has kinks at sample times), then refined around the best cell

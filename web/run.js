@@ -134,6 +134,9 @@
           <button type="button" data-role="mark-note">add note</button>
           <span class="hint" data-role="marks-state"></span>
         </section>` : ""}
+        <details class="card" data-role="events-card"><summary>Events <span class="hint" data-role="events-count">(0)</span></summary>
+          <table class="runs"><thead><tr><th>t (s)</th><th>kind</th><th>detail</th></tr></thead><tbody data-role="events"></tbody></table>
+        </details>
         <div class="${this.compact ? "" : "grid2"}">
           <section class="card"><div class="plot" data-plot="gamma"></div></section>
           <section class="card"><div class="plot" data-plot="phi_s"></div><div class="hint" data-role="fit"></div></section>
@@ -326,7 +329,13 @@
     addEvents(items) {
       let added = 0;
       for (const ev of items || []) if (!this.events.has(ev.seq)) { this.events.set(ev.seq, ev); added++; }
-      if (added) this.markDirty("gamma", "phi_s", "n_c");
+      if (!added) return;
+      this.markDirty("gamma", "phi_s", "n_c");
+      const all = [...this.events.values()].sort((a, b) => a.seq - b.seq);
+      this.q("events-count").textContent = `(${all.length})`;
+      const detail = (d) => (d == null ? "" : d.text !== undefined && Object.keys(d).length === 1 ? d.text : JSON.stringify(d));
+      this.q("events").innerHTML = all.map((e) => `<tr data-kind="${S.esc(e.kind)}"><td>${e.t_s == null ? "–" : S.num(e.t_s, 4)}</td>
+        <td>${S.esc(e.kind)}</td><td>${S.esc(detail(e.detail))}</td></tr>`).join("");
     }
 
     addRdf(items) {
