@@ -180,3 +180,40 @@ def test_invalid_setpoints_refused_before_anything_is_sent(sim):
         with pytest.raises(SetpointError, match=match):
             ch.set_sine(f, v)
     assert tx(inst.port) == []
+
+
+def _bare_parser():
+    acc = Adxl345.__new__(Adxl345)  # the frame parser without a port
+    acc.odr_hz, acc._t0, acc._last_seq, acc._buf = 3200.0, 0.0, None, bytearray()
+    acc.frames_ok = acc.frames_corrupt = acc.samples_lost_line = acc.samples_lost_overflow = acc.overflows = 0
+    return acc
+
+
+def test_parser_resynchronises_after_junk_and_a_damaged_sync():
+    n = 40
+    xyz = np.tile(np.array([[1, 2, 3]], np.int16), (n, 1))
+    raw = bytearray(wire.encode_frames(np.arange(n, dtype=np.uint32), xyz, np.zeros(n, np.uint8)))
+    raw[10 * 14] = 0x00  # frame 10 loses its sync byte
+    raw[20 * 14 : 20 * 14] = b"\x01\xa5\x02\x03"  # junk (with a lone A5) before frame 20
+    acc = _bare_parser()
+    acc._buf += raw[:300]  # arrives in two pieces, split inside a frame
+    b1 = acc._parse(1.0)
+    acc._buf += raw[300:]
+    b2 = acc._parse(2.0)
+    seq = np.concatenate([b1.seq, b2.seq])
+    marks = np.concatenate([b1.marks, b2.marks])
+    assert list(seq) == [k for k in range(n) if k != 10]
+    assert acc.samples_lost_line == 1 and acc.frames_corrupt >= 1
+    assert marks[list(seq).index(11)] & 1 and marks.sum() == 1  # only the sample after the loss is marked
+    assert np.allclose(np.concatenate([b1.g, b2.g]), xyz[: n - 1] * 0.0039)
+
+
+def test_parser_marks_fifo_overflow_and_counts_lost_samples():
+    seq = np.array([0, 1, 2, 50, 51], np.uint32)
+    flags = np.array([0, 0, 0, wire.FLAG_OVERFLOW, 0], np.uint8)
+    acc = _bare_parser()
+    acc._buf += wire.encode_frames(seq, np.zeros((5, 3), np.int16), flags)
+    b = acc._parse(0.1)
+    assert acc.samples_lost_overflow == 47 and acc.overflows == 1 and acc.samples_lost_line == 0
+    assert list(b.marks) == [0, 0, 0, 2, 0]
+    assert b.t[3] - b.t[2] == pytest.approx(48 / 3200.0)  # times follow the counter across the loss
