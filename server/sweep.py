@@ -522,6 +522,8 @@ class SweepOutcome:
     planned: int
     skipped: list[int] = field(default_factory=list)
     resumed: list[int] = field(default_factory=list)
+    busy: list[int] = field(default_factory=list)
+    """Runs another process (a second start of the same sweep) is running now: left to it."""
     finished: dict[int, str] = field(default_factory=dict)
     wall_s: float = 0.0
 
@@ -587,7 +589,6 @@ def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool
     retry_failed   rerun ``failed`` runs too (by default they are skipped, like completed ones)
     on_result      callback(run_id, status) after each run is stored
     """
-    from distributed import as_completed
 
     t0 = time.perf_counter()
     name = spec.sweep_name
@@ -595,10 +596,16 @@ def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool
     skip = ("completed",) if retry_failed else SKIPPED_STATUSES
     outcome = SweepOutcome(name=name, planned=len(planned))
     todo = []
+    locks = []
     for run in planned:
         if run.status in skip:
             outcome.skipped.append(run.run_id)
             continue
+        lock = _claim(data_dir, name, run.run_id)
+        if lock is None:
+            outcome.busy.append(run.run_id)
+            continue
+        locks.append(lock)
         clear_run_data(store, run.run_id)
         _, checkpoint = run_files(data_dir, name, run.run_id)
         start_t = checkpoint_time(checkpoint)
@@ -607,10 +614,37 @@ def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool
         store.set_run(run.run_id, status="queued", error=None, ended_at=None, tau_m_s=None,
                       tau_m_censored=False, tau_m_lower_s=None, n_escaped=0)
         todo.append((run, start_t or 0.0))
-    if not todo:
-        outcome.wall_s = time.perf_counter() - t0
-        return outcome
+    try:
+        if todo:
+            _execute(store, spec, data_dir, client, todo, outcome, progress, control, on_result)
+    finally:
+        for fd in locks:
+            os.close(fd)  # releases the claim
+    outcome.wall_s = time.perf_counter() - t0
+    return outcome
 
+
+def _claim(data_dir, name: str, run_id: int) -> int | None:
+    """Lock a run for this process (an flock on ``run-<id>.lock``, released when the process ends, even
+    by kill -9); None when another process holds it: two starts of one sweep never run a run twice."""
+    import fcntl
+
+    frames, _ = run_files(data_dir, name, run_id)
+    frames.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(frames.with_suffix(".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on_result) -> None:
+    """Run the claimed runs ``todo`` [(PlannedRun, start time)] on ``client``, storing each result."""
+    from distributed import as_completed
+
+    name = spec.sweep_name
     control = control or SweepControl()
     control.event_name = f"shakelab-stop-{name}-{os.getpid()}-{int(time.time() * 1e3)}"
     control._client = client
@@ -705,11 +739,8 @@ def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool
         if bar is not None:
             bar.close()
         store.flush()
-    outcome.wall_s = time.perf_counter() - t0
     if interrupted:
         raise KeyboardInterrupt
-    outcome.wall_s = time.perf_counter() - t0
-    return outcome
 
 
 def stop_unfinished(store: Store, run_ids, reason: str) -> None:

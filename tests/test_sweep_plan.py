@@ -3,6 +3,7 @@ service's store (and grown, never duplicated), storing a task's result, clearing
 the command line's plan-only and error paths."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -144,3 +145,22 @@ def test_cli_plans_and_reports_bad_flags(tmp_path, monkeypatch, capsys):
     assert "FIELD=VALUE" in capsys.readouterr().err
     assert main(["sweep", "--resume", "nope"]) == 2
     assert planned["name"] in capsys.readouterr().err  # the known sweeps are listed
+
+
+def test_a_run_held_by_another_start_is_left_to_it(store, tmp_path):
+    from server.sweep import _claim, run_sweep
+
+    spec = SweepSpec(gamma_f=(3.5, 4.0), realizations=1, lattice=6, duration_s=0.13)
+    done, held = plan_sweep(store, spec)
+    store_result(store, _result(done.run_id))
+    lock = _claim(tmp_path, spec.sweep_name, held.run_id)  # as a concurrent start would hold it
+    assert lock is not None
+    try:
+        outcome = run_sweep(store, spec, tmp_path, client=None, progress=False)
+    finally:
+        os.close(lock)
+    assert outcome.skipped == [done.run_id] and outcome.busy == [held.run_id] and outcome.finished == {}
+    assert store.get_run(held.run_id).status == "queued"
+    again = _claim(tmp_path, spec.sweep_name, held.run_id)
+    assert again is not None, "the claim ends with its holder"
+    os.close(again)
