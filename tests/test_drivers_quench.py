@@ -10,13 +10,13 @@ from drivers.calibrate import Calibrator
 from drivers.errors import SetpointError
 from drivers.monitor import GammaMonitor
 from drivers.protocol import QuenchProtocol
-from drivers.quench import InvalidSetpoint, QuenchProcedure
+from drivers.quench import InvalidSetpoint, QuenchError, QuenchProcedure
 
 SPEED = 40.0
 
 
-def run_quench(gamma_f, generators="manual", prep_s=1.0, duration_s=3.0, **kw):
-    bench = open_bench("sim", BenchConfig(generators=generators, speed=SPEED))
+def run_quench(gamma_f, generators="manual", prep_s=1.0, duration_s=3.0, dialect="keysight", **kw):
+    bench = open_bench("sim", BenchConfig(generators=generators, scpi_dialect=dialect, speed=SPEED))
     samples, events = [], []
     proc = QuenchProcedure(
         bench,
@@ -62,9 +62,12 @@ def test_quench_reaches_targets(gamma_f):
     assert t == sorted(t) and t[0] < -1.0 and t[-1] > 2.8
 
 
-@pytest.mark.parametrize("generators", ["scpi", "scpi2ch", "direct"])
-def test_quench_with_scpi_generators(generators):
-    result, samples, events, safe = run_quench(3.36, generators=generators, duration_s=2.0)
+@pytest.mark.parametrize(
+    "generators,dialect",
+    [("scpi", "keysight"), ("scpi", "rigol"), ("scpi2ch", "keysight"), ("direct", "rigol")],
+)
+def test_quench_with_scpi_generators(generators, dialect):
+    result, samples, events, safe = run_quench(3.36, generators=generators, duration_s=2.0, dialect=dialect)
     assert result.status == "completed" and safe
     check_gamma_log(samples, events, 3.36, 2.0)
     assert result.identities["generator 2"]["setpoint"]["output"] is False
@@ -182,3 +185,59 @@ def test_calibrator_never_exceeds_gamma_max():
         assert max(q.gamma for q in cal.points) < 1.0
     finally:
         bench.close()
+
+
+def test_keyboard_interrupt_leaves_the_bench_safe_and_propagates():
+    bench = open_bench("sim", BenchConfig(speed=SPEED))
+    got = []
+
+    def ctrl_c(samples):
+        got.extend(samples)
+        if samples[-1].t_s > 0.5:
+            raise KeyboardInterrupt
+
+    try:
+        proc = QuenchProcedure(
+            bench, QuenchProtocol.quench(1.68, 3.36, prep_s=0.5, duration_s=30.0), on_samples=ctrl_c
+        )
+        with pytest.raises(KeyboardInterrupt):
+            proc.run()
+        assert bench.sim.is_safe() and not bench.accelerometer.streaming
+        assert got[0].t_s < 0 < got[-1].t_s
+    finally:
+        bench.close()
+
+
+def test_operator_refusing_a_manual_setting_fails_the_run_safely():
+    bench = open_bench("sim", BenchConfig(speed=SPEED))
+    asked = []
+
+    def refuse_generator_1(message):
+        asked.append(message)
+        return "generator 1" not in message
+
+    try:
+        proc = QuenchProcedure(
+            bench, QuenchProtocol.quench(1.68, 3.36, prep_s=0.5, duration_s=1.0), confirm=refuse_generator_1
+        )
+        with pytest.raises(
+            QuenchError,
+            match=r"generator 1: operator did not confirm: Set generator 1 "
+            r"\(Pasco PI-9587C\) to a sine of 125.000 Hz",
+        ):
+            proc.run()
+        assert asked[0].startswith("Set generator 2 (Pasco PI-8127) to a sine of 78.000 Hz")
+        assert bench.sim.is_safe()
+    finally:
+        bench.close()
+
+
+def test_real_bench_without_ports_is_refused_clearly():
+    with pytest.raises(
+        SetpointError, match="the real bench needs accelerometer_url, relay_url in BenchConfig"
+    ):
+        open_bench("real")
+    with pytest.raises(SetpointError, match="bench='lab': allowed 'sim' or 'real'"):
+        open_bench("lab")
+    with pytest.raises(SetpointError, match="generators='pasco'"):
+        BenchConfig(generators="pasco")
