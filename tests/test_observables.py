@@ -93,7 +93,7 @@ def test_rattling_crystal_stays_solid_but_tilted_or_turned_cubes_do_not(obs):
     xy = lattice_xy() + rng.normal(0, 0.03 * D, (900, 2))
     theta = rng.normal(0, math.radians(4), 900)
     res = obs.compute(make_frame(xy, theta))
-    assert res.phi_s >= 0.97
+    assert res.phi_s >= 0.99
     # 100 cubes turned by 45° in place: they and only they leave the solid
     theta = np.zeros(900)
     turned = rng.choice(900, 100, replace=False)

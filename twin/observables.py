@@ -26,9 +26,10 @@ Definitions (all thresholds are constructor parameters, in units of the cube sid
   of the N_c-th distinct escape.
 * **solid** (Φ_s): a cube belongs to the crystal when all of these hold —
   in the layer; upright (its most vertical body axis within ``max_tilt`` = 20° of the vertical);
-  at least ``min_bonds`` = 3 bonds, a bond being an in-layer cube closer than ``bond_length`` = 1.3 d
-  (between the lattice's first neighbour at d and its diagonal at √2 d) or a wall closer than
-  ``wall_reach`` = 0.7 d; square bond order |ψ₄| = |⟨e^{4iφ_ij}⟩_bonds| ≥ ``psi4_min`` = 0.7; its faces
+  at least ``min_bonds`` = 3 bonds, a bond being an in-layer cube closer than ``bond_length`` = 1.2 d
+  (midway between the lattice's first neighbour at d and its diagonal at √2 d, so rattling moves
+  neither across) or a wall closer than ``wall_reach`` = 0.8 d (a cube flush with the wall, d/2, plus
+  the box's slack λ = 0.3 d); square bond order |ψ₄| = |⟨e^{4iφ_ij}⟩_bonds| ≥ ``psi4_min`` = 0.7; its faces
   aligned with its bonds, cos(arg ψ₄ − 4θ) ≥ cos(4 ``max_misalign``) with ``max_misalign`` = 15°;
   and aligned with the lattice axes (the box walls), cos(4(θ − ``lattice_angle``)) ≥ cos(4·15°).
   θ is the cube's in-plane orientation. Random points already give |ψ₄| ≈ 0.45 with four neighbours,
@@ -206,8 +207,8 @@ class LayerObservables:
         *,
         layer_height: float = 0.75,
         escape_height: float = 1.2,
-        bond_length: float = 1.3,
-        wall_reach: float = 0.7,
+        bond_length: float = 1.2,
+        wall_reach: float = 0.8,
         max_tilt: float = 20.0,
         max_misalign: float = 15.0,
         psi4_min: float = 0.7,
