@@ -301,4 +301,16 @@ class Scene:
         return cls(**data)
 
 
-__all__ = ["MODELS", "CubeState", "Materials", "Scene", "damping_ratio", "restitution_of"]
+
+
+def cubes_at(positions, orientations=None, velocities=None, angular_velocities=None) -> CubeState:
+    """A CubeState from centres (N,3) m; orientations default upright, velocities default zero."""
+    pos = np.atleast_2d(np.asarray(positions, dtype=np.float64))
+    n = pos.shape[0]
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)) if orientations is None else orientations
+    vel = np.zeros((n, 3)) if velocities is None else velocities
+    omg = np.zeros((n, 3)) if angular_velocities is None else angular_velocities
+    return CubeState(pos, np.atleast_2d(quat), np.atleast_2d(vel), np.atleast_2d(omg))
+
+
+__all__ = ["MODELS", "CubeState", "Materials", "Scene", "cubes_at", "damping_ratio", "restitution_of"]

@@ -141,17 +141,17 @@ CUBE_BLOCK = 32
 # results, whatever the number of threads.
 
 @numba.njit(cache=True, parallel=True)
-def _pairs_par(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc,
-               pm, prm):
+def _pairs_par(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
+               pen, bloc, pm, prm):
     n = pairs.shape[0]
     for b in prange((n + PAIR_BLOCK - 1) // PAIR_BLOCK):
-        pair_block(b * PAIR_BLOCK, min(n, (b + 1) * PAIR_BLOCK), pairs, pos, vel, omg, R, W, prm, dt,
-                   vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc, pm)
+        pair_block(b * PAIR_BLOCK, min(n, (b + 1) * PAIR_BLOCK), pairs, pos, vel, omg, R, W,
+                   prm, dt, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc, pm)
 
 
 @numba.njit(cache=True)
-def _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc,
-               pm, prm):
+def _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
+               pen, bloc, pm, prm):
     pair_block(0, pairs.shape[0], pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehist, pact, pf,
                pti, ptj, pov, pen, bloc, pm)
 
@@ -190,8 +190,8 @@ def forces(t, dt, pos, vel, omg, frc, trq, R, W, pairs, nb_start, nb_entry, vhis
     """Forces (frc, N) and torques (trq, N m) at time t without moving anything (the run's start).
     Returns the floor height (m)."""
     zf, vf, _ = plate_state(table, t)
-    _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc,
-               pm, prm)
+    _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
+               pen, bloc, pm, prm)
     _cubes_ser(0.0, dt, False, pos, vel, pos, omg, frc, trq, R, W, pos, nb_start, nb_entry, pf, pti,
                ptj, whist, wov, wen, prm, zf, vf, flags)
     return zf
@@ -218,11 +218,11 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, r
         t = t_origin + (step0 + s + 1) * dt
         zf, vf, _ = plate_state(table, t)
         if parallel:
-            _pairs_par(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen,
-                       bloc, pm, prm)
+            _pairs_par(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
+                       pov, pen, bloc, pm, prm)
         else:
-            _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen,
-                       bloc, pm, prm)
+            _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
+                       pov, pen, bloc, pm, prm)
         status = 0
         for c in range(n):
             if flags[c] > status:
