@@ -26,18 +26,24 @@ def lattice_xy(n=30, a=1.001, x0=None):
 
 
 def rsa_xy(n, rng, x_lo=0.5, x_hi=29.8, existing=None):
-    """Random sequential addition of centres at least d apart (a non-overlapping liquid)."""
-    placed = [] if existing is None else [p for p in existing]
+    """Random sequential addition of centres at least d apart (a non-overlapping liquid), in units of d
+    inside [x_lo, x_hi] × [0.5, 29.8]; candidates are drawn in batches to keep it fast."""
+    placed = np.empty((0, 2)) if existing is None else np.asarray(existing) / D
     k0 = len(placed)
-    for _ in range(200_000):
-        if len(placed) - k0 == n:
+    for _ in range(2000):
+        if len(placed) - k0 >= n:
             break
-        p = np.array([x_lo + rng.random() * (x_hi - x_lo), 0.5 + rng.random() * 29.3]) * D
-        if placed and np.min(np.sum((np.asarray(placed) - p) ** 2, axis=1)) < D**2:
-            continue
-        placed.append(p)
+        cand = np.c_[x_lo + rng.random(500) * (x_hi - x_lo), 0.5 + rng.random(500) * 29.3]
+        if len(placed):
+            d2 = ((cand[:, None, :] - placed[None, :, :]) ** 2).sum(-1).min(axis=1)
+            cand = cand[d2 >= 1.0]
+        for p in cand:  # in drawing order, as sequential addition demands
+            if len(placed) - k0 >= n:
+                break
+            if len(placed) == k0 or np.min(((placed[k0:] - p) ** 2).sum(-1)) >= 1.0:
+                placed = np.vstack([placed, p])
     assert len(placed) - k0 == n, "RSA could not place all points"
-    return np.asarray(placed[k0:])
+    return placed[k0:] * D
 
 
 def quat_z(theta):
@@ -223,6 +229,8 @@ def test_observables_reject_bad_input(obs):
         obs.compute(Frame(0.0, np.c_[xy, np.zeros(900)], np.zeros((900, 3)), 0.0, D, (BOX, BOX)))
     with pytest.raises(ObservableError, match="zero quaternion"):
         obs.compute(Frame(0.0, np.c_[xy, np.zeros(900)], np.zeros((900, 4)), 0.0, D, (BOX, BOX)))
+    with pytest.raises(ObservableError, match="box"):
+        obs.compute(Frame(0.0, np.c_[xy, np.zeros(900)], quat_z(np.zeros(900)), 0.0, D, (BOX, 2 * BOX)))
     with pytest.raises(ObservableError, match="r_max"):
         LayerObservables(side=D, box=(BOX, BOX), r_max=40 * D)
     with pytest.raises(ObservableError, match="side"):

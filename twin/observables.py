@@ -160,7 +160,7 @@ class LayerResult:
     in_layer_mask  (N,) bool, centre at most ``layer_height`` above the floor
     psi4           (N,) complex local square bond order ψ₄ (0 for cubes without bonds)
     n_bonds        (N,) int, bonds of each in-layer cube (walls included)
-    theta          (N,) in-plane orientation of each cube, rad in [−π/4, π/4)
+    theta          (N,) in-plane orientation of each cube, rad in (−π/4, π/4]
     rdf_r, rdf_g   g(r): bin centres, m, and values
     """
 
@@ -250,6 +250,8 @@ class LayerObservables:
         pos, q = _frame_arrays(frame)
         if not math.isclose(frame.side, self.side, rel_tol=1e-9):
             raise ObservableError(f"frame.side={frame.side} m differs from this object's side={self.side} m")
+        if not np.allclose(_box(frame.box), self.box, rtol=1e-9, atol=0.0):
+            raise ObservableError(f"frame.box={tuple(frame.box)} m differs from this object's box={self.box}")
         height = pos[:, 2] - frame.floor_z
         in_layer = height <= self.layer_height
         escaped = height > self.escape_height
