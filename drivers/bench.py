@@ -210,7 +210,9 @@ class Bench:
                 try:
                     g.safe()
                 except Exception as exc:
-                    problems.append(f"generator {slot}: {exc}")
+                    problems.append(
+                        str(exc) if str(exc).startswith("generator") else f"generator {slot}: {exc}"
+                    )
             if self.relay is not None:
                 try:
                     self.relay.release()

@@ -114,15 +114,17 @@ class ManualGenerator:
             self._operator(*self.setpoint)
 
     def safe(self) -> None:
-        """Ask for the output off without waiting (never raises)."""
+        """Ask for the output off without waiting for a confirmation (raises InstrumentError if the
+        operator could not be told)."""
+        was_on = self.setpoint[2]
+        self.setpoint = (self.setpoint[0], self.setpoint[1], False)
         try:
-            if self._notify and self.setpoint[2]:
+            if self._notify and was_on:
                 self._notify(f"Switch the output of {self.name} OFF")
-            self.setpoint = (self.setpoint[0], self.setpoint[1], False)
             if self._operator:
                 self._operator(*self.setpoint)
-        except Exception:
-            pass
+        except Exception as exc:
+            raise InstrumentError(self.name, f"could not ask for the output off: {exc}") from None
 
     def close(self) -> None:
         pass
@@ -252,13 +254,11 @@ class ScpiChannel:
         self.setpoint = (self.setpoint[0], self.setpoint[1], bool(on))
 
     def safe(self) -> None:
-        """Output off, without the error-queue check (never raises)."""
-        try:
-            cmd = f"OUTP{self.n} 0" if self.inst.dialect == "keysight" else f":OUTP{self.n} OFF"
-            self.inst.write(cmd)
-            self.setpoint = (self.setpoint[0], self.setpoint[1], False)
-        except Exception:
-            pass
+        """Output off, without the error-queue check (a dead line must not hold up the shutdown);
+        raises InstrumentError when the command could not be sent: the output may still be on."""
+        cmd = f"OUTP{self.n} 0" if self.inst.dialect == "keysight" else f":OUTP{self.n} OFF"
+        self.inst.write(cmd)
+        self.setpoint = (self.setpoint[0], self.setpoint[1], False)
 
     def close(self) -> None:
         self.inst.close()

@@ -94,6 +94,9 @@ class QuenchResult:
     identities: dict
     protocol: QuenchProtocol
     events: list = field(default_factory=list)
+    safe_problems: list = field(default_factory=list)
+    """What the shutdown could not do (e.g. a generator whose line died with its output on); empty
+    when the bench was left safe."""
 
 
 class QuenchProcedure:
@@ -279,7 +282,7 @@ class QuenchProcedure:
                 )
             raise failure
         self._progress(t_end, f"{status}: {self.n_samples} samples", force=True)
-        return QuenchResult(status, self.n_samples, bench.identities(), self.protocol, self.events)
+        return QuenchResult(status, self.n_samples, bench.identities(), self.protocol, self.events, problems)
 
     def _prepare(self) -> None:
         bench, clock = self.bench, self.bench.clock

@@ -173,3 +173,20 @@ def test_relay_losing_power_after_the_quench_is_noticed():
     assert "could not be made fully safe: relay: writing a0 01 00 a1" in str(err)
     assert safe  # ... yet the unpowered coil is released and the outputs are off
     assert_log_kept(samples, events)
+
+
+def test_generator_unplugged_mid_run_is_reported_by_the_shutdown():
+    bench = open_bench(
+        "sim", BenchConfig(generators="scpi", speed=SPEED, faults={"generator 2": "drop_after=5"})
+    )
+    try:
+        proc = QuenchProcedure(bench, QuenchProtocol.quench(1.68, 3.36, prep_s=0.5, duration_s=3.0))
+        result = proc.run()  # generator 2 is not written to after its setting: its loss shows at shutdown
+        assert [p for p in result.safe_problems if p.startswith("generator 2: sending 'OUTP1 0'")]
+        assert "device disconnected" in result.safe_problems[0]
+        sim = bench.sim
+        # its output is still on (nobody could switch it off), but the released relay disconnects it
+        assert sim.generators[2].on and not sim.generators[1].on and not sim.coil
+        assert not sim.speaker_driven()
+    finally:
+        bench.close()

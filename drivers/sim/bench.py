@@ -168,6 +168,12 @@ class SimBench:
         with self.lock:
             return not self.coil and not any(g.on for g in self.generators.values())
 
+    def speaker_driven(self) -> bool:
+        """Whether a generator with its output on is connected to the speaker now."""
+        with self.lock:
+            slot = self.connected_slot()
+            return slot is not None and self.generators[slot].on
+
     # -- plate ------------------------------------------------------------------------------------
     def _drive_at(self, t: float) -> tuple[float, float, float]:
         slot = self.connected_slot(t)

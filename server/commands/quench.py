@@ -117,6 +117,8 @@ def run(args: argparse.Namespace) -> int:
         log.close(result.status)
         bar.close()
         print(f"shakelab: quench {result.status}: {result.n_samples} Γ samples in {path}")
+        for problem in result.safe_problems:
+            print(f"shakelab: WARNING: the bench is not fully safe: {problem}", file=sys.stderr)
         if result.status == "aborted":
             code = 128 + (got[0] if got else signal.SIGINT)
     except QuenchError as exc:
