@@ -389,10 +389,11 @@ class RunManager:
             if a.stop is not None:
                 a.stop.set()
         for a in acts:
-            if a.role == "twin" and a.partner is not None and not a.twin_started:
-                with self._lock:
-                    a.twin_started = True
-                self._finish(a, "aborted", None)
+            if a.role == "twin" and a.partner is not None:
+                with self._lock:  # a paired twin still waiting for its drive never starts now
+                    never_started, a.twin_started = not a.twin_started, True
+                if never_started:
+                    self._finish(a, "aborted", None)
         for a in acts:
             a.done.wait(wait_s)
 
@@ -446,7 +447,11 @@ class RunManager:
             if a.stop is not None:
                 a.stop.set()
         for a in acts:
-            if not a.done.wait(wait_s) or (a.role == "twin" and a.partner and not a.twin_started):
+            never_started = False
+            if a.role == "twin" and a.partner is not None:
+                with self._lock:
+                    never_started, a.twin_started = not a.twin_started, True
+            if never_started or not a.done.wait(wait_s):
                 self._finish(a, "interrupted", "the service was shut down while this run was active")
 
 

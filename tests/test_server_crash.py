@@ -1,6 +1,7 @@
 """Crash test: the service (a real ``shakelab serve`` process) is killed with SIGKILL while a twin run
 and a bench run are live. At the next start both runs are ``interrupted``, their data is kept, and
-each series has lost at most the one batch the writer had not yet committed.
+each series has lost at most the one batch the writer had not yet committed. The orphaned twin worker
+process stops by itself.
 
 What the service had accepted is known from the store's sample trace (``SHAKELAB_SAMPLE_TRACE``: one
 line "wall-time run series cumulative-count" per accepted batch of samples, written with ``os.write``
@@ -50,6 +51,22 @@ def _wait_for(check, timeout, what):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def _twin_workers(pid: int) -> list[int]:
+    """Child processes of ``pid`` running a multiprocessing spawn worker (Linux /proc)."""
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids += [int(x) for x in (task / "children").read_text().split()]
+    return [k for k in kids if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")
+
+
 def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
     port = _free_port()
     trace = tmp_path / "samples.trace"
@@ -67,17 +84,28 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
                              headers=auth).json()["id"]
             bench = http.post("/api/runs", headers=auth, json={
                 "kind": "bench", "gamma_f": 3.36, "prep_s": 1, "duration": 600}).json()["id"]
-            _wait_for(lambda: len(http.get(f"/api/runs/{twin}/series/phi_s").json()["t"]) >= 3, 120,
-                      "twin samples")
+            def twin_has_samples():
+                run = http.get(f"/api/runs/{twin}").json()
+                assert run["status"] in ("queued", "running"), run["error"]
+                return len(http.get(f"/api/runs/{twin}/series/phi_s").json()["t"]) >= 3
+
+            _wait_for(twin_has_samples, 180, "twin samples")
             _wait_for(lambda: (http.get(f"/api/runs/{bench}").json()["progress"]["t_s"] or -1) > 1.0, 60,
                       "bench samples after the quench")
             assert {http.get(f"/api/runs/{i}").json()["status"] for i in (twin, bench)} == {"running"}
             # the waits above end just after a commit; kill mid-interval, with samples uncommitted
             time.sleep(2.3 * FLUSH_S)
+        workers = _twin_workers(service.pid)
+        assert len(workers) == 1
     finally:
         t_kill = time.time()
-        os.killpg(service.pid, signal.SIGKILL)  # the service and its twin worker, no clean-up
+        os.kill(service.pid, signal.SIGKILL)  # no clean-up of any kind
         service.wait(timeout=30)
+    try:
+        # the orphaned twin worker notices its parent is gone and stops by itself
+        _wait_for(lambda: not any(_alive(w) for w in workers), 20, "the orphaned twin worker to stop")
+    finally:
+        os.killpg(service.pid, signal.SIGKILL)  # whatever is left of the session
 
     accepted = defaultdict(list)  # (run, series) -> [(wall time, cumulative count)]
     for line in trace.read_text().splitlines():

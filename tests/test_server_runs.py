@@ -205,3 +205,30 @@ def test_paired_run_drives_the_twin_with_the_measured_gamma(client):
     assert len(client.get(f"/api/runs/{twin_id}/series/phi_s").json()["t"]) > 10
     paired = client.get("/api/runs", params={"kind": "paired"}).json()
     assert {r["id"] for r in paired["items"]} == {bench["id"], twin_id}
+
+
+def test_aborting_a_paired_run_stops_both_halves(client):
+    bench = client.post("/api/runs", json={"kind": "paired", "gamma_f": 3.36, "prep_s": 0.3, "duration": 600,
+                                           "lattice": 3}, headers=AUTH).json()
+    twin_id = bench["linked_run_id"]
+    _wait(client, twin_id, lambda r: r["status"] == "running")
+    reply = client.post(f"/api/runs/{bench['id']}/abort", headers=AUTH).json()
+    assert reply["status"] == "aborted"
+    assert client.get(f"/api/runs/{twin_id}").json()["status"] == "aborted"
+    assert any(e["kind"] == "drive" and "gamma_f" in e["detail"]
+               for e in client.get(f"/api/runs/{twin_id}/events").json()["items"])
+
+
+def test_a_clean_shutdown_interrupts_active_runs_and_leaves_the_bench_safe(tmp_path):
+    settings = Settings(data_dir=tmp_path, token=TOKEN, sim_speedup=SPEED, flush_interval_s=0.1)
+    with TestClient(create_app(settings)) as client:
+        run_id = client.post("/api/runs", json={"kind": "bench", "gamma_f": 3.36, "prep_s": 0.5,
+                                                "duration": 600}, headers=AUTH).json()["id"]
+        _wait(client, run_id, lambda r: (r["progress"]["t_s"] or -1) > 0.2)
+    with TestClient(create_app(settings)) as client:
+        run = client.get(f"/api/runs/{run_id}").json()
+        assert run["status"] == "interrupted"
+        assert "shut down" in run["error"]
+        safe = [e for e in client.get(f"/api/runs/{run_id}/events").json()["items"] if e["kind"] == "safe"]
+        assert safe and safe[-1]["detail"]["problems"] == []
+        assert len(client.get(f"/api/runs/{run_id}/series/gamma").json()["t"]) > 5

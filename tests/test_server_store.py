@@ -109,3 +109,15 @@ def test_restart_marks_active_runs_interrupted_and_keeps_their_data(tmp_path):
         assert by_id[done.id]["status"] == "completed"
         assert "stopped" in by_id[running.id]["error"]
         assert client.get(f"/api/runs/{running.id}/series/phi_s").json()["v"] == [1.0, 0.9]
+
+
+def test_tables_and_first_migration_describe_the_same_schema(store):
+    """The ORM tables and the Alembic revisions must not drift apart: autogenerate finds nothing."""
+    from alembic.autogenerate import compare_metadata
+    from alembic.migration import MigrationContext
+
+    from server.tables import Base
+
+    with store.engine.connect() as conn:
+        diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+    assert diff == []
