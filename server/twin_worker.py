@@ -79,7 +79,9 @@ def run_twin(spec: dict, out, stop) -> None:
         else:
             scene = Scene(lattice=(spec["lattice"], spec["lattice"]), model=spec["model"],
                           **_materials(spec))
-            sim = Simulation(scene, protocol, seed=spec["seed"], frame_interval_s=spec["frame_interval_s"],
+            applied = _preset(spec, scene, out)
+            sim = Simulation(applied.scene, protocol, seed=spec["seed"], dt=applied.dt,
+                             frame_interval_s=spec["frame_interval_s"],
                              on_frame=on_frame, frames_path=spec["frames_path"], checkpoint_path=checkpoint)
         sim.run(should_stop=should_stop, on_progress=on_progress)
     except NumericalInstability as exc:
@@ -91,6 +93,18 @@ def run_twin(spec: dict, out, stop) -> None:
         return
     status = "aborted" if should_stop() else "completed"
     out.put(("done", status, None, _tau(state, protocol)))
+
+
+def _preset(spec: dict, scene, out):
+    """The scene under the spec's accuracy preset (twin.presets; default standard, the engine's own
+    defaults), recorded with the run as a ``preset`` event (settings, k_n, dt)."""
+    from twin.presets import apply_preset
+
+    applied = apply_preset(spec.get("preset") or "standard", scene)
+    m = applied.scene.materials
+    out.put(("event", None, "preset", {"preset": applied.preset, "k_n": m.k_n, "dt_s": applied.dt,
+                                       "model": applied.scene.model, "describe": applied.describe()}))
+    return applied
 
 
 def _materials(spec: dict) -> dict:
