@@ -14,6 +14,8 @@ Scenes: ``drop`` (scene 1: one cube dropped flat from 2 mm, 45 ms), ``crystal`` 
 Γ = 2) and ``melt`` (scene 5: 10 × 10 at Γ = 4.25), both 20 ms from the lattice with the study's
 random velocities. Outcome of a point:
 
+- ``refused``: even forced, the engine refuses the step: a cube at its speed limit (5 m/s) would cross
+  the neighbour-list skin in one step (dt ≥ 50 µs whatever the stiffness);
 - ``blow-up``: the engine stopped with NumericalInstability (a cube NaN or faster than 5 m/s);
 - ``overlap``: the engine stopped because an overlap passed 0.5 r_s;
 - ``overlap>bar``: ran, but the largest overlap passed the bar of 0.1 r_s (0.5 % of d);
@@ -40,7 +42,7 @@ import numpy as np  # noqa: E402
 
 from drivers.protocol import QuenchProtocol  # noqa: E402
 from twin import accuracy_scenes as A  # noqa: E402
-from twin.engine import NumericalInstability, Simulation  # noqa: E402
+from twin.engine import NumericalInstability, Simulation, StepTooLarge  # noqa: E402
 from twin.presets import Settings  # noqa: E402
 from twin.scene import Materials, Scene  # noqa: E402
 
@@ -96,6 +98,8 @@ class _DampedSettings(Settings):
 
 
 def classify(scene_name: str, rec: dict, r_s: float) -> str:
+    if "refused" in rec:
+        return "refused"
     if "failed" in rec:
         return "overlap" if "overlap" in rec["failed"] else "blow-up"
     if rec["max_overlap_m"] > OVERLAP_BAR * r_s:
@@ -109,14 +113,19 @@ def classify(scene_name: str, rec: dict, r_s: float) -> str:
 def grid(ci: bool):
     if ci:
         return [("drop", f, 1.0, (0.8, 0.6)) for f in (0.8, 3.0)] + [("crystal", 1.5, 1.0, (0.8, 0.6))]
+    # the machine is shared: the layer scenes are mapped at the calibrated stiffness (k ×4 at the
+    # calibrated damping only); the bound scales as 1/√k_n, which the drop checks over k
     pts = []
     for damping in DAMPINGS:
-        for k in (0.25, 1.0, 4.0):
-            for f in (0.5, 0.8, 1.0, 1.25, 1.5, 2.0, 3.0, 4.0, 6.0):
+        for k in (1.0, 4.0):
+            for f in (1.0, 2.0, 3.0, 4.0, 6.0, 8.0):
                 pts.append(("drop", f, k, damping))
-            for name in ("crystal", "melt"):
-                for f in (0.8, 1.0, 1.25, 1.5, 2.0, 3.0):
-                    pts.append((name, f, k, damping))
+    for name in ("crystal", "melt"):
+        for damping in ((0.8, 0.6), (1.0, 1.0)):
+            for f in (1.0, 1.5, 2.0, 2.5, 3.0):
+                pts.append((name, f, 1.0, damping))
+        for f in (1.0, 2.0, 3.0):
+            pts.append((name, f, 4.0, (0.8, 0.6)))
     return pts
 
 
@@ -141,7 +150,7 @@ def run_map(ci: bool) -> list[dict]:
                 refs[ref_key] = drop_point(0.1, k, damping, None)["restitution"]
             else:
                 refs[ref_key] = layer_point(name, 0.1, k, damping, None)["mean_ke_j"]
-        rec = {"key": key, "scene": name, "dt_fraction": f, "k_scale": k, "restitution": list(damping)}
+        rec = {"key": key, "scene": name, "dt_fraction": f, "k_scale": k, "eps": list(damping)}
         t0 = time.perf_counter()
         try:
             if name == "drop":
@@ -151,6 +160,8 @@ def run_map(ci: bool) -> list[dict]:
         except NumericalInstability as exc:
             rec["failed"] = str(exc).split(" Use a smaller")[0]
             rec["wall_s"] = time.perf_counter() - t0
+        except StepTooLarge as exc:  # even forced: a cube at the speed limit would jump the skin
+            rec["refused"] = str(exc)
         rec["outcome"] = classify(name, rec, r_s)
         print(f"{key:42s} {rec['outcome']:12s} " + (f"drift {rec['drift']:.3g}" if "drift" in rec else ""))
         out.append(rec)
@@ -161,7 +172,8 @@ def run_map(ci: bool) -> list[dict]:
     return out
 
 
-COLOURS = {"stable": "#2e7d32", "drift": "#f9a825", "overlap>bar": "#ef6c00", "overlap": "#c62828",
+COLOURS = {"refused": "#9e9e9e", "stable": "#2e7d32", "drift": "#f9a825", "overlap>bar": "#ef6c00",
+           "overlap": "#c62828",
            "blow-up": "#4a148c"}
 
 
@@ -171,14 +183,16 @@ def write_chart(path: Path = ROOT / "docs" / "stability_map.html") -> Path:
     from plotly.subplots import make_subplots
 
     recs = [json.loads(line) for line in MAP.read_text().splitlines() if line.strip()]
+    for r in recs:  # the damping axis, read from the key (early records lack "eps")
+        r["eps"] = [float(v) for v in r["key"].split("eps=")[1].split(",")]
     scenes = ("drop", "crystal", "melt")
-    fig = make_subplots(rows=len(scenes), cols=len(DAMPINGS), shared_xaxes=True, shared_yaxes=True,
+    fig = make_subplots(rows=len(scenes), cols=len(DAMPINGS),
                         subplot_titles=[f"{s}, ε = {d[0]}/{d[1]}" for s in scenes for d in DAMPINGS])
     shown = set()
     for i, s in enumerate(scenes):
         for j, d in enumerate(DAMPINGS):
             for outcome, colour in COLOURS.items():
-                sel = [r for r in recs if r["scene"] == s and tuple(r["restitution"]) == d
+                sel = [r for r in recs if r["scene"] == s and tuple(r["eps"]) == d
                        and r["outcome"] == outcome]
                 if not sel:
                     continue
@@ -190,9 +204,12 @@ def write_chart(path: Path = ROOT / "docs" / "stability_map.html") -> Path:
                     hovertemplate="dt/bound %{x}, k×%{y}<br>%{text}"), row=i + 1, col=j + 1)
                 shown.add(outcome)
             fig.add_vline(x=1.0, line_dash="dash", line_color="#555", row=i + 1, col=j + 1)
-    fig.update_xaxes(type="log", title_text="dt / refusal bound", row=len(scenes))
-    fig.update_yaxes(type="log", title_text="k_n / calibrated", col=1)
-    fig.update_layout(title="Stability map of the explicit integrator (dashed: the engine's refusal bound)",
+    fig.update_xaxes(type="log", range=[-0.15, 0.95], tickvals=[1, 1.5, 2, 3, 4, 6, 8])
+    fig.update_yaxes(type="log", range=[-0.3, 0.85], tickvals=[0.25, 1, 4])
+    fig.update_xaxes(title_text="dt / refusal bound", row=len(scenes))
+    fig.update_yaxes(title_text="k_n / calibrated", col=1)
+    fig.update_layout(title="Stability map of the explicit integrator (dashed: the engine's refusal bound; "
+                      "empty: not mapped)",
                       height=900, width=1100)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.write_html(path, include_plotlyjs="../web/plotly.min.js")
