@@ -176,12 +176,18 @@ def test_relay_losing_power_after_the_quench_is_noticed():
 
 
 def test_generator_unplugged_mid_run_is_reported_by_the_shutdown():
-    bench = open_bench(
-        "sim", BenchConfig(generators="scpi", speed=SPEED, faults={"generator 2": "drop_after=5"})
-    )
+    bench = open_bench("sim", BenchConfig(generators="scpi", speed=SPEED))
+
+    def unplug_generator_2(kind, t_s, detail):
+        if kind == "relay_switched":
+            bench.generators[2].inst.port.opts["drop_after"] = 0.0
+
     try:
-        proc = QuenchProcedure(bench, QuenchProtocol.quench(1.68, 3.36, prep_s=0.5, duration_s=3.0))
-        result = proc.run()  # generator 2 is not written to after its setting: its loss shows at shutdown
+        proc = QuenchProcedure(
+            bench, QuenchProtocol.quench(1.68, 3.36, prep_s=0.5, duration_s=2.0), on_event=unplug_generator_2
+        )
+        result = proc.run()  # generator 2 is not written to after the quench: its loss shows at shutdown
+        assert result.status == "completed"
         assert [p for p in result.safe_problems if p.startswith("generator 2: sending 'OUTP1 0'")]
         assert "device disconnected" in result.safe_problems[0]
         sim = bench.sim
