@@ -142,6 +142,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     results = []
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         url = f"sqlite:///{tmp}/shakelab.db"
         ids = {n: seed_run(url, n) for n in args.points}
@@ -188,8 +189,12 @@ def main() -> int:
     RESULTS.write_text(json.dumps({
         "what": "run page time to first render, zoom and live append (Chromium, headless, --disable-gpu)",
         "command": "python benchmarks/web_first_render.py " + " ".join(sys.argv[1:]),
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                    # the machine is shared: its load says how far these medians are from an idle one
+                    "load_average_1min_before": load_before, "load_average_1min_after": os.getloadavg()[0]},
         "results": results}, indent=2))
+    print(f"load average (1 min) {load_before:.1f} before, {os.getloadavg()[0]:.1f} after, "
+          f"on {os.cpu_count()} CPUs")
     print(f"saved {RESULTS.relative_to(ROOT)}")
     return 0
 
