@@ -40,7 +40,7 @@ def test_fit_recovers_the_law_and_its_intervals_hold_the_truth(rich_fit):
     # as it must for one seed in twenty; coverage is what benchmarks/fit_coverage.py measures)
     assert abs(math.log(fit.sigma / 0.15)) < 3 * fit.stderr["ln_sigma"]
     assert fit.ci["sigma"][0] < fit.sigma < fit.ci["sigma"][1]
-    assert fit.gamma_c < g[~cens].min()
+    assert fit.gamma_c < g[~cens].min() and not fit.gamma_c_at_bound
     # Γ_c and ν trade off against each other: a lower Γ_c needs a larger ν
     assert fit.corr_gamma_c_nu < -0.5
     # data drawn from the power law: the power law wins on AIC
@@ -80,6 +80,7 @@ def test_arrhenius_data_are_not_claimed_by_the_power_law():
     tau = 1e-6 * np.exp(60 / g) * np.exp(0.2 * rng.standard_normal(g.size))
     fit = fit_melting_time(g, tau, np.zeros(g.size, dtype=bool), compute_ci=())
     assert fit.alternative.params["c"] == pytest.approx(60, rel=0.15)
+    assert fit.gamma_c_at_bound  # no divergence in sight: Γ_c runs to the bottom of its range
     # the power law can only mimic it with Γ_c far below the data and a huge ν, and pays for its extra
     # parameter
     assert fit.delta_aic > -2

@@ -289,6 +289,12 @@ class MeltingTimeFit:
         return self.aic - self.alternative.aic
 
     @property
+    def gamma_c_at_bound(self) -> bool:
+        """True when Γ_c sits on ``gamma_c_min``: the data show no divergence within the search range,
+        so the power law is not identified (compare ``alternative``)."""
+        return self.gamma_c <= self.gamma_c_range[0] + 1e-6 * (self.gamma_c_range[1] - self.gamma_c_range[0])
+
+    @property
     def n_melted(self) -> int:
         return int((~self.censored).sum())
 
@@ -348,6 +354,7 @@ class MeltingTimeFit:
             "n_runs": int(self.gamma_f.size),
             "n_melted": self.n_melted,
             "gamma_c_range": list(self.gamma_c_range),
+            "gamma_c_at_bound": self.gamma_c_at_bound,
             "curve": {
                 "gamma_f": [float(v) for v in gamma_f_grid],
                 "tau_s": [num(v) for v in tau],
