@@ -265,7 +265,10 @@ class QuenchProcedure:
         except BaseException as exc:  # Ctrl-C, SIGTERM turned into an exception, a bug: still safe
             bench.safe()
             acc.stop_stream()
-            self._release_held(self._t_quench if self._t_quench is not None else bench.clock.now())
+            try:  # hand over what was held; a failing callback must not mask the original exception
+                self._release_held(self._t_quench if self._t_quench is not None else bench.clock.now())
+            except Exception:
+                pass
             raise exc
         problems = bench.safe()
         acc.stop_stream()
