@@ -82,7 +82,8 @@ def run_twin(spec: dict, out, stop) -> None:
             applied = _preset(spec, scene, out)
             sim = Simulation(applied.scene, protocol, seed=spec["seed"], dt=applied.dt,
                              frame_interval_s=spec["frame_interval_s"],
-                             on_frame=on_frame, frames_path=spec["frames_path"], checkpoint_path=checkpoint)
+                             on_frame=on_frame, frames_path=spec["frames_path"], checkpoint_path=checkpoint,
+                             threads=spec.get("threads"))
         sim.run(should_stop=should_stop, on_progress=on_progress)
     except NumericalInstability as exc:
         out.put(("done", "failed", f"numerical instability: {exc}", _tau(state, protocol)))
@@ -131,7 +132,8 @@ def _resumed(simulation, spec: dict, checkpoint: str, on_frame):
         if k >= written:
             break
         on_frame(frame)
-    return simulation.resume(checkpoint, on_frame=on_frame, frames_path=spec["frames_path"])
+    return simulation.resume(checkpoint, on_frame=on_frame, frames_path=spec["frames_path"],
+                             threads=spec.get("threads"))
 
 
 def rdf_range(side: float, box) -> float:
