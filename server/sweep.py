@@ -204,7 +204,7 @@ class SweepSpec:
                                  f"{', '.join(sorted(known))}")
             try:
                 Materials(**self.materials)
-            except (TypeError, ValueError) as exc:
+            except (TypeError, ValueError, OverflowError) as exc:
                 raise SweepError(f"materials: {exc}") from None
         if self.name is not None and not _valid_name(self.name):
             raise SweepError(f"name={self.name!r}: 1 … 64 characters of letters, digits, '-', '_', '.'")
