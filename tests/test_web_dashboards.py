@@ -243,11 +243,19 @@ def test_abort_a_running_run(service, page):
     abort = page.locator('[data-role="abort"]')
     abort.click()
     assert _api(service, "GET", f"/api/runs/{run_id}").json()["status"] == "running"  # one click only arms it
+    # a runs table opened while the run goes must follow it without being reloaded
+    table = page.context.new_page()
+    table.goto(f"{service}/")
+    table.wait_for_selector(f'tr[data-run="{run_id}"][data-status="running"]')
+    table.evaluate("window.sameDocument = true")  # gone if the table were reloaded
     abort.click()
     page.wait_for_selector('[data-status="aborted"]', timeout=20_000)
     assert _api(service, "GET", f"/api/runs/{run_id}").json()["status"] == "aborted"
     assert abort.is_hidden()
     _shot(page, "run-aborted")
+    table.wait_for_selector(f'tr[data-run="{run_id}"][data-status="aborted"]', timeout=10_000)
+    assert table.evaluate("window.sameDocument === true")
+    table.close()
 
 
 def test_live_jmak_overlay_recovers_a_known_decay(service, page):
