@@ -102,7 +102,7 @@ def plot_tau(plt, path, runs, fits_by_nc, title):
             label = "τ_m" if k is None else f"N_c = {k}"
             ax.plot(g[~cens] + jitter, tau[~cens], "o", color=color, label=label)
             ax.plot(g[cens] + jitter, tau[cens], "^", color=color, mfc="none",
-                    label=None if k is not None else "censored: τ > bound")
+                    label="censored: τ > bound" if k in (None, 1) else None)
             fit = fits_by_nc.get(k)
             if fit is not None:
                 grid = np.linspace(fit.gamma_c + 0.01, max(g.max(), fit.gamma_c + 0.1), 200)
@@ -111,6 +111,17 @@ def plot_tau(plt, path, runs, fits_by_nc, title):
                 if k is None:
                     ax.fill_between(grid, lo, np.where(np.isfinite(hi), hi, np.nan), color=color,
                                     alpha=0.15, label="95 % band")
+        lo_g = min(min((ser[1].min() for ser in series if ser[1].size), default=3.3), 3.3)
+        hi_g = max(max((ser[1].max() for ser in series if ser[1].size), default=4.5), 3.4)
+        grid = np.linspace(max(lo_g, 3.26), hi_g, 200)
+        if n_c is None:
+            e = EXPERIMENT
+            ax.plot(grid, e["A"] * (grid - e["gamma_c"]) ** -e["nu"], ":", color="0.5",
+                    label="experiment: 2.5 (Γ_f − 3.225)^−1.8")
+        else:
+            for k, e in EXPERIMENT_NC.items():
+                ax.plot(grid, e["a"] * (grid - e["gamma"]) ** -e["nu"], ":", color=colors[k - 1],
+                        label=f"experiment N_c = {k}")
         ax.set_yscale("log")
         ax.set_xlabel("Γ_f")
         ax.set_ylabel("time, s")
