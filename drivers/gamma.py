@@ -15,6 +15,7 @@ A window that cannot give a trustworthy Γ says so: ``gamma`` is None and ``flag
     ``gap``              samples missing inside the window (seq jump / time gap > 1.5 sample periods);
                          flagged, and Γ is still given when enough samples remain
     ``overflow``         the sensor FIFO overflowed in the window (flagged like a gap)
+    ``f_mismatch``       (with ``refine_f``) the fitted frequency is off the commanded one
 
 Units: t in s, a in g, f in Hz; Γ dimensionless.
 """
@@ -68,12 +69,18 @@ def estimate_gamma(
     min_samples: int = 16,
     min_periods: float = 2.0,
     alias_fraction: float = 0.8,
+    refine_f: float = 0.0,
+    f_tolerance: float = 0.01,
 ) -> GammaEstimate:
     """Estimate Γ from samples at times ``t`` (s) of vertical acceleration ``a_g`` (g).
 
     ``odr_hz``: the data rate (for the aliasing and gap checks). ``clip_g``: (low, high) readable
     limits in g; a sample within half an LSB of either marks the window ``clipped``. ``gap``: whether
     the caller knows samples are missing (None: judge from the times). ``f_hz`` None: estimate f.
+    ``refine_f`` > 0: start from ``f_hz`` but fit the frequency too, within f_hz × (1 ± refine_f);
+    a fitted frequency more than ``f_tolerance`` (relative) off ``f_hz``, or none found, is flagged
+    ``f_mismatch`` (a generator off its setting, the accelerometer's data rate off nominal, or the
+    wrong generator connected).
     """
     t = np.asarray(t, dtype=np.float64)
     a = np.asarray(a_g, dtype=np.float64)
@@ -114,12 +121,22 @@ def estimate_gamma(
         w = 2 * math.pi * f_est
     else:
         w = 2 * math.pi * f_hz
+    fitted_f = f_hz is None
+    if f_hz is not None and refine_f > 0:
+        w_ref = _refine_omega(tc, a, w, refine_f)
+        if w_ref is None:
+            flags.append("f_mismatch")  # no sine near the commanded frequency: Γ there is given
+        else:
+            fitted_f = True
+            w = w_ref
+            if abs(w / (2 * math.pi * f_hz) - 1.0) > f_tolerance:
+                flags.append("f_mismatch")
     coef, rss, x = _lsq(tc, a, w)
     c, p, q = coef
     gamma = math.hypot(p, q)
-    dof = n - (4 if f_hz is None else 3)
+    dof = n - (4 if fitted_f else 3)
     s2 = rss / max(dof, 1)
-    if f_hz is None:
+    if fitted_f:
         # Jacobian of the model with respect to (c, A, B, ω) at the optimum
         dw = (-p * np.sin(w * tc) + q * np.cos(w * tc)) * tc
         jac = np.column_stack([x, dw])
@@ -131,10 +148,27 @@ def estimate_gamma(
         var = float(grad @ cov[1:3, 1:3] @ grad)
     else:
         var = float(cov[1, 1])
-    f_sigma = math.sqrt(max(cov[3, 3], 0.0)) / (2 * math.pi) if f_hz is None else 0.0
+    f_sigma = math.sqrt(max(cov[3, 3], 0.0)) / (2 * math.pi) if fitted_f else 0.0
     return GammaEstimate(
         gamma, math.sqrt(max(var, 0.0)), w / (2 * math.pi), f_sigma, float(c), n, tuple(flags)
     )
+
+
+def _refine_omega(tc: np.ndarray, a: np.ndarray, w0: float, max_rel: float) -> float | None:
+    """Gauss-Newton on ω from the commanded ω0; None if it leaves ω0 (1 ± max_rel)."""
+    w = w0
+    for _ in range(8):
+        coef, _, x = _lsq(tc, a, w)
+        _, p, q = coef
+        r = a - x @ coef
+        dw = (-p * np.sin(w * tc) + q * np.cos(w * tc)) * tc
+        step = np.linalg.lstsq(np.column_stack([x, dw]), r, rcond=None)[0][3]
+        w += step
+        if not abs(w / w0 - 1.0) <= max_rel:
+            return None
+        if abs(step) < 1e-10 * w0:
+            break
+    return w
 
 
 def _estimate_frequency(tc: np.ndarray, a: np.ndarray, odr_hz: float) -> float | None:

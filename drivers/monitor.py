@@ -35,11 +35,19 @@ class WindowGamma:
 
 class GammaMonitor:
     def __init__(
-        self, accel: Adxl345, window_s: float = 0.1, on_window: Callable[[WindowGamma], None] | None = None
+        self,
+        accel: Adxl345,
+        window_s: float = 0.1,
+        on_window: Callable[[WindowGamma], None] | None = None,
+        refine_f: float = 0.05,
+        f_tolerance: float = 0.01,
     ):
         if not window_s > 0:
             raise ValueError(f"window_s={window_s}: must be > 0 s")
         self.accel, self.window_s, self.on_window = accel, window_s, on_window
+        # the frequency is fitted too, from the commanded one: a data rate or generator slightly off
+        # nominal then costs nothing, and one off by more than f_tolerance is flagged f_mismatch
+        self.refine_f, self.f_tolerance = refine_f, f_tolerance
         self._changes: list[tuple[float, float]] = []  # (t_from, f_hz), in time order
         self._t: list[np.ndarray] = []
         self._z: list[np.ndarray] = []
@@ -112,6 +120,8 @@ class GammaMonitor:
                 clip_g=self.accel.clip_g,
                 gap=bool(np.any(m[sel] & MARK_GAP)) or None,
                 overflow=bool(np.any(m[sel] & MARK_OVERFLOW)),
+                refine_f=self.refine_f,
+                f_tolerance=self.f_tolerance,
             )
             self.last_samples = (t[sel], z[sel])
             w = WindowGamma(self._ws, we, est)

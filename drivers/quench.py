@@ -234,8 +234,10 @@ class QuenchProcedure:
 
     def _last_gamma_text(self) -> str:
         for w in reversed(self.monitor.windows):
-            if w.estimate.gamma is not None:
-                return f"Γ = {w.estimate.gamma:.3f} ± {w.estimate.sigma:.3f}"
+            e = w.estimate
+            if e.gamma is not None:
+                off = " (off the setting)" if "f_mismatch" in e.flags else ""
+                return f"Γ = {e.gamma:.3f} ± {e.sigma:.3f} at {e.f_hz:.1f} Hz{off}"
         return "Γ = –"
 
     # -- the run ----------------------------------------------------------------------------------
@@ -345,7 +347,8 @@ class QuenchProcedure:
             self.monitor.poll()
             recent = [w.estimate for w in self.monitor.windows[start:]][-self.steady_windows :]
             if len(recent) == self.steady_windows and all(
-                e.gamma is not None and abs(e.gamma - prep.gamma) <= self.tol for e in recent
+                e.gamma is not None and abs(e.gamma - prep.gamma) <= self.tol and "f_mismatch" not in e.flags
+                for e in recent
             ):
                 break
             if clock.now() > deadline:
@@ -387,7 +390,8 @@ class QuenchProcedure:
                     if off_target >= self.steady_windows:
                         raise GammaNotReached(
                             f"accelerometer: Γ left Γ_f = {quench.gamma} at t = {w.t_mid - t_q:.2f} s "
-                            f"({self._last_gamma_text()} at {quench.f_hz:g} Hz; {self.monitor.diagnose()}): "
+                            f"({self._last_gamma_text()}, set {quench.f_hz:g} Hz; "
+                            f"{self.monitor.diagnose()}): "
                             "relay released, generator 2 changed or the shaker failed"
                         )
             else:
@@ -396,6 +400,7 @@ class QuenchProcedure:
                         w.t_start >= t_q
                         and w.estimate.gamma is not None
                         and abs(w.estimate.gamma - quench.gamma) <= self.tol
+                        and "f_mismatch" not in w.estimate.flags
                     ):
                         reached = True
                         self._emit_event(
@@ -408,7 +413,7 @@ class QuenchProcedure:
                     raise GammaNotReached(
                         f"accelerometer: Γ did not reach Γ_f = {quench.gamma} ± {self.tol} within "
                         f"{self.reach_timeout_s} s of the quench "
-                        f"({self._last_gamma_text()} at {quench.f_hz:g} Hz; "
+                        f"({self._last_gamma_text()}, set {quench.f_hz:g} Hz; "
                         f"{self.monitor.diagnose()}): did the relay switch, is generator 2 on its setting?"
                     )
             self._progress(clock.now(), self._last_gamma_text())

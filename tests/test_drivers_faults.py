@@ -53,6 +53,19 @@ def run_faulty(
     return info.value, samples, events, safe, coil, gens_on
 
 
+def after_quench(**opts):
+    """A hook setting accelerometer port options 1 s (bench time) after the quench, e.g. drop_after:
+    the fault lands mid-run however long the calibration took."""
+
+    def hook(bench, kind):
+        if kind == "relay_switched":
+            port = bench.accelerometer.port
+            at = bench.clock.now() - port._t_open + 1.0
+            port.opts.update({k: (at if v == "AT" else v) for k, v in opts.items()})
+
+    return hook
+
+
 def assert_log_kept(samples, events, min_samples=5):
     """Samples up to the fault were delivered, with no hole in the log."""
     assert len(samples) >= min_samples
@@ -62,7 +75,7 @@ def assert_log_kept(samples, events, min_samples=5):
 
 
 def test_accelerometer_unplugged_mid_run():
-    err, samples, events, safe, coil, gens = run_faulty({"accelerometer": "drop_after=9"})
+    err, samples, events, safe, coil, gens = run_faulty(hook=after_quench(drop_after="AT"))
     assert isinstance(err, InstrumentFault) and err.instrument == "accelerometer"
     assert "accelerometer: reading the stream on simadxl://" in str(err) and "device disconnected" in str(err)
     assert safe and not coil and not any(gens)
@@ -71,7 +84,7 @@ def test_accelerometer_unplugged_mid_run():
 
 
 def test_bridge_stalls_read_time_out():
-    err, samples, events, safe, *_ = run_faulty({"accelerometer": "stall_after=9&stall_s=100"})
+    err, samples, events, safe, *_ = run_faulty(hook=after_quench(stall_after="AT", stall_s=100.0))
     assert err.instrument == "accelerometer"
     assert "no stream data for 0.5 s (read time-out" in str(err)
     assert safe
@@ -79,7 +92,7 @@ def test_bridge_stalls_read_time_out():
 
 
 def test_corrupt_frames_fail_the_run_beyond_the_limit():
-    err, samples, events, safe, *_ = run_faulty({"accelerometer": "corrupt_every=20&corrupt_after=9"})
+    err, samples, events, safe, *_ = run_faulty(hook=after_quench(corrupt_every=20, corrupt_after="AT"))
     assert err.instrument == "accelerometer"
     assert "stream frames corrupt (CRC or sync), more than 1.0%" in str(err)
     assert safe
@@ -194,5 +207,28 @@ def test_generator_unplugged_mid_run_is_reported_by_the_shutdown():
         # its output is still on (nobody could switch it off), but the released relay disconnects it
         assert sim.generators[2].on and not sim.generators[1].on and not sim.coil
         assert not sim.speaker_driven()
+    finally:
+        bench.close()
+
+
+def test_manual_generator_dialled_off_its_frequency_is_caught_by_the_accelerometer():
+    bench = open_bench("sim", BenchConfig(speed=SPEED))
+    sim = bench.sim
+    # the operator confirms 125 Hz but dials 3 % low
+    bench.generators[1]._operator = lambda f, v, on: sim.set_generator(1, f_hz=f * 0.97, vpp=v, on=on)
+    samples = []
+    try:
+        proc = QuenchProcedure(
+            bench,
+            QuenchProtocol.quench(1.68, 3.36, prep_s=0.5, duration_s=1.0),
+            on_samples=samples.extend,
+            prepare_timeout_s=3.0,
+        )
+        with pytest.raises(
+            GammaNotReached, match=r"did not settle at 1.68 ± 0.05.*at 121.[23] Hz \(off the setting\)"
+        ):
+            proc.run()
+        assert sim.is_safe()
+        assert any("f_mismatch" in s.flags for s in samples)
     finally:
         bench.close()

@@ -104,3 +104,32 @@ def test_bad_input_is_refused_clearly():
         estimate_gamma(np.zeros(3), np.zeros(4), 10.0, odr_hz=ODR)
     with pytest.raises(ValueError, match="f_hz=-1"):
         estimate_gamma(np.zeros(3), np.zeros(3), -1.0, odr_hz=ODR)
+
+
+def test_refined_frequency_absorbs_a_data_rate_error_and_flags_a_mismatch():
+    rng = np.random.default_rng(7)
+    t, a = signal(3.36, 78.0 * 1.005, 0.4, n=1280, noise=0.017, rng=rng)  # 0.5 % off the commanded 78 Hz
+    fixed = estimate_gamma(t, a, 78.0, odr_hz=ODR)
+    assert fixed.gamma < 3.36 - 0.05  # a fit at the wrong frequency reads low, beyond the tolerance
+    e = estimate_gamma(t, a, 78.0, odr_hz=ODR, refine_f=0.05)
+    assert abs(e.gamma - 3.36) < 4 * e.sigma and abs(e.f_hz - 78.39) < 4 * e.f_sigma
+    assert "f_mismatch" not in e.flags
+    t, a = signal(3.36, 78.0 * 1.02, 0.4, n=1280, noise=0.017, rng=rng)
+    e = estimate_gamma(t, a, 78.0, odr_hz=ODR, refine_f=0.05)
+    assert "f_mismatch" in e.flags and abs(e.gamma - 3.36) < 4 * e.sigma
+    # nothing near the commanded frequency (the other generator connected): flagged, Γ at 78 Hz ≈ 0
+    t, a = signal(1.68, 125.0, 0.4, n=1280, noise=0.017, rng=rng)
+    e = estimate_gamma(t, a, 78.0, odr_hz=ODR, refine_f=0.05)
+    assert "f_mismatch" in e.flags and e.gamma < 0.1
+
+
+def test_refined_fit_uncertainty_is_calibrated():
+    rng = np.random.default_rng(3)
+    z = []
+    for _ in range(300):
+        g, f, ph = rng.uniform(0.5, 4.5), rng.uniform(60.0, 130.0), rng.uniform(0, 2 * np.pi)
+        t, a = signal(g, f * rng.uniform(0.99, 1.01), ph, n=320, noise=0.017, t0=rng.uniform(0, 100), rng=rng)
+        e = estimate_gamma(t, a, f, odr_hz=ODR, refine_f=0.05, f_tolerance=0.02)
+        assert e.flags == ()
+        z.append((e.gamma - g) / e.sigma)
+    assert 0.60 < np.mean(np.abs(np.array(z)) < 1) < 0.76

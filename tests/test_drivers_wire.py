@@ -217,3 +217,20 @@ def test_parser_marks_fifo_overflow_and_counts_lost_samples():
     assert acc.samples_lost_overflow == 47 and acc.overflows == 1 and acc.samples_lost_line == 0
     assert list(b.marks) == [0, 0, 0, 2, 0]
     assert b.t[3] - b.t[2] == pytest.approx(48 / 3200.0)  # times follow the counter across the loss
+
+
+def test_url_fault_options_unplug_and_unknown_option(sim):
+    relay = UsbRelay("simrelay://wire?drop_after=0.05")
+    relay.energise()
+    sim.clock.sleep(0.06)
+    with pytest.raises(
+        InstrumentError,
+        match=r"relay: writing a0 01 00 a1 on simrelay://wire\?drop_after=0.05 "
+        r"failed: .*device disconnected",
+    ):
+        relay.release()
+    assert not sim.coil  # a module that loses USB power drops its coil
+    with pytest.raises(InstrumentError, match=r"relay: cannot open .*option 'bogus' unknown; allowed: "):
+        UsbRelay("simrelay://wire?bogus=1")
+    with pytest.raises(InstrumentError, match=r"no simulated bench named 'nowhere'"):
+        UsbRelay("simrelay://nowhere")
