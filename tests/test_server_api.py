@@ -217,3 +217,6 @@ def test_stream_sends_everything_and_resumes_from_a_cursor_without_repeats(clien
     with client.stream("GET", f"/api/runs/{run.id}/stream", params={"cursor": cut}) as s:
         assert [m["id"] for m in _messages(s.iter_lines())] == [m["id"] for m in rest]
     assert client.get(f"/api/runs/{run.id}/stream", params={"cursor": "x.y"}).status_code == 422
+    too_big = f"{2**40}.0.0.0"
+    assert client.get(f"/api/runs/{run.id}/stream", headers={"Last-Event-ID": too_big}).status_code == 422
+    assert client.get(f"/api/runs/{2**40}").status_code == 422

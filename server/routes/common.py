@@ -9,7 +9,7 @@ from fastapi import HTTPException, Path, Query, Request
 
 from server.store import Store
 
-ID_MAX = 2**53  # ids beyond what JSON numbers and SQLite integers hold exactly are refused (422)
+ID_MAX = 2**31 - 1  # ids and cursors beyond a 32-bit INTEGER (PostgreSQL's) are refused with 422
 RunId = Annotated[int, Path(ge=1, le=ID_MAX, description="run id")]
 Since = Annotated[int, Query(ge=0, le=ID_MAX, description="cursor of the previous reply (0: from the start)")]
 

@@ -17,7 +17,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from server.routes.common import RunId, finite_list, run_or_404, store_of
+from server.routes.common import ID_MAX, RunId, finite_list, run_or_404, store_of
 from server.schemas import event_out, run_out
 from server.store import Store, unpack
 from server.tables import FINAL_STATUSES
@@ -45,9 +45,9 @@ class Cursor:
             values = [int(p) for p in parts]
         except ValueError:
             values = []
-        if len(values) != 4 or min(values) < 0:
+        if len(values) != 4 or min(values) < 0 or max(values) > ID_MAX:
             raise HTTPException(status_code=422, detail=f"cursor {text!r}: expected the id of a stream "
-                                                        "message, four integers ≥ 0 joined by '.'")
+                                                        f"message, four integers 0 … {ID_MAX} joined by '.'")
         return cls(*values)
 
     def __str__(self) -> str:
