@@ -8,7 +8,8 @@
 
 Errors are against the converged reference run (twin.presets.REFERENCE: calibrated materials at 1/10 of
 the stability bound) on the same scene; the single-cube scenes are twin.accuracy_scenes (drop, incline,
-vibrated plate), the layer scene is a 10 × 10 lattice at Γ = 2 (rattling amplitude, first g(r) peak).
+vibrated plate), the layer scene is a 10 × 10 lattice at Γ = 2 for 0.1 s (rattling amplitude, first
+g(r) peak; the lattice knob compares with the 16 × 16 lattice instead).
 Wall times are medians of ``--repeats`` runs; the numba kernels come from the on-disk cache, so no
 first compile is in them. The machine this ran on was shared with other work: absolute figures are
 noisy, ratios less so.
@@ -121,8 +122,8 @@ def cmd_presets(args) -> dict:
 
 
 # --------------------------------------------------------------------------- layer scene (scene 4)
-def layer_scene(settings: Settings, lattice: int = 10, sim_s: float = 0.5, threads: int | None = 1,
-                frame_interval_s: float = 0.01, model: str | None = None, seed: int = 0) -> dict:
+def layer_scene(settings: Settings, lattice: int = 10, sim_s: float = 0.1, threads: int | None = 1,
+                frame_interval_s: float = 0.005, model: str | None = None, seed: int = 0) -> dict:
     """Scene 4 (shortened): an N × N layer at Γ = 2. Rattling amplitude (rms in-plane distance from each
     cube's mean position over the second half, m), first g(r) peak height, wall time."""
     from twin.observables import LayerObservables
@@ -197,9 +198,8 @@ def knob_points(ci: bool) -> list[dict]:
 
 def cmd_knobs(args) -> list[dict]:
     done = set() if args.ci else _done_keys()
-    layer_sim_s = 0.3
-    ref_cube = None
-    ref_layer = None
+    layer_sim_s = 0.1
+    ref_cube = ref_layer = ref_lattice = None
     out = []
     for p in knob_points(args.ci):
         if p["key"] in done:
@@ -220,10 +220,16 @@ def cmd_knobs(args) -> list[dict]:
             else:
                 opts = p.get("layer", {})
                 lat = opts.get("lattice", 10)
-                if ref_layer is None or ref_layer[0] != lat:
-                    ref_layer = (lat, layer_scene(REFERENCE, lattice=lat, sim_s=layer_sim_s))
+                if p["knob"] == "lattice":
+                    # finite size: against the largest lattice of the knob, at the same settings
+                    if ref_lattice is None:
+                        ref_lattice = layer_scene(Settings(), lattice=16, sim_s=layer_sim_s)
+                    ref = ref_lattice
+                else:
+                    if ref_layer is None:
+                        ref_layer = layer_scene(REFERENCE, sim_s=layer_sim_s)
+                    ref = ref_layer
                 got = layer_scene(p["settings"], sim_s=layer_sim_s, **opts)
-                ref = ref_layer[1]
                 rec["errors"] = {"rattle": abs(got["rattle"] - ref["rattle"]) / ref["rattle"],
                                  "g1_peak": abs(got["g1_peak"] - ref["g1_peak"]) / ref["g1_peak"]}
                 rec.update({k: got[k] for k in ("steps", "wall_s", "dt", "rattle", "g1_peak")})
