@@ -84,6 +84,11 @@ class _Active:
     partner: _Active | None = None
     twin_started: bool = False
     twin_protocol: dict | None = None
+    pending: dict | None = None  # the operator's confirmation the procedure waits for
+
+
+class NothingToConfirm(RuntimeError):
+    """The run is not waiting for an operator's confirmation."""
 
 
 class RunManager:
@@ -195,15 +200,12 @@ class RunManager:
                     "t_s": float(t_s), "t_end_s": float(t_end_s), "rtf": speed,
                     "eta_s": max(0.0, (t_end_s - t_s) / speed), "message": message})
 
-            def confirm(message: str) -> bool:
-                # a real manual generator needs the operator, whom the service cannot ask yet:
-                # refuse (the run fails saying so) rather than pretend the knob was turned
-                self.store.add_event(run_id, None, "note", {"text": f"operator asked: {message}"}, "service")
-                return False
-
+            # manual generators: the operator confirms each setting through the API, unless the
+            # simulated bench's own simulated operator is asked to (confirm=None)
+            ask = self.settings.bench == "real" or self.settings.operator == "service"
+            confirm = (lambda message: self._ask_operator(act, message)) if ask else None
             proc = QuenchProcedure(bench, protocol, on_samples=on_samples, on_event=on_event,
-                                   on_progress=on_progress,
-                                   confirm=None if self.settings.bench == "sim" else confirm)
+                                   on_progress=on_progress, confirm=confirm)
             act.proc = proc
             if act.abort.is_set():
                 proc.abort()
@@ -412,6 +414,39 @@ class RunManager:
                                tau_m_lower_s=None)
         return ev
 
+    def _ask_operator(self, act: _Active, message: str) -> bool:
+        """Block the procedure until the operator answers (``POST /api/runs/{id}/confirm``) or the run
+        is aborted. The question is an ``operator_asked`` event and ``progress.awaiting_operator``."""
+        answer = threading.Event()
+        act.pending = {"message": message, "answer": answer, "ok": False}
+        self.store.add_event(act.run_id, None, "operator_asked", {"text": message}, "bench")
+        self.store.flush()
+        run = self.store.get_run(act.run_id)
+        progress = dict((run.progress or {}) if run is not None else {})
+        self.store.set_run(act.run_id, flush_first=False, progress=dict(progress, awaiting_operator=message))
+        try:
+            while not answer.wait(0.2):
+                if act.abort.is_set():
+                    return False
+            return bool(act.pending["ok"])
+        finally:
+            act.pending = None
+            progress.pop("awaiting_operator", None)
+            self.store.update_run_batched(act.run_id, progress=progress)
+
+    def answer_operator(self, run_id: int, ok: bool):
+        """The operator's answer to the question a bench run waits on; raises NothingToConfirm."""
+        with self._lock:
+            act = self._active.get(run_id)
+            pending = act.pending if act is not None else None
+            if pending is None or pending["answer"].is_set():
+                raise NothingToConfirm(f"run {run_id} is not waiting for an operator's confirmation")
+            pending["ok"] = bool(ok)
+        ev = self.store.add_event_now(run_id, None, "operator_answered",
+                                      {"text": pending["message"], "ok": bool(ok)}, "operator")
+        pending["answer"].set()
+        return ev
+
     def active_ids(self) -> list[int]:
         with self._lock:
             return sorted(self._active)
@@ -467,4 +502,4 @@ def flag_bits(flags) -> int:
     return bits
 
 
-__all__ = ["BenchBusy", "RunManager", "FINAL_STATUSES", "GAMMA_FLAGS"]
+__all__ = ["BenchBusy", "NothingToConfirm", "RunManager", "FINAL_STATUSES", "GAMMA_FLAGS"]

@@ -114,12 +114,21 @@ class EventRequest(BaseModel):
     text: str = Field(default="", max_length=2000)
 
 
+class ConfirmRequest(BaseModel):
+    """The operator's answer to the setting a bench run waits on."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    ok: bool = Field(default=True, description="true: done as asked; false: refused (the run fails)")
+
+
 class Progress(BaseModel):
     t_s: float | None = None
     t_end_s: float | None = None
     rtf: float | None = None
     eta_s: float | None = None
     message: str | None = None
+    awaiting_operator: str | None = None
 
 
 class TauM(BaseModel):
@@ -229,7 +238,8 @@ def run_out(run) -> dict:
         "created_at": _utc(run.created_at), "started_at": _utc(run.started_at),
         "ended_at": _utc(run.ended_at),
         "error": run.error, "linked_run_id": run.linked_run_id,
-        "progress": {k: progress.get(k) for k in ("t_s", "t_end_s", "rtf", "eta_s", "message")},
+        "progress": {k: progress.get(k) for k in ("t_s", "t_end_s", "rtf", "eta_s", "message",
+                                                   "awaiting_operator")},
         "tau_m": {"value_s": run.tau_m_s, "censored": bool(run.tau_m_censored),
                   "lower_bound_s": run.tau_m_lower_s},
         "n_escaped": run.n_escaped or 0,

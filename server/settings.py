@@ -36,6 +36,10 @@ class Settings(BaseSettings):
                                     description="seconds between the store's batched commits (0 < s ≤ 10)")
     sim_speedup: float = Field(default=1.0, gt=0.0, le=1000.0,
                                description="how much faster than real time the simulated bench runs")
+    operator: Literal["simulated", "service"] = Field(
+        default="simulated",
+        description="who confirms manual generator settings on the simulated bench: its simulated operator, "
+                    "or a person through POST /api/runs/{id}/confirm (the real bench always asks the latter)")
     sample_trace: Path | None = Field(
         default=None, description="test hook: a file where the store logs every batch of samples it accepts")
 

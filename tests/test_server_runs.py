@@ -232,3 +232,39 @@ def test_a_clean_shutdown_interrupts_active_runs_and_leaves_the_bench_safe(tmp_p
         safe = [e for e in client.get(f"/api/runs/{run_id}/events").json()["items"] if e["kind"] == "safe"]
         assert safe and safe[-1]["detail"]["problems"] == []
         assert len(client.get(f"/api/runs/{run_id}/series/gamma").json()["t"]) > 5
+
+
+def test_manual_generators_wait_for_the_operator_through_the_api(tmp_path):
+    """The simulated bench with its manual generators set by a person: every setting the procedure
+    asks for appears as ``progress.awaiting_operator``; the run goes on only when it is confirmed."""
+    settings = Settings(data_dir=tmp_path, token=TOKEN, sim_speedup=SPEED, flush_interval_s=0.1,
+                        operator="service")
+    with TestClient(create_app(settings)) as client:
+        body = {"kind": "bench", "gamma_f": 3.36, "prep_s": 0.3, "duration": 0.5}
+        run_id = client.post("/api/runs", json=body, headers=AUTH).json()["id"]
+        asked = _wait(client, run_id, lambda r: r["progress"]["awaiting_operator"])
+        question = asked["progress"]["awaiting_operator"]
+        time.sleep(0.3)  # nothing moves while the operator has not answered
+        assert client.get(f"/api/runs/{run_id}").json()["progress"]["awaiting_operator"] == question
+        assert client.post(f"/api/runs/{run_id}/confirm", json={"ok": True}).status_code == 401
+        answers = 0
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            run = client.get(f"/api/runs/{run_id}").json()
+            if _over(run):
+                break
+            if run["progress"]["awaiting_operator"]:
+                reply = client.post(f"/api/runs/{run_id}/confirm", json={"ok": True}, headers=AUTH)
+                answers += reply.status_code == 200
+            time.sleep(0.02)
+        assert run["status"] == "completed", run["error"]
+        assert answers >= 2
+        kinds = [e["kind"] for e in client.get(f"/api/runs/{run_id}/events").json()["items"]]
+        assert kinds.count("operator_answered") == answers == kinds.count("operator_asked")
+        assert client.post(f"/api/runs/{run_id}/confirm", headers=AUTH).status_code == 409
+
+        refused = client.post("/api/runs", json=body, headers=AUTH).json()["id"]
+        _wait(client, refused, lambda r: r["progress"]["awaiting_operator"])
+        client.post(f"/api/runs/{refused}/confirm", json={"ok": False}, headers=AUTH)
+        run = _wait(client, refused, _over)
+        assert run["status"] == "failed" and "did not confirm" in run["error"]

@@ -9,7 +9,7 @@ from fastapi.responses import JSONResponse
 
 from server.auth import control
 from server.routes.common import RunId, run_or_404, runner_of, store_of
-from server.schemas import GAMMA_MAX, RunList, RunOut, RunRequest, run_out
+from server.schemas import GAMMA_MAX, ConfirmRequest, RunList, RunOut, RunRequest, run_out
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
 
@@ -55,4 +55,21 @@ def abort_run(run_id: RunId, request: Request):
     store = store_of(request)
     run_or_404(store, run_id)
     runner_of(request).abort(run_id)
+    return run_out(run_or_404(store, run_id))
+
+
+@router.post("/{run_id}/confirm", response_model=RunOut, dependencies=[Depends(control)],
+             responses={404: {"description": "unknown run"},
+                        409: {"description": "the run is not waiting for the operator"}})
+def confirm(run_id: RunId, request: Request, body: ConfirmRequest | None = None):
+    """Answer the question a bench run with manual generators waits on (``progress.awaiting_operator``,
+    event ``operator_asked``): the operator has set the generator as asked (``ok``) or refuses."""
+    from server.runner import NothingToConfirm
+
+    store = store_of(request)
+    run_or_404(store, run_id)
+    try:
+        runner_of(request).answer_operator(run_id, True if body is None else body.ok)
+    except NothingToConfirm as exc:
+        return JSONResponse(status_code=409, content={"detail": str(exc)})
     return run_out(run_or_404(store, run_id))
