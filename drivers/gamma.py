@@ -51,7 +51,10 @@ def _design(t: np.ndarray, w: float) -> np.ndarray:
 
 def _lsq(t, a, w):
     x = _design(t, w)
-    coef, *_ = np.linalg.lstsq(x, a, rcond=None)
+    try:  # normal equations: 3 × 3, well conditioned over ≥ 2 periods of centred times
+        coef = np.linalg.solve(x.T @ x, x.T @ a)
+    except np.linalg.LinAlgError:
+        coef, *_ = np.linalg.lstsq(x, a, rcond=None)
     resid = a - x @ coef
     return coef, float(resid @ resid), x
 
@@ -155,18 +158,22 @@ def estimate_gamma(
 
 
 def _refine_omega(tc: np.ndarray, a: np.ndarray, w0: float, max_rel: float) -> float | None:
-    """Gauss-Newton on ω from the commanded ω0; None if it leaves ω0 (1 ± max_rel)."""
+    """Gauss-Newton on (c, A, B, ω) from the commanded ω0; None if ω leaves ω0 (1 ± max_rel)."""
+    (c, p, q), _, _ = _lsq(tc, a, w0)
     w = w0
+    ones = np.ones_like(tc)
     for _ in range(8):
-        coef, _, x = _lsq(tc, a, w)
-        _, p, q = coef
-        r = a - x @ coef
-        dw = (-p * np.sin(w * tc) + q * np.cos(w * tc)) * tc
-        step = np.linalg.lstsq(np.column_stack([x, dw]), r, rcond=None)[0][3]
-        w += step
+        sn, cs = np.sin(w * tc), np.cos(w * tc)
+        r = a - (c + p * cs + q * sn)
+        jac = np.column_stack([ones, cs, sn, (q * cs - p * sn) * tc])
+        try:
+            d = np.linalg.solve(jac.T @ jac, jac.T @ r)  # 4 × 4 normal equations: cheap per window
+        except np.linalg.LinAlgError:
+            return None
+        c, p, q, w = c + d[0], p + d[1], q + d[2], w + d[3]
         if not abs(w / w0 - 1.0) <= max_rel:
             return None
-        if abs(step) < 1e-10 * w0:
+        if abs(d[3]) < 1e-9 * w0:
             break
     return w
 
