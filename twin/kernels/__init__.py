@@ -9,9 +9,36 @@ engine runs two parallel loops per time step, and on a machine whose cores are s
 each loop 100-1000× slower.
 """
 
+import hashlib
 import os
+from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+def _sources_hash() -> bytes:
+    here = Path(__file__).resolve().parent
+    files = sorted(here.glob("*.py")) + [here.parents[1] / "drivers" / "protocol.py"]
+    digest = hashlib.sha256()
+    for path in files:
+        try:
+            digest.update(path.read_bytes())
+        except OSError:
+            digest.update(path.name.encode())
+    return digest.digest()
+
+
+def bind_cache_to_sources(namespace: dict) -> None:
+    """numba's on-disk cache knows a compiled function by the hash of its *own* source file, not of
+    the files of the functions it calls: the step loops in integrate.py would keep old contact code
+    after an edit of contacts.py (or of the plate motion in drivers/protocol.py). Every kernel of this
+    package is therefore stamped with the hash of all of them."""
+    stamp = _sources_hash()
+    for obj in list(namespace.values()):
+        cache = getattr(obj, "_cache", None)
+        index = getattr(cache, "_cache_file", None)
+        if index is not None and hasattr(index, "_source_stamp"):
+            index._source_stamp = stamp
 
 # Layout of the float parameter vector ``prm`` every kernel receives (SI units).
 P_H, P_RS, P_KN, P_KT = 0, 1, 2, 3

@@ -12,11 +12,12 @@ Contacts of a cube pair (A = cube i, B = cube j):
    on a face is carried by the corners of the overlap rectangle (8 contacts when aligned), which makes
    resting face contact stable and torque-correct.
 2. edge–edge crossings: two non-parallel edges whose closest points lie inside both edges (where no
-   vertex is near). Their force is faded in by w(s)·w(t) over the first and last r_s of each edge
-   (parameter s ∈ [0, 1] along the edge), where the vertex terms take over; this keeps the force
-   continuous but makes these terms not exactly conservative (the fade is applied to the force, not
-   to a potential). Parallel edges (|cos| > 0.95) are left to the vertex terms, which represent a
-   line contact by its two ends.
+   vertex is near). Their potential ½ k_n δ² is faded in by w(s)·w(t)·w_c(cos² θ): over the first and
+   last r_s of each edge (parameter s ∈ [0, 1] along the edge, the closest point of the edge lines),
+   where the vertex terms take over, and between cos² θ = 0.85 and 0.95, beyond which (nearly parallel
+   edges) the vertex terms alone represent a line contact by its two ends. The force includes the
+   gradient of the weight (the closest-point parameters' derivatives), so the term is conservative:
+   energy is kept where the weight changes during a contact.
 
 Separating-axis pre-test: the cores' 6 face axes with a 2 r_s margin reject pairs that cannot touch
 before any vertex is examined.
@@ -46,6 +47,7 @@ from twin.kernels import (
     P_MU_WALL,
     P_RS,
     P_WALLS,
+    bind_cache_to_sources,
 )
 
 
@@ -137,6 +139,43 @@ def fade(u, u0, u1):
         return 1.0
     x = (v - u0) / (u1 - u0)
     return x * x * (3.0 - 2.0 * x)
+
+
+@numba.njit(cache=True)
+def fade_slope(u, u0, u1):
+    """d fade / du."""
+    v = min(u, 1.0 - u)
+    if v <= u0 or v >= u1:
+        return 0.0
+    x = (v - u0) / (u1 - u0)
+    slope = 6.0 * x * (1.0 - x) / (u1 - u0)
+    return slope if u < 0.5 else -slope
+
+
+C2_PARALLEL = 0.95
+"""cos² of the angle between two edges beyond which the vertex terms alone carry their contact."""
+C2_CROSSED = 0.85
+"""cos² below which an edge–edge crossing counts fully."""
+
+
+@numba.njit(cache=True)
+def fade_parallel(c2):
+    """Weight of an edge–edge contact by the edges' cos² θ: 1 below C2_CROSSED, 0 beyond C2_PARALLEL."""
+    if c2 <= C2_CROSSED:
+        return 1.0
+    if c2 >= C2_PARALLEL:
+        return 0.0
+    x = (C2_PARALLEL - c2) / (C2_PARALLEL - C2_CROSSED)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@numba.njit(cache=True)
+def fade_parallel_slope(c2):
+    """d fade_parallel / d cos²."""
+    if c2 <= C2_CROSSED or c2 >= C2_PARALLEL:
+        return 0.0
+    x = (C2_PARALLEL - c2) / (C2_PARALLEL - C2_CROSSED)
+    return -6.0 * x * (1.0 - x) / (C2_PARALLEL - C2_CROSSED)
 
 
 @numba.njit(cache=True)
@@ -337,7 +376,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
                 if not (cand_a >> ea) & 1:
                     continue
                 aax = ea // 4
-                if abs(pm[p, 3 * aax + bax]) > 0.95:
+                if pm[p, 3 * aax + bax] ** 2 >= C2_PARALLEL:
                     continue
                 o1 = (aax + 1) % 3
                 o2 = (aax + 2) % 3
@@ -385,9 +424,14 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
                 elif t > 1.0:
                     t = 1.0
                     s = min(max((bb - cc) / aa, 0.0), 1.0)
-                w = fade(s, u0, u1) * fade(t, u0, u1)
+                ws = fade(s, u0, u1)
+                wt = fade(t, u0, u1)
+                cos2 = bb * bb / (aa * ee)
+                wc = fade_parallel(cos2)
+                w = ws * wt * wc
                 if w == 0.0:
                     continue
+                p00, p01, p02 = pa0, pa1, pa2
                 if aax == 0:
                     pa0 += 2.0 * h * s
                 elif aax == 1:
@@ -450,6 +494,75 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
                 tj0 -= rj1 * fz - rj2 * fy
                 tj1 -= rj2 * fx - rj0 * fz
                 tj2 -= rj0 * fy - rj1 * fx
+                # The weight's own gradient: U = w(s) w(t) w_c(cos²) ½ k δ² with s, t the closest-point
+                # parameters of the two edge lines. -∇U adds forces and torques on both cubes so that
+                # the edge term conserves energy (and momentum) like the vertex terms. Frame of i.
+                qe = 0.5 * kn * delta * delta
+                dws = fade_slope(s, u0, u1) * wt * wc * qe
+                dwt = ws * fade_slope(t, u0, u1) * wc * qe
+                dwc = ws * wt * fade_parallel_slope(cos2) * qe
+                u0x, u0y, u0z = 0.0, 0.0, 0.0
+                if aax == 0:
+                    u0x = 2.0 * h
+                elif aax == 1:
+                    u0y = 2.0 * h
+                else:
+                    u0z = 2.0 * h
+                a_, b_, c_, d1, e1 = aa, bb, ee, cc, ff
+                iden = 1.0 / den
+                # ∇ s and ∇ t with respect to P0 (start of i's edge), u (its vector), v (j's edge vector)
+                gps0 = (b_ * d20 - c_ * u0x) * iden
+                gps1 = (b_ * d21 - c_ * u0y) * iden
+                gps2 = (b_ * d22 - c_ * u0z) * iden
+                gpt0 = (a_ * d20 - b_ * u0x) * iden
+                gpt1 = (a_ * d21 - b_ * u0y) * iden
+                gpt2 = (a_ * d22 - b_ * u0z) * iden
+                gus0 = ((e1 * d20 - c_ * r0) - s * (2 * c_ * u0x - 2 * b_ * d20)) * iden
+                gus1 = ((e1 * d21 - c_ * r1) - s * (2 * c_ * u0y - 2 * b_ * d21)) * iden
+                gus2 = ((e1 * d22 - c_ * r2) - s * (2 * c_ * u0z - 2 * b_ * d22)) * iden
+                gut0 = ((2 * e1 * u0x - d1 * d20 - b_ * r0) - t * (2 * c_ * u0x - 2 * b_ * d20)) * iden
+                gut1 = ((2 * e1 * u0y - d1 * d21 - b_ * r1) - t * (2 * c_ * u0y - 2 * b_ * d21)) * iden
+                gut2 = ((2 * e1 * u0z - d1 * d22 - b_ * r2) - t * (2 * c_ * u0z - 2 * b_ * d22)) * iden
+                gvs0 = ((e1 * u0x + b_ * r0 - 2 * d1 * d20) - s * (2 * a_ * d20 - 2 * b_ * u0x)) * iden
+                gvs1 = ((e1 * u0y + b_ * r1 - 2 * d1 * d21) - s * (2 * a_ * d21 - 2 * b_ * u0y)) * iden
+                gvs2 = ((e1 * u0z + b_ * r2 - 2 * d1 * d22) - s * (2 * a_ * d22 - 2 * b_ * u0z)) * iden
+                gvt0 = ((a_ * r0 - d1 * u0x) - t * (2 * a_ * d20 - 2 * b_ * u0x)) * iden
+                gvt1 = ((a_ * r1 - d1 * u0y) - t * (2 * a_ * d21 - 2 * b_ * u0y)) * iden
+                gvt2 = ((a_ * r2 - d1 * u0z) - t * (2 * a_ * d22 - 2 * b_ * u0z)) * iden
+                ic = 2.0 * b_ / (a_ * c_)  # ∇_u cos² = ic v, ∇_v cos² = ic u
+                gP0 = dws * gps0 + dwt * gpt0
+                gP1 = dws * gps1 + dwt * gpt1
+                gP2 = dws * gps2 + dwt * gpt2
+                gU0 = dws * gus0 + dwt * gut0 + dwc * ic * d20
+                gU1 = dws * gus1 + dwt * gut1 + dwc * ic * d21
+                gU2 = dws * gus2 + dwt * gut2 + dwc * ic * d22
+                gV0 = dws * gvs0 + dwt * gvt0 + dwc * ic * u0x
+                gV1 = dws * gvs1 + dwt * gvt1 + dwc * ic * u0y
+                gV2 = dws * gvs2 + dwt * gvt2 + dwc * ic * u0z
+                # force on i: -∇_P0 U (moving i moves P0); on j: +∇_P0 U (moving j moves Q0 = -P0)
+                # torque on i about its centre: -(P0 × ∇_P0 U + u × ∇_u U); on j about its centre
+                # (at cA in i's frame): -((Q0 - cA) × ∇_Q0 U + v × ∇_v U), ∇_Q0 U = -∇_P0 U
+                ta0 = -((p01 * gP2 - p02 * gP1) + (u0y * gU2 - u0z * gU1))
+                ta1 = -((p02 * gP0 - p00 * gP2) + (u0z * gU0 - u0x * gU2))
+                ta2 = -((p00 * gP1 - p01 * gP0) + (u0x * gU1 - u0y * gU0))
+                s0, s1, s2 = q00 - pm[p, 9], q01 - pm[p, 10], q02 - pm[p, 11]
+                tb0 = -((-(s1 * gP2 - s2 * gP1)) + (d21 * gV2 - d22 * gV1))
+                tb1 = -((-(s2 * gP0 - s0 * gP2)) + (d22 * gV0 - d20 * gV2))
+                tb2 = -((-(s0 * gP1 - s1 * gP0)) + (d20 * gV1 - d21 * gV0))
+                for a in range(3):
+                    fi_a = -(R[i, a, 0] * gP0 + R[i, a, 1] * gP1 + R[i, a, 2] * gP2)
+                    if a == 0:
+                        fi0 += fi_a
+                    elif a == 1:
+                        fi1 += fi_a
+                    else:
+                        fi2 += fi_a
+                ti0 += R[i, 0, 0] * ta0 + R[i, 0, 1] * ta1 + R[i, 0, 2] * ta2
+                ti1 += R[i, 1, 0] * ta0 + R[i, 1, 1] * ta1 + R[i, 1, 2] * ta2
+                ti2 += R[i, 2, 0] * ta0 + R[i, 2, 1] * ta1 + R[i, 2, 2] * ta2
+                tj0 += R[i, 0, 0] * tb0 + R[i, 0, 1] * tb1 + R[i, 0, 2] * tb2
+                tj1 += R[i, 1, 0] * tb0 + R[i, 1, 1] * tb1 + R[i, 1, 2] * tb2
+                tj2 += R[i, 2, 0] * tb0 + R[i, 2, 1] * tb1 + R[i, 2, 2] * tb2
         for sl in range(EDGE_SLOTS):
             if (had >> 16) & 1 and ekey[p, sl] >= 0 and not (touched >> sl) & 1:
                 ekey[p, sl] = -1
@@ -554,3 +667,6 @@ def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, t
         frc[i, 0], frc[i, 1], frc[i, 2] = f0, f1, f2
         trq[i, 0], trq[i, 1], trq[i, 2] = t0, t1, t2
         wen[i] = energy
+
+
+bind_cache_to_sources(globals())

@@ -21,7 +21,7 @@ import numba
 from numba import prange
 
 from drivers.protocol import plate_state
-from twin.kernels import P_GX, P_GY, P_GZ, P_H, P_INERTIA, P_MASS, P_REBUILD, P_VLIM
+from twin.kernels import P_GX, P_GY, P_GZ, P_H, P_INERTIA, P_MASS, P_REBUILD, P_VLIM, bind_cache_to_sources
 from twin.kernels.contacts import pair_block, wall_block
 
 STATUS_OK, STATUS_BAD, STATUS_REBUILD = 0, 1, 2
@@ -241,3 +241,6 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, r
             out[0], out[1], out[2] = s + 1, status, zf
             return
     out[0], out[1], out[2] = n_steps, 0, zf
+
+
+bind_cache_to_sources(globals())

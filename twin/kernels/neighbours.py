@@ -12,6 +12,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from twin.kernels import bind_cache_to_sources
+
 
 @numba.njit(cache=True)
 def build_pairs(pos, cutoff, lx, ly):
@@ -107,3 +109,6 @@ def carry_history(old_pairs, new_pairs, n, old_vh, old_ek, old_eh, old_act,
             new_ek[q] = old_ek[p]
             new_eh[q] = old_eh[p]
             new_act[q] = old_act[p]
+
+
+bind_cache_to_sources(globals())
