@@ -8,7 +8,8 @@ Measured per page load (Chromium's clock, ms from navigation start):
 
 - ``first_render_ms``: every plot drawn with all data read so far (``document.body.dataset.firstRenderMs``,
   set by web/run.js after the REST reads and Plotly's draws);
-- ``zoom_ms``: a zoom of the Γ(t) axis (``Plotly.relayout``) until Φ_s(t) and N_c(t) have followed;
+- ``zoom_ms``: a zoom of the Γ(t) axis (``Plotly.relayout``) until Φ_s(t) and N_c(t) have followed
+  and every time plot has been redrawn with the samples picked for the new window;
 - ``append_ms``: 1000 new Γ samples appended and redrawn, as a live batch would be.
 
 Medians over ``--repeats`` loads are printed and saved to benchmarks/results/web_first_render.json. The
@@ -107,6 +108,7 @@ def measure(base: str, run_id: int, repeats: int, shots: Path | None = None) -> 
             dom_ready = page.evaluate(
                 "performance.getEntriesByType('navigation')[0].domContentLoadedEventEnd")
             points = int(page.get_attribute('[data-plot="gamma"]', "data-points"))
+            drawn = int(page.get_attribute('[data-plot="gamma"]', "data-drawn"))
             # the zoom as the page does it: Γ(t) zoomed, Φ_s(t) and N_c(t) follow; timed until all are drawn
             zoom = page.evaluate("""async () => {
                 const divs = ['gamma', 'phi_s', 'n_c'].map(
@@ -115,7 +117,7 @@ def measure(base: str, run_id: int, repeats: int, shots: Path | None = None) -> 
                 await Plotly.relayout(divs[0], {'xaxis.range': [20, 60]});
                 await new Promise((ok) => {
                     const wait = () => divs.every((d) => d.layout.xaxis.range[0] === 20)
-                        ? ok() : setTimeout(wait, 1);
+                        && window.shakelabAxes.pending === 0 ? ok() : setTimeout(wait, 1);
                     wait(); });
                 return performance.now() - t0; }""")
             append = page.evaluate("""async () => {
@@ -130,7 +132,7 @@ def measure(base: str, run_id: int, repeats: int, shots: Path | None = None) -> 
             if shots is not None:
                 page.screenshot(path=str(shots), full_page=True)
             out.append({"first_render_ms": first, "dom_ready_ms": dom_ready, "zoom_ms": zoom,
-                        "append_ms": append, "points": points})
+                        "append_ms": append, "points": points, "drawn_points": drawn})
             ctx.close()
         browser.close()
     return out

@@ -35,7 +35,12 @@
   /** Keeps the time axes of every registered plot in step (one run, or bench + twin of a pair). */
   class TimeAxes {
     // `range` is the window every time plot shows now (live redraws keep it); `home` the initial one
-    constructor() { this.divs = []; this.busy = false; this.range = null; this.home = null; }
+    constructor() {
+      this.divs = []; this.busy = false; this.range = null; this.home = null;
+      this.listeners = [];  // views that redraw (re-decimate) their series for a new window
+      this.pending = 0;     // redraws for a window change still under way
+    }
+    onChange(fn) { this.listeners.push(fn); }
     add(div) {
       this.divs.push(div);
       div.on("plotly_relayout", (ev) => {
@@ -47,8 +52,11 @@
         if (!update) return;
         this.range = update["xaxis.range"] ? [...update["xaxis.range"]] : null;
         this.busy = true;
+        this.pending++;
         Promise.all(this.divs.filter((d) => d !== div).map((d) => Plotly.relayout(d, update)))
-          .finally(() => { this.busy = false; });
+          .finally(() => { this.busy = false; })
+          .then(() => Promise.all(this.listeners.map((fn) => fn())))
+          .finally(() => { this.pending--; });
       });
     }
     /** The initial shared window: from the earliest preparation to the latest planned end. */
@@ -58,6 +66,40 @@
       this.home = [lo, hi];
       this.range = [lo, hi];
     }
+  }
+
+  const DRAW_BUCKETS = 1500;  // a plot ~1000 px wide: beyond ~2 points per pixel column nothing more shows
+
+  /**
+   * The samples of a time series worth drawing in the window `range` (s): all of them when few, else
+   * the minimum and maximum of each of DRAW_BUCKETS slices, so spikes and steps survive while the SVG
+   * path stays a few thousand points however long the run. Gaps (null) are kept as gaps.
+   */
+  function decimate(t, v, range) {
+    let i0 = 0, i1 = t.length;
+    if (range) {
+      const lower = (x) => { let lo = 0, hi = t.length; while (lo < hi) { const m = (lo + hi) >> 1; if (t[m] < x) lo = m + 1; else hi = m; } return lo; };
+      i0 = Math.max(0, lower(range[0]) - 1);
+      i1 = Math.min(t.length, lower(range[1]) + 1);
+    }
+    if (i1 - i0 <= 2 * DRAW_BUCKETS) return { x: t.slice(i0, i1), y: v.slice(i0, i1) };
+    const x = [], y = [];
+    const step = (i1 - i0) / DRAW_BUCKETS;
+    for (let b = 0; b < DRAW_BUCKETS; b++) {
+      const a = i0 + Math.floor(b * step), e = Math.min(i1, i0 + Math.floor((b + 1) * step));
+      let lo = -1, hi = -1;
+      for (let i = a; i < e; i++) {
+        const val = v[i];
+        if (val === null || !Number.isFinite(val)) continue;
+        if (lo < 0 || val < v[lo]) lo = i;
+        if (hi < 0 || val > v[hi]) hi = i;
+      }
+      if (lo < 0) { x.push(t[a]); y.push(null); continue; }
+      const first = Math.min(lo, hi), second = Math.max(lo, hi);
+      x.push(t[first]); y.push(v[first]);
+      if (second !== first) { x.push(t[second]); y.push(v[second]); }
+    }
+    return { x, y };
   }
 
   /** The protocol's Γ as a step line: segments (gamma, f_hz, duration_s), t = 0 at segment quench_index. */
@@ -99,6 +141,7 @@
       this.side = null;
       this.dirty = new Set();
       this.lastFit = 0;
+      this.fitN = -1;              // the number of Φ_s samples the JMAK overlay was fitted to
       this.fit = null;
       this.clock = null;           // {t_s, at, rtf}: extrapolates the run's time between status messages
       this.queue = null;           // stream messages held back until the REST reads are in
@@ -162,6 +205,8 @@
         xaxis: { title: { text: "r (mm)" } }, yaxis: { title: { text: "g" } }, uirevision: "keep",
         legend: LEGEND,
       }, PLOT_CONFIG);
+      // a new window re-picks the samples worth drawing (see decimate)
+      this.axes.onChange(() => { this.dirty.add("gamma").add("phi_s").add("n_c"); return this.redraw(); });
       this.wireControls();
       this.renderHead();
       this.markDirty("gamma", "phi_s", "n_c", "rdf");
@@ -323,7 +368,7 @@
       } else if (type === "events") this.addEvents(data.items);
       else if (type === "rdf") this.addRdf([data]);
       else if (type === "frame") this.addFrames([data]);
-      else if (type === "end") this.renderHead();
+      else if (type === "end") { this.renderHead(); this.markDirty("phi_s"); }  // the final JMAK fit
     }
 
     addEvents(items) {
@@ -403,8 +448,10 @@
       const cmd = commanded(r.protocol);
       if (cmd) traces.push({ x: cmd.t, y: cmd.g, mode: "lines", line: { shape: "hv", color: "#667085", dash: "dot", width: 1.5 },
         name: r.protocol.label === "bench-measured" ? "Γ drive (bench-measured)" : "Γ commanded (protocol)" });
-      traces.push({ x: s.t, y: s.v, type: "scatter", mode: s.t.length > 300 ? "lines" : "lines+markers", marker: { size: 4 },
+      const dg = decimate(s.t, s.v, this.axes.range);
+      traces.push({ x: dg.x, y: dg.y, type: "scatter", mode: s.t.length > 300 ? "lines" : "lines+markers", marker: { size: 4 },
         name: `Γ measured (${s.t.length})`, line: { color: "#2563eb", width: 1.5 } });
+      this.plotDiv("gamma").dataset.drawn = String(dg.x.length);
       const band = (x0, x1, g, label) => ({
         type: "rect", xref: "x", yref: "y", x0, x1, y0: g * (1 - GAMMA_BAND), y1: g * (1 + GAMMA_BAND),
         fillcolor: "rgba(6,118,71,.12)", line: { width: 0 }, layer: "below", name: label,
@@ -425,13 +472,17 @@
 
     drawPhi() {
       const s = this.series.phi_s;
-      const traces = [{ x: s.t, y: s.v, type: "scatter", mode: s.t.length > 300 ? "lines" : "lines+markers", marker: { size: 4 },
+      const dp = decimate(s.t, s.v, this.axes.range);
+      const traces = [{ x: dp.x, y: dp.y, type: "scatter", mode: s.t.length > 300 ? "lines" : "lines+markers", marker: { size: 4 },
         name: `Φ_s (${s.t.length})`, line: { color: "#2563eb", width: 1.5 } }];
+      this.plotDiv("phi_s").dataset.drawn = String(dp.x.length);
       const nowMs = performance.now();
       const done = !S.ACTIVE.has(this.run.status);
-      if (s.t.length && (nowMs - this.lastFit > FIT_MS || done)) {
+      // refit only for new samples: at most every FIT_MS while live, once more when the run is over
+      if (s.t.length && s.t.length !== this.fitN && (nowMs - this.lastFit > FIT_MS || done)) {
         this.fit = jmak.fit(s.t, s.v);
         this.lastFit = nowMs;
+        this.fitN = s.t.length;
       } else if (!s.t.length) this.fit = { reason: "no samples yet" };
       const f = this.fit;
       const fitEl = this.q("fit");
@@ -452,7 +503,9 @@
 
     drawNc() {
       const s = this.series.n_c;
-      const traces = [{ x: s.t, y: s.v, type: "scatter", mode: "lines", line: { shape: "hv", color: "#2563eb" }, name: `N_c (${s.t.length})` }];
+      const dn = decimate(s.t, s.v, this.axes.range);
+      const traces = [{ x: dn.x, y: dn.y, type: "scatter", mode: "lines", line: { shape: "hv", color: "#2563eb" }, name: `N_c (${s.t.length})` }];
+      this.plotDiv("n_c").dataset.drawn = String(dn.x.length);
       const escapes = [...this.events.values()].filter((e) => e.kind === "cube_escaped").sort((a, b) => a.t_s - b.t_s);
       if (escapes.length) {
         // the twin's events carry N_c after the escape; a by-eye mark counts itself
@@ -550,6 +603,7 @@
         const views = [new RunView(root.querySelector('[data-side="bench"]'), bench, axes, { compact: true }),
           new RunView(root.querySelector('[data-side="twin"]'), twin, axes, { compact: true })];
         window.shakelabViews = views;
+        window.shakelabAxes = axes;
         await Promise.all(views.map((v) => v.load()));
         firstRendered();
         return;
@@ -559,6 +613,7 @@
     root.innerHTML = "<div></div>";
     const view = new RunView(root.firstElementChild, run, axes);
     window.shakelabViews = [view];
+    window.shakelabAxes = axes;
     await view.load();
     firstRendered();
   }
