@@ -241,3 +241,19 @@ def test_real_bench_without_ports_is_refused_clearly():
         open_bench("lab")
     with pytest.raises(SetpointError, match="generators='pasco'"):
         BenchConfig(generators="pasco")
+
+
+def test_simulated_plate_motion_matches_the_shared_protocol_in_steady_state():
+    from drivers.protocol import QuenchProtocol as QP
+    from drivers.sim.shaker import Shaker
+
+    shaker = Shaker()
+    shaker.set_drive(0.0, 0.5, 125.0, 0.0)  # 1.0 Vpp at 125 Hz
+    commanded = QP.quench(1.68, 3.36, prep_s=10.0, duration_s=1.0).plate()
+    t = np.linspace(2.0, 2.1, 20001)  # transient long gone
+    z_sim = shaker.state(t)[0]
+    z_cmd = commanded.state(t - 10.0)[0]  # the protocol's preparation segment
+    assert np.ptp(z_sim) / 2 == pytest.approx(np.ptp(z_cmd) / 2, rel=1e-3)
+    assert np.ptp(z_sim) / 2 == pytest.approx(26.7e-6, rel=0.01)  # hardware.md: A ≈ 26.7 µm at Γ₀
+    z, v, a = shaker.state(2.0)
+    assert isinstance(z, float) and (z, v, a) == tuple(float(x[0]) for x in shaker.state(np.array([2.0])))

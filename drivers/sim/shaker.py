@@ -103,12 +103,20 @@ class Shaker:
         self._pieces.append((t, amplitude_v, w, phase, c1, c2, zc))
 
     def _state_scalar(self, t: float) -> tuple[float, float]:
-        z, v, _ = self.state(np.array([t]))
-        return float(z[0]), float(v[0])
+        z, v, _ = self.state(t)
+        return z, v
 
-    def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Plate (z [m], v [m/s], a [m/s²]) at times t [s]; times must not precede pieces since replaced."""
-        t = np.asarray(t, dtype=np.float64)
+    def state(self, t):
+        """Plate (z [m], v [m/s], a [m/s²]) at time(s) t [s, bench clock]; the same call as
+        :meth:`drivers.protocol.PlateMotion.state` (scalars in, floats out), so the motion the
+        simulated bench produces can stand where the commanded motion does."""
+        t_in = np.asarray(t, dtype=np.float64)
+        z, v, a = self._state(np.atleast_1d(t_in).ravel())
+        if t_in.ndim == 0:
+            return float(z[0]), float(v[0]), float(a[0])
+        return z.reshape(t_in.shape), v.reshape(t_in.shape), a.reshape(t_in.shape)
+
+    def _state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         z = np.zeros_like(t)
         v = np.zeros_like(t)
         a = np.zeros_like(t)
