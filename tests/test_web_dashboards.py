@@ -304,3 +304,37 @@ def test_bench_run_from_the_form_streams_gamma_and_takes_by_eye_marks(service, p
     assert "escape events (1)" in names
     assert "cube 17 hopped" in page.text_content('[data-role="events"] tr[data-kind="note"]')
     _shot(page, "run-bench-completed")
+
+
+def test_live_series_keep_each_sample_once_and_thin_without_losing_extremes(service, page):
+    page.goto(f"{service}/web/run.html")
+    got = page.evaluate("""() => {
+        const s = new liveSeries.SeriesStore();
+        const first = s.add([0, 1, 2], [5, 6, 7], null);
+        const replay = s.add([1, 2, 3, 4], [6, 7, 8, 9], [0.1, 0.1, 0.1, 0.1]);   // overlaps, then new
+        const n = 100000, t = [], v = [];
+        for (let i = 0; i < n; i++) { t.push(i * 1e-3); v.push(Math.sin(i * 1e-3)); }
+        v[54321] = 40; v[77777] = -40;                       // single-sample spikes
+        v[12345] = null;                                     // a missing sample: inside a slice
+        const all = liveSeries.decimate(t, v, null);
+        const win = liveSeries.decimate(t, v, [50, 51]);     // 1000 samples: drawn as they are
+        const ys = all.y.filter((y) => y !== null);
+        for (let i = 30000; i < 31000; i++) v[i] = null;       // a hole longer than a slice
+        const holed = liveSeries.decimate(t, v, null);
+        return {first, replay, t: s.t, sigma: s.sigma, n: all.x.length, max: Math.max(...ys),
+                min: Math.min(...ys), sorted: all.x.every((x, i) => i === 0 || x > all.x[i - 1]),
+                spikeAt: all.x[all.y.indexOf(40)], win0: win.x[0], win1: win.x[win.x.length - 1],
+                winN: win.x.length, buckets: liveSeries.DRAW_BUCKETS, gaps: all.y.includes(null),
+                holeGaps: holed.y.includes(null)};
+    }""")
+    assert (got["first"], got["replay"]) == (3, 2)
+    assert got["t"] == [0, 1, 2, 3, 4]
+    assert got["sigma"] == [None, None, None, 0.1, 0.1]
+    assert got["n"] <= 2 * got["buckets"]
+    assert (got["max"], got["min"]) == (40, -40)
+    assert got["spikeAt"] == pytest.approx(54.321)
+    assert got["sorted"]
+    # the window keeps one sample either side so the line runs to the plot's edges
+    assert got["win0"] == pytest.approx(49.999) and got["win1"] == pytest.approx(51.0)
+    assert got["winN"] == 1002
+    assert not got["gaps"] and got["holeGaps"]

@@ -12,25 +12,8 @@
   const FIT_MS = 2000;         // the JMAK overlay is refitted at most every 2 s
   const SERIES = ["gamma", "phi_s", "n_c"];
   const LEGEND = { orientation: "h", x: 1, xanchor: "right", y: 1.02, yanchor: "bottom", font: { size: 11 } };
+  const { SeriesStore, decimate } = liveSeries;
   const PLOT_CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ["select2d", "lasso2d"] };
-
-  /** Time-ordered samples of one series; drops anything not newer than what it holds (replays). */
-  class SeriesStore {
-    constructor() { this.t = []; this.v = []; this.sigma = null; this.cursor = 0; }
-    get lastT() { return this.t.length ? this.t[this.t.length - 1] : -Infinity; }
-    /** Append the samples newer than the last one held; returns how many were new. */
-    add(t, v, sigma) {
-      let added = 0;
-      for (let i = 0; i < t.length; i++) {
-        if (this.t.length && !(t[i] > this.lastT)) continue;
-        this.t.push(t[i]);
-        this.v.push(v[i]);
-        if (sigma) { (this.sigma ||= []).push(sigma[i]); }
-        added++;
-      }
-      return added;
-    }
-  }
 
   /** Keeps the time axes of every registered plot in step (one run, or bench + twin of a pair). */
   class TimeAxes {
@@ -66,40 +49,6 @@
       this.home = [lo, hi];
       this.range = [lo, hi];
     }
-  }
-
-  const DRAW_BUCKETS = 1500;  // a plot ~1000 px wide: beyond ~2 points per pixel column nothing more shows
-
-  /**
-   * The samples of a time series worth drawing in the window `range` (s): all of them when few, else
-   * the minimum and maximum of each of DRAW_BUCKETS slices, so spikes and steps survive while the SVG
-   * path stays a few thousand points however long the run. Gaps (null) are kept as gaps.
-   */
-  function decimate(t, v, range) {
-    let i0 = 0, i1 = t.length;
-    if (range) {
-      const lower = (x) => { let lo = 0, hi = t.length; while (lo < hi) { const m = (lo + hi) >> 1; if (t[m] < x) lo = m + 1; else hi = m; } return lo; };
-      i0 = Math.max(0, lower(range[0]) - 1);
-      i1 = Math.min(t.length, lower(range[1]) + 1);
-    }
-    if (i1 - i0 <= 2 * DRAW_BUCKETS) return { x: t.slice(i0, i1), y: v.slice(i0, i1) };
-    const x = [], y = [];
-    const step = (i1 - i0) / DRAW_BUCKETS;
-    for (let b = 0; b < DRAW_BUCKETS; b++) {
-      const a = i0 + Math.floor(b * step), e = Math.min(i1, i0 + Math.floor((b + 1) * step));
-      let lo = -1, hi = -1;
-      for (let i = a; i < e; i++) {
-        const val = v[i];
-        if (val === null || !Number.isFinite(val)) continue;
-        if (lo < 0 || val < v[lo]) lo = i;
-        if (hi < 0 || val > v[hi]) hi = i;
-      }
-      if (lo < 0) { x.push(t[a]); y.push(null); continue; }
-      const first = Math.min(lo, hi), second = Math.max(lo, hi);
-      x.push(t[first]); y.push(v[first]);
-      if (second !== first) { x.push(t[second]); y.push(v[second]); }
-    }
-    return { x, y };
   }
 
   /** The protocol's Γ as a step line: segments (gamma, f_hz, duration_s), t = 0 at segment quench_index. */
