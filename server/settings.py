@@ -41,7 +41,8 @@ class Settings(BaseSettings):
         description="who confirms manual generator settings on the simulated bench: its simulated operator, "
                     "or a person through POST /api/runs/{id}/confirm (the real bench always asks the latter)")
     sample_trace: Path | None = Field(
-        default=None, description="test hook: a file where the store logs every batch of samples it accepts")
+        default=None, description="test hook: a file where the store logs the samples it accepts, and each "
+                                  "batch it takes for a commit and commits")
 
     @field_validator("host")
     @classmethod

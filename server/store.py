@@ -108,13 +108,22 @@ class Store:
             self._wake.clear()
             self._commit_pending()
 
+    def _trace(self, what: str) -> None:
+        # os.write, not a buffered file: the line is the kernel's once written, a kill -9 cannot lose it
+        os.write(self._trace_fd, f"{time.time():.6f} {what}\n".encode())
+
     def _commit_pending(self) -> None:
         with self._lock:
             batch, self._batch = self._batch, _Batch()
             upto = self._submitted
+            if self._trace_fd is not None and batch.samples:
+                for run_id, name in batch.samples:
+                    self._trace(f"swap {run_id} {name} {self._trace_counts[(run_id, name)]}")
         if not batch.empty():
             try:
                 self._write(batch)
+                if self._trace_fd is not None and batch.samples:
+                    self._trace("commit")
             except Exception as exc:  # noqa: BLE001 - a bad batch must not stop the writer
                 self.last_write_error = f"{type(exc).__name__}: {exc}"
                 log.exception("store: a batch could not be written and was dropped")
@@ -184,12 +193,12 @@ class Store:
             ts.append(t)
             vs.append(v)
             sigmas.append(sig)
+            if self._trace_fd is not None:
+                self._trace_counts[(run_id, name)] += t.size
+                self._trace(f"accept {run_id} {name} {self._trace_counts[(run_id, name)]}")
 
         self._submit(fill)
-        if self._trace_fd is not None:
-            self._trace_counts[(run_id, name)] += t.size
-            os.write(self._trace_fd, f"{time.time():.6f} {run_id} {name} "
-                                     f"{self._trace_counts[(run_id, name)]}\n".encode())
+
 
     def add_event(self, run_id: int, t_s: float | None, kind: str, detail: dict | None = None,
                   source: str = "run") -> None:

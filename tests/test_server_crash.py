@@ -3,10 +3,12 @@ and a bench run are live. At the next start both runs are ``interrupted``, their
 each series has lost at most the one batch the writer had not yet committed. The orphaned twin worker
 process stops by itself.
 
-What the service had accepted is known from the store's sample trace (``SHAKELAB_SAMPLE_TRACE``: one
-line "wall-time run series cumulative-count" per accepted batch of samples, written with ``os.write``
-so it survives the kill). Every sample accepted more than one flush interval (plus the commit's own
-time) before the kill must be in the database."""
+What the service had accepted and batched is known from the store's trace (``SHAKELAB_SAMPLE_TRACE``,
+written with ``os.write`` so that it survives the kill): an ``accept`` line per delivery with the
+series' cumulative count, a ``swap`` line per series when the writer takes a batch (count so far), a
+``commit`` line when that batch is in the database. After the restart each series holds exactly the
+samples up to its last committed batch (or, if the kill hit a commit, up to the batch before): only
+the batch in flight and the one being collected can be lost, and batches are taken every 0.5 s."""
 
 import os
 import signal
@@ -29,7 +31,6 @@ pytest.importorskip("twin.engine")
 
 ROOT = Path(__file__).resolve().parents[1]
 FLUSH_S = 0.5
-COMMIT_SLACK_S = 0.3  # a batch's own commit time on a busy 2-core machine
 TOKEN = "crash-token"
 
 
@@ -107,10 +108,21 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
     finally:
         os.killpg(service.pid, signal.SIGKILL)  # whatever is left of the session
 
-    accepted = defaultdict(list)  # (run, series) -> [(wall time, cumulative count)]
-    for line in trace.read_text().splitlines():
-        t, run, name, total = line.split()
-        accepted[(int(run), name)].append((float(t), int(total)))
+    lines = [line.split() for line in trace.read_text().splitlines()]
+    produced, swaps, commits = {}, defaultdict(list), []
+    for k, (t, what, *rest) in enumerate(lines):
+        if what == "accept":
+            produced[(int(rest[0]), rest[1])] = int(rest[2])
+        elif what == "swap":
+            swaps[(int(rest[0]), rest[1])].append((k, int(rest[2]), float(t)))
+        elif what == "commit":
+            commits.append(k)
+    swap_times = sorted({float(t) for t, what, *_ in lines if what == "swap"})
+    assert len(swap_times) >= 4
+    # batches are taken every flush interval (a loaded machine may stretch it, not double it)
+    assert sorted(b - a for a, b in zip(swap_times, swap_times[1:], strict=False))[
+        len(swap_times) // 2 - 1] < 2 * FLUSH_S
+    assert t_kill - swap_times[-1] < 4 * FLUSH_S  # the writer was batching up to the kill
 
     with TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN))) as client:
         for run_id in (twin, bench):
@@ -118,12 +130,19 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
             assert run["status"] == "interrupted"
             assert "stopped" in run["error"]
         checked = 0
-        for (run_id, name), points in accepted.items():
+        for key, total in produced.items():
+            run_id, name = key
             stored = len(client.get(f"/api/runs/{run_id}/series/{name}").json()["t"])
-            produced = points[-1][1]
-            must_have = max([n for t, n in points if t <= t_kill - FLUSH_S - COMMIT_SLACK_S], default=0)
-            assert must_have <= stored <= produced, (run_id, name, must_have, stored, produced)
-            # the store commits whole batches of whole deliveries
-            assert stored == 0 or stored in {n for _, n in points}
+            history = swaps[key]
+            k_last, last, _ = history[-1] if history else (-1, 0, 0.0)
+            before = history[-2][1] if len(history) > 1 else 0
+            if any(c > k_last for c in commits):
+                # the last batch with this series was committed: exactly it is stored; only what was
+                # collected after it (less than one flush interval's worth) is lost
+                assert stored == last, (key, stored, last, total)
+            else:
+                # killed while that batch was being committed: it is either in or out, whole
+                assert stored in (before, last), (key, stored, before, last, total)
+            assert stored <= total
             checked += name in ("gamma", "phi_s") and stored > 0
-        assert checked == 2, accepted.keys()
+        assert checked == 2, produced
