@@ -145,6 +145,7 @@ def main() -> None:
             "python": platform.python_version(),
             "cpu_count": os.cpu_count(),
             "processor": platform.processor() or platform.machine(),
+            "load_average_1_5_15_at_end": os.getloadavg(),  # a shared machine: context for the CPU %
         },
     }
     (RESULTS / "bench_stream.json").write_text(json.dumps(out, indent=2))
