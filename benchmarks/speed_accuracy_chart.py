@@ -25,20 +25,44 @@ setting measured gets them exactly (errors < 1e-10), which a log axis cannot sho
 FLOOR = 1e-6
 
 
+RAW_WALL_KNOBS = ("threads", "frame_interval")
+"""Knobs whose cost is not in the step count: plotted at their measured wall time."""
+
+
+def _cube_steps(p: dict) -> float:
+    lat = p["value"] if p["knob"] == "lattice" else (10 if p["family"] == "layer" else 1)
+    return p["steps"] * lat * lat
+
+
 def load() -> dict:
+    """Points and presets with ``cost_s``: the work (cube-steps) at the family's median measured rate —
+    the machine was shared (load 13–18 on 2 cores) and raw wall times scatter by 2× for the same work —
+    except for threads and frame interval, whose measured wall time is the point."""
     points = []
     path = RESULTS / "speed_accuracy.jsonl"
     if path.exists():
         points = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    points = [p for p in points if "errors" in p]
+    rate = {}
+    for fam in ("cube", "layer"):
+        rs = sorted(_cube_steps(p) / p["wall_s"] for p in points if p["family"] == fam)
+        rate[fam] = rs[len(rs) // 2] if rs else None
+    for p in points:
+        p["cost_s"] = p["wall_s"] if p["knob"] in RAW_WALL_KNOBS else _cube_steps(p) / rate[p["family"]]
+    # the dt = 0.1 point is the reference run itself (zero error by construction)
+    points = [p for p in points if not (p["knob"] == "dt" and p["value"] == 0.1)]
     pj = RESULTS / "presets.json"
     presets = json.loads(pj.read_text()) if pj.exists() else {}
     compact_presets = {}
     for name, p in presets.get("presets", {}).items():
+        steps = sum(s["steps"] for s in p["scenes"].values())
         compact_presets[name] = {"settings": p["settings"], "errors": p["errors"], "cost": p["cost"],
-                                 "wall_s": sum(s["wall_s"] for s in p["scenes"].values())}
+                                 "wall_s": sum(s["wall_s"] for s in p["scenes"].values()),
+                                 "cost_s": steps / rate["cube"] if rate["cube"] else None}
     return {"points": [{k: v for k, v in p.items() if k != "values"} for p in points],
-            "presets": compact_presets, "machine": presets.get("machine"),
-            "note": presets.get("note")}
+            "presets": compact_presets, "machine": presets.get("machine"), "rates": rate,
+            "note": "cost = cube-steps at the median measured rate (threads, frame interval: measured "
+                    "wall time); machine shared while measuring"}
 
 
 def pareto(xy: list[tuple[float, float]]) -> list[tuple[float, float]]:
@@ -64,16 +88,16 @@ def figure(data: dict):
         row, col = i // 3 + 1, i % 3 + 1
         pts = [p for p in data["points"] if p["family"] == fam and "errors" in p and obs in p["errors"]]
         for knob, colour in palette.items():
-            sel = sorted((p for p in pts if p["knob"] == knob), key=lambda p: p["wall_s"])
+            sel = sorted((p for p in pts if p["knob"] == knob), key=lambda p: p["cost_s"])
             if not sel:
                 continue
             fig.add_trace(go.Scatter(
-                x=[p["wall_s"] for p in sel], y=[max(p["errors"][obs], FLOOR) for p in sel],
+                x=[p["cost_s"] for p in sel], y=[max(p["errors"][obs], FLOOR) for p in sel],
                 mode="lines+markers", name=knob, legendgroup=knob, showlegend=knob not in shown,
                 line={"color": colour}, text=[f"{knob} = {p['value']}" for p in sel],
-                hovertemplate="%{text}<br>wall %{x:.3g} s<br>error %{y:.3g}"), row=row, col=col)
+                hovertemplate="%{text}<br>cost %{x:.3g} s<br>error %{y:.3g}"), row=row, col=col)
             shown.add(knob)
-        front = pareto([(p["wall_s"], max(p["errors"][obs], FLOOR)) for p in pts])
+        front = pareto([(p["cost_s"], max(p["errors"][obs], FLOOR)) for p in pts])
         if front:
             fig.add_trace(go.Scatter(x=[f[0] for f in front], y=[f[1] for f in front], mode="lines",
                                      line={"color": "#000", "dash": "dot", "shape": "hv"},
@@ -86,12 +110,12 @@ def figure(data: dict):
                 if obs not in p["errors"]:
                     continue
                 fig.add_trace(go.Scatter(
-                    x=[p["wall_s"]], y=[max(p["errors"][obs], FLOOR)], mode="markers+text",
+                    x=[p["cost_s"]], y=[max(p["errors"][obs], FLOOR)], mode="markers+text",
                     marker={"symbol": "star", "size": 14, "color": "#212121"}, text=[name],
                     textposition="top center", name="presets", legendgroup="presets",
                     showlegend="presets" not in shown), row=row, col=col)
                 shown.add("presets")
-    fig.update_xaxes(type="log", title_text="wall time, s")
+    fig.update_xaxes(type="log", title_text="wall time, s (work at the median rate)")
     fig.update_yaxes(type="log", title_text="error")
     fig.update_layout(title="Twin: error against wall time (errors vs the converged reference run; "
                       "machine shared while measuring)", height=820, width=1250)

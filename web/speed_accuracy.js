@@ -44,24 +44,24 @@
     const pts = data.points.filter((p) => p.family === fam && p.errors && obs in p.errors);
     const traces = [];
     for (const [knob, colour] of Object.entries(COLOURS)) {
-      const sel = pts.filter((p) => p.knob === knob).sort((a, b) => a.wall_s - b.wall_s);
+      const sel = pts.filter((p) => p.knob === knob).sort((a, b) => a.cost_s - b.cost_s);
       if (!sel.length) continue;
-      traces.push({ x: sel.map((p) => p.wall_s), y: sel.map((p) => Math.max(p.errors[obs], FLOOR)),
+      traces.push({ x: sel.map((p) => p.cost_s), y: sel.map((p) => Math.max(p.errors[obs], FLOOR)),
         mode: "lines+markers", name: knob, line: { color: colour }, text: sel.map((p) => `${knob} = ${p.value}`),
-        hovertemplate: "%{text}<br>wall %{x:.3g} s<br>error %{y:.3g}<extra></extra>" });
+        hovertemplate: "%{text}<br>cost %{x:.3g} s<br>error %{y:.3g}<extra></extra>" });
     }
-    const front = pareto(pts.map((p) => [p.wall_s, Math.max(p.errors[obs], FLOOR)]));
+    const front = pareto(pts.map((p) => [p.cost_s, Math.max(p.errors[obs], FLOOR)]));
     if (front.length) traces.push({ x: front.map((f) => f[0]), y: front.map((f) => f[1]), mode: "lines",
       name: "Pareto front", line: { color: "#000", dash: "dot", shape: "hv" } });
     if (fam === "cube") {
       const names = Object.keys(data.presets).filter((n) => obs in data.presets[n].errors);
-      traces.push({ x: names.map((n) => data.presets[n].wall_s),
+      traces.push({ x: names.map((n) => data.presets[n].cost_s),
         y: names.map((n) => Math.max(data.presets[n].errors[obs], FLOOR)), mode: "markers+text", text: names,
         textposition: "top center", name: "presets", marker: { symbol: "star", size: 14, color: "#212121" } });
     }
     Plotly.newPlot(div.querySelector(".plot"), traces, {
       title: { text: `${obs} (${fam} scenes)` }, margin: { t: 40, r: 10, b: 45, l: 60 },
-      xaxis: { type: "log", title: { text: "wall time, s" } }, yaxis: { type: "log", title: { text: "error" } },
+      xaxis: { type: "log", title: { text: "wall time, s (work at the median rate)" } }, yaxis: { type: "log", title: { text: "error" } },
       legend: { orientation: "h", y: 1.15 } }, { responsive: true, displaylogo: false });
   }
 
