@@ -117,7 +117,11 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
             swaps[(int(rest[0]), rest[1])].append((k, int(rest[2]), float(t)))
         elif what == "commit":
             commits.append(k)
-    swap_times = sorted({float(t) for t, what, *_ in lines if what == "swap"})
+    swap_times, taking = [], False  # when each batch was taken: its first swap line
+    for t, what, *_ in lines:
+        if what == "swap" and not taking:
+            swap_times.append(float(t))
+        taking = what == "swap" or (taking and what == "accept")
     assert len(swap_times) >= 4
     # batches are taken every flush interval (a loaded machine may stretch it, not double it)
     assert sorted(b - a for a, b in zip(swap_times, swap_times[1:], strict=False))[
