@@ -154,6 +154,8 @@ class _Problem:
             return val, grad[free]
 
         x0 = np.clip(full[free], [self.bounds[i][0] for i in free], [self.bounds[i][1] for i in free])
+        # TNC rather than L-BFGS-B: L-BFGS-B's small dense solves go through multithreaded OpenBLAS,
+        # which on a busy machine made each call ~20x slower (measured); TNC needs no BLAS
         res = optimize.minimize(f, x0, jac=True, method="TNC", bounds=[self.bounds[i] for i in free],
                                 options={"maxfun": 2000, "ftol": 1e-12, "gtol": 1e-8})
         out = full.copy()
