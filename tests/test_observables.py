@@ -146,6 +146,18 @@ def test_g_of_ideal_gas_is_one_at_every_distance_despite_the_walls():
     assert g_periodic[-1] < 0.7
 
 
+def test_g_of_ideal_gas_in_a_long_narrow_box_with_a_margin():
+    """The correction depends on both sides (W + H) and on the region the centres can reach."""
+    rng = np.random.default_rng(6)
+    lx, ly, margin = 0.2, 0.05, 0.005
+    xy = np.c_[rng.uniform(margin, lx - margin, 4000), rng.uniform(margin, ly - margin, 4000)]
+    r, g = radial_distribution(xy, (lx, ly), r_max=0.035, n_bins=7, margin=margin)
+    assert np.all(np.abs(g - 1) < 0.03)
+    _, g_no_margin = radial_distribution(xy, (lx, ly), r_max=0.035, n_bins=7)
+    # the wrong region (the whole box): density underestimated, g too high at every r
+    assert np.all(g_no_margin > 1.05)
+
+
 def test_half_melted_layer_gives_its_constructed_fraction(obs):
     rng = np.random.default_rng(2)
     crystal = lattice_xy()
