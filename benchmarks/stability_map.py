@@ -112,7 +112,7 @@ def classify(scene_name: str, rec: dict, r_s: float) -> str:
 
 def grid(ci: bool):
     if ci:
-        return [("drop", f, 1.0, (0.8, 0.6)) for f in (0.8, 3.0)] + [("crystal", 1.5, 1.0, (0.8, 0.6))]
+        return [("drop", f, 1.0, (0.8, 0.6)) for f in (0.8, 6.0)] + [("crystal", 1.5, 1.0, (0.8, 0.6))]
     # the machine is shared: the layer scenes are mapped at the calibrated stiffness (k ×4 at the
     # calibrated damping only); the bound scales as 1/√k_n, which the drop checks over k
     pts = []
