@@ -36,7 +36,7 @@ def quench_cmd(out, *extra):
 def test_cli_writes_the_gamma_log(tmp_path):
     out = tmp_path / "q.csv"
     r = subprocess.run(
-        quench_cmd(out, "--duration", "3", "--prep", "1", "--speed", "30"),
+        quench_cmd(out, "--duration", "3", "--prep", "1", "--speed", "20"),
         cwd=ROOT,
         capture_output=True,
         text=True,

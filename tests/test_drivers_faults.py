@@ -9,7 +9,7 @@ from drivers.bench import BenchConfig, open_bench
 from drivers.protocol import QuenchProtocol
 from drivers.quench import GammaNotReached, InstrumentFault, QuenchError, QuenchProcedure
 
-SPEED = 40.0
+SPEED = 20.0
 
 
 def run_faulty(

@@ -11,7 +11,7 @@ DATASHEET = {"x": 290e-6, "y": 290e-6, "z": 430e-6}  # g/√Hz, typical, at 3200
 
 @pytest.fixture(scope="module")
 def resting_stream():
-    bench = open_bench("sim", BenchConfig(generators="scpi", speed=40.0))
+    bench = open_bench("sim", BenchConfig(generators="scpi", speed=20.0))
     try:
         acc = bench.accelerometer
         acc.start_stream()

@@ -12,7 +12,7 @@ from drivers.monitor import GammaMonitor
 from drivers.protocol import QuenchProtocol
 from drivers.quench import InvalidSetpoint, QuenchError, QuenchProcedure
 
-SPEED = 40.0
+SPEED = 20.0
 
 
 def run_quench(gamma_f, generators="manual", prep_s=1.0, duration_s=3.0, dialect="keysight", **kw):

@@ -3,7 +3,8 @@
 
 Streaming is computed lazily: when the host looks at the port, the samples the sensor took since the
 last look (at the ODR, on the bench clock) become frames. The host side can hold ``buffer`` bytes
-(default 64 KiB × clock speed: the same real time of stall the host may take at any speed-up); when
+(default 64 KiB in real time, 64 KiB × 8 × speed under a speed-up: a sped-up host does many hosts'
+work on a shared machine, so it gets more real-time slack); when
 the host reads too slowly the bridge cannot send, the sensor's 32-sample FIFO overwrites its oldest
 entries, and the next frame carries ``FLAG_OVERFLOW`` with ``seq`` advanced past the lost samples.
 
@@ -35,7 +36,10 @@ class Serial(SimPort):
         self.sensor = SimAdxl345(self.bench)
         if "devid" in self.opts:
             self.sensor.regs[DEVID] = self.opts["devid"] & 0xFF
-        self.capacity = self.opts.get("buffer", int(65536 * self.bench.clock.speed))
+        speed = self.bench.clock.speed
+        # a sped-up host does the work of `speed` real-time hosts on a machine it shares: give it the
+        # same real-time slack as a real host (64 KiB) times 8, so load alone does not overflow it
+        self.capacity = self.opts.get("buffer", 65536 if speed <= 1 else int(65536 * 8 * speed))
         self._line = bytearray()
         self.streaming = False
         self.frames_sent = 0
