@@ -93,7 +93,7 @@ def test_control_needs_the_token_and_reads_do_not(client):
     assert client.get("/api/runs").json()["total"] == 1  # nothing was started
     assert client.get(f"/api/runs/{run.id}/events").json()["items"] == []
     for path in ("/api/runs", f"/api/runs/{run.id}", f"/api/runs/{run.id}/series/gamma", "/api/health",
-                 f"/api/runs/{run.id}/events", "/openapi.json"):
+                 f"/api/runs/{run.id}/events", "/openapi.json", "/docs"):
         assert client.get(path).status_code == 200, path
 
 
