@@ -95,8 +95,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             db_ok = app.state.db_error is None
         except Exception:  # noqa: BLE001 - the health check reports, it does not raise
             db_ok = False
-        return {"status": "ok" if db_ok else "degraded", "version": __version__,
-                "database": db_ok, "bench": settings.bench}
+        write_error = store.last_write_error
+        return {"status": "ok" if db_ok and write_error is None else "degraded", "version": __version__,
+                "database": db_ok, "bench": settings.bench,
+                "database_error": app.state.db_error, "last_write_error": write_error}
 
     for module in (runs, data, stream, fits, bench, sweeps):
         app.include_router(module.router)

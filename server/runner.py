@@ -35,7 +35,6 @@ from drivers.protocol import QuenchProtocol
 from server.database import utcnow
 from server.settings import Settings
 from server.store import Store
-from server.tables import FINAL_STATUSES
 
 log = logging.getLogger("shakelab.runner")
 
@@ -83,7 +82,6 @@ class _Active:
     n_escaped: int = 0
     partner: _Active | None = None
     twin_started: bool = False
-    twin_protocol: dict | None = None
     pending: dict | None = None  # the operator's confirmation the procedure waits for
 
 
@@ -502,4 +500,4 @@ def flag_bits(flags) -> int:
     return bits
 
 
-__all__ = ["BenchBusy", "NothingToConfirm", "RunManager", "FINAL_STATUSES", "GAMMA_FLAGS"]
+__all__ = ["BenchBusy", "NothingToConfirm", "RunManager", "GAMMA_FLAGS"]
