@@ -29,6 +29,8 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 FLAGS_UNTRUSTWORTHY = ("clipped", "aliasing", "too_few_samples")
+ALL_FLAGS = ("gap", "overflow", "clipped", "aliasing", "too_few_samples", "f_mismatch")
+"""Every flag a GammaEstimate (and so a GammaSample) can carry."""
 
 
 @dataclass(frozen=True)

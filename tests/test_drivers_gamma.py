@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from drivers.gamma import estimate_gamma
+from drivers.gamma import ALL_FLAGS, estimate_gamma
 
 ODR = 3200.0
 CLIP = (-2048 * 0.0039, 2047 * 0.0039)
@@ -133,3 +133,10 @@ def test_refined_fit_uncertainty_is_calibrated():
         assert e.flags == ()
         z.append((e.gamma - g) / e.sigma)
     assert 0.60 < np.mean(np.abs(np.array(z)) < 1) < 0.76
+
+
+def test_flags_are_the_documented_set():
+    t, a = signal(9.0, 1300.0, 0.0, n=20, noise=0.0)  # clipped, aliasing and too few at once
+    e = estimate_gamma(t[::2], a[::2], 1300.0, odr_hz=ODR, clip_g=CLIP, overflow=True)
+    assert set(e.flags) == {"gap", "overflow", "clipped", "aliasing", "too_few_samples"}
+    assert set(e.flags) <= set(ALL_FLAGS)
