@@ -1,7 +1,7 @@
 """Coverage and bias of the censored power-law fit of τ_m(Γ_f), on synthetic runs of known law.
 
-Each repetition draws one "campaign" like the study's: 5 realizations at each of 9 Γ_f (one of them
-below Γ_c), τ log-normal around A (Γ_f − Γ_c)^(−ν) with scatter σ, runs stopped at t_max = 220 s
+Each repetition draws one "campaign" like the study's (defaults): 5 realizations at each of 9 Γ_f (one
+of them below Γ_c), τ log-normal around A (Γ_f − Γ_c)^(−ν) with scatter σ = 0.3, runs stopped at t_max = 220 s
 (so the runs near Γ_c are censored). It is fitted three ways:
 
 * censored   — the fit as shipped (censored runs as lower bounds);
@@ -14,6 +14,8 @@ standard error of the shipped fit.
 
     .venv/bin/python benchmarks/fit_coverage.py            # 400 repetitions, 2 worker processes
     .venv/bin/python benchmarks/fit_coverage.py --reps 200 --workers 1
+    .venv/bin/python benchmarks/fit_coverage.py --reps 200 --sigma 0.5 --realizations 3 \
+        --out benchmarks/results/fit_coverage_sparse.json      # a harder, sparser campaign
 
 Writes benchmarks/results/fit_coverage.json.
 """
@@ -37,12 +39,13 @@ LEVELS = [3.20, 3.26, 3.28, 3.30, 3.33, 3.36, 3.40, 3.45, 3.50]
 REALIZATIONS = 5
 
 
-def one(seed: int) -> dict:
+def one(job: tuple[int, float, int]) -> dict:
     from twin.fits import FitError, fit_melting_time, simulate_melting_times
 
+    seed, sigma, realizations = job
     rng = np.random.default_rng(seed)
-    g, tau, cens = simulate_melting_times(rng, np.repeat(LEVELS, REALIZATIONS), TRUE["A"], TRUE["gamma_c"],
-                                          TRUE["nu"], SIGMA, T_MAX)
+    g, tau, cens = simulate_melting_times(rng, np.repeat(LEVELS, realizations), TRUE["A"], TRUE["gamma_c"],
+                                          TRUE["nu"], sigma, T_MAX)
     out = {"seed": seed, "n_censored": int(cens.sum())}
     t0 = time.perf_counter()
     try:
@@ -110,9 +113,11 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=400)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=20261213)
+    parser.add_argument("--sigma", type=float, default=SIGMA, help="log-normal scatter of τ")
+    parser.add_argument("--realizations", type=int, default=REALIZATIONS, help="runs per Γ_f")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "fit_coverage.json")
     args = parser.parse_args()
-    seeds = [args.seed + i for i in range(args.reps)]
+    seeds = [(args.seed + i, args.sigma, args.realizations) for i in range(args.reps)]
     t0 = time.perf_counter()
     if args.workers > 1:
         with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
@@ -122,8 +127,8 @@ def main() -> None:
     summary = summarise(rows)
     result = {
         "benchmark": "fit_coverage",
-        "design": {"true": TRUE, "sigma": SIGMA, "t_max_s": T_MAX, "gamma_f_levels": LEVELS,
-                   "realizations_per_level": REALIZATIONS, "ci_level": 0.95, "seed0": args.seed},
+        "design": {"true": TRUE, "sigma": args.sigma, "t_max_s": T_MAX, "gamma_f_levels": LEVELS,
+                   "realizations_per_level": args.realizations, "ci_level": 0.95, "seed0": args.seed},
         "summary": summary,
         "wall_seconds": time.perf_counter() - t0,
         "machine": {"python": platform.python_version(), "cpu_count": multiprocessing.cpu_count(),
