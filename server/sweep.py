@@ -17,9 +17,12 @@ batch; until then the run shows ``running`` with its progress.
 **Resuming.** Started again with the same spec (or ``resume_sweep(name)``), a sweep skips the runs that
 are ``completed`` (and ``failed`` ones, which would fail the same way: the engine is deterministic),
 and reruns the others. A run whose checkpoint file exists continues from it
-(:func:`server.twin_worker.run_twin` with ``resume``): the engine restores the identical state, and
-the frames the checkpoint had written are replayed through the observables, so the stored result is
-that of an uninterrupted run. Partial data a stopped client may have left is deleted first.
+(:func:`server.twin_worker.run_twin` with ``resume``): the engine restores its state, and the frames
+the checkpoint had written are replayed through the observables, so the stored series and events are
+those of the whole trajectory in the run's frame file, every frame once. (They are not bit-for-bit
+those of an uninterrupted run: the engine's trajectory depends on how its loop chunks the steps, which
+adapts to wall time, so even two uninterrupted runs of one seed part after ~0.1 s.) Partial data a
+stopped client may have left is deleted first.
 
 **Tasks.** A task runs :func:`server.twin_worker.run_twin` (the same code as a service twin run) with
 numba limited to ``threads`` threads (default 1: one worker per core, one thread each). Frame files and

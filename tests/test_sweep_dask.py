@@ -1,7 +1,11 @@
 """The CI-sized sweep through Dask's LocalCluster with the real twin: two Γ_f, two realizations, a
 6 × 6 lattice, fractions of a second each. Every run ends stored in the service's tables; a second
 start skips them all; a sweep stopped mid-run leaves its run interrupted with a checkpoint, and the
-next start resumes it to exactly the result of the uninterrupted run with the same seed."""
+next start resumes it: the stored series and escapes are those of the frame file's trajectory, every
+frame once (replayed before the checkpoint, computed live after it).
+
+Not compared with an uninterrupted run of the same seed: the engine's trajectory depends on how its
+run loop chunks the steps (chunks adapt to wall time), so two runs of one seed differ after ~0.1 s."""
 
 import threading
 import time
@@ -21,6 +25,9 @@ from server.sweep import (
     sweep_client,
     sweep_runs,
 )
+from server.twin_worker import rdf_range
+from twin.frames import FrameFile
+from twin.observables import EscapeTracker, LayerObservables
 
 pytestmark = pytest.mark.slow
 
@@ -92,11 +99,11 @@ def test_second_start_skips_completed_runs(ci_sweep, client, world):
     assert {r: store.count_samples(r, "phi_s") for r in first.finished} == counts
 
 
-def test_stopped_sweep_resumes_to_the_uninterrupted_result(ci_sweep, client, world):
+def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
     store, folder = world
-    spec, _ = ci_sweep
-    # same parameters, other name: the same seeds, so run (Γ_f, realization 0) must come out identical
-    resumable = SweepSpec(gamma_f=(CI["gamma_f"][0],), realizations=1, lattice=6, duration_s=DURATION_S,
+    # long enough that the stop (seen by the task within ~1 s of wall time) lands mid-run
+    long_s = 1.0
+    resumable = SweepSpec(gamma_f=(CI["gamma_f"][0],), realizations=1, lattice=6, duration_s=long_s,
                           name="stop-and-resume")
     control = SweepControl()
     box = {}
@@ -123,22 +130,30 @@ def test_stopped_sweep_resumes_to_the_uninterrupted_result(ci_sweep, client, wor
     run = store.get_run(run_id)
     assert run.status == "interrupted" and "resume" in run.error
     assert store.count_samples(run_id, "phi_s") == 0, "a stopped run stores nothing until it is resumed"
-    _, checkpoint = run_files(folder, "stop-and-resume", run_id)
+    frames_path, checkpoint = run_files(folder, "stop-and-resume", run_id)
     reached = checkpoint_time(checkpoint)
-    assert reached is not None and 0.1 <= reached < DURATION_S, reached
+    assert reached is not None and 0.1 <= reached < long_s, reached
 
     second = run_sweep(store, resumable, folder, client, progress=False)
     assert second.resumed == [run_id] and second.finished == {run_id: "completed"}
     notes = [e.detail["text"] for e in store.read_events(run_id) if e.kind == "note"]
     assert notes == [f"resumed from its checkpoint at t = {reached:.4f} s"]
-    ref = next(r for r, d in sweep_runs(store, spec.sweep_name)
-               if r.gamma_f == CI["gamma_f"][0] and d["realization"] == 0)
-    assert store.get_run(run_id).seed == ref.seed
-    for name in ("phi_s", "n_c"):
-        t_a, v_a = _series(store, ref.id, name)
-        t_b, v_b = _series(store, run_id, name)
-        np.testing.assert_array_equal(t_b, t_a)
-        np.testing.assert_array_equal(v_b, v_a)
-    esc = [(e.t_s, e.detail["cube"]) for e in store.read_events(ref.id) if e.kind == "cube_escaped"]
-    assert esc == [(e.t_s, e.detail["cube"]) for e in store.read_events(run_id) if e.kind == "cube_escaped"]
-    assert [f.t_s for f in store.read_frames(run_id)] == [f.t_s for f in store.read_frames(ref.id)]
+    # the stored run is the trajectory in its frame file, every frame once: replayed up to the
+    # checkpoint, computed live after it
+    frames = FrameFile(frames_path)
+    n = int(round(long_s * 30)) + 1
+    assert len(frames) == n
+    obs = LayerObservables(side=frames.side, box=frames.box, r_max=rdf_range(frames.side, frames.box))
+    tracker = EscapeTracker(side=frames.side)
+    phi, n_c, escapes = [], [], []
+    for fr in frames:
+        phi.append(obs.compute(fr).phi_s)
+        escapes += [(e.t_s, e.cube) for e in tracker.update(fr)]
+        n_c.append(tracker.n_c)
+    t, v = _series(store, run_id, "phi_s")
+    np.testing.assert_array_equal(t, frames.times())
+    np.testing.assert_array_equal(v, phi)
+    np.testing.assert_array_equal(_series(store, run_id, "n_c")[1], n_c)
+    stored = [(e.t_s, e.detail["cube"]) for e in store.read_events(run_id) if e.kind == "cube_escaped"]
+    assert escapes == stored
+    assert [f.k for f in store.read_frames(run_id)] == list(range(n))
