@@ -362,6 +362,45 @@ def main(argv=None) -> int:
         for k in (1, 6):
             f1, e1 = try_fit(*melting_points(fruns, k))
             lines += fit_lines(f1, e1, f"τ_{{N_c={k}}}, halved μ_m")
+        common = sorted({r["gamma_f"] for r in fruns if r["status"] == "completed"}
+                        & {r["gamma_f"] for r in done})
+        lines += ["", "Run by run at the Γ_f both sweeps ran (the same seed for the same Γ_f and "
+                  "realization):", "",
+                  "| Γ_f | μ_m | run | real. | τ_{N_c=1}, s | τ_{N_c=6}, s | N_c at end | τ_m, s |",
+                  "|---|---|---|---|---|---|---|---|"]
+        pairs = []
+        for g in common:
+            for mu, rs in ((mat.friction_cube, by_g.get(g, [])),
+                           (Materials(**fspec["materials"]).friction_cube,
+                            [r for r in fruns if r["gamma_f"] == g and r["status"] == "completed"])):
+                for r in sorted(rs, key=lambda r: r["realization"]):
+                    e = r["escapes"]
+                    bound = f"> {r['duration']:g}"
+                    t1 = f"{e[0]:.2f}" if e else bound
+                    t6 = f"{e[5]:.2f}" if len(e) >= 6 else bound
+                    tm = f"{r['tau_m']:.2f}" if r["tau_m"] is not None else f"> {r['tau_lower']:.2f}"
+                    lines.append(f"| {g:g} | {mu:g} | {r['id']} | {r['realization']} | {t1} | {t6} | "
+                                 f"{len(e)} | {tm} |")
+                    pairs.append((g, mu, r))
+        if pairs:
+            fig, axes = plt.subplots(1, len(common), figsize=(4.5 * len(common), 3.6), squeeze=False)
+            for ax, g in zip(axes[0], common, strict=True):
+                for gg, mu, r in pairs:
+                    if gg != g:
+                        continue
+                    nc = store.read_series(r["id"], "n_c")
+                    style = "-" if mu == mat.friction_cube else "--"
+                    ax.step(nc.t, nc.v, style, where="post", label=f"μ_m = {mu:g}, run {r['id']}")
+                ax.set_title(f"N_c(t) at Γ_f = {g:g}", fontsize=9)
+                ax.set_xlabel("t, s")
+                ax.set_ylabel("N_c")
+                ax.grid(alpha=0.3)
+                ax.legend(fontsize=7)
+            fig.suptitle(title, fontsize=9)
+            fig.tight_layout()
+            fig.savefig(figs / "melting_friction.png", dpi=110)
+            plt.close(fig)
+            lines += ["", "![N_c(t), base and halved friction](figures/melting_friction.png)"]
     else:
         lines += ["Not run (see the report's last section)."]
     out = Path(args.out)
