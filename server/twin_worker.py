@@ -23,8 +23,11 @@ import traceback
 def run_twin(spec: dict, out, stop) -> None:
     """Run one twin quench described by ``spec`` (see :meth:`server.runner.RunManager._twin_spec`).
 
-    Optional keys: ``materials`` (overrides of :class:`twin.scene.Materials` fields) and ``resume``
-    (continue from ``checkpoint_path`` when that file exists; used by :mod:`server.sweep`)."""
+    Optional keys: ``materials`` (overrides of :class:`twin.scene.Materials` fields), ``resume``
+    (continue from ``checkpoint_path`` when that file exists; used by :mod:`server.sweep`) and ``needs``
+    (observable → tolerance: twin.selector picks the preset and lattice, recorded as a
+    ``model_selected`` event; a plate-only request runs no particle engine and sends the ``gamma``
+    series)."""
     parent = os.getppid()
     if spec.get("numba_cache_dir"):
         os.environ.setdefault("NUMBA_CACHE_DIR", spec["numba_cache_dir"])
@@ -43,6 +46,15 @@ def run_twin(spec: dict, out, stop) -> None:
         return
 
     protocol = QuenchProtocol.from_dict(spec["protocol"])
+    if spec.get("needs") and not (spec.get("resume") and os.path.exists(spec.get("checkpoint_path") or "")):
+        try:
+            spec = _selected(spec, out)
+        except ValueError as exc:  # an unknown observable, or no preset meets the tolerances
+            out.put(("done", "failed", f"model selection: {exc}", None))
+            return
+        if spec is None:
+            _plate_only(protocol, out)
+            return
     rdf_every = max(1, int(spec.get("rdf_every", 10)))
 
     def on_frame(frame) -> None:
@@ -94,6 +106,28 @@ def run_twin(spec: dict, out, stop) -> None:
         return
     status = "aborted" if should_stop() else "completed"
     out.put(("done", status, None, _tau(state, protocol)))
+
+
+def _selected(spec: dict, out) -> dict | None:
+    """The spec with the selector's preset and lattice for its ``needs``; None for a plate-only scene."""
+    from twin.selector import SceneRequest, choose
+
+    choice = choose(SceneRequest(needs=dict(spec["needs"]), lattice=int(spec["lattice"])))
+    out.put(("event", None, "model_selected", choice.to_dict()))
+    if choice.plate_only:
+        return None
+    return {**spec, "preset": choice.preset, "lattice": choice.lattice}
+
+
+def _plate_only(protocol, out) -> None:
+    import numpy as np
+
+    from twin.plate_only import plate_run
+
+    run = plate_run(protocol)
+    keep = np.isfinite(run.gamma)  # Γ is known from the end of the first period on
+    out.put(("samples", "gamma", run.t[keep].tolist(), run.gamma[keep].tolist()))
+    out.put(("done", "completed", None, None))
 
 
 def _preset(spec: dict, scene, out):
