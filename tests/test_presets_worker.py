@@ -1,0 +1,54 @@
+"""A twin run applies its preset and, given needs, the selector's choice, and records both."""
+
+import threading
+
+import pytest
+
+from drivers.protocol import QuenchProtocol
+from server.twin_worker import run_twin
+
+
+class _Out(list):
+    def put(self, msg):
+        self.append(msg)
+
+
+def _spec(tmp_path, **extra):
+    proto = QuenchProtocol.quench(1.68, 3.5, f0_hz=125.0, f_hz=60.0, prep_s=0.05, duration_s=0.05)
+    return {"run_id": 1, "protocol": proto.to_dict(), "lattice": 2, "model": "spherocube",
+            "preset": "standard", "seed": 0, "frame_interval_s": 0.01,
+            "frames_path": str(tmp_path / "run.frames"), "checkpoint_path": None, **extra}
+
+
+def _events(out, kind):
+    return [m[3] for m in out if m[0] == "event" and m[2] == kind]
+
+
+def test_the_preset_is_applied_and_recorded(tmp_path):
+    out = _Out()
+    run_twin(_spec(tmp_path, preset="draft"), out, threading.Event())
+    assert out[-1][:2] == ("done", "completed")
+    (ev,) = _events(out, "preset")
+    assert ev["preset"] == "draft" and ev["k_n"] == pytest.approx(0.25 * 2.4e4)
+    assert ev["dt_s"] > 1.9e-5
+
+
+def test_needs_pick_the_preset_or_the_plate_only_scene(tmp_path):
+    out = _Out()
+    run_twin(_spec(tmp_path, needs={"contact_time": 0.1}), out, threading.Event())
+    (sel,) = _events(out, "model_selected")
+    assert sel["preset"] == "standard" and "draft misses contact_time" in sel["reason"]
+    assert _events(out, "preset")[0]["preset"] == "standard"
+    out = _Out()
+    run_twin(_spec(tmp_path, needs={"gamma": 0.01}), out, threading.Event())
+    assert _events(out, "model_selected")[0]["plate_only"]
+    assert not any(m[0] == "frame" for m in out)  # no particle engine ran
+    (gamma,) = [m for m in out if m[0] == "samples" and m[1] == "gamma"]
+    assert max(gamma[3]) == pytest.approx(3.5, rel=0.02)
+    assert out[-1] == ("done", "completed", None, None)
+
+
+def test_unmeetable_needs_fail_the_run_with_the_reason(tmp_path):
+    out = _Out()
+    run_twin(_spec(tmp_path, needs={"contact_time": 1e-6}), out, threading.Event())
+    assert out[-1][:2] == ("done", "failed") and "best stated" in out[-1][2]
