@@ -39,7 +39,7 @@
   function panel(data, fam, obs) {
     const div = document.createElement("section");
     div.className = "card";
-    div.innerHTML = `<div class="plot" style="height:340px"></div>`;
+    div.innerHTML = `<div class="plot" style="height:400px"></div>`;
     document.getElementById("panels").appendChild(div);
     const pts = data.points.filter((p) => p.family === fam && p.errors && obs in p.errors);
     const traces = [];
@@ -59,10 +59,11 @@
         y: names.map((n) => Math.max(data.presets[n].errors[obs], FLOOR)), mode: "markers+text", text: names,
         textposition: "top center", name: "presets", marker: { symbol: "star", size: 14, color: "#212121" } });
     }
-    Plotly.newPlot(div.querySelector(".plot"), traces, {
-      title: { text: `${obs} (${fam} scenes)` }, margin: { t: 40, r: 10, b: 45, l: 60 },
+    // drawn once the card has its width in the grid (the first panel overflowed otherwise)
+    requestAnimationFrame(() => Plotly.newPlot(div.querySelector(".plot"), traces, {
+      title: { text: `${obs} (${fam} scenes)` }, margin: { t: 40, r: 10, b: 100, l: 60 },
       xaxis: { type: "log", title: { text: "wall time, s (work at the median rate)" } }, yaxis: { type: "log", title: { text: "error" } },
-      legend: { orientation: "h", y: 1.15 } }, { responsive: true, displaylogo: false });
+      legend: { orientation: "h", y: -0.35 } }, { responsive: true, displaylogo: false }));
   }
 
   fetch("/web/speed_accuracy.json").then((r) => {
