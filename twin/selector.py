@@ -14,7 +14,7 @@ absolute, relative or KS distance), plus:
   measured per preset (benchmarks/speed_accuracy.py knobs measures rattling and g(r) for the knobs, not
   for τ_m), so they get ``standard`` — the calibrated model — and the reason says so. The lattice is
   the smallest one of the finite-size table (``FINITE_SIZE``) whose τ_m and Φ_s agree with the
-  requested lattice's within the tolerance; without such data the requested lattice is kept.
+  30 × 30 lattice's within the tolerance; without such data the requested lattice is kept.
 
 Presets are tried cheapest first (twin.presets.PRESETS order); the reason names the binding need.
 """
@@ -29,10 +29,15 @@ from twin.presets import PRESETS
 PLATE_OBSERVABLES = ("gamma", "plate_accel")
 LAYER_OBSERVABLES = ("phi_s", "tau_m", "n_c", "g_r", "rattle")
 
-FINITE_SIZE: dict[int, dict[str, float]] = {}
-"""Lattice side N → {"tau_m_rel_err": relative difference of the mean τ_m from the largest lattice
-measured, "phi_s_rel_err": same for Φ_s(t)}. Empty until benchmarks/finite_size.py has measured lattices
-that melt within its runs (see docs/speed_accuracy.md): then the selector keeps the requested lattice."""
+FINITE_SIZE: dict[int, dict[str, float]] = {
+    10: {"phi_s_rel_err": 0.18}, 16: {"phi_s_rel_err": 0.064}, 20: {"phi_s_rel_err": 0.040},
+    30: {"phi_s_rel_err": 0.0},
+}
+"""Lattice side N → relative difference of an observable from the 30 × 30 lattice (the bench's).
+Measured by benchmarks/finite_size.py (2 seeds per lattice, standard preset): Φ_s (0.2 s running mean)
+1 s after a quench to Γ = 4.25 — 0.77, 0.88, 0.90, 0.94 for N = 10, 16, 20, 30; the seeds agree within
+0.04. Smaller layers hold a larger share of edge cubes, which do not count as solid. No lattice melted
+within 1 s, so there is no τ_m entry: a τ_m need keeps the requested lattice."""
 
 
 class SelectionError(ValueError):
