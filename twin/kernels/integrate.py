@@ -95,13 +95,16 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
                 t2 += pti[p, 2]
         frc[c, 0], frc[c, 1], frc[c, 2] = f0, f1, f2
         trq[c, 0], trq[c, 1], trq[c, 2] = t0, t1, t2
-        kick = t_kick + half if drift else t_kick
         for a in range(3):
-            vel[c, a] += kick * frc[c, a] / m
-            omg[c, a] += kick * trq[c, a] / inertia
+            vel[c, a] += t_kick * frc[c, a] / m
+            omg[c, a] += t_kick * trq[c, a] / inertia
         if not drift:
             continue
+        # the next step's opening half kick as a separate addition, exactly as after a chunk boundary:
+        # the trajectory must not depend on where the engine split the run into chunks
         for a in range(3):
+            vel[c, a] += half * frc[c, a] / m
+            omg[c, a] += half * trq[c, a] / inertia
             pos[c, a] += dt * vel[c, a]
         _rotate(c, dt, quat, omg)
         _pose(c, pos, quat, R, W, h)
