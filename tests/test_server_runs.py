@@ -47,7 +47,7 @@ def produced(monkeypatch):
     return seen
 
 
-def _wait(client, run_id, until, timeout=90.0):
+def _wait(client, run_id, until, timeout=180.0):  # a cold numba cache compiles first
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         run = client.get(f"/api/runs/{run_id}").json()
@@ -189,10 +189,16 @@ def test_paired_run_drives_the_twin_with_the_measured_gamma(client):
     twin_id = bench["linked_run_id"]
     twin = client.get(f"/api/runs/{twin_id}").json()
     assert twin["role"] == "twin" and twin["linked_run_id"] == bench["id"]
-    bench = _wait(client, bench["id"], _over)
+    bench_msgs = _stream(client, bench["id"])
+    bench = client.get(f"/api/runs/{bench['id']}").json()
     assert bench["status"] == "completed", bench["error"]
-    twin = _wait(client, twin_id, _over, timeout=120)
+    twin_msgs = _stream(client, twin_id)  # follows the twin half until it ends
+    twin = client.get(f"/api/runs/{twin_id}").json()
     assert twin["status"] == "completed", twin["error"]
+    streamed_gamma = [x for k, d in bench_msgs if k == "samples" and d["series"] == "gamma" for x in d["t"]]
+    assert streamed_gamma == client.get(f"/api/runs/{bench['id']}/series/gamma").json()["t"]
+    streamed_phi = [x for k, d in twin_msgs if k == "samples" and d["series"] == "phi_s" for x in d["v"]]
+    assert streamed_phi == client.get(f"/api/runs/{twin_id}/series/phi_s").json()["v"]
     drive = [e for e in client.get(f"/api/runs/{twin_id}/events").json()["items"] if e["kind"] == "drive"]
     measured = drive[-1]["detail"]
     gamma = client.get(f"/api/runs/{bench['id']}/series/gamma").json()
@@ -212,9 +218,12 @@ def test_aborting_a_paired_run_stops_both_halves(client):
                                            "lattice": 3}, headers=AUTH).json()
     twin_id = bench["linked_run_id"]
     _wait(client, twin_id, lambda r: r["status"] == "running")
+    _wait(client, twin_id, lambda r: len(client.get(f"/api/runs/{twin_id}/frames").json()["items"]) >= 2,
+          timeout=180)
     reply = client.post(f"/api/runs/{bench['id']}/abort", headers=AUTH).json()
     assert reply["status"] == "aborted"
-    assert client.get(f"/api/runs/{twin_id}").json()["status"] == "aborted"
+    # the twin stops at its next should_stop poll (the abort reply waits up to 20 s for it)
+    assert _wait(client, twin_id, _over, timeout=60)["status"] == "aborted"
     assert any(e["kind"] == "drive" and "gamma_f" in e["detail"]
                for e in client.get(f"/api/runs/{twin_id}/events").json()["items"])
 
