@@ -32,13 +32,26 @@ def bind_cache_to_sources(namespace: dict) -> None:
     """numba's on-disk cache knows a compiled function by the hash of its *own* source file, not of
     the files of the functions it calls: the step loops in integrate.py would keep old contact code
     after an edit of contacts.py (or of the plate motion in drivers/protocol.py). Every kernel of this
-    package is therefore stamped with the hash of all of them."""
+    package is therefore stamped with the hash of all of them.
+
+    The files are also named after that hash: numba numbers the data files of an index it finds stale
+    from 1 again, so two processes running different versions (engineers testing side by side) would
+    overwrite each other's compiled code and load the other's — a segmentation fault.
+    """
     stamp = _sources_hash()
+    tag = stamp.hex()[:12]
     for obj in list(namespace.values()):
+        if getattr(getattr(obj, "py_func", None), "__module__", None) != namespace.get("__name__"):
+            continue  # only this module's own kernels (not e.g. drivers' plate_state imported here)
         cache = getattr(obj, "_cache", None)
         index = getattr(cache, "_cache_file", None)
-        if index is not None and hasattr(index, "_source_stamp"):
-            index._source_stamp = stamp
+        if index is None or not hasattr(index, "_source_stamp") or not hasattr(index, "_index_name"):
+            continue
+        base = index._index_name[: -len(".nbi")]
+        index._source_stamp = stamp
+        index._index_name = f"{base}-{tag}.nbi"
+        index._index_path = os.path.join(index._cache_path, index._index_name)
+        index._data_name_pattern = f"{base}-{tag}" + ".{number:d}.nbc"
 
 # Layout of the float parameter vector ``prm`` every kernel receives (SI units).
 P_H, P_RS, P_KN, P_KT = 0, 1, 2, 3
