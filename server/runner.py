@@ -137,14 +137,14 @@ class RunManager:
                 self._bench_run = runs[0].id
         if kind == "paired":
             acts[0].partner, acts[1].partner = acts[1], acts[0]
-        if kind in ("bench", "paired"):
-            self._spawn(self._run_bench, acts[0], protocol)
-        else:
-            self._spawn(self._run_twin, acts[0], protocol.to_dict())
         if kind == "paired":
             self.store.add_event(acts[1].run_id, None, "drive", {
                 "waiting_for": f"bench run {acts[0].run_id}",
                 "window_s": [DRIVE_SKIP_S, DRIVE_SKIP_S + DRIVE_WINDOW_S]}, "service")
+        if kind in ("bench", "paired"):
+            self._spawn(self._run_bench, acts[0], protocol)
+        else:
+            self._spawn(self._run_twin, acts[0], protocol.to_dict())
         return runs[0]
 
     def _spawn(self, target, *args) -> None:
@@ -156,9 +156,15 @@ class RunManager:
     def _open_bench(self):
         from drivers.bench import BenchConfig, open_bench
 
+        fields = dict(self.settings.bench_config)
         if self.settings.bench == "sim":
-            return open_bench("sim", BenchConfig(speed=self.settings.sim_speedup))
-        return open_bench("real")
+            fields["speed"] = self.settings.sim_speedup
+        try:
+            config = BenchConfig(**fields)
+        except TypeError as exc:
+            raise ValueError(f"SHAKELAB_BENCH_CONFIG: {exc}; allowed: the fields of "
+                             "drivers.bench.BenchConfig") from None
+        return open_bench(self.settings.bench, config)
 
     def _run_bench(self, act: _Active, protocol: QuenchProtocol) -> None:
         run_id = act.run_id

@@ -7,12 +7,14 @@ with one line naming the variable and what it accepts (see :func:`load_settings`
 from __future__ import annotations
 
 import os
+import re
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import SettingsError as PydanticSettingsError
 
 
 class SettingsError(RuntimeError):
@@ -34,6 +36,10 @@ class Settings(BaseSettings):
     max_twin_workers: int = Field(default=2, ge=1, le=64, description="twin runs executed at once")
     flush_interval_s: float = Field(default=0.5, gt=0.0, le=10.0,
                                     description="seconds between the store's batched commits (0 < s ≤ 10)")
+    bench_config: dict = Field(
+        default_factory=dict,
+        description="how the bench is wired: a JSON object of drivers.bench.BenchConfig fields, e.g. "
+                    '{"generators": "manual", "relay_url": "/dev/ttyUSB0"}')
     sim_speedup: float = Field(default=1.0, gt=0.0, le=1000.0,
                                description="how much faster than real time the simulated bench runs")
     operator: Literal["simulated", "service"] = Field(
@@ -108,6 +114,14 @@ def load_settings() -> Settings:
         return Settings()
     except ValidationError as exc:
         raise SettingsError(_explain(exc)) from None
+    except PydanticSettingsError as exc:  # a value that is not even parseable (e.g. bad JSON)
+        found = re.search(r'field "(\w+)"', str(exc))
+        field = found.group(1) if found else "?"
+        info = Settings.model_fields.get(field)
+        value = os.environ.get(f"SHAKELAB_{field.upper()}")
+        allowed = info.description if info and info.description else "see the README"
+        raise SettingsError(f"SHAKELAB_{field.upper()}={value!s}: cannot be parsed; allowed: {allowed}"
+                            ) from None
 
 
 @lru_cache(maxsize=1)

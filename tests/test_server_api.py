@@ -220,3 +220,15 @@ def test_stream_sends_everything_and_resumes_from_a_cursor_without_repeats(clien
     too_big = f"{2**40}.0.0.0"
     assert client.get(f"/api/runs/{run.id}/stream", headers={"Last-Event-ID": too_big}).status_code == 422
     assert client.get(f"/api/runs/{2**40}").status_code == 422
+
+
+def test_unparseable_bench_config_stops_start_up_with_one_line(monkeypatch):
+    from server.settings import SettingsError, load_settings
+
+    monkeypatch.setenv("SHAKELAB_BENCH_CONFIG", "{not json")
+    with pytest.raises(SettingsError) as info:
+        load_settings()
+    assert str(info.value).startswith("SHAKELAB_BENCH_CONFIG={not json: cannot be parsed")
+    assert "BenchConfig" in str(info.value) and "\n" not in str(info.value)
+    monkeypatch.setenv("SHAKELAB_BENCH_CONFIG", '{"generators": "scpi2ch"}')
+    assert load_settings().bench_config == {"generators": "scpi2ch"}
