@@ -175,11 +175,36 @@ def test_dense_lattice_at_gamma_2_stays_crystalline(lattice_at_gamma_2):
     assert sim.max_overlap_m < 0.005 * D
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "cubes rock (tilt, not yaw) by up to ~10.5° at some instants while hopping at Γ = 2; measured, "
-    "not explained away — see the closing report"))
+@pytest.mark.xfail(strict=False, reason=(
+    "borderline: cubes rock (tilt, not yaw) by 9.5–10.5° at some instants while hopping at Γ = 2 — "
+    "10.5° with the cached kernels, below 10° with bounds-checked ones (the last bits differ and the "
+    "lattice is chaotic); the criterion is not met with margin"))
 def test_no_cube_of_the_lattice_at_gamma_2_rotates_more_than_10_degrees(lattice_at_gamma_2):
     _, _, frames = lattice_at_gamma_2
     for fr in frames:
         rotation = np.degrees(2 * np.arccos(np.clip(np.abs(fr.orientations[:, 0]), 0, 1)))
         assert rotation.max() < 10.0
+
+
+@pytest.mark.parametrize("model", ["spherocube", "wireframe"])
+def test_cube_resting_on_a_cube_face_stays_put(model):
+    """Face on face. Aligned, the contact is 4 coincident corners seen from both cubes (8 springs): the
+    top cube sinks by mg/(8 k_n). Shifted by a quarter side, it is carried by the 4 corners of the
+    overlap rectangle (spheres on spheres, and on edge cylinders for the wireframe): it rests level
+    without tipping or sliding off."""
+    scene = Scene(lattice=(2, 1), model=model, box_m=(0.05, 0.05), walls=False)
+    mat = scene.materials
+    w = mat.mass_kg * 9.80665
+    bottom = 0.5 * D - 2 * w / (4 * mat.k_n)
+    for shift in (0.0, 0.25 * D):
+        sim = Simulation(scene, still(0.6), initial=cubes_at([[0.025, 0.025, bottom],
+                                                              [0.025 + shift, 0.025, bottom + D]]))
+        sim.run()
+        assert np.abs(sim.vel).max() < 1e-4
+        assert abs(sim.pos[1, 0] - (0.025 + shift)) < 1e-6  # no sliding off
+        for c in (0, 1):
+            up = np.abs(sim.R[c, 2, :]).max()
+            assert math.degrees(math.acos(min(1.0, up))) < 0.05  # level
+        if shift == 0.0:
+            sink = D - (sim.pos[1, 2] - sim.pos[0, 2])
+            assert abs(sink - w / (8 * mat.k_n)) < 0.01 * w / (8 * mat.k_n)
