@@ -19,10 +19,9 @@ are ``completed`` (and ``failed`` ones, which would fail the same way: the engin
 and reruns the others. A run whose checkpoint file exists continues from it
 (:func:`server.twin_worker.run_twin` with ``resume``): the engine restores its state, and the frames
 the checkpoint had written are replayed through the observables, so the stored series and events are
-those of the whole trajectory in the run's frame file, every frame once. (They are not bit-for-bit
-those of an uninterrupted run: the engine's trajectory depends on how its loop chunks the steps, which
-adapts to wall time, so even two uninterrupted runs of one seed part after ~0.1 s.) Partial data a
-stopped client may have left is deleted first.
+those of the whole trajectory in the run's frame file, every frame once — and, since the engine
+continues the identical trajectory, those of an uninterrupted run of the same seed
+(tests/test_sweep_dask.py checks both). Partial data a stopped client may have left is deleted first.
 
 **Tasks.** A task runs :func:`server.twin_worker.run_twin` (the same code as a service twin run) with
 numba limited to ``threads`` threads (default 1: one worker per core, one thread each). Frame files and

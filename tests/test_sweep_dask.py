@@ -2,10 +2,8 @@
 6 × 6 lattice, fractions of a second each. Every run ends stored in the service's tables; a second
 start skips them all; a sweep stopped mid-run leaves its run interrupted with a checkpoint, and the
 next start resumes it: the stored series and escapes are those of the frame file's trajectory, every
-frame once (replayed before the checkpoint, computed live after it).
-
-Not compared with an uninterrupted run of the same seed: the engine's trajectory depends on how its
-run loop chunks the steps (chunks adapt to wall time), so two runs of one seed differ after ~0.1 s."""
+frame once (replayed before the checkpoint, computed live after it), and equal to those of an
+uninterrupted run of the same seed."""
 
 import threading
 import time
@@ -103,6 +101,11 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
     store, folder = world
     # long enough that the stop (seen by the task within ~1 s of wall time) lands mid-run
     long_s = 1.0
+    reference = SweepSpec(gamma_f=(CI["gamma_f"][0],), realizations=1, lattice=6, duration_s=long_s,
+                          name="uninterrupted")
+    assert list(run_sweep(store, reference, folder, client, progress=False).finished.values()) == [
+        "completed"]
+    # same parameters, another name: the same seed
     resumable = SweepSpec(gamma_f=(CI["gamma_f"][0],), realizations=1, lattice=6, duration_s=long_s,
                           name="stop-and-resume")
     control = SweepControl()
@@ -157,3 +160,10 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
     stored = [(e.t_s, e.detail["cube"]) for e in store.read_events(run_id) if e.kind == "cube_escaped"]
     assert escapes == stored
     assert [f.k for f in store.read_frames(run_id)] == list(range(n))
+    # and the engine continues the identical trajectory, so the run equals the uninterrupted one
+    ref = sweep_runs(store, "uninterrupted")[0][0]
+    assert ref.seed == store.get_run(run_id).seed
+    for name in ("phi_s", "n_c"):
+        np.testing.assert_array_equal(_series(store, run_id, name)[1], _series(store, ref.id, name)[1])
+    assert stored == [(e.t_s, e.detail["cube"]) for e in store.read_events(ref.id)
+                      if e.kind == "cube_escaped"]
