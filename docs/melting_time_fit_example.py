@@ -140,6 +140,28 @@ def coverage_text() -> str:
         f"- censored runs treated as melted at t_max: {way('as_melted')}\n\n"
         "Dropping the censored runs throws away exactly the slow runs near Γ_c; treating them as melted "
         "caps the divergence. Either way the law that comes out is not the one that made the data.\n"
+        + sparse_text()
+    )
+
+
+def sparse_text() -> str:
+    """The limit: the same study on a sparser, noisier campaign, if it has been run."""
+    path = HERE.parent / "benchmarks" / "results" / "fit_coverage_sparse.json"
+    if not path.exists():
+        return ""
+    d = json.loads(path.read_text())
+    s, design = d["summary"], d["design"]
+    w = s["censored"]
+    return (
+        f"\n**Where it weakens.** With {design['realizations_per_level']} runs per Γ_f and "
+        f"σ = {design['sigma']} (`fit_coverage_sparse.json`, {s['fitted']} repetitions) coverage falls to "
+        f"{100 * s['coverage_gamma_c']['fraction']:.1f} % for Γ_c and "
+        f"{100 * s['coverage_nu']['fraction']:.1f} % for ν — slightly below nominal, as likelihood-ratio "
+        "intervals are in small samples — and the "
+        f"estimate of ν becomes heavy-tailed: median bias {w['median_bias_nu']:+.2f}, but mean bias "
+        f"{w['bias_nu']:+.2f} against a median standard error of {s['median_se']['nu']:.2f}, from the "
+        "campaigns where Γ_c slides far below the data with a large ν. Report the interval, not the point, "
+        "for such campaigns, and add runs close to Γ_c.\n"
     )
 
 
