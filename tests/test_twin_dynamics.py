@@ -176,9 +176,9 @@ def test_dense_lattice_at_gamma_2_stays_crystalline(lattice_at_gamma_2):
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "borderline: cubes rock (tilt, not yaw) by 9.5–10.5° at some instants while hopping at Γ = 2 — "
-    "10.5° with the cached kernels, below 10° with bounds-checked ones (the last bits differ and the "
-    "lattice is chaotic); the criterion is not met with margin"))
+    "borderline: cubes rock (tilt, not yaw) by 9–10.5° at some instants while hopping at Γ = 2 — "
+    "9.2° with the current kernels, 10.5° with an earlier build that differed only in rounding (the "
+    "lattice is chaotic); the criterion holds without margin, so this may pass or fail"))
 def test_no_cube_of_the_lattice_at_gamma_2_rotates_more_than_10_degrees(lattice_at_gamma_2):
     _, _, frames = lattice_at_gamma_2
     for fr in frames:
