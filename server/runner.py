@@ -494,6 +494,31 @@ class RunManager:
                 self._finish(a, "interrupted", "the service was shut down while this run was active")
 
 
+def warm_twin_kernels() -> float:
+    """Compile (or load) the twin's numba kernels and the observables' for a small one-thread scene in
+    this process, so that worker processes started later find them in numba's on-disk cache.
+    Returns the seconds it took (long only on a cold cache)."""
+    import time
+
+    from server.twin_worker import rdf_range
+    from twin.engine import Simulation
+    from twin.observables import EscapeTracker, LayerObservables
+    from twin.scene import Scene
+
+    t0 = time.perf_counter()
+    protocol = QuenchProtocol.quench(1.68, 3.5, prep_s=0.0, f_hz=60.0, duration_s=0.002)
+    frames = []
+    Simulation(Scene(lattice=(3, 3)), protocol, seed=0, frame_interval_s=0.001, on_frame=frames.append,
+               threads=1).run()
+    first = frames[0]
+    obs = LayerObservables(side=first.side, box=first.box, r_max=rdf_range(first.side, first.box))
+    tracker = EscapeTracker(side=first.side)
+    for fr in frames:
+        obs.compute(fr)
+        tracker.update(fr)
+    return time.perf_counter() - t0
+
+
 GAMMA_FLAGS = ("gap", "overflow", "clipped", "aliasing", "too_few_samples")
 """Bits of the ``gamma_flags`` series (bit i set: flag GAMMA_FLAGS[i]; bit 7: a flag not listed).
 The series holds only windows with at least one flag; see drivers.gamma for their meaning."""
@@ -506,4 +531,4 @@ def flag_bits(flags) -> int:
     return bits
 
 
-__all__ = ["BenchBusy", "NothingToConfirm", "RunManager", "GAMMA_FLAGS"]
+__all__ = ["BenchBusy", "NothingToConfirm", "RunManager", "GAMMA_FLAGS", "warm_twin_kernels"]

@@ -34,6 +34,15 @@ FLUSH_S = 0.5
 TOKEN = "crash-token"
 
 
+@pytest.fixture(scope="module", autouse=True)
+def warm_twin():
+    """Compile the twin's kernels here first (slow only on a cold numba cache), so the workers the
+    service starts load them from the cache and the waits below measure the service, not numba."""
+    from server.runner import warm_twin_kernels
+
+    warm_twin_kernels()
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -20,6 +20,15 @@ pytest.importorskip("twin.engine")
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def warm_twin():
+    """Compile the twin's kernels here first (slow only on a cold numba cache), so the workers the
+    service starts load them from the cache and the waits below measure the service, not numba."""
+    from server.runner import warm_twin_kernels
+
+    warm_twin_kernels()
+
+
 def test_scripted_sweep_runs_the_quenches_and_relays_the_fit_outcome(tmp_path):
     app = create_app(Settings(data_dir=tmp_path, max_twin_workers=2))  # token generated into the data dir
     with socket.socket() as s:

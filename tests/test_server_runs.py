@@ -21,6 +21,15 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 SPEED = 20.0
 
 
+@pytest.fixture(scope="module", autouse=True)
+def warm_twin():
+    """Compile the twin's kernels here first (slow only on a cold numba cache), so the workers the
+    service starts load them from the cache and the waits below measure the service, not numba."""
+    from server.runner import warm_twin_kernels
+
+    warm_twin_kernels()
+
+
 @pytest.fixture
 def client(tmp_path):
     settings = Settings(data_dir=tmp_path, token=TOKEN, sim_speedup=SPEED, flush_interval_s=0.1,
