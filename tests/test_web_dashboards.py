@@ -28,10 +28,15 @@ CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 TOKEN = "browser-test-token"
+# A twin run's worker compiles the numba kernels first when the cache (.cache/numba) is cold — a fresh
+# clone, or kernels just edited — which took minutes on the loaded 2-core machine; with a warm cache a
+# run here takes seconds. Waits for a twin to start or end allow for the cold case.
+COLD_START_S = 420
 # A twin quench small enough for the test budget, long enough (seconds of wall time) to watch it live.
 # (2 × 2 cubes for 3 s: ~90 frames over ~5 s of wall time on a quiet machine)
 LIVE_RUN = {"gamma_f": "3.6", "duration": "3", "lattice": "2"}
 LONG_RUN = {"kind": "twin", "gamma_f": 3.6, "duration": 120.0, "lattice": 2}
+PAIRED_RUN = {"kind": "paired", "gamma_f": 3.4, "prep_s": 1.5, "duration": 3.0, "lattice": 2}
 # A simulated bench quench of a few seconds (real time): 1 s at Γ₀, then 3 s at Γ_f.
 BENCH_PREP_S, BENCH_DURATION_S = 1.0, 3.0
 BENCH_RUN = {"gamma_f": "3.4", "prep_s": str(BENCH_PREP_S), "duration": str(BENCH_DURATION_S)}
@@ -129,7 +134,7 @@ def _fill_quench(pg, kind: str, fields: dict) -> None:
         pg.fill(f'[name="{name}"]', value)
 
 
-def _watch(pg, drop_when: str, timeout_s: float = 90) -> list[dict]:
+def _watch(pg, drop_when: str, timeout_s: float = COLD_START_S) -> list[dict]:
     """Poll the run page until the run is over; cut its stream once, when series ``drop_when``
     ("gamma" or "phi") first has points while the run is running. Returns what was seen."""
     seen = []
@@ -249,7 +254,7 @@ def test_abort_a_running_run(service, page):
     table.wait_for_selector(f'tr[data-run="{run_id}"][data-status="running"]')
     table.evaluate("window.sameDocument = true")  # gone if the table were reloaded
     abort.click()
-    page.wait_for_selector('[data-status="aborted"]', timeout=20_000)
+    page.wait_for_selector('[data-status="aborted"]', timeout=COLD_START_S * 1000)
     assert _api(service, "GET", f"/api/runs/{run_id}").json()["status"] == "aborted"
     assert abort.is_hidden()
     _shot(page, "run-aborted")
@@ -338,3 +343,31 @@ def test_live_series_keep_each_sample_once_and_thin_without_losing_extremes(serv
     assert got["win0"] == pytest.approx(49.999) and got["win1"] == pytest.approx(51.0)
     assert got["winN"] == 1002
     assert not got["gaps"] and got["holeGaps"]
+
+
+def test_paired_run_shows_bench_and_twin_side_by_side_on_shared_time_axes(service, page):
+    reply = _api(service, "POST", "/api/runs", json=PAIRED_RUN)
+    assert reply.status_code == 201, reply.text
+    bench_id = reply.json()["id"]
+    twin_id = reply.json()["linked_run_id"]
+    page.goto(f"{service}/web/run.html?id={twin_id}")  # either half opens the pair
+    page.wait_for_selector('[data-side="twin"][data-status]')
+    assert page.text_content('[data-side="bench"] .run-id') == str(bench_id)
+    assert page.text_content('[data-side="twin"] .run-id') == str(twin_id)
+    page.wait_for_function("[...document.querySelectorAll('[data-role=\"live\"]')]"
+                           ".every((e) => e.textContent === 'ended')", timeout=COLD_START_S * 1000)
+    statuses = [_api(service, "GET", f"/api/runs/{i}").json()["status"] for i in (bench_id, twin_id)]
+    assert statuses == ["completed", "completed"]
+    assert page.evaluate("+document.querySelector('[data-side=\"bench\"] [data-plot=\"gamma\"]')"
+                         ".dataset.points") > 0
+    assert page.evaluate("+document.querySelector('[data-side=\"twin\"] [data-plot=\"phi_s\"]')"
+                         ".dataset.points") > 0
+    # one time window for both: it spans the preparation, and zooming the bench's Γ(t) zooms the twin's
+    ranges = page.evaluate("""() => [...document.querySelectorAll('[data-plot="gamma"], [data-plot="phi_s"]')]
+        .map((d) => d.layout.xaxis.range)""")
+    assert all(r == pytest.approx([-PAIRED_RUN["prep_s"], PAIRED_RUN["duration"]]) for r in ranges), ranges
+    page.evaluate("""() => Plotly.relayout(document.querySelector('[data-side="bench"] [data-plot="gamma"]'),
+        {'xaxis.range': [0.5, 2.0]})""")
+    page.wait_for_function("""() => [...document.querySelectorAll('[data-side="twin"] [data-plot]')]
+        .filter((d) => d.dataset.plot !== 'rdf').every((d) => d.layout.xaxis.range[0] === 0.5)""")
+    _shot(page, "run-paired")
