@@ -29,6 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default="spherocube", help="spherocube (default) or wireframe")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial velocities (default 0)")
     p.add_argument("--dt", type=float, default=None, help="time step, s (default: the recommended one)")
+    p.add_argument("--force-dt", action="store_true",
+                   help="run a --dt beyond the stability bound anyway (stability studies)")
     p.add_argument("--threads", type=int, default=None, help="numba threads (default: all cores)")
     p.add_argument("--frame-interval", type=float, default=0.02, help="s between frames (default 0.02)")
     p.add_argument("--frames", type=Path, default=None,
@@ -65,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
             ckpt = args.checkpoint or frames.with_suffix(".ckpt")
             sim = Simulation(scene, protocol, seed=args.seed, dt=args.dt,
                              frame_interval_s=args.frame_interval, frames_path=frames,
-                             checkpoint_path=ckpt, threads=args.threads)
+                             checkpoint_path=ckpt, threads=args.threads, force_dt=args.force_dt)
     except (ValueError, ProtocolError, StepTooLarge, FrameFileError, TypeError) as exc:
         print(f"shakelab twin: {exc}", file=sys.stderr)
         return 2
