@@ -29,8 +29,9 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 TOKEN = "browser-test-token"
 # A twin run's worker compiles the numba kernels first when the cache (.cache/numba) is cold — a fresh
-# clone, or kernels just edited — which took minutes on the loaded 2-core machine; with a warm cache a
-# run here takes seconds. Waits for a twin to start or end allow for the cold case.
+# clone, or kernels just edited — which took minutes on the loaded 2-core machine. The service fixture
+# compiles them beforehand (warm_twin_kernels); the waits for a twin still allow a cold worker, whose
+# kernels may differ from the warmed ones.
 COLD_START_S = 420
 # A twin quench small enough for the test budget, long enough (seconds of wall time) to watch it live.
 # (2 × 2 cubes for 3 s: ~90 frames over ~5 s of wall time on a quiet machine)
@@ -51,6 +52,11 @@ def _free_port() -> int:
 @pytest.fixture(scope="module")
 def service(tmp_path_factory):
     """Base URL of a freshly started service; its log is printed if it fails to come up."""
+    from server.runner import warm_twin_kernels
+
+    # compile (or load) the twin's kernels into the shared numba cache here, so that a cold cache
+    # is not charged to the waits for a live run
+    warm_twin_kernels()
     data = tmp_path_factory.mktemp("shakelab-data")
     port = _free_port()
     env = dict(os.environ, SHAKELAB_DATA_DIR=str(data), SHAKELAB_TOKEN=TOKEN, SHAKELAB_HOST="127.0.0.1",
