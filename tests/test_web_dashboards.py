@@ -8,6 +8,7 @@ land in ``test-artifacts/`` (git-ignored) for a person to look at.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -49,18 +50,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def service(tmp_path_factory):
-    """Base URL of a freshly started service; its log is printed if it fails to come up."""
-    from server.runner import warm_twin_kernels
-
-    # compile (or load) the twin's kernels into the shared numba cache here, so that a cold cache
-    # is not charged to the waits for a live run
-    warm_twin_kernels()
-    data = tmp_path_factory.mktemp("shakelab-data")
+@contextlib.contextmanager
+def _running_service(data: Path, **extra_env):
+    """``shakelab serve`` on a free port with its data in ``data``; yields the base URL. Its log is
+    printed if it fails to come up."""
     port = _free_port()
     env = dict(os.environ, SHAKELAB_DATA_DIR=str(data), SHAKELAB_TOKEN=TOKEN, SHAKELAB_HOST="127.0.0.1",
-               SHAKELAB_PORT=str(port), SHAKELAB_BENCH="sim", SHAKELAB_DATABASE_URL="")
+               SHAKELAB_PORT=str(port), SHAKELAB_BENCH="sim", SHAKELAB_DATABASE_URL="", **extra_env)
     env.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
     log = open(data / "service.log", "w+")
     proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve"], cwd=ROOT, env=env,
@@ -90,6 +86,18 @@ def service(tmp_path_factory):
             proc.kill()
             proc.wait()
         log.close()
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    """Base URL of a freshly started service (simulated bench and operator, temporary SQLite)."""
+    from server.runner import warm_twin_kernels
+
+    # compile (or load) the twin's kernels into the shared numba cache here, so that a cold cache
+    # is not charged to the waits for a live run
+    warm_twin_kernels()
+    with _running_service(tmp_path_factory.mktemp("shakelab-data")) as base:
+        yield base
 
 
 @pytest.fixture(scope="module")
@@ -377,3 +385,33 @@ def test_paired_run_shows_bench_and_twin_side_by_side_on_shared_time_axes(servic
     page.wait_for_function("""() => [...document.querySelectorAll('[data-side="twin"] [data-plot]')]
         .filter((d) => d.dataset.plot !== 'rdf').every((d) => d.layout.xaxis.range[0] === 0.5)""")
     _shot(page, "run-paired")
+
+
+def test_bench_waiting_for_the_operator_shows_the_instruction_and_takes_the_answer(tmp_path, page):
+    # the service as the operator (SHAKELAB_OPERATOR=service): the simulated bench asks, as a real
+    # bench with manual generators does
+    with _running_service(tmp_path, SHAKELAB_OPERATOR="service") as base:
+        reply = httpx.post(f"{base}/api/runs", json={"kind": "bench", "gamma_f": 3.4, "prep_s": 1.0,
+                                                     "duration": 2.0},
+                           headers={"Authorization": f"Bearer {TOKEN}"}, timeout=10)
+        assert reply.status_code == 201, reply.text
+        run_id = reply.json()["id"]
+        page.goto(f"{base}/web/run.html?id={run_id}")
+        page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+        banner = page.locator('[data-role="operator"]')
+        banner.wait_for(state="visible", timeout=30_000)
+        asked = page.text_content('[data-role="operator-text"]')
+        stored = httpx.get(f"{base}/api/runs/{run_id}", timeout=10).json()["progress"]["awaiting_operator"]
+        assert asked == stored and asked.startswith("Set generator")
+        _shot(page, "run-bench-awaiting-operator")
+        page.click('[data-role="operator-ok"]')
+        answers = []
+        deadline = time.monotonic() + 15
+        while not answers and time.monotonic() < deadline:
+            events = httpx.get(f"{base}/api/runs/{run_id}/events", timeout=10).json()["items"]
+            answers = [e["detail"] for e in events if e["kind"] == "operator_answered"]
+            time.sleep(0.2)
+        assert answers and answers[0]["ok"] is True and answers[0]["text"] == asked
+        assert page.text_content('[data-role="operator-error"]') == ""
+        httpx.post(f"{base}/api/runs/{run_id}/abort", headers={"Authorization": f"Bearer {TOKEN}"},
+                   timeout=30)

@@ -10,7 +10,9 @@
   const GAMMA_BAND = 0.05;     // the target band drawn around Γ_0 and Γ_f: ±5 % (display choice, not a spec)
   const REDRAW_MS = 250;       // at most four redraws a second, however fast samples arrive
   const FIT_MS = 2000;         // the JMAK overlay is refitted at most every 2 s
-  const SERIES = ["gamma", "phi_s", "n_c"];
+  const SERIES = ["gamma", "phi_s", "n_c", "gamma_flags"];
+  // bits of the bench's gamma_flags series (server.runner.GAMMA_FLAGS, docs/api.md)
+  const GAMMA_FLAGS = ["gap", "overflow", "clipped", "aliasing", "too_few_samples"];
   const LEGEND = { orientation: "h", x: 1, xanchor: "right", y: 1.02, yanchor: "bottom", font: { size: 11 } };
   const { SeriesStore, decimate } = liveSeries;
   const PLOT_CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ["select2d", "lasso2d"] };
@@ -118,6 +120,13 @@
             <span class="error" data-role="error"></span>
           </div>
         </section>
+        ${this.isBench ? `<section class="card operator" data-role="operator" hidden>
+          <h2>The bench waits for you</h2>
+          <p data-role="operator-text"></p>
+          <button type="button" class="primary" data-role="operator-ok">done</button>
+          <button type="button" data-role="operator-refuse">cannot: stop the run</button>
+          <span class="error" data-role="operator-error"></span>
+        </section>` : ""}
         ${this.isBench ? `<section class="card" data-role="marks">
           <h2>By-eye marks <span class="hint">(at the run's current time t = <b data-role="now">–</b>)</span></h2>
           <button type="button" data-role="mark-escaped">cube escaped</button>
@@ -198,6 +207,21 @@
             state.classList.add("error");
           }
         };
+        // a manual generator setting the procedure waits on (progress.awaiting_operator)
+        const answer = async (ok) => {
+          const err = this.q("operator-error");
+          for (const b of ["operator-ok", "operator-refuse"]) this.q(b).disabled = true;
+          try {
+            this.applyRun(await S.post(`/api/runs/${encodeURIComponent(this.run.id)}/confirm`, { ok }));
+            err.textContent = "";
+          } catch (e) {
+            err.textContent = `answer not taken: ${e.message}`;
+          } finally {
+            for (const b of ["operator-ok", "operator-refuse"]) this.q(b).disabled = false;
+          }
+        };
+        this.q("operator-ok").onclick = () => answer(true);
+        this.q("operator-refuse").onclick = () => answer(false);
         this.q("mark-escaped").onclick = () => mark("cube_escaped", "");
         this.q("mark-melted").onclick = () => mark("melted", "");
         this.q("mark-note").onclick = () => {
@@ -275,7 +299,13 @@
       this.q("escaped").textContent = r.n_escaped ?? "–";
       this.q("error").textContent = r.error ? `error: ${r.error}` : "";
       this.q("abort").hidden = !S.ACTIVE.has(r.status);
-      if (this.isBench) for (const b of ["mark-escaped", "mark-melted"]) this.q(b).disabled = !S.ACTIVE.has(r.status);
+      if (this.isBench) {
+        for (const b of ["mark-escaped", "mark-melted"]) this.q(b).disabled = !S.ACTIVE.has(r.status);
+        const ask = S.ACTIVE.has(r.status) ? p.awaiting_operator : null;
+        this.q("operator").hidden = !ask;
+        this.q("operator-text").textContent = ask || "";
+      }
+      if (p.message && S.ACTIVE.has(r.status)) this.q("progress-text").textContent += ` · ${p.message}`;
     }
 
     // ---- data in ----------------------------------------------------------------------------
@@ -313,7 +343,9 @@
       else if (type === "samples") {
         if (!this.series[data.series]) this.series[data.series] = new SeriesStore();
         // a replay of what the REST reads already gave adds nothing and costs no redraw
-        if (this.series[data.series].add(data.t, data.v, data.sigma)) this.markDirty(data.series);
+        if (this.series[data.series].add(data.t, data.v, data.sigma)) {
+          this.markDirty(data.series === "gamma_flags" ? "gamma" : data.series);
+        }
       } else if (type === "events") this.addEvents(data.items);
       else if (type === "rdf") this.addRdf([data]);
       else if (type === "frame") this.addFrames([data]);
@@ -405,12 +437,19 @@
         type: "rect", xref: "x", yref: "y", x0, x1, y0: g * (1 - GAMMA_BAND), y1: g * (1 + GAMMA_BAND),
         fillcolor: "rgba(6,118,71,.12)", line: { width: 0 }, layer: "below", name: label,
       });
+      const fl = this.series.gamma_flags;
+      if (fl && fl.t.length) {
+        // flagged Γ windows as marks along the top: their Γ is doubtful or missing (null)
+        const names = fl.v.map((bits) => GAMMA_FLAGS.filter((_, i) => (bits >> i) & 1).join(", ") || String(bits));
+        traces.push({ x: fl.t, y: fl.t.map(() => 1), yaxis: "y2", mode: "markers", name: `flagged Γ windows (${fl.t.length})`,
+          marker: { symbol: "triangle-down", size: 8, color: "#b54708" }, text: names, hoverinfo: "x+text" });
+      }
       const shapes = [band(0, tEnd, r.gamma_f, "target Γ_f")];
       if (tPrep < 0) shapes.push(band(tPrep, 0, r.gamma0, "Γ_0"));
       shapes.push({ type: "line", xref: "x", yref: "paper", x0: 0, x1: 0, y0: 0, y1: 1, line: { color: "#1d2430", width: 1.5 } });
       shapes.push(...this.eventLines());
       const layout = baseLayout("Γ(t)", "Γ", this.axes, {
-        shapes,
+        shapes, yaxis2: { overlaying: "y", range: [0, 1.05], visible: false, fixedrange: true },
         annotations: [{ x: 0, y: 1, xref: "x", yref: "paper", text: "quench", showarrow: false, xanchor: "left", yanchor: "top", font: { size: 11 } },
           { x: tEnd, y: r.gamma_f * (1 + GAMMA_BAND), xref: "x", yref: "y", text: `Γ_f = ${S.num(r.gamma_f)} ± ${GAMMA_BAND * 100} %`,
             showarrow: false, xanchor: "right", yanchor: "bottom", font: { size: 11, color: "#067647" } }],
