@@ -1,6 +1,7 @@
 """Speed against accuracy of the twin: each knob's error on the reference scenes and what it costs.
 
     .venv/bin/python benchmarks/speed_accuracy.py presets      # presets on scenes 1–3 + 900-cube cost
+    .venv/bin/python benchmarks/speed_accuracy.py cost         # presets' cost, interleaved rounds
     .venv/bin/python benchmarks/speed_accuracy.py knobs        # dt, stiffness, model, lattice, threads,
                                                                # frame interval (resumable)
     .venv/bin/python benchmarks/speed_accuracy.py chart        # docs/speed_accuracy.html (+ .png)
@@ -118,6 +119,24 @@ def cmd_presets(args) -> dict:
     if not args.ci:
         PRESETS_JSON.write_text(json.dumps(out, indent=1))
         print(f"wrote {PRESETS_JSON}")
+    return out
+
+
+def cmd_cost(args) -> dict:
+    """Each preset's cost on a 30 × 30 layer at Γ = 4.25: ``--repeats`` rounds with the presets
+    interleaved, so that the shared machine's load falls on all of them alike; medians."""
+    rows = {n: [] for n in PRESETS}
+    for _ in range(args.repeats):
+        for n, p in PRESETS.items():
+            rows[n].append(lattice_cost(p.settings, lattice=30, sim_s=0.01, repeats=1))
+    out = {"command": " ".join(sys.argv), **machine(), "presets": {}}
+    for n, rs in rows.items():
+        rate = statistics.median(r["cube_steps_per_s"] for r in rs)
+        out["presets"][n] = {"dt": rs[0]["dt"], "cube_steps_per_s_median": rate,
+                             "cube_steps_per_s_all": [r["cube_steps_per_s"] for r in rs],
+                             "real_time_factor": rate / 900 * rs[0]["dt"]}
+        print(n, out["presets"][n])
+    (RESULTS / "presets_cost.json").write_text(json.dumps(out, indent=1))
     return out
 
 
@@ -246,13 +265,15 @@ def cmd_knobs(args) -> list[dict]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("presets", "knobs", "chart", "all"))
+    ap.add_argument("what", choices=("presets", "cost", "knobs", "chart", "all"))
     ap.add_argument("--ci", action="store_true", help="reduced version (< 2 min); writes no results")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     if args.what in ("presets", "all"):
         cmd_presets(args)
+    if args.what == "cost":
+        cmd_cost(args)
     if args.what in ("knobs", "all"):
         cmd_knobs(args)
     if args.what in ("chart", "all") and not args.ci:
