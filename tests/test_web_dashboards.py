@@ -35,8 +35,9 @@ TOKEN = "browser-test-token"
 # kernels may differ from the warmed ones.
 COLD_START_S = 420
 # A twin quench small enough for the test budget, long enough (seconds of wall time) to watch it live.
-# (2 × 2 cubes for 3 s: ~90 frames over ~5 s of wall time on a quiet machine)
-LIVE_RUN = {"gamma_f": "3.6", "duration": "3", "lattice": "2"}
+# (2 × 2 cubes for 10 s, 300 frames: a few seconds of wall time even when the machine is quiet, so
+# that the store's batched writes, every 0.5 s, reach the page in several steps)
+LIVE_RUN = {"gamma_f": "3.6", "duration": "10", "lattice": "2"}
 LONG_RUN = {"kind": "twin", "gamma_f": 3.6, "duration": 120.0, "lattice": 2}
 PAIRED_RUN = {"kind": "paired", "gamma_f": 3.4, "prep_s": 1.5, "duration": 3.0, "lattice": 2}
 # A simulated bench quench of a few seconds (real time): 1 s at Γ₀, then 3 s at Γ_f.

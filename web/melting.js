@@ -137,7 +137,7 @@
     } else {
       summary.className = "muted";
       summary.innerHTML = `<span data-role="no-fit">no fit: ${S.esc(why)}</span>
-        <br><span class="hint">${points.length} runs shown, ${nCens} censored</span>`;
+        <br><span class="hint">${points.length} run${points.length === 1 ? "" : "s"} shown, ${nCens} censored</span>`;
     }
     drawLinear(what, fit, points);
     drawLogLog(what, fit, points);
@@ -175,7 +175,7 @@
   function layout(title, xtitle, ytitle, extra = {}) {
     return { title: { text: title, font: { size: 14 }, x: 0.02 }, margin: { l: 60, r: 15, t: 32, b: 45 },
       xaxis: { title: { text: xtitle } }, yaxis: { title: { text: ytitle } },
-      legend: { orientation: "h", y: -0.22, font: { size: 11 } }, ...extra };
+      showlegend: true, legend: { orientation: "h", y: -0.22, font: { size: 11 } }, ...extra };
   }
 
   function drawLinear(what, fit, points) {
