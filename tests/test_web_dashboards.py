@@ -339,13 +339,16 @@ def test_live_series_keep_each_sample_once_and_thin_without_losing_extremes(serv
         const all = liveSeries.decimate(t, v, null);
         const win = liveSeries.decimate(t, v, [50, 51]);     // 1000 samples: drawn as they are
         const ys = all.y.filter((y) => y !== null);
+        const sig = t.map((x) => 2 * x);                     // picked along: σ = 2 t
+        const withSigma = liveSeries.decimate(t, v, null, sig);
+        const sigmaAligned = withSigma.e.every((e, i) => e === 2 * withSigma.x[i]);
         for (let i = 30000; i < 31000; i++) v[i] = null;       // a hole longer than a slice
         const holed = liveSeries.decimate(t, v, null);
         return {first, replay, t: s.t, sigma: s.sigma, n: all.x.length, max: Math.max(...ys),
                 min: Math.min(...ys), sorted: all.x.every((x, i) => i === 0 || x > all.x[i - 1]),
                 spikeAt: all.x[all.y.indexOf(40)], win0: win.x[0], win1: win.x[win.x.length - 1],
                 winN: win.x.length, buckets: liveSeries.DRAW_BUCKETS, gaps: all.y.includes(null),
-                holeGaps: holed.y.includes(null)};
+                holeGaps: holed.y.includes(null), sigmaAligned};
     }""")
     assert (got["first"], got["replay"]) == (3, 2)
     assert got["t"] == [0, 1, 2, 3, 4]
@@ -358,6 +361,7 @@ def test_live_series_keep_each_sample_once_and_thin_without_losing_extremes(serv
     assert got["win0"] == pytest.approx(49.999) and got["win1"] == pytest.approx(51.0)
     assert got["winN"] == 1002
     assert not got["gaps"] and got["holeGaps"]
+    assert got["sigmaAligned"]
 
 
 def test_paired_run_shows_bench_and_twin_side_by_side_on_shared_time_axes(service, page):

@@ -421,15 +421,16 @@
       const tEnd = Math.max((r.progress && r.progress.t_end_s) || r.duration || 1, Number.isFinite(s.lastT) ? s.lastT : 0);
       const tPrep = -(r.prep_s || 0);
       const traces = [];
-      if (s.sigma && s.sigma.length === s.t.length && s.t.length <= 20000) {
-        traces.push({ x: s.t, y: s.v.map((v, i) => v + s.sigma[i]), mode: "lines", line: { width: 0 }, showlegend: false, hoverinfo: "skip" });
-        traces.push({ x: s.t, y: s.v.map((v, i) => v - s.sigma[i]), mode: "lines", line: { width: 0 }, fill: "tonexty",
+      const dg = decimate(s.t, s.v, this.axes.range, s.sigma && s.sigma.length === s.t.length ? s.sigma : null);
+      if (dg.e) {
+        const edge = (sign) => dg.y.map((v, i) => (v === null || dg.e[i] === null ? null : v + sign * dg.e[i]));
+        traces.push({ x: dg.x, y: edge(1), mode: "lines", line: { width: 0 }, showlegend: false, hoverinfo: "skip" });
+        traces.push({ x: dg.x, y: edge(-1), mode: "lines", line: { width: 0 }, fill: "tonexty",
           fillcolor: "rgba(37,99,235,.15)", name: "± σ", hoverinfo: "skip" });
       }
       const cmd = commanded(r.protocol);
       if (cmd) traces.push({ x: cmd.t, y: cmd.g, mode: "lines", line: { shape: "hv", color: "#667085", dash: "dot", width: 1.5 },
         name: r.protocol.label === "bench-measured" ? "Γ drive (bench-measured)" : "Γ commanded (protocol)" });
-      const dg = decimate(s.t, s.v, this.axes.range);
       traces.push({ x: dg.x, y: dg.y, type: "scatter", mode: s.t.length > 300 ? "lines" : "lines+markers", marker: { size: 4 },
         name: `Γ measured (${s.t.length})`, line: { color: "#2563eb", width: 1.5 } });
       this.plotDiv("gamma").dataset.drawn = String(dg.x.length);

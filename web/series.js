@@ -30,16 +30,20 @@ const liveSeries = (() => {
    * the minimum and maximum of each of DRAW_BUCKETS slices, so spikes and steps survive while the SVG
    * path stays a few thousand points however long the run. A slice without a finite sample (a hole
    * in the record, null) is drawn as a gap; a missing sample inside a slice is not visible anyway.
+   * `extra` (e.g. σ) is picked at the same samples and returned as `e`.
    */
-  function decimate(t, v, range) {
+  function decimate(t, v, range, extra = null) {
     let i0 = 0, i1 = t.length;
     if (range) {
       const lower = (x) => { let lo = 0, hi = t.length; while (lo < hi) { const m = (lo + hi) >> 1; if (t[m] < x) lo = m + 1; else hi = m; } return lo; };
       i0 = Math.max(0, lower(range[0]) - 1);
       i1 = Math.min(t.length, lower(range[1]) + 1);
     }
-    if (i1 - i0 <= 2 * DRAW_BUCKETS) return { x: t.slice(i0, i1), y: v.slice(i0, i1) };
-    const x = [], y = [];
+    if (i1 - i0 <= 2 * DRAW_BUCKETS) {
+      return { x: t.slice(i0, i1), y: v.slice(i0, i1), e: extra ? extra.slice(i0, i1) : null };
+    }
+    const x = [], y = [], ex = [];
+    const pick = (i) => { x.push(t[i]); y.push(v[i]); if (extra) ex.push(extra[i]); };
     const step = (i1 - i0) / DRAW_BUCKETS;
     for (let b = 0; b < DRAW_BUCKETS; b++) {
       const a = i0 + Math.floor(b * step), e = Math.min(i1, i0 + Math.floor((b + 1) * step));
@@ -50,12 +54,12 @@ const liveSeries = (() => {
         if (lo < 0 || val < v[lo]) lo = i;
         if (hi < 0 || val > v[hi]) hi = i;
       }
-      if (lo < 0) { x.push(t[a]); y.push(null); continue; }
+      if (lo < 0) { x.push(t[a]); y.push(null); if (extra) ex.push(null); continue; }
       const first = Math.min(lo, hi), second = Math.max(lo, hi);
-      x.push(t[first]); y.push(v[first]);
-      if (second !== first) { x.push(t[second]); y.push(v[second]); }
+      pick(first);
+      if (second !== first) pick(second);
     }
-    return { x, y };
+    return { x, y, e: extra ? ex : null };
   }
 
   return { SeriesStore, decimate, DRAW_BUCKETS };
