@@ -49,8 +49,9 @@ def load() -> dict:
         rate[fam] = rs[len(rs) // 2] if rs else None
     for p in points:
         p["cost_s"] = p["wall_s"] if p["knob"] in RAW_WALL_KNOBS else _cube_steps(p) / rate[p["family"]]
-    # the dt = 0.1 point is the reference run itself (zero error by construction)
-    points = [p for p in points if not (p["knob"] == "dt" and p["value"] == 0.1)]
+    # the dt = 0.1 point and the 16 × 16 lattice are the references themselves (zero error)
+    points = [p for p in points if not ((p["knob"] == "dt" and p["value"] == 0.1)
+                                        or (p["knob"] == "lattice" and p["value"] == 16))]
     pj = RESULTS / "presets.json"
     presets = json.loads(pj.read_text()) if pj.exists() else {}
     compact_presets = {}
@@ -59,6 +60,13 @@ def load() -> dict:
         compact_presets[name] = {"settings": p["settings"], "errors": p["errors"], "cost": p["cost"],
                                  "wall_s": sum(s["wall_s"] for s in p["scenes"].values()),
                                  "cost_s": steps / rate["cube"] if rate["cube"] else None}
+    cost_file = RESULTS / "presets_cost.json"
+    if cost_file.exists():  # the interleaved cost rounds replace the single runs of ``presets``
+        for name, c in json.loads(cost_file.read_text())["presets"].items():
+            if name in compact_presets:
+                compact_presets[name]["cost"] = {**compact_presets[name]["cost"],
+                                                 "cube_steps_per_s": c["cube_steps_per_s_median"],
+                                                 "real_time_factor": c["real_time_factor"]}
     return {"points": [{k: v for k, v in p.items() if k != "values"} for p in points],
             "presets": compact_presets, "machine": presets.get("machine"), "rates": rate,
             "note": "cost = cube-steps at the median measured rate (threads, frame interval: measured "
