@@ -205,6 +205,9 @@ def fit_lines(fit, err, what, ref=None) -> list[str]:
             f"{fit.delta_aic:.2f}")
     if ref:
         line += f" (experiment: {', '.join(f'{k} = {v}' for k, v in ref.items())})"
+    if fit.gamma_c <= fit.gamma_c_range[0] + 1e-3 * (fit.gamma_c_range[1] - fit.gamma_c_range[0]):
+        line += (f". **Not a divergence:** Γ_c ran to the lower end of its search range "
+                 f"({fit.gamma_c_range[0]:g}); the data are as well described without a Γ_c above it")
     return [line]
 
 
