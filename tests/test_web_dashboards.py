@@ -52,14 +52,14 @@ def _free_port() -> int:
 
 
 @contextlib.contextmanager
-def _running_service(data: Path, **extra_env):
-    """``shakelab serve`` on a free port with its data in ``data``; yields the base URL. Its log is
-    printed if it fails to come up."""
-    port = _free_port()
+def _running_service(data: Path, port: int | None = None, **extra_env):
+    """``shakelab serve`` on ``port`` (default: a free one) with its data in ``data``; yields the base
+    URL. Its log is printed if it fails to come up."""
+    port = port or _free_port()
     env = dict(os.environ, SHAKELAB_DATA_DIR=str(data), SHAKELAB_TOKEN=TOKEN, SHAKELAB_HOST="127.0.0.1",
                SHAKELAB_PORT=str(port), SHAKELAB_BENCH="sim", SHAKELAB_DATABASE_URL="", **extra_env)
     env.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
-    log = open(data / "service.log", "w+")
+    log = open(data / "service.log", "a+")
     proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve"], cwd=ROOT, env=env,
                             stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
@@ -420,3 +420,27 @@ def test_bench_waiting_for_the_operator_shows_the_instruction_and_takes_the_answ
         assert page.text_content('[data-role="operator-error"]') == ""
         httpx.post(f"{base}/api/runs/{run_id}/abort", headers={"Authorization": f"Bearer {TOKEN}"},
                    timeout=30)
+
+
+def test_page_reconnects_after_the_service_restarts_and_misses_nothing(tmp_path, page):
+    port = _free_port()
+    with _running_service(tmp_path, port) as base:
+        reply = httpx.post(f"{base}/api/runs", json=LONG_RUN, headers={"Authorization": f"Bearer {TOKEN}"},
+                           timeout=10)
+        assert reply.status_code == 201, reply.text
+        run_id = reply.json()["id"]
+        page.goto(f"{base}/web/run.html?id={run_id}")
+        page.wait_for_function("+document.querySelector('[data-plot=\"phi_s\"]').dataset.points > 0",
+                               timeout=COLD_START_S * 1000)
+    # the service is gone (its active run is marked interrupted on the way down)
+    page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'reconnecting'")
+    with _running_service(tmp_path, port) as base:
+        page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'ended'",
+                               timeout=30_000)
+        run = httpx.get(f"{base}/api/runs/{run_id}", timeout=10).json()
+        assert run["status"] == "interrupted"  # marked on the way down (or at the next start)
+        assert page.get_attribute('[data-status]', "data-status") == run["status"]
+        page.wait_for_timeout(600)
+        stored = httpx.get(f"{base}/api/runs/{run_id}/series/phi_s", timeout=10).json()["t"]
+        assert page.evaluate("window.shakelabViews[0].series.phi_s.t") == pytest.approx(stored)
+        _shot(page, "run-after-service-restart")
