@@ -443,4 +443,8 @@ def test_page_reconnects_after_the_service_restarts_and_misses_nothing(tmp_path,
         page.wait_for_timeout(600)
         stored = httpx.get(f"{base}/api/runs/{run_id}/series/phi_s", timeout=10).json()["t"]
         assert page.evaluate("window.shakelabViews[0].series.phi_s.t") == pytest.approx(stored)
+        # the top view shows the last frame, fetched again if the outage interrupted its fetch
+        last_k = httpx.get(f"{base}/api/runs/{run_id}/frames", timeout=10).json()["items"][-1]["k"]
+        page.wait_for_function(f"document.querySelector('[data-role=\"top\"]').dataset.frame === '{last_k}'",
+                               timeout=10_000)
         _shot(page, "run-after-service-restart")

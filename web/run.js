@@ -552,7 +552,10 @@
         try {
           frame = await S.get(`/api/runs/${encodeURIComponent(this.run.id)}/frames/${k}`);
         } catch (e) {
-          this.q("top-legend").textContent = `frame ${k}: ${e.message}`;
+          this.q("top-legend").textContent = `frame ${k}: ${e.message} (retrying)`;
+          // e.g. the service is restarting: try again while this frame is still the one asked for
+          clearTimeout(this.frameRetry);
+          this.frameRetry = setTimeout(() => this.showFrame(), 1000);
           return;
         }
         this.frameCache.set(k, frame);
