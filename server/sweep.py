@@ -30,7 +30,7 @@ folder on a file system its workers share. Progress travels as worker events (to
 ``shakelab-sweep``) to the client's progress bar and to each run's ``progress`` column.
 
 **Stopping.** :meth:`SweepControl.stop` (Ctrl-C on the command line) sets a Dask ``Event``; the tasks
-see it within ~1 s, write a checkpoint and return; their runs become ``interrupted`` with an error
+see it within ~0.3 s, write a checkpoint and return; their runs become ``interrupted`` with an error
 saying they are resumable. A worker killed outright loses at most the last checkpoint interval
 (1 s of simulated time, the engine's default).
 
@@ -71,7 +71,7 @@ FRAME_INTERVAL_S = 1.0 / 30.0
 MAX_POINTS = 2000
 """Most runs one sweep may plan (a typo in a range should not create a million runs)."""
 
-STOP_POLL_S = 1.0
+STOP_POLL_S = 0.25
 """How often a task asks the scheduler whether the sweep was stopped, s of wall time."""
 
 SKIPPED_STATUSES = ("completed", "failed")
@@ -717,7 +717,7 @@ def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on
             interrupted = True
             control.stop()
         if control.stopped.is_set():
-            # the tasks see the stop within ~1 s, checkpoint and return: store what comes back
+            # the tasks see the stop within ~0.3 s, checkpoint and return: store what comes back
             deadline = time.monotonic() + STOP_WAIT_S
             for fut in futures:
                 if by_key[fut.key] in outcome.finished:

@@ -99,7 +99,7 @@ def test_second_start_skips_completed_runs(ci_sweep, client, world):
 
 def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
     store, folder = world
-    # long enough that the stop (seen by the task within ~1 s of wall time) lands mid-run
+    # long enough that the stop (seen by the task within ~0.3 s of wall time) lands mid-run
     long_s = 1.0
     reference = SweepSpec(gamma_f=(CI["gamma_f"][0],), realizations=1, lattice=6, duration_s=long_s,
                           name="uninterrupted")
@@ -123,7 +123,7 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
         if runs:
             run_id = runs[0][0].id
             reached = (store.get_run(run_id).progress or {}).get("t_s")
-            if reached is not None and reached >= 0.1:
+            if reached is not None and reached >= 0.05:
                 break
         time.sleep(0.1)
     control.stop()
@@ -135,7 +135,7 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
     assert store.count_samples(run_id, "phi_s") == 0, "a stopped run stores nothing until it is resumed"
     frames_path, checkpoint = run_files(folder, "stop-and-resume", run_id)
     reached = checkpoint_time(checkpoint)
-    assert reached is not None and 0.1 <= reached < long_s, reached
+    assert reached is not None and 0.05 <= reached < long_s, reached
 
     second = run_sweep(store, resumable, folder, client, progress=False)
     assert second.resumed == [run_id] and second.finished == {run_id: "completed"}
