@@ -256,9 +256,9 @@ def main(argv=None) -> int:
         "## What was run",
         "",
         f"- Lattice **{spec['lattice']} × {spec['lattice']}** ({spec['lattice'] ** 2} cubes; the "
-        f"study: 30 × 30), model `{spec['model']}`, preset `{spec['preset']}` (no accuracy presets exist "
-        f"yet: the twin's defaults, time step dt = {bound.dt_recommended:.3g} s = the recommended step "
-        f"of twin.stability; "
+        f"study: 30 × 30), model `{spec['model']}`, preset `{spec['preset']}` (twin.presets' "
+        f"`standard` is the engine's own defaults: time step dt = {bound.dt_recommended:.3g} s, the "
+        f"recommended step of twin.stability; "
         f"stability bound {bound.dt_bound:.3g} s).",
         f"- Every run: Γ_f held for **{spec['duration_s']:g} s** of simulated time from the quench "
         f"(prep_s = {spec['prep_s']:g}: the run starts at Γ_f from the study's lattice, as its simulations), "
@@ -360,7 +360,9 @@ def main(argv=None) -> int:
         ffit, ferr = try_fit(*melting_points(fruns, None))
         lines += [f"Sweep `{args.friction_sweep}`: friction_cube = "
                   f"{Materials(**fspec['materials']).friction_cube:g} (base {mat.friction_cube:g}), lattice "
-                  f"{fspec['lattice']}, {fspec['duration_s']:g} s per run."]
+                  f"{fspec['lattice']}, preset {fspec['preset']}, {fspec['duration_s']:g} s per run; runs "
+                  + ", ".join(f"{r['id']} (Γ_f {r['gamma_f']:g}, wall {r['wall_s']:.0f} s, rtf {r['rtf']:.3f})"
+                              for r in fruns if r["wall_s"] and r["rtf"]) + "."]
         lines += fit_lines(ffit, ferr, "τ_m, halved μ_m")
         for k in (1, 6):
             f1, e1 = try_fit(*melting_points(fruns, k))
