@@ -361,8 +361,8 @@ def main(argv=None) -> int:
         lines += [f"Sweep `{args.friction_sweep}`: friction_cube = "
                   f"{Materials(**fspec['materials']).friction_cube:g} (base {mat.friction_cube:g}), lattice "
                   f"{fspec['lattice']}, preset {fspec['preset']}, {fspec['duration_s']:g} s per run; runs "
-                  + ", ".join(f"{r['id']} (Γ_f {r['gamma_f']:g}, wall {r['wall_s']:.0f} s, rtf {r['rtf']:.3f})"
-                              for r in fruns if r["wall_s"] and r["rtf"]) + "."]
+                  + ", ".join(f"{r['id']} (Γ_f {r['gamma_f']:g}, wall {r['wall_s']:.0f} s, "
+                              f"rtf {r['rtf']:.3f})" for r in fruns if r["wall_s"] and r["rtf"]) + "."]
         lines += fit_lines(ffit, ferr, "τ_m, halved μ_m")
         for k in (1, 6):
             f1, e1 = try_fit(*melting_points(fruns, k))
