@@ -29,10 +29,10 @@ checkpoints live under ``<data dir>/sweeps/<name>/``; a remote cluster (``--sche
 folder on a file system its workers share. Progress travels as worker events (topic
 ``shakelab-sweep``) to the client's progress bar and to each run's ``progress`` column.
 
-**Stopping.** :meth:`SweepControl.stop` (Ctrl-C on the command line) sets a Dask ``Event``; the tasks
-see it within ~0.3 s, write a checkpoint and return; their runs become ``interrupted`` with an error
-saying they are resumable. A worker killed outright loses at most the last checkpoint interval
-(1 s of simulated time, the engine's default).
+**Stopping.** :meth:`SweepControl.stop` (SIGTERM or Ctrl-C on the command line, the REST stop) sets
+a Dask ``Event``; the tasks see it within ~0.3 s, write a checkpoint and return; their runs become
+``interrupted`` with an error saying they are resumable. A worker killed outright loses at most the
+last checkpoint interval (1 s of simulated time, the engine's default).
 
 Units: SI; Γ dimensionless; durations in s of simulated time after the quench.
 """

@@ -8,8 +8,10 @@ By default a LocalCluster with one worker process per core (one thread each) run
 ``--scheduler tcp://host:8786`` uses an existing cluster instead (its workers need this repository
 installed and the data directory on a shared file system). Runs go to ``SHAKELAB_DATABASE_URL`` (the
 service's store). Started again with the same parameters — or with ``--resume NAME`` — a sweep skips
-completed runs and resumes checkpointed ones. Ctrl-C (or SIGTERM) stops it: running tasks checkpoint
-and their runs become ``interrupted``, to be resumed next time.
+completed runs and resumes checkpointed ones. SIGTERM stops it: running tasks checkpoint and their
+runs become ``interrupted``, to be resumed next time. Ctrl-C in a terminal also reaches the
+LocalCluster's workers, which die without a last checkpoint: their runs resume from the periodic one
+(at most 1 s of simulated time earlier).
 """
 
 from __future__ import annotations
