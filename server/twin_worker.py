@@ -3,7 +3,8 @@
 The run manager starts :func:`run_twin` in a worker process (multiprocessing, spawn) and reads what it
 sends through a queue; the worker never touches the database. Messages (tuples):
 
-    ("samples", name, t [s], v)            series points: phi_s (Φ_s) and n_c (N_c) per frame
+    ("samples", name, t [s], v)            series points per frame: gamma (Γ of the twin's floor over the
+                                           plate period ending at the frame), phi_s (Φ_s), n_c (N_c)
     ("event", t_s, kind, detail)           cube_escaped (detail: cube index), melted (τ_m confirmed)
     ("rdf", t_s, r [m], g)                 a g(r) snapshot (every ``rdf_every`` frames)
     ("frame", k, t_s)                      frame k is in the run's frame file
@@ -56,6 +57,7 @@ def run_twin(spec: dict, out, stop) -> None:
             _plate_only(protocol, out)
             return
     rdf_every = max(1, int(spec.get("rdf_every", 10)))
+    plate = protocol.plate()
 
     def on_frame(frame) -> None:
         if state["obs"] is None:
@@ -68,6 +70,7 @@ def run_twin(spec: dict, out, stop) -> None:
         t = float(frame.t)
         res = state["obs"].compute(frame)
         escapes = state["tracker"].update(frame)
+        out.put(("samples", "gamma", [t], [floor_gamma(plate, protocol, t)]))
         out.put(("samples", "phi_s", [t], [float(res.phi_s)]))
         out.put(("samples", "n_c", [t], [float(state["tracker"].n_c)]))
         for e in escapes:
@@ -168,6 +171,18 @@ def _resumed(simulation, spec: dict, checkpoint: str, on_frame):
         on_frame(frame)
     return simulation.resume(checkpoint, on_frame=on_frame, frames_path=spec["frames_path"],
                              threads=spec.get("threads"))
+
+
+def floor_gamma(plate, protocol, t: float, points: int = 64) -> float:
+    """Γ of the twin's floor, (max a − min a) / 2g over the plate period that ends at t (s): what an
+    ideal accelerometer on the twin's container would report, switch transients included."""
+    import numpy as np
+
+    from drivers.protocol import G
+
+    period = 1.0 / protocol.segment_at(t).f_hz
+    _, _, a = plate.state(np.linspace(t - period, t, points))
+    return float((a.max() - a.min()) / (2.0 * G))
 
 
 def rdf_range(side: float, box) -> float:

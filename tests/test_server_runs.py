@@ -161,6 +161,10 @@ def test_twin_run_stores_the_observables_of_the_frames_it_wrote(client):
     assert stored_phi["t"] == [float(fr.t) for fr in frames]
     assert stored_phi["v"] == phi
     assert client.get(f"/api/runs/{run_id}/series/n_c").json()["v"] == n_c
+    gamma = client.get(f"/api/runs/{run_id}/series/gamma").json()
+    assert gamma["t"] == stored_phi["t"]
+    settled = [g for t, g in zip(gamma["t"], gamma["v"], strict=True) if t > 0.05]  # > 1 period + 6 τ
+    assert settled and all(abs(g - 3.5) < 0.02 * 3.5 for g in settled), gamma
     listed = client.get(f"/api/runs/{run_id}/frames").json()["items"]
     assert [f["k"] for f in listed] == list(range(len(frames)))
     view = client.get(f"/api/runs/{run_id}/frames/1").json()
