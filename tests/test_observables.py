@@ -293,3 +293,19 @@ def test_detector_rejects_bad_samples():
         det.update(2.0, 1.5)
     with pytest.raises(ObservableError, match="phi_liquid"):
         MeltingDetector(phi_liquid=0.5, phi_recover=0.3)
+
+
+def test_a_layer_thrown_up_whole_stays_solid_and_only_a_cube_on_top_escapes():
+    # At Γ > 1 the plate throws the whole layer up once per period; a frame taken in that flight must
+    # not read as a melted, escaped layer. Measured from the floor alone, every cube here would be
+    # 1.1 d above it: out of the layer (Φ_s = 0) and escaped.
+    xy = lattice_xy()
+    z = np.full(900, 1.1 * D)
+    z[7] = 2.1 * D  # one cube lying on top of the flying layer
+    frame = make_frame(xy, np.zeros(900), z=z, t=0.5)
+    res = LayerObservables(side=D, box=(BOX, BOX)).compute(frame)
+    assert res.escaped_mask.sum() == 1 and res.escaped_mask[7]
+    assert res.phi_s >= 0.99
+    tracker = EscapeTracker(side=D)
+    events = tracker.update(frame)
+    assert [e.cube for e in events] == [7]

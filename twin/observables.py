@@ -15,8 +15,11 @@ Usage::
 
 Definitions (all thresholds are constructor parameters, in units of the cube side d):
 
-* **height** h = z − floor_z of a cube centre. A cube resting on the floor has h = d/2; one lying on
-  top of the layer has h ≈ 1.5 d.
+* **height** h = z − z_base of a cube centre, where z_base is the floor — or, when the layer as a whole
+  is in flight above it (at Γ > 1 the plate throws the whole layer up once per period), the layer's
+  own base, median(z) − d/2 (see :func:`layer_base`). A cube resting in the layer has h = d/2; one lying
+  on top of the layer has h ≈ 1.5 d. Measuring from the floor alone would count an airborne but intact
+  crystal as "out of the layer" at every frame taken during the flight.
 * **in the layer**: h ≤ ``layer_height`` (default 0.75 d).
 * **escaped** (:class:`EscapeTracker`): a cube escapes when h rises above ``escape_height`` (1.2 d:
   its centre is above the tops of the layer, so it rests or flies on top); it only counts as back in
@@ -252,7 +255,7 @@ class LayerObservables:
             raise ObservableError(f"frame.side={frame.side} m differs from this object's side={self.side} m")
         if not np.allclose(_box(frame.box), self.box, rtol=1e-9, atol=0.0):
             raise ObservableError(f"frame.box={tuple(frame.box)} m differs from this object's box={self.box}")
-        height = pos[:, 2] - frame.floor_z
+        height = pos[:, 2] - layer_base(pos[:, 2], frame.floor_z, self.side)
         in_layer = height <= self.layer_height
         escaped = height > self.escape_height
         x = np.ascontiguousarray(pos[:, 0])
@@ -289,6 +292,18 @@ class LayerObservables:
             rdf_r=r,
             rdf_g=g,
         )
+
+
+def layer_base(z, floor_z: float, side: float) -> float:
+    """Height (m) the layer's cubes are measured from: the floor, or the base of the layer when the
+    layer as a whole is in flight above the floor (its median centre more than d/2 above the floor).
+
+    The median follows the bulk of the layer, not the few cubes on top of it, as long as fewer than
+    half the cubes have left the layer. A layer of fewer than 4 cubes has no bulk: the floor is used.
+    """
+    if z.shape[0] < 4:
+        return float(floor_z)
+    return float(max(floor_z, np.median(z) - 0.5 * side))
 
 
 def _frame_arrays(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
@@ -374,7 +389,7 @@ class EscapeTracker:
         t = float(frame.t)
         if t <= self._t_last:
             raise ObservableError(f"frame time t={t} s is not after the previous frame's t={self._t_last} s")
-        height = pos[:, 2] - frame.floor_z
+        height = pos[:, 2] - layer_base(pos[:, 2], frame.floor_z, self.side)
         if self.out_mask is None:
             self.out_mask = np.zeros(pos.shape[0], dtype=bool)
             self._ever = np.zeros(pos.shape[0], dtype=bool)
