@@ -142,7 +142,7 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
             run = client.get(f"/api/runs/{run_id}").json()
             assert run["status"] == "interrupted"
             assert "stopped" in run["error"]
-        checked = 0
+        checked = set()
         for key, total in produced.items():
             run_id, name = key
             stored = len(client.get(f"/api/runs/{run_id}/series/{name}").json()["t"])
@@ -157,5 +157,7 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
                 # killed while that batch was being committed: it is either in or out, whole
                 assert stored in (before, last), (key, stored, before, last, total)
             assert stored <= total
-            checked += name in ("gamma", "phi_s") and stored > 0
-        assert checked == 2, produced
+            if stored > 0:
+                checked.add(key)
+        # the bench's Γ(t) and the twin's Φ_s(t) both had committed samples to check
+        assert {(bench, "gamma"), (twin, "phi_s")} <= checked, produced
