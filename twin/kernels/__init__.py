@@ -3,17 +3,54 @@
 Plain functions over NumPy arrays (float64, SI units), compiled once into numba's on-disk cache.
 The engine (twin/engine.py) owns the arrays; nothing here keeps state of its own.
 
-OpenMP threads wait passively between parallel loops (unless OMP_WAIT_POLICY is set already): the
-engine runs two parallel loops per time step, and on a machine whose cores are shared with other work
-(the lab PC serves the dashboards; CI runs tests side by side) spinning threads were measured to make
-each loop 100-1000× slower.
+How OpenMP threads wait between the two parallel loops of each time step is chosen once, when this
+package is first imported (unless OMP_WAIT_POLICY or GOMP_SPINCOUNT is set already, which then wins):
+- cores free (over 50 ms at import, /proc/stat shows at least all cores but half a core idle; the
+  1-minute load average where /proc/stat is missing): spin briefly
+  (GOMP_SPINCOUNT=30000, tens of µs) before sleeping. On an idle 2-core machine, 900 cubes on
+  2 threads ran 3.5-4.1e6 cube-steps/s this way, against 1.9-2.4e6 with passive waiting (side by side,
+  benchmarks/twin_speed.py): waking a sleeping thread every loop costs as much as the loop's work.
+- cores busy: wait passively (OMP_WAIT_POLICY=PASSIVE). With other work on the cores, spinning threads
+  were measured to make each loop up to 100-1000× slower (bounded spinning: 0.45e6 against 1.9e6
+  passive with two busy processes on the 2 cores).
 """
 
 import hashlib
 import os
 from pathlib import Path
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+def _idle_cores(interval_s: float = 0.05) -> float:
+    """Cores left idle by all processes over ``interval_s`` (s), from /proc/stat; else from the load."""
+    import time
+
+    def sample():
+        with open("/proc/stat") as f:
+            fields = [float(x) for x in f.readline().split()[1:]]
+        return fields[3] + fields[4], sum(fields)  # idle + iowait, total (clock ticks)
+
+    try:
+        idle0, total0 = sample()
+        time.sleep(interval_s)
+        idle1, total1 = sample()
+        return (os.cpu_count() or 1) * (idle1 - idle0) / max(total1 - total0, 1.0)
+    except (OSError, ValueError, IndexError):
+        try:
+            return (os.cpu_count() or 1) - os.getloadavg()[0]
+        except OSError:
+            return 0.0
+
+
+def _choose_omp_wait() -> None:
+    if "OMP_WAIT_POLICY" in os.environ or "GOMP_SPINCOUNT" in os.environ:
+        return
+    if _idle_cores() >= (os.cpu_count() or 1) - 0.5:
+        os.environ["GOMP_SPINCOUNT"] = "30000"
+    else:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+
+
+_choose_omp_wait()
 
 
 def _sources_hash() -> bytes:
