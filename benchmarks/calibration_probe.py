@@ -1,0 +1,152 @@
+"""Calibration probe: which cube–cube contact parameter moves a 10 × 10 layer at Γ_f = 4.25 towards melting.
+
+    .venv/bin/python benchmarks/calibration_probe.py --grid 0.3:0.47 0.6:0.47 0.9:0.47 0.3:0.235 \\
+        0.6:0.235 0.9:0.235 --seeds 0 --duration 10
+    .venv/bin/python benchmarks/calibration_probe.py --table     # the table of the results so far
+
+Each point ``restitution:friction`` (twin.scene.Materials ``restitution_cube`` : ``friction_cube``;
+every other field at its default) × seed is one run of a 10 × 10 lattice with the standard preset,
+straight from the study's initial lattice to Γ_f = 4.25 at 60 Hz
+(``QuenchProtocol.quench(0, 4.25, prep_s=0, f_hz=60, duration_s=...)``), on ``threads=2``, cut at
+``--duration`` s of simulated time or as soon as the MeltingDetector (its defaults: Φ_s ≤ 0.2 held
+for 2 s) confirms τ_m.
+
+Frames are taken every 1/29 s, deliberately *not* commensurate with the 60 Hz shaking (a 1/30 s
+frame interval is exactly two plate periods, so every frame would see the same phase of the
+shaking). Per run: Φ_s(t) and N_c(t) (twin.observables.EscapeTracker) at every frame, τ_m or its
+censored lower bound, τ_{N_c} for N_c = 1 … 6, wall time and the settings. The table also gives the
+mean Φ_s over the last 2 s of the run, a number that still moves when τ_m is censored.
+
+Results: benchmarks/results/calibration_probe.jsonl (one line per run, appended; a rerun skips the
+(restitution, friction, seed, duration) points already there).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from drivers.protocol import QuenchProtocol  # noqa: E402
+from twin.engine import NumericalInstability, Simulation  # noqa: E402
+from twin.observables import EscapeTracker, LayerObservables, MeltingDetector  # noqa: E402
+from twin.presets import apply_preset  # noqa: E402
+from twin.scene import Materials, Scene  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+RUNS = RESULTS / "calibration_probe.jsonl"
+LATTICE = 10
+GAMMA_F = 4.25
+F_HZ = 60.0
+FRAME_S = 1.0 / 29.0
+THREADS = 2
+TAIL_S = 2.0
+
+
+def key_of(restitution: float, friction: float, seed: int, duration_s: float) -> str:
+    return f"e{restitution:g}:mu{friction:g}:s{seed}:d{duration_s:g}"
+
+
+def one_run(restitution: float, friction: float, seed: int, duration_s: float) -> dict:
+    mat = Materials(restitution_cube=restitution, friction_cube=friction)
+    applied = apply_preset("standard", Scene(lattice=(LATTICE, LATTICE), materials=mat))
+    scene = applied.scene
+    d = scene.materials.side_m
+    obs = LayerObservables(side=d, box=scene.box, r_max=min(3 * d, 0.999 * (min(scene.box) - d)))
+    tracker = EscapeTracker(side=d)
+    det = MeltingDetector()
+    t_list, phi, n_c = [], [], []
+
+    def on_frame(f):
+        r = obs.compute(f)
+        tracker.update(f)
+        t = float(f.t)
+        t_list.append(t)
+        phi.append(float(r.phi_s))
+        n_c.append(int(tracker.n_c))
+        det.update(t, float(r.phi_s))
+
+    protocol = QuenchProtocol.quench(0.0, GAMMA_F, prep_s=0, f_hz=F_HZ, duration_s=duration_s)
+    sim = Simulation(scene, protocol, seed=seed, dt=applied.dt, threads=THREADS, frame_interval_s=FRAME_S,
+                     on_frame=on_frame)
+    rec = {"key": key_of(restitution, friction, seed, duration_s), "restitution_cube": restitution,
+           "friction_cube": friction, "seed": seed, "lattice": LATTICE, "gamma_f": GAMMA_F, "f_hz": F_HZ,
+           "duration_s": duration_s, "frame_interval_s": FRAME_S, "threads": THREADS, "dt": applied.dt,
+           "preset": "standard", "materials": asdict(scene.materials),
+           "melting_detector": {"phi_liquid": det.phi_liquid, "phi_recover": det.phi_recover,
+                                "hold_s": det.hold_s}}
+    rec["frame_interval_actual_s"] = sim.steps_per_frame * sim.dt
+    w0 = time.perf_counter()
+    try:
+        summ = sim.run(should_stop=lambda: det.value_s is not None)
+        rec["steps"] = summ.steps
+    except NumericalInstability as exc:
+        rec["failed"] = str(exc)
+    rec["wall_s"] = time.perf_counter() - w0
+    rec["t_end_s"] = t_list[-1] if t_list else 0.0
+    rec["t"], rec["phi_s"], rec["n_c"] = t_list, phi, n_c
+    rec["tau_m"] = det.result(rec["t_end_s"]).to_dict()
+    rec["tau_nc"] = {str(k): tracker.tau_nc(k) for k in range(1, 7)}
+    return rec
+
+
+def row_of(r: dict) -> dict:
+    t = np.asarray(r["t"], float)
+    phi = np.asarray(r["phi_s"], float)
+    tail = phi[t >= t[-1] - TAIL_S] if t.size else phi
+    tau = r["tau_m"]
+    return {"restitution_cube": r["restitution_cube"], "friction_cube": r["friction_cube"], "seed": r["seed"],
+            "t_end_s": round(r["t_end_s"], 3),
+            "tau_m_s": tau["value_s"], "tau_m_lower_s": tau["lower_bound_s"],
+            "phi_s_tail_mean": float(tail.mean()) if tail.size else None,
+            "n_c_end": r["n_c"][-1] if r["n_c"] else None,
+            "tau_nc": r["tau_nc"], "wall_s": round(r["wall_s"], 1), "failed": r.get("failed")}
+
+
+def load() -> dict:
+    if not RUNS.exists():
+        return {}
+    return {json.loads(line)["key"]: json.loads(line) for line in RUNS.read_text().splitlines() if line}
+
+
+def parse_point(s: str) -> tuple[float, float]:
+    e, mu = s.split(":")
+    return float(e), float(mu)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--grid", nargs="+", default=["0.6:0.47"], help="points restitution:friction")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (at most)")
+    ap.add_argument("--table", action="store_true", help="only print the table of the results so far")
+    args = ap.parse_args(argv)
+    done = load()
+    if not args.table:
+        for seed in args.seeds:
+            for point in args.grid:
+                e, mu = parse_point(point)
+                key = key_of(e, mu, seed, args.duration)
+                if key in done:
+                    continue
+                rec = one_run(e, mu, seed, args.duration)
+                RESULTS.mkdir(parents=True, exist_ok=True)
+                with RUNS.open("a") as fh:
+                    fh.write(json.dumps(rec) + "\n")
+                done[key] = rec
+                print(json.dumps(row_of(rec)), flush=True)
+    for r in sorted(done.values(), key=lambda r: (r["restitution_cube"], r["friction_cube"], r["seed"])):
+        print(json.dumps(row_of(r)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
