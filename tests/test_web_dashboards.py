@@ -210,15 +210,15 @@ def test_twin_run_from_the_form_streams_live_completes_and_is_tabled_and_fitted(
     assert final == "completed", f"run {run_id} ended {final}; watched {seen[-5:]}"
     live = [s for s in seen if s["status"] == "running"]
     assert len({s["phi"] for s in live if s["phi"] > 0}) >= 2, f"Φ_s did not arrive live: {live[-5:]}"
-    # The twin's Γ is its commanded floor motion: the service streams no Γ samples for a twin run
-    # (server/twin_worker.py sends phi_s and n_c), so the page draws the protocol's Γ as the line.
+    # The twin's Γ (its floor's, per plate period at each frame) arrives live too, beside the protocol's line.
+    assert len({s["gamma"] for s in live if s["gamma"] > 0}) >= 2, f"Γ did not arrive live: {live[-5:]}"
     names = page.evaluate("document.querySelector('[data-plot=\"gamma\"]').data.map((tr) => tr.name)")
     assert "Γ commanded (protocol)" in names
 
     # After the end (and one dropped connection) the page holds exactly the stored series: no gap, no repeat.
     page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'ended'")
     page.wait_for_timeout(600)  # one redraw period
-    for name in ("phi_s", "n_c"):
+    for name in ("gamma", "phi_s", "n_c"):
         stored = _api(service, "GET", f"/api/runs/{run_id}/series/{name}").json()
         shown = page.evaluate(f"window.shakelabViews[0].series['{name}'].t")
         assert len(stored["t"]) > 0
