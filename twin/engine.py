@@ -135,6 +135,7 @@ class Simulation:
             self.frc = np.zeros((n, 3))
             self.trq = np.zeros((n, 3))
             self.whist = np.zeros((n, K.WALL_SLOTS, 3))
+            self.wact = np.zeros(n, dtype=np.int64)
             self.wov = np.zeros(n)
             self.step = 0
             self.frames_written = 0
@@ -148,6 +149,9 @@ class Simulation:
             for name in ("pos", "vel", "quat", "omg", "frc", "trq", "whist", "wov", "ref", "pairs",
                          "vhist", "ekey", "ehist", "pact", "pov", "ov_past"):
                 setattr(self, name, np.ascontiguousarray(a[name]))
+            # which wall slots touch: those with a history (clearing a zero history changes nothing)
+            slots = (self.whist != 0.0).any(axis=2).astype(np.int64)
+            self.wact = (slots << np.arange(K.WALL_SLOTS, dtype=np.int64)).sum(axis=1)
             self.step = int(a["step"][0])
             self.frames_written = int(a["frames_written"][0])
             n = self.pos.shape[0]
@@ -237,8 +241,8 @@ class Simulation:
         self.floor_z = forces(self.t, self.dt, self.pos, self.vel, self.omg, self.frc, self.trq,
                               self.R, self.W, self.pairs, self.nb_start, self.nb_entry, self.vhist,
                               self.ekey, self.ehist, self.pact, self.pf, self.pti, self.ptj, self.pov,
-                              self.pen, self.bloc, self.pm, self.whist, self.wov, self.wen, self.prm,
-                              self.table, self.flags)
+                              self.pen, self.bloc, self.pm, self.whist, self.wact, self.wov, self.wen,
+                              self.prm, self.table, self.flags)
 
     # ----------------------------------------------------------------- state
     @property
@@ -325,8 +329,8 @@ class Simulation:
             advance(n - done_total, self.step, self.t_origin, self.dt, self.pos, self.vel, self.quat,
                     self.omg, self.frc, self.trq, self.R, self.W, self.ref, self.pairs, self.nb_start,
                     self.nb_entry, self.vhist, self.ekey, self.ehist, self.pact, self.pf, self.pti,
-                    self.ptj, self.pov, self.pen, self.bloc, self.pm, self.whist, self.wov, self.wen,
-                    self.prm, self.table, self.flags, self._out, self.parallel)
+                    self.ptj, self.pov, self.pen, self.bloc, self.pm, self.whist, self.wact, self.wov,
+                    self.wen, self.prm, self.table, self.flags, self._out, self.parallel)
             done, status, zf = int(self._out[0]), int(self._out[1]), self._out[2]
             self.step += done
             done_total += done

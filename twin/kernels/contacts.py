@@ -19,8 +19,8 @@ Contacts of a cube pair (A = cube i, B = cube j):
    gradient of the weight (the closest-point parameters' derivatives), so the term is conservative:
    energy is kept where the weight changes during a contact.
 
-Separating-axis pre-test: the cores' 6 face axes with a 2 r_s margin reject pairs that cannot touch
-before any vertex is examined.
+Separating-axis pre-test: the cores' 6 face axes and the line of centres, with a 2 r_s margin, reject
+pairs that cannot touch before any vertex is examined.
 """
 
 from __future__ import annotations
@@ -244,6 +244,13 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
                 if abs(pm[p, 9 + a]) > h + rb + two_rs or abs(pm[p, 12 + a]) > h + ra + two_rs:
                     separated = True
                     break
+        if not separated:
+            # 7th axis, the line of centres: it separates diagonal lattice neighbours (√2 d apart),
+            # which pass all 6 face axes. Each core projects h Σ|c·e_k|/|c| on it.
+            cc = c0 * c0 + c1 * c1 + c2 * c2
+            proj = h * (abs(pm[p, 9]) + abs(pm[p, 10]) + abs(pm[p, 11])
+                        + abs(pm[p, 12]) + abs(pm[p, 13]) + abs(pm[p, 14]))
+            separated = cc > proj + two_rs * math.sqrt(cc)
         if separated:
             if had:
                 for a in range(3):
@@ -578,10 +585,11 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
 
 
 @numba.njit(cache=True)
-def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, trq, wen):
+def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen):
     """Vertex spheres of cubes c_lo ≤ i < c_hi against the floor (height zf m, velocity vf m/s) and the
     4 walls: writes the force (frc[i], N), torque (trq[i], N m) and elastic energy (wen[i], J) and
-    updates wov[i] (running max overlap, m)."""
+    updates wov[i] (running max overlap, m) and wact[i] (bit 5 k + plane: vertex k touches the plane;
+    only those slots' histories can be non-zero, so only they need clearing when contact ends)."""
     rs = prm[P_RS]
     kn, kt = prm[P_KN], prm[P_KT]
     gn, gt, mu = prm[P_GN_WALL], prm[P_GT_WALL], prm[P_MU_WALL]
@@ -595,6 +603,8 @@ def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, t
         t0 = t1 = t2 = 0.0
         energy = 0.0
         ovmax = wov[i]
+        had = wact[i]
+        active = 0
         ex, ey, ez = W[i, 8, 0] + rs, W[i, 8, 1] + rs, W[i, 8, 2] + rs
         reach = 0  # planes the cube's bounding box touches
         if x2 - ez < zf:
@@ -613,7 +623,7 @@ def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, t
             for plane in range(5):
                 slot = 5 * k + plane
                 if not (reach >> plane) & 1:
-                    if whist[i, slot, 0] != 0.0 or whist[i, slot, 1] != 0.0 or whist[i, slot, 2] != 0.0:
+                    if (had >> slot) & 1:
                         whist[i, slot, 0] = 0.0
                         whist[i, slot, 1] = 0.0
                         whist[i, slot, 2] = 0.0
@@ -645,11 +655,12 @@ def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, t
                     ny = -1.0
                     cx, cy, cz = px, ly, pz
                 if delta <= 0.0:
-                    if whist[i, slot, 0] != 0.0 or whist[i, slot, 1] != 0.0 or whist[i, slot, 2] != 0.0:
+                    if (had >> slot) & 1:
                         whist[i, slot, 0] = 0.0
                         whist[i, slot, 1] = 0.0
                         whist[i, slot, 2] = 0.0
                     continue
+                active |= 1 << slot
                 ovmax = max(ovmax, delta)
                 fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
                                                cx, cy, cz, 0.0, 0.0, pv, 0.0, 0.0, 0.0,
@@ -664,6 +675,7 @@ def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, t
                 t1 += r2 * fx - r0 * fz
                 t2 += r0 * fy - r1 * fx
         wov[i] = ovmax
+        wact[i] = active
         frc[i, 0], frc[i, 1], frc[i, 2] = f0, f1, f2
         trq[i, 0], trq[i, 1], trq[i, 2] = t0, t1, t2
         wen[i] = energy

@@ -161,20 +161,20 @@ def _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti
 
 @numba.njit(cache=True, parallel=True)
 def _cubes_par(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry, pf,
-               pti, ptj, whist, wov, wen, prm, zf, vf, flags):
+               pti, ptj, whist, wact, wov, wen, prm, zf, vf, flags):
     n = pos.shape[0]
     for b in prange((n + CUBE_BLOCK - 1) // CUBE_BLOCK):
         lo, hi = b * CUBE_BLOCK, min(n, (b + 1) * CUBE_BLOCK)
-        wall_block(lo, hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, trq, wen)
+        wall_block(lo, hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
         _cube_block(lo, hi, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
                     nb_entry, pf, pti, ptj, prm, flags)
 
 
 @numba.njit(cache=True)
 def _cubes_ser(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry, pf,
-               pti, ptj, whist, wov, wen, prm, zf, vf, flags):
+               pti, ptj, whist, wact, wov, wen, prm, zf, vf, flags):
     n = pos.shape[0]
-    wall_block(0, n, pos, vel, omg, W, prm, dt, zf, vf, whist, wov, frc, trq, wen)
+    wall_block(0, n, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
     _cube_block(0, n, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry,
                 pf, pti, ptj, prm, flags)
 
@@ -189,20 +189,20 @@ def poses(pos, quat, R, W, prm):
 
 @numba.njit(cache=True)
 def forces(t, dt, pos, vel, omg, frc, trq, R, W, pairs, nb_start, nb_entry, vhist, ekey, ehist, pact,
-           pf, pti, ptj, pov, pen, bloc, pm, whist, wov, wen, prm, table, flags):
+           pf, pti, ptj, pov, pen, bloc, pm, whist, wact, wov, wen, prm, table, flags):
     """Forces (frc, N) and torques (trq, N m) at time t without moving anything (the run's start).
     Returns the floor height (m)."""
     zf, vf, _ = plate_state(table, t)
     _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
                pen, bloc, pm, prm)
     _cubes_ser(0.0, dt, False, pos, vel, pos, omg, frc, trq, R, W, pos, nb_start, nb_entry, pf, pti,
-               ptj, whist, wov, wen, prm, zf, vf, flags)
+               ptj, whist, wact, wov, wen, prm, zf, vf, flags)
     return zf
 
 
 @numba.njit(cache=True)
 def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, ref, pairs, nb_start,
-            nb_entry, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc, pm, whist, wov, wen, prm,
+            nb_entry, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc, pm, whist, wact, wov, wen, prm,
             table, flags, out, parallel):
     """Up to ``n_steps`` velocity-Verlet steps from step number step0 (t = t_origin + step·dt), from
     full-step velocities and the forces of step0 to the same at the last step done.
@@ -234,10 +234,10 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, r
         # closing half kick; unless this is the chunk's last step also the next step's kick and drift
         if parallel:
             _cubes_par(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
-                       nb_entry, pf, pti, ptj, whist, wov, wen, prm, zf, vf, flags)
+                       nb_entry, pf, pti, ptj, whist, wact, wov, wen, prm, zf, vf, flags)
         else:
             _cubes_ser(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
-                       nb_entry, pf, pti, ptj, whist, wov, wen, prm, zf, vf, flags)
+                       nb_entry, pf, pti, ptj, whist, wact, wov, wen, prm, zf, vf, flags)
         if not math.isfinite(frc[0, 0] + frc[n - 1, 2]):
             status = STATUS_BAD
         if last:
