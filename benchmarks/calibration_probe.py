@@ -1,12 +1,13 @@
-"""Calibration probe: which cube–cube contact parameter moves a 10 × 10 layer at Γ_f = 4.25 towards melting.
+"""Calibration probe: which cube–cube contact parameter moves a layer at Γ_f = 4.25 towards melting.
 
     .venv/bin/python benchmarks/calibration_probe.py --grid 0.3:0.47 0.6:0.47 0.9:0.47 0.3:0.235 \\
         0.6:0.235 0.9:0.235 --seeds 0 --duration 10
+    .venv/bin/python benchmarks/calibration_probe.py --lattice 30 --duration 6   # the study's 30 × 30
     .venv/bin/python benchmarks/calibration_probe.py --table     # the table of the results so far
 
 Each point ``restitution:friction`` (twin.scene.Materials ``restitution_cube`` : ``friction_cube``;
-every other field at its default) × seed is one run of a 10 × 10 lattice with the standard preset,
-straight from the study's initial lattice to Γ_f = 4.25 at 60 Hz
+every other field at its default) × seed is one run of an N × N lattice (``--lattice``, default 10)
+with the standard preset, straight from the study's initial lattice to Γ_f = 4.25 at 60 Hz
 (``QuenchProtocol.quench(0, 4.25, prep_s=0, f_hz=60, duration_s=...)``), on ``threads=2``, cut at
 ``--duration`` s of simulated time or as soon as the MeltingDetector (its defaults: Φ_s ≤ 0.2 held
 for 2 s) confirms τ_m.
@@ -43,7 +44,6 @@ from twin.scene import Materials, Scene  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 RUNS = RESULTS / "calibration_probe.jsonl"
-LATTICE = 10
 GAMMA_F = 4.25
 F_HZ = 60.0
 FRAME_S = 1.0 / 29.0
@@ -51,13 +51,14 @@ THREADS = 2
 TAIL_S = 2.0
 
 
-def key_of(restitution: float, friction: float, seed: int, duration_s: float) -> str:
-    return f"e{restitution:g}:mu{friction:g}:s{seed}:d{duration_s:g}"
+def key_of(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10) -> str:
+    size = "" if lattice == 10 else f":L{lattice}"  # the first runs were all 10 × 10 and keyed without it
+    return f"e{restitution:g}:mu{friction:g}:s{seed}:d{duration_s:g}{size}"
 
 
-def one_run(restitution: float, friction: float, seed: int, duration_s: float) -> dict:
+def one_run(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10) -> dict:
     mat = Materials(restitution_cube=restitution, friction_cube=friction)
-    applied = apply_preset("standard", Scene(lattice=(LATTICE, LATTICE), materials=mat))
+    applied = apply_preset("standard", Scene(lattice=(lattice, lattice), materials=mat))
     scene = applied.scene
     d = scene.materials.side_m
     obs = LayerObservables(side=d, box=scene.box, r_max=min(3 * d, 0.999 * (min(scene.box) - d)))
@@ -77,8 +78,8 @@ def one_run(restitution: float, friction: float, seed: int, duration_s: float) -
     protocol = QuenchProtocol.quench(0.0, GAMMA_F, prep_s=0, f_hz=F_HZ, duration_s=duration_s)
     sim = Simulation(scene, protocol, seed=seed, dt=applied.dt, threads=THREADS, frame_interval_s=FRAME_S,
                      on_frame=on_frame)
-    rec = {"key": key_of(restitution, friction, seed, duration_s), "restitution_cube": restitution,
-           "friction_cube": friction, "seed": seed, "lattice": LATTICE, "gamma_f": GAMMA_F, "f_hz": F_HZ,
+    rec = {"key": key_of(restitution, friction, seed, duration_s, lattice), "restitution_cube": restitution,
+           "friction_cube": friction, "seed": seed, "lattice": lattice, "gamma_f": GAMMA_F, "f_hz": F_HZ,
            "duration_s": duration_s, "frame_interval_s": FRAME_S, "threads": THREADS, "dt": applied.dt,
            "preset": "standard", "materials": asdict(scene.materials),
            "melting_detector": {"phi_liquid": det.phi_liquid, "phi_recover": det.phi_recover,
@@ -104,6 +105,7 @@ def row_of(r: dict) -> dict:
     tail = phi[t >= t[-1] - TAIL_S] if t.size else phi
     tau = r["tau_m"]
     return {"restitution_cube": r["restitution_cube"], "friction_cube": r["friction_cube"], "seed": r["seed"],
+            "lattice": r["lattice"],
             "t_end_s": round(r["t_end_s"], 3),
             "tau_m_s": tau["value_s"], "tau_m_lower_s": tau["lower_bound_s"],
             "phi_s_tail_mean": float(tail.mean()) if tail.size else None,
@@ -127,6 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", nargs="+", default=["0.6:0.47"], help="points restitution:friction")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (at most)")
+    ap.add_argument("--lattice", type=int, default=10, help="N of the N × N lattice")
     ap.add_argument("--table", action="store_true", help="only print the table of the results so far")
     args = ap.parse_args(argv)
     done = load()
@@ -134,16 +137,17 @@ def main(argv=None) -> int:
         for seed in args.seeds:
             for point in args.grid:
                 e, mu = parse_point(point)
-                key = key_of(e, mu, seed, args.duration)
+                key = key_of(e, mu, seed, args.duration, args.lattice)
                 if key in done:
                     continue
-                rec = one_run(e, mu, seed, args.duration)
+                rec = one_run(e, mu, seed, args.duration, args.lattice)
                 RESULTS.mkdir(parents=True, exist_ok=True)
                 with RUNS.open("a") as fh:
                     fh.write(json.dumps(rec) + "\n")
                 done[key] = rec
                 print(json.dumps(row_of(rec)), flush=True)
-    for r in sorted(done.values(), key=lambda r: (r["restitution_cube"], r["friction_cube"], r["seed"])):
+    order = ("lattice", "restitution_cube", "friction_cube", "seed")
+    for r in sorted(done.values(), key=lambda r: tuple(r[k] for k in order)):
         print(json.dumps(row_of(r)))
     return 0
 
