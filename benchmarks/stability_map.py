@@ -14,8 +14,8 @@ Scenes: ``drop`` (scene 1: one cube dropped flat from 2 mm, 45 ms), ``crystal`` 
 Γ = 2) and ``melt`` (scene 5: 10 × 10 at Γ = 4.25), both 20 ms from the lattice with the study's
 random velocities. Outcome of a point:
 
-- ``refused``: even forced, the engine refuses the step: a cube at its speed limit (5 m/s) would cross
-  the neighbour-list skin in one step (dt ≥ 50 µs whatever the stiffness);
+- ``refused``: even forced, the engine refuses the step: a cube at its speed limit (5 m/s) would move
+  beyond the overlap limit (0.5 r_s) in one step (dt ≥ 50 µs whatever the stiffness);
 - ``blow-up``: the engine stopped with NumericalInstability (a cube NaN or faster than 5 m/s);
 - ``overlap``: the engine stopped because an overlap passed 0.5 r_s;
 - ``overlap>bar``: ran, but the largest overlap passed the bar of 0.1 r_s (0.5 % of d);
@@ -160,7 +160,7 @@ def run_map(ci: bool) -> list[dict]:
         except NumericalInstability as exc:
             rec["failed"] = str(exc).split(" Use a smaller")[0]
             rec["wall_s"] = time.perf_counter() - t0
-        except StepTooLarge as exc:  # even forced: a cube at the speed limit would jump the skin
+        except StepTooLarge as exc:  # even forced: one step at the speed limit passes 0.5 r_s
             rec["refused"] = str(exc)
         rec["outcome"] = classify(name, rec, r_s)
         print(f"{key:42s} {rec['outcome']:12s} " + (f"drift {rec['drift']:.3g}" if "drift" in rec else ""))

@@ -2,7 +2,7 @@
 for scenes 1 (drop), 4 (10 × 10 at Γ = 2) and 5 (10 × 10 at Γ = 4.25), a step just inside the bound
 runs and stays accurate, one just outside is refused, and beyond the measured edge a forced run
 raises NumericalInstability (layers without dashpots) or is refused outright (the drop: before it can
-go unstable, its step would let a cube at the speed limit jump the neighbour skin)."""
+go unstable, its step would carry a cube at the speed limit beyond the overlap limit, 0.5 r_s)."""
 
 import numpy as np
 import pytest
@@ -48,8 +48,8 @@ def test_just_outside_the_bound_is_refused(scene):
 
 
 def test_drop_beyond_the_measured_edge_is_refused_even_forced():
-    # the drop stays stable to 4× the bound; at 6× the step would carry a cube at 5 m/s across the skin
-    with pytest.raises(StepTooLarge, match="neighbour skin"):
+    # at 6× the bound a step would carry a cube at the 5 m/s speed limit beyond the overlap limit
+    with pytest.raises(StepTooLarge, match="beyond the overlap limit"):
         A.measure_drop(Settings(dt_fraction=6.0, force_dt=True))
 
 
@@ -63,7 +63,10 @@ def test_layer_just_inside_the_bound_is_accurate(scene):
 
 @pytest.mark.parametrize("scene", ["crystal", "melt"])
 def test_undamped_layer_beyond_the_measured_edge_blows_up_when_forced(scene):
-    # measured: stable at 1.5× the (undamped) bound, overlap failure at 2×
+    # measured: stable at 1.5× the (undamped) bound, unstable at 2×. Which symptom stops the run first
+    # (an overlap beyond 0.5 r_s, checked between chunks of steps, or a cube beyond the speed limit,
+    # checked every step) depends on where the chunks end (neighbour-list rebuilds end one): either
+    # is the NumericalInstability asked for, and each message names its cause.
     _layer(scene, 1.5, UNDAMPED, force=True)
-    with pytest.raises(NumericalInstability, match="overlap"):
+    with pytest.raises(NumericalInstability, match="overlap|faster than"):
         _layer(scene, 2.0, UNDAMPED, force=True)

@@ -96,7 +96,8 @@ def pairs_of_cubes(pairs, n):
 @numba.njit(cache=True)
 def carry_history(old_pairs, new_pairs, n, old_vh, old_ek, old_eh, old_act,
                   new_vh, new_ek, new_eh, new_act):
-    """Copy each surviving pair's contact history from the old list into the new one."""
+    """Copy each surviving pair's contact history from the old list into the new one. Only touching
+    pairs (old_act ≠ 0) have any: the others' histories are zero, as the new arrays start."""
     n_old = old_pairs.shape[0]
     keys = np.empty(n_old, dtype=np.int64)
     for p in range(n_old):
@@ -104,7 +105,7 @@ def carry_history(old_pairs, new_pairs, n, old_vh, old_ek, old_eh, old_act,
     for q in range(new_pairs.shape[0]):
         key = new_pairs[q, 0] * n + new_pairs[q, 1]
         p = np.searchsorted(keys, key)
-        if p < n_old and keys[p] == key:
+        if p < n_old and keys[p] == key and old_act[p] != 0:
             new_vh[q] = old_vh[p]
             new_ek[q] = old_ek[p]
             new_eh[q] = old_eh[p]
