@@ -212,8 +212,6 @@ class Simulation:
         self.pti = np.zeros((p, 3))
         self.ptj = np.zeros((p, 3))
         self.pen = np.zeros(p)
-        self.bloc = np.zeros((p, 8, 3))
-        self.pm = np.zeros((p, 15))
         self.nb_start, self.nb_entry = pairs_of_cubes(self.pairs, self.pos.shape[0])
 
     def _new_pairs(self, carry: bool = True) -> None:
@@ -249,7 +247,7 @@ class Simulation:
         self.floor_z = forces(self.t, self.dt, self.pos, self.vel, self.omg, self.frc, self.trq,
                               self.R, self.W, self.pairs, self.nb_start, self.nb_entry, self.vhist,
                               self.ekey, self.ehist, self.pact, self.pf, self.pti, self.ptj, self.pov,
-                              self.pen, self.bloc, self.pm, self.whist, self.wact, self.wov, self.wen,
+                              self.pen, self.whist, self.wact, self.wov, self.wen,
                               self.prm, self.table, self.flags)
 
     # ----------------------------------------------------------------- state
@@ -337,7 +335,7 @@ class Simulation:
             advance(n - done_total, self.step, self.t_origin, self.dt, self.pos, self.vel, self.quat,
                     self.omg, self.frc, self.trq, self.R, self.W, self.ref, self.pairs, self.nb_start,
                     self.nb_entry, self.vhist, self.ekey, self.ehist, self.pact, self.pf, self.pti,
-                    self.ptj, self.pov, self.pen, self.bloc, self.pm, self.whist, self.wact, self.wov,
+                    self.ptj, self.pov, self.pen, self.whist, self.wact, self.wov,
                     self.wen, self.prm, self.table, self.flags, self._out, self.parallel)
             done, status, zf = int(self._out[0]), int(self._out[1]), self._out[2]
             self.step += done

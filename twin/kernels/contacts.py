@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
 from twin.kernels import (
     EDGE_SLOTS,
@@ -208,12 +209,17 @@ def _edge_ends(e):
 
 @numba.njit(cache=True)
 def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehist, pact,
-               pf, pti, ptj, pov, pen, bloc, pm):
+               pf, pti, ptj, pov, pen):
     """All contacts of the listed pairs p_lo ≤ p < p_hi (cubes i < j, pair slot p): writes the force
     on i (pf[p], N), the torques on i and j (pti[p], ptj[p], N m), the largest overlap seen (pov[p],
     running max, m) and the elastic energy (pen[p], J). Race-free: it writes only its pairs' slots.
     (One call per block of pairs: a call with this many array arguments costs about as much as a
     pair's contact tests.)"""
+    # per-pair scratch, reused from pair to pair (small enough to stay in L1): pm[0:9] the rotation
+    # from j's frame to i's, pm[9:12] j's centre in i's frame, pm[12:15] i's centre in j's frame;
+    # bloc the vertices of j in i's frame
+    pm = np.empty(15)
+    bloc = np.empty((8, 3))
     h = prm[P_H]
     rs = prm[P_RS]
     two_rs = 2.0 * rs
@@ -234,22 +240,22 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
         if not separated:
             for a in range(3):
                 for b in range(3):
-                    pm[p, 3 * a + b] = (R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b]
+                    pm[3 * a + b] = (R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b]
                                         + R[i, 2, a] * R[j, 2, b])
-                pm[p, 9 + a] = R[i, 0, a] * c0 + R[i, 1, a] * c1 + R[i, 2, a] * c2
-                pm[p, 12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
+                pm[9 + a] = R[i, 0, a] * c0 + R[i, 1, a] * c1 + R[i, 2, a] * c2
+                pm[12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
             for a in range(3):
-                rb = h * (abs(pm[p, 3 * a + 0]) + abs(pm[p, 3 * a + 1]) + abs(pm[p, 3 * a + 2]))
-                ra = h * (abs(pm[p, a]) + abs(pm[p, 3 + a]) + abs(pm[p, 6 + a]))
-                if abs(pm[p, 9 + a]) > h + rb + two_rs or abs(pm[p, 12 + a]) > h + ra + two_rs:
+                rb = h * (abs(pm[3 * a + 0]) + abs(pm[3 * a + 1]) + abs(pm[3 * a + 2]))
+                ra = h * (abs(pm[a]) + abs(pm[3 + a]) + abs(pm[6 + a]))
+                if abs(pm[9 + a]) > h + rb + two_rs or abs(pm[12 + a]) > h + ra + two_rs:
                     separated = True
                     break
         if not separated:
             # 7th axis, the line of centres: it separates diagonal lattice neighbours (√2 d apart),
             # which pass all 6 face axes. Each core projects h Σ|c·e_k|/|c| on it.
             cc = c0 * c0 + c1 * c1 + c2 * c2
-            proj = h * (abs(pm[p, 9]) + abs(pm[p, 10]) + abs(pm[p, 11])
-                        + abs(pm[p, 12]) + abs(pm[p, 13]) + abs(pm[p, 14]))
+            proj = h * (abs(pm[9]) + abs(pm[10]) + abs(pm[11])
+                        + abs(pm[12]) + abs(pm[13]) + abs(pm[14]))
             separated = cc > proj + two_rs * math.sqrt(cc)
         if separated:
             if had:
@@ -287,17 +293,17 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
                 vy = h * (2.0 * ((k >> 1) & 1) - 1.0)
                 vz = h * (2.0 * ((k >> 2) & 1) - 1.0)
                 if side == 0:
-                    px = pm[p, 9] + pm[p, 0] * vx + pm[p, 1] * vy + pm[p, 2] * vz
-                    py = pm[p, 10] + pm[p, 3] * vx + pm[p, 4] * vy + pm[p, 5] * vz
-                    pz = pm[p, 11] + pm[p, 6] * vx + pm[p, 7] * vy + pm[p, 8] * vz
-                    bloc[p, k, 0] = px
-                    bloc[p, k, 1] = py
-                    bloc[p, k, 2] = pz
+                    px = pm[9] + pm[0] * vx + pm[1] * vy + pm[2] * vz
+                    py = pm[10] + pm[3] * vx + pm[4] * vy + pm[5] * vz
+                    pz = pm[11] + pm[6] * vx + pm[7] * vy + pm[8] * vz
+                    bloc[k, 0] = px
+                    bloc[k, 1] = py
+                    bloc[k, 2] = pz
                     codes_b |= _outcode(px, py, pz, code_lim) << (6 * k)
                 else:
-                    px = pm[p, 12] + pm[p, 0] * vx + pm[p, 3] * vy + pm[p, 6] * vz
-                    py = pm[p, 13] + pm[p, 1] * vx + pm[p, 4] * vy + pm[p, 7] * vz
-                    pz = pm[p, 14] + pm[p, 2] * vx + pm[p, 5] * vy + pm[p, 8] * vz
+                    px = pm[12] + pm[0] * vx + pm[3] * vy + pm[6] * vz
+                    py = pm[13] + pm[1] * vx + pm[4] * vy + pm[7] * vz
+                    pz = pm[14] + pm[2] * vx + pm[5] * vy + pm[8] * vz
                     codes_a |= _outcode(px, py, pz, code_lim) << (6 * k)
                 slot = side * 8 + k
                 touching = not (abs(px) > code_lim or abs(py) > code_lim or abs(pz) > code_lim)
@@ -377,30 +383,30 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
                 continue
             kb0, kb1 = _edge_ends(eb)
             bax = eb // 4
-            q00, q01, q02 = bloc[p, kb0, 0], bloc[p, kb0, 1], bloc[p, kb0, 2]
-            d20, d21, d22 = bloc[p, kb1, 0] - q00, bloc[p, kb1, 1] - q01, bloc[p, kb1, 2] - q02
+            q00, q01, q02 = bloc[kb0, 0], bloc[kb0, 1], bloc[kb0, 2]
+            d20, d21, d22 = bloc[kb1, 0] - q00, bloc[kb1, 1] - q01, bloc[kb1, 2] - q02
             for ea in range(12):
                 if not (cand_a >> ea) & 1:
                     continue
                 aax = ea // 4
-                if pm[p, 3 * aax + bax] ** 2 >= C2_PARALLEL:
+                if pm[3 * aax + bax] ** 2 >= C2_PARALLEL:
                     continue
                 o1 = (aax + 1) % 3
                 o2 = (aax + 2) % 3
                 m = ea % 4
                 f1 = h * (2.0 * (m & 1) - 1.0)
                 f2 = h * (2.0 * ((m >> 1) & 1) - 1.0)
-                qa_lo = min(bloc[p, kb0, aax], bloc[p, kb1, aax])
-                qa_hi = max(bloc[p, kb0, aax], bloc[p, kb1, aax])
+                qa_lo = min(bloc[kb0, aax], bloc[kb1, aax])
+                qa_hi = max(bloc[kb0, aax], bloc[kb1, aax])
                 if qa_lo > interior or qa_hi < -interior:
                     continue
-                if min(bloc[p, kb0, o1], bloc[p, kb1, o1]) > f1 + two_rs:
+                if min(bloc[kb0, o1], bloc[kb1, o1]) > f1 + two_rs:
                     continue
-                if max(bloc[p, kb0, o1], bloc[p, kb1, o1]) < f1 - two_rs:
+                if max(bloc[kb0, o1], bloc[kb1, o1]) < f1 - two_rs:
                     continue
-                if min(bloc[p, kb0, o2], bloc[p, kb1, o2]) > f2 + two_rs:
+                if min(bloc[kb0, o2], bloc[kb1, o2]) > f2 + two_rs:
                     continue
-                if max(bloc[p, kb0, o2], bloc[p, kb1, o2]) < f2 - two_rs:
+                if max(bloc[kb0, o2], bloc[kb1, o2]) < f2 - two_rs:
                     continue
                 # closest points of P(s) = P0 + s d1 (i's edge) and Q(t) = Q0 + t d2 (j's edge)
                 if aax == 0:
@@ -552,7 +558,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
                 ta0 = -((p01 * gP2 - p02 * gP1) + (u0y * gU2 - u0z * gU1))
                 ta1 = -((p02 * gP0 - p00 * gP2) + (u0z * gU0 - u0x * gU2))
                 ta2 = -((p00 * gP1 - p01 * gP0) + (u0x * gU1 - u0y * gU0))
-                s0, s1, s2 = q00 - pm[p, 9], q01 - pm[p, 10], q02 - pm[p, 11]
+                s0, s1, s2 = q00 - pm[9], q01 - pm[10], q02 - pm[11]
                 tb0 = -((-(s1 * gP2 - s2 * gP1)) + (d21 * gV2 - d22 * gV1))
                 tb1 = -((-(s2 * gP0 - s0 * gP2)) + (d22 * gV0 - d20 * gV2))
                 tb2 = -((-(s0 * gP1 - s1 * gP0)) + (d20 * gV1 - d21 * gV0))

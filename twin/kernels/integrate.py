@@ -122,10 +122,19 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
 def _rotate(c, dt, quat, omg):
     """q ← exp(½ dt ω) ⊗ q: rotation by the angle |ω| dt about ω (lab frame), renormalised."""
     ox, oy, oz = omg[c, 0] * dt, omg[c, 1] * dt, omg[c, 2] * dt
-    ang = math.sqrt(ox * ox + oy * oy + oz * oz)
-    if ang > 0.0:
-        sa = math.sin(0.5 * ang) / ang
-        dw, dx, dy, dz = math.cos(0.5 * ang), sa * ox, sa * oy, sa * oz
+    a2 = ox * ox + oy * oy + oz * oz
+    if a2 > 0.0:
+        if a2 < 1e-4:
+            # |ω| dt < 0.01 rad (always, short of a blow-up): the series of cos(θ/2) and sin(θ/2)/θ to
+            # θ⁶ are exact to rounding there, and cost a fraction of the library's sin and cos
+            q = 0.25 * a2
+            cw = 1.0 - q * (0.5 - q * (1.0 / 24.0 - q * (1.0 / 720.0)))
+            sa = 0.5 * (1.0 - q * (1.0 / 6.0 - q * (1.0 / 120.0 - q * (1.0 / 5040.0))))
+        else:
+            ang = math.sqrt(a2)
+            cw = math.cos(0.5 * ang)
+            sa = math.sin(0.5 * ang) / ang
+        dw, dx, dy, dz = cw, sa * ox, sa * oy, sa * oz
         w, x, y, z = quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3]
         nw = dw * w - dx * x - dy * y - dz * z
         nx = dw * x + dx * w + dy * z - dz * y
@@ -145,18 +154,18 @@ CUBE_BLOCK = 32
 
 @numba.njit(cache=True, parallel=True)
 def _pairs_par(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
-               pen, bloc, pm, prm):
+               pen, prm):
     n = pairs.shape[0]
     for b in prange((n + PAIR_BLOCK - 1) // PAIR_BLOCK):
         pair_block(b * PAIR_BLOCK, min(n, (b + 1) * PAIR_BLOCK), pairs, pos, vel, omg, R, W,
-                   prm, dt, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc, pm)
+                   prm, dt, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen)
 
 
 @numba.njit(cache=True)
 def _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
-               pen, bloc, pm, prm):
+               pen, prm):
     pair_block(0, pairs.shape[0], pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehist, pact, pf,
-               pti, ptj, pov, pen, bloc, pm)
+               pti, ptj, pov, pen)
 
 
 @numba.njit(cache=True, parallel=True)
@@ -189,12 +198,12 @@ def poses(pos, quat, R, W, prm):
 
 @numba.njit(cache=True)
 def forces(t, dt, pos, vel, omg, frc, trq, R, W, pairs, nb_start, nb_entry, vhist, ekey, ehist, pact,
-           pf, pti, ptj, pov, pen, bloc, pm, whist, wact, wov, wen, prm, table, flags):
+           pf, pti, ptj, pov, pen, whist, wact, wov, wen, prm, table, flags):
     """Forces (frc, N) and torques (trq, N m) at time t without moving anything (the run's start).
     Returns the floor height (m)."""
     zf, vf, _ = plate_state(table, t)
     _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
-               pen, bloc, pm, prm)
+               pen, prm)
     _cubes_ser(0.0, dt, False, pos, vel, pos, omg, frc, trq, R, W, pos, nb_start, nb_entry, pf, pti,
                ptj, whist, wact, wov, wen, prm, zf, vf, flags)
     return zf
@@ -202,7 +211,7 @@ def forces(t, dt, pos, vel, omg, frc, trq, R, W, pairs, nb_start, nb_entry, vhis
 
 @numba.njit(cache=True)
 def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, ref, pairs, nb_start,
-            nb_entry, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, bloc, pm, whist, wact, wov, wen, prm,
+            nb_entry, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, whist, wact, wov, wen, prm,
             table, flags, out, parallel):
     """Up to ``n_steps`` velocity-Verlet steps from step number step0 (t = t_origin + step·dt), from
     full-step velocities and the forces of step0 to the same at the last step done.
@@ -222,10 +231,10 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, r
         zf, vf, _ = plate_state(table, t)
         if parallel:
             _pairs_par(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
-                       pov, pen, bloc, pm, prm)
+                       pov, pen, prm)
         else:
             _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
-                       pov, pen, bloc, pm, prm)
+                       pov, pen, prm)
         status = 0
         for c in range(n):
             if flags[c] > status:
