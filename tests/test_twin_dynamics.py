@@ -19,14 +19,16 @@ def still(duration: float) -> QuenchProtocol:
 
 @pytest.mark.parametrize("divisor", [
     pytest.param(1, marks=pytest.mark.xfail(strict=True, reason=(
-        "at the recommended dt a face-to-face contact lasts ~5.6 steps and each collision changes the "
-        "energy by ~1e-4..1e-3 of its own (leapfrog phase error): measured drift 5e-3 over 1 s"))),
+        "at the recommended dt each contact episode (10-25 steps: single vertex terms, edge crossings, "
+        "1-2 vertices on a wall) changes the energy by up to ~3e-3 of the total, the leapfrog's error "
+        "at the entry and exit of a linear spring, ~dt²; over ~600 episodes in 1 s that adds up to "
+        "3e-3..7e-3 (benchmarks/energy_drift.py)"))),
     4,
 ])
 def test_energy_is_conserved_without_damping_and_friction(divisor):
     """ε = 1 and μ = 0 everywhere: 4 tumbling cubes in a small box under gravity keep their energy
     (kinetic + gravitational + elastic) within 1e-3 over more than 100 collisions — at a quarter of
-    the recommended step (measured ~1e-5 there); at the recommended step this fails (xfail)."""
+    the recommended step; at the recommended step this fails (xfail)."""
     mat = Materials(restitution_wall=1.0, restitution_cube=1.0, friction_wall=0.0, friction_cube=0.0)
     scene = Scene(lattice=(2, 2), materials=mat, box_m=(3.2 * D, 3.2 * D))
     rng = np.random.default_rng(3)
