@@ -309,3 +309,21 @@ def test_a_layer_thrown_up_whole_stays_solid_and_only_a_cube_on_top_escapes():
     tracker = EscapeTracker(side=D)
     events = tracker.update(frame)
     assert [e.cube for e in events] == [7]
+
+
+def test_a_region_of_the_layer_in_flight_stays_solid_and_only_cubes_on_top_escape():
+    # In a 30 × 30 lattice the plate does not throw the whole layer up at once: here the left half
+    # flies 0.8 d above the floor while the right half rests. Measured from the floor (or from one
+    # base for the whole layer) the 450 flying cubes would be out of the layer and escaped.
+    xy = lattice_xy()
+    z = np.where(xy[:, 0] < 15 * D, 1.3 * D, 0.5 * D)
+    on_flying = int(np.argmin(np.hypot(xy[:, 0] - 7.5 * D, xy[:, 1] - 7.5 * D)))
+    on_resting = int(np.argmin(np.hypot(xy[:, 0] - 22.5 * D, xy[:, 1] - 22.5 * D)))
+    z[on_flying] = 2.3 * D  # lying on the flying half
+    z[on_resting] = 1.5 * D  # lying on the resting half
+    frame = make_frame(xy, np.zeros(900), z=z, t=0.5)
+    res = LayerObservables(side=D, box=(BOX, BOX)).compute(frame)
+    assert sorted(np.flatnonzero(res.escaped_mask)) == sorted([on_flying, on_resting])
+    assert res.phi_s >= 0.99
+    events = EscapeTracker(side=D).update(frame)
+    assert sorted(e.cube for e in events) == sorted([on_flying, on_resting])

@@ -15,11 +15,14 @@ Usage::
 
 Definitions (all thresholds are constructor parameters, in units of the cube side d):
 
-* **height** h = z − z_base of a cube centre, where z_base is the floor — or, when the layer as a whole
-  is in flight above it (at Γ > 1 the plate throws the whole layer up once per period), the layer's
-  own base, median(z) − d/2 (see :func:`layer_base`). A cube resting in the layer has h = d/2; one lying
-  on top of the layer has h ≈ 1.5 d. Measuring from the floor alone would count an airborne but intact
-  crystal as "out of the layer" at every frame taken during the flight.
+* **height** h = z − z_base of a cube centre, where z_base is the floor — or, where the layer around the
+  cube is in flight above it, the local base of the layer: the median centre height of the other cubes
+  within ``base_radius`` = 2 d in the floor plane, minus d/2 (see :func:`layer_heights`). At Γ > 1 the
+  plate throws the layer up once per period, and in a large lattice not all of it at once: regions of
+  an intact crystal fly ~0.8 d above the floor while others rest. A cube resting in the layer has
+  h = d/2; one lying on top of the layer has h ≈ 1.5 d (the cubes around it are the layer). Measuring
+  from the floor, or from one base for the whole layer, counts every cube of a flying region as out
+  of the layer and escaped at every frame taken during its flight.
 * **in the layer**: h ≤ ``layer_height`` (default 0.75 d).
 * **escaped** (:class:`EscapeTracker`): a cube escapes when h rises above ``escape_height`` (1.2 d:
   its centre is above the tops of the layer, so it rests or flies on top); it only counts as back in
@@ -52,7 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twin.frame import Frame
-from twin.observables_kernels import cube_orientation_order, pair_pass
+from twin.observables_kernels import cube_orientation_order, local_layer_base, pair_pass
 
 __all__ = [
     "EscapeEvent",
@@ -255,7 +258,7 @@ class LayerObservables:
             raise ObservableError(f"frame.side={frame.side} m differs from this object's side={self.side} m")
         if not np.allclose(_box(frame.box), self.box, rtol=1e-9, atol=0.0):
             raise ObservableError(f"frame.box={tuple(frame.box)} m differs from this object's box={self.box}")
-        height = pos[:, 2] - layer_base(pos[:, 2], frame.floor_z, self.side)
+        height = layer_heights(pos, frame.floor_z, self.side)
         in_layer = height <= self.layer_height
         escaped = height > self.escape_height
         x = np.ascontiguousarray(pos[:, 0])
@@ -294,16 +297,20 @@ class LayerObservables:
         )
 
 
-def layer_base(z, floor_z: float, side: float) -> float:
-    """Height (m) the layer's cubes are measured from: the floor, or the base of the layer when the
-    layer as a whole is in flight above the floor (its median centre more than d/2 above the floor).
+BASE_RADIUS = 2.0
+"""Radius, in d, of the neighbourhood whose median height is the local base of the layer: 12 lattice
+neighbours, so a cube on top of the layer is measured from the layer under it, and at the edge of a
+flying region the majority decides."""
 
-    The median follows the bulk of the layer, not the few cubes on top of it, as long as fewer than
-    half the cubes have left the layer. A layer of fewer than 4 cubes has no bulk: the floor is used.
+
+def layer_heights(pos: np.ndarray, floor_z: float, side: float) -> np.ndarray:
+    """(N,) height of each cube centre above its local base of the layer, m (see the module docstring).
+
+    A cube with fewer than 3 others within 2 d (a small scene, a gas) is measured from the floor.
     """
-    if z.shape[0] < 4:
-        return float(floor_z)
-    return float(max(floor_z, np.median(z) - 0.5 * side))
+    base = local_layer_base(np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(pos[:, 1]),
+                            np.ascontiguousarray(pos[:, 2]), float(floor_z), 0.5 * side, BASE_RADIUS * side)
+    return pos[:, 2] - base
 
 
 def _frame_arrays(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
@@ -389,7 +396,7 @@ class EscapeTracker:
         t = float(frame.t)
         if t <= self._t_last:
             raise ObservableError(f"frame time t={t} s is not after the previous frame's t={self._t_last} s")
-        height = pos[:, 2] - layer_base(pos[:, 2], frame.floor_z, self.side)
+        height = layer_heights(pos, frame.floor_z, self.side)
         if self.out_mask is None:
             self.out_mask = np.zeros(pos.shape[0], dtype=bool)
             self._ever = np.zeros(pos.shape[0], dtype=bool)

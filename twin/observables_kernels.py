@@ -1,4 +1,5 @@
-"""numba kernels behind the layer observables: one pass over cube pairs, and cube orientations.
+"""numba kernels behind the layer observables: one pass over cube pairs, cube orientations, and the
+local base of the layer under each cube.
 
 The pair pass does two jobs at once because both need the same distances: the histogram of
 centre-to-centre distances projected on the floor (for g(r)) and, for cubes in the layer, the sum
@@ -142,3 +143,33 @@ def cube_orientation_order(q):
             c4[i] = cc2 * cc2 - ss2 * ss2
             s4[i] = 2.0 * cc2 * ss2
     return cos_tilt, c4, s4
+
+
+@numba.njit(cache=True)
+def local_layer_base(x, y, z, floor_z, half_side, radius):
+    """Height (m) each cube is measured from: max(floor, median z of the other cubes whose floor-plane
+    centres lie within ``radius`` of its own − d/2); the floor where fewer than 3 cubes are that close.
+
+    x, y, z    (N,) centre coordinates, m; floor_z the floor height, m; half_side d/2, m
+    """
+    n = x.shape[0]
+    base = np.empty(n)
+    buf = np.empty(n)
+    r2 = radius * radius
+    for i in range(n):
+        m = 0
+        for j in range(n):
+            if j == i:
+                continue
+            dx = x[j] - x[i]
+            if dx * dx >= r2:
+                continue
+            dy = y[j] - y[i]
+            if dx * dx + dy * dy < r2:
+                buf[m] = z[j]
+                m += 1
+        if m < 3:
+            base[i] = floor_z
+        else:
+            base[i] = max(floor_z, np.median(buf[:m]) - half_side)
+    return base
