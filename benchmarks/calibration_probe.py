@@ -4,6 +4,7 @@
         0.6:0.235 0.9:0.235 --seeds 0 --duration 10
     .venv/bin/python benchmarks/calibration_probe.py --lattice 30 --duration 6   # the study's 30 × 30
     .venv/bin/python benchmarks/calibration_probe.py --table     # the table of the results so far
+    .venv/bin/python benchmarks/calibration_probe.py --markdown  # the same for docs/calibration.md
 
 Each point ``restitution:friction`` (twin.scene.Materials ``restitution_cube`` : ``friction_cube``;
 every other field at its default) × seed is one run of an N × N lattice (``--lattice``, default 10)
@@ -19,7 +20,10 @@ censored lower bound, τ_{N_c} for N_c = 1 … 6, wall time and the settings. Th
 mean Φ_s over the last 2 s of the run, a number that still moves when τ_m is censored.
 
 Results: benchmarks/results/calibration_probe.jsonl (one line per run, appended; a rerun skips the
-(restitution, friction, seed, duration) points already there).
+(restitution, friction, seed, duration, lattice) points already there). calibration_probe_v1.jsonl
+holds the first runs, read with the observables before the local layer base and the "over another
+cube" escape test (twin/observables.py): their N_c counts cubes that jumped in place and regions of
+the layer in flight; ``--runs benchmarks/results/calibration_probe_v1.jsonl --markdown`` shows them.
 """
 
 from __future__ import annotations
@@ -113,10 +117,27 @@ def row_of(r: dict) -> dict:
             "tau_nc": r["tau_nc"], "wall_s": round(r["wall_s"], 1), "failed": r.get("failed")}
 
 
-def load() -> dict:
-    if not RUNS.exists():
+def markdown_table(runs) -> str:
+    lines = ["| lattice | ε_cube | μ_m | seed | dt, µs | simulated, s | N_c at end | τ_1, s | τ_6, s "
+             "| Φ_s, last 2 s | τ_m, s | wall, s |", "|" + "---|" * 12]
+    order = ("lattice", "restitution_cube", "friction_cube", "seed")
+    for r in sorted(runs, key=lambda r: tuple(r[k] for k in order)):
+        row = row_of(r)
+        tau1, tau6 = row["tau_nc"]["1"], row["tau_nc"]["6"]
+        tau = (f"{row['tau_m_s']:.2f}" if row["tau_m_s"] is not None
+               else f"> {row['tau_m_lower_s']:.2f}")
+        lines.append(
+            f"| {r['lattice']} | {r['restitution_cube']:g} | {r['friction_cube']:g} | {r['seed']} "
+            f"| {1e6 * r['dt']:g} | {row['t_end_s']:g} | {row['n_c_end']} "
+            f"| {'-' if tau1 is None else f'{tau1:.2f}'} | {'-' if tau6 is None else f'{tau6:.2f}'} "
+            f"| {row['phi_s_tail_mean']:.2f} | {tau} | {row['wall_s']:.0f} |")
+    return "\n".join(lines)
+
+
+def load(path: Path) -> dict:
+    if not path.exists():
         return {}
-    return {json.loads(line)["key"]: json.loads(line) for line in RUNS.read_text().splitlines() if line}
+    return {json.loads(line)["key"]: json.loads(line) for line in path.read_text().splitlines() if line}
 
 
 def parse_point(s: str) -> tuple[float, float]:
@@ -130,9 +151,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (at most)")
     ap.add_argument("--lattice", type=int, default=10, help="N of the N × N lattice")
+    ap.add_argument("--runs", type=Path, default=RUNS, help="the JSONL file of results (appended to)")
     ap.add_argument("--table", action="store_true", help="only print the table of the results so far")
+    ap.add_argument("--markdown", action="store_true", help="that table in Markdown")
     args = ap.parse_args(argv)
-    done = load()
+    done = load(args.runs)
+    if args.markdown:
+        print(markdown_table(done.values()))
+        return 0
     if not args.table:
         for seed in args.seeds:
             for point in args.grid:
@@ -141,8 +167,8 @@ def main(argv=None) -> int:
                 if key in done:
                     continue
                 rec = one_run(e, mu, seed, args.duration, args.lattice)
-                RESULTS.mkdir(parents=True, exist_ok=True)
-                with RUNS.open("a") as fh:
+                args.runs.parent.mkdir(parents=True, exist_ok=True)
+                with args.runs.open("a") as fh:
                     fh.write(json.dumps(rec) + "\n")
                 done[key] = rec
                 print(json.dumps(row_of(rec)), flush=True)

@@ -188,6 +188,7 @@ def test_cubes_on_top_of_the_layer_are_escaped_and_project_inside_contact(obs):
 
 def test_a_bouncing_lifted_cube_is_one_escape():
     xy = lattice_xy()
+    xy[7] += 0.5 * D  # over the hollow between cubes 7, 8, 37 and 38: on top of the layer
     tracker = EscapeTracker(side=D)
     # from t = 1 s cube 7 bounces on top of the layer, dipping to 0.9 d between bounces: below the
     # escape height (1.2 d), above the return height (0.8 d); without hysteresis that is 18 escapes
@@ -206,6 +207,7 @@ def test_a_bouncing_lifted_cube_is_one_escape():
 
 def test_a_cube_that_falls_back_and_leaves_again_counts_once_but_each_cube_counts():
     xy = lattice_xy()
+    xy[[3, 5]] += 0.5 * D  # over hollows of the layer when lifted
     tracker = EscapeTracker(side=D)
     heights = {0.0: {}, 1.0: {3: 1.5}, 2.0: {3: 0.5}, 3.0: {3: 1.5, 5: 1.3}, 4.0: {3: 0.9, 5: 1.3}}
     for t, lifted in heights.items():
@@ -302,6 +304,7 @@ def test_a_layer_thrown_up_whole_stays_solid_and_only_a_cube_on_top_escapes():
     xy = lattice_xy()
     z = np.full(900, 1.1 * D)
     z[7] = 2.1 * D  # one cube lying on top of the flying layer
+    xy[7] += 0.5 * D
     frame = make_frame(xy, np.zeros(900), z=z, t=0.5)
     res = LayerObservables(side=D, box=(BOX, BOX)).compute(frame)
     assert res.escaped_mask.sum() == 1 and res.escaped_mask[7]
@@ -321,9 +324,23 @@ def test_a_region_of_the_layer_in_flight_stays_solid_and_only_cubes_on_top_escap
     on_resting = int(np.argmin(np.hypot(xy[:, 0] - 22.5 * D, xy[:, 1] - 22.5 * D)))
     z[on_flying] = 2.3 * D  # lying on the flying half
     z[on_resting] = 1.5 * D  # lying on the resting half
+    xy[[on_flying, on_resting]] += 0.5 * D  # over the hollows next to their sites
     frame = make_frame(xy, np.zeros(900), z=z, t=0.5)
     res = LayerObservables(side=D, box=(BOX, BOX)).compute(frame)
     assert sorted(np.flatnonzero(res.escaped_mask)) == sorted([on_flying, on_resting])
     assert res.phi_s >= 0.99
     events = EscapeTracker(side=D).update(frame)
     assert sorted(e.cube for e in events) == sorted([on_flying, on_resting])
+
+
+def test_a_cube_thrown_up_above_its_own_site_has_not_escaped():
+    # At Γ_f ≈ 4 single cubes jump ~0.8 d straight up between resting neighbours and fall back into
+    # their sites: out of the layer (not solid) while up, but not on top of it, so not an escape.
+    xy = lattice_xy()
+    z = np.full(900, 0.5 * D)
+    z[[40, 41, 500]] = 1.35 * D
+    frame = make_frame(xy, np.zeros(900), z=z, t=0.1)
+    res = LayerObservables(side=D, box=(BOX, BOX)).compute(frame)
+    assert not res.escaped_mask.any()
+    assert not res.in_layer_mask[[40, 41, 500]].any() and not res.solid_mask[[40, 41, 500]].any()
+    assert EscapeTracker(side=D).update(frame) == []

@@ -49,11 +49,13 @@ def test_a_synthetic_melting_run_gives_back_its_rate_onset_and_melting_time():
         theta[gone] = rng.uniform(math.radians(20), math.radians(70), gone.size)
         z = np.full(900, 0.5 * D)
         up = np.array([i for i in gone if i in lifted], dtype=int)
-        z[up] = (1.5 + 0.5 * rng.random(up.size)) * D  # bouncing on top
+        z[up] = (1.5 + 0.5 * rng.random(up.size)) * D  # bouncing on top, over the hollow next to its site
+        shift = np.zeros(900)
+        shift[up] = 0.5 * D
         q = np.c_[np.cos(theta / 2), 0 * theta, 0 * theta, np.sin(theta / 2)]
         floor = 0.04 * D * math.sin(2 * math.pi * 60 * t)
-        frame = Frame(t=float(t), positions=np.c_[x, y, z + floor], orientations=q, floor_z=floor, side=D,
-                      box=(BOX, BOX))
+        frame = Frame(t=float(t), positions=np.c_[x + shift, y + shift, z + floor], orientations=q,
+                      floor_z=floor, side=D, box=(BOX, BOX))
         res = obs.compute(frame)
         tracker.update(frame)
         det.update(frame.t, res.phi_s)

@@ -25,8 +25,13 @@ Definitions (all thresholds are constructor parameters, in units of the cube sid
   of the layer and escaped at every frame taken during its flight.
 * **in the layer**: h ≤ ``layer_height`` (default 0.75 d).
 * **escaped** (:class:`EscapeTracker`): a cube escapes when h rises above ``escape_height`` (1.2 d:
-  its centre is above the tops of the layer, so it rests or flies on top); it only counts as back in
-  the layer once h falls below ``return_height`` (0.8 d). The gap between the two is the hysteresis
+  its centre is above the tops of the layer) while it is *over* another cube — some cube closer than
+  ``OVER_RADIUS`` = 0.75 d in the floor plane has its centre more than d/2 lower (on a square lattice
+  no point is farther than 0.71 d from a site, so a cube lying or bouncing on the layer is always over
+  one). A cube thrown straight up above its own site, its neighbours resting, is over nothing: it is
+  out of the layer (not solid) but has not escaped, and at Γ_f ≈ 4 in a 30 × 30 lattice many cubes
+  jump ~0.8 d in place and fall back. Once escaped, a cube only counts as back in the layer when h
+  falls below ``return_height`` (0.8 d). The gap between the two is the hysteresis
   that keeps a cube bouncing on top of the layer from being counted at every bounce. N_c counts
   *distinct cubes* that have escaped at least once, so N_c(t) never decreases and τ_{N_c} is the time
   of the N_c-th distinct escape.
@@ -55,7 +60,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twin.frame import Frame
-from twin.observables_kernels import cube_orientation_order, local_layer_base, pair_pass
+from twin.observables_kernels import cube_orientation_order, layer_geometry, pair_pass
 
 __all__ = [
     "EscapeEvent",
@@ -160,7 +165,7 @@ class LayerResult:
 
     t_s            frame time, s from the quench
     phi_s          solid fraction Φ_s (solid cubes / all cubes)
-    n_above        cubes whose centre is above ``escape_height`` in this frame (no hysteresis)
+    n_above        cubes above ``escape_height`` and over another cube in this frame (no hysteresis)
     solid_mask     (N,) bool, cubes counted as crystalline
     escaped_mask   (N,) bool, the same cubes as ``n_above``
     in_layer_mask  (N,) bool, centre at most ``layer_height`` above the floor
@@ -258,9 +263,9 @@ class LayerObservables:
             raise ObservableError(f"frame.side={frame.side} m differs from this object's side={self.side} m")
         if not np.allclose(_box(frame.box), self.box, rtol=1e-9, atol=0.0):
             raise ObservableError(f"frame.box={tuple(frame.box)} m differs from this object's box={self.box}")
-        height = layer_heights(pos, frame.floor_z, self.side)
+        height, over = layer_heights(pos, frame.floor_z, self.side)
         in_layer = height <= self.layer_height
-        escaped = height > self.escape_height
+        escaped = (height > self.escape_height) & over
         x = np.ascontiguousarray(pos[:, 0])
         y = np.ascontiguousarray(pos[:, 1])
         counts, pr, pi, nb = pair_pass(x, y, in_layer, self.r_max, self.n_bins, self.bond_length,
@@ -303,14 +308,20 @@ neighbours, so a cube on top of the layer is measured from the layer under it, a
 flying region the majority decides."""
 
 
-def layer_heights(pos: np.ndarray, floor_z: float, side: float) -> np.ndarray:
-    """(N,) height of each cube centre above its local base of the layer, m (see the module docstring).
+OVER_RADIUS = 0.75
+"""A cube closer than this (in d, floor plane) to another whose centre is d/2 lower lies over it."""
+
+
+def layer_heights(pos: np.ndarray, floor_z: float, side: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) height of each cube centre above its local base of the layer, m, and (N,) bool: the cube
+    is over another cube (see the module docstring).
 
     A cube with fewer than 3 others within 2 d (a small scene, a gas) is measured from the floor.
     """
-    base = local_layer_base(np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(pos[:, 1]),
-                            np.ascontiguousarray(pos[:, 2]), float(floor_z), 0.5 * side, BASE_RADIUS * side)
-    return pos[:, 2] - base
+    base, over = layer_geometry(np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(pos[:, 1]),
+                                np.ascontiguousarray(pos[:, 2]), float(floor_z), 0.5 * side,
+                                BASE_RADIUS * side, OVER_RADIUS * side)
+    return pos[:, 2] - base, over
 
 
 def _frame_arrays(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
@@ -348,7 +359,8 @@ class EscapeTracker:
     """Counts cubes that have left the layer, with height hysteresis (see the module docstring).
 
     side           cube side d, m
-    escape_height  centre height above the floor, in d, above which a cube has escaped (1.2)
+    escape_height  centre height above the local base of the layer, in d, above which a cube that is
+                   over another cube has escaped (1.2)
     return_height  height, in d, below which an escaped cube is back in the layer (0.8)
 
     ``n_c`` is the number of distinct cubes that escaped so far, ``escape_times`` their first escape
@@ -396,7 +408,7 @@ class EscapeTracker:
         t = float(frame.t)
         if t <= self._t_last:
             raise ObservableError(f"frame time t={t} s is not after the previous frame's t={self._t_last} s")
-        height = layer_heights(pos, frame.floor_z, self.side)
+        height, over = layer_heights(pos, frame.floor_z, self.side)
         if self.out_mask is None:
             self.out_mask = np.zeros(pos.shape[0], dtype=bool)
             self._ever = np.zeros(pos.shape[0], dtype=bool)
@@ -405,7 +417,8 @@ class EscapeTracker:
                 f"frame at t={t} s has {pos.shape[0]} cubes, earlier frames had {self.out_mask.shape[0]}"
             )
         self._t_last = t
-        self.out_mask = np.where(self.out_mask, height >= self.return_height, height > self.escape_height)
+        self.out_mask = np.where(self.out_mask, height >= self.return_height,
+                                 (height > self.escape_height) & over)
         fresh = np.flatnonzero(self.out_mask & ~self._ever)
         self._ever[fresh] = True
         new = [EscapeEvent(int(i), t) for i in fresh]

@@ -146,16 +146,24 @@ def cube_orientation_order(q):
 
 
 @numba.njit(cache=True)
-def local_layer_base(x, y, z, floor_z, half_side, radius):
-    """Height (m) each cube is measured from: max(floor, median z of the other cubes whose floor-plane
-    centres lie within ``radius`` of its own − d/2); the floor where fewer than 3 cubes are that close.
+def layer_geometry(x, y, z, floor_z, half_side, radius, over_radius):
+    """Where each cube sits relative to the layer around it.
 
-    x, y, z    (N,) centre coordinates, m; floor_z the floor height, m; half_side d/2, m
+    x, y, z      (N,) centre coordinates, m; floor_z the floor height, m; half_side d/2, m
+    radius       neighbourhood of the local base, m
+    over_radius  a cube closer than this in the floor plane is under or over it, m
+
+    Returns (base, over): base[i] = max(floor, median z of the other cubes within ``radius`` in the
+    floor plane − d/2), the floor where fewer than 3 cubes are that close; over[i] is True when some
+    cube within ``over_radius`` in the floor plane has its centre more than d/2 lower (cube i lies
+    or flies above it, not above its own empty site).
     """
     n = x.shape[0]
     base = np.empty(n)
+    over = np.zeros(n, dtype=np.bool_)
     buf = np.empty(n)
     r2 = radius * radius
+    o2 = over_radius * over_radius
     for i in range(n):
         m = 0
         for j in range(n):
@@ -165,11 +173,14 @@ def local_layer_base(x, y, z, floor_z, half_side, radius):
             if dx * dx >= r2:
                 continue
             dy = y[j] - y[i]
-            if dx * dx + dy * dy < r2:
+            rr = dx * dx + dy * dy
+            if rr < r2:
                 buf[m] = z[j]
                 m += 1
+                if rr < o2 and z[j] < z[i] - half_side:
+                    over[i] = True
         if m < 3:
             base[i] = floor_z
         else:
             base[i] = max(floor_z, np.median(buf[:m]) - half_side)
-    return base
+    return base, over
