@@ -41,8 +41,9 @@ SPEED_LIMIT_M_S = 5.0
 SKIN = 0.3
 """Neighbour-list skin as a fraction of d. The cut-off 2 (√3 h + r_s) + skin = 1.89 d still leaves out
 the lattice's neighbours at 2 d, and hopping cubes (which count as moving) trigger a rebuild a third as
-often as with 0.1 d: 2-thread speed +10-20 % in the hot 30 × 30 state. Listed pairs that do not touch
-add exact zeros, so the skin does not change a trajectory."""
+often as with 0.1 d (hot 30 × 30 on 2 threads: 4.4-4.9e6 against 3.7-4.1e6 cube-steps/s, one noisy
+round side by side). Listed pairs that do not touch add exact zeros: the skin does not change a
+trajectory."""
 PARALLEL_MIN_CUBES = 64
 """Below this many cubes the serial kernels run: starting threads would cost more than they save."""
 

@@ -241,7 +241,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
             for a in range(3):
                 for b in range(3):
                     pm[3 * a + b] = (R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b]
-                                        + R[i, 2, a] * R[j, 2, b])
+                                     + R[i, 2, a] * R[j, 2, b])
                 pm[9 + a] = R[i, 0, a] * c0 + R[i, 1, a] * c1 + R[i, 2, a] * c2
                 pm[12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
             for a in range(3):
