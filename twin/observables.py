@@ -17,7 +17,7 @@ Definitions (all thresholds are constructor parameters, in units of the cube sid
 
 * **height** h = z − z_base of a cube centre, where z_base is the floor — or, where the layer around the
   cube is in flight above it, the local base of the layer: the median centre height of the other cubes
-  within ``base_radius`` = 2 d in the floor plane, minus d/2 (see :func:`layer_heights`). At Γ > 1 the
+  within ``BASE_RADIUS`` = 2 d in the floor plane, minus d/2 (see :func:`layer_heights`). At Γ > 1 the
   plate throws the layer up once per period, and in a large lattice not all of it at once: regions of
   an intact crystal fly ~0.8 d above the floor while others rest. A cube resting in the layer has
   h = d/2; one lying on top of the layer has h ≈ 1.5 d (the cubes around it are the layer). Measuring
@@ -168,7 +168,7 @@ class LayerResult:
     n_above        cubes above ``escape_height`` and over another cube in this frame (no hysteresis)
     solid_mask     (N,) bool, cubes counted as crystalline
     escaped_mask   (N,) bool, the same cubes as ``n_above``
-    in_layer_mask  (N,) bool, centre at most ``layer_height`` above the floor
+    in_layer_mask  (N,) bool, centre at most ``layer_height`` above its local base (module docstring)
     psi4           (N,) complex local square bond order ψ₄ (0 for cubes without bonds)
     n_bonds        (N,) int, bonds of each in-layer cube (walls included)
     theta          (N,) in-plane orientation of each cube, rad in (−π/4, π/4]
