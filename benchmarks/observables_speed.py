@@ -84,7 +84,11 @@ def main() -> None:
     parser.add_argument("--out", type=Path,
                         default=Path(__file__).parent / "results" / "observables_speed.json")
     args = parser.parse_args()
-    import freud
+    try:
+        import freud
+    except ImportError:
+        raise SystemExit("benchmarks/observables_speed.py compares against freud, which shakelab does not "
+                         "depend on: .venv/bin/pip install freud-analysis") from None
 
     rng = np.random.default_rng(0)
     obs = LayerObservables(side=D, box=(BOX, BOX), r_max=10 * D)
