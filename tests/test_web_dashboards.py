@@ -38,7 +38,9 @@ COLD_START_S = 420
 # (2 × 2 cubes for 10 s, 300 frames: a few seconds of wall time even when the machine is quiet, so
 # that the store's batched writes, every 0.5 s, reach the page in several steps)
 LIVE_RUN = {"gamma_f": "3.6", "duration": "10", "lattice": "2"}
-LONG_RUN = {"kind": "twin", "gamma_f": 3.6, "duration": 120.0, "lattice": 2}
+# Long enough to be still running when the test's second abort click comes, however fast the twin: the
+# 2 × 2 twin runs at a real-time factor near 3 (120 s of it once ended in 45 s, before the click)
+LONG_RUN = {"kind": "twin", "gamma_f": 3.6, "duration": 1800.0, "lattice": 2}
 PAIRED_RUN = {"kind": "paired", "gamma_f": 3.4, "prep_s": 1.5, "duration": 3.0, "lattice": 2}
 # A simulated bench quench of a few seconds (real time): 1 s at Γ₀, then 3 s at Γ_f.
 BENCH_PREP_S, BENCH_DURATION_S = 1.0, 3.0
