@@ -178,7 +178,7 @@ def test_twin_run_stores_the_observables_of_the_frames_it_wrote(client):
 
 
 def test_twin_abort_and_a_queued_twin_beyond_the_worker_limit(client):
-    body = {"kind": "twin", "gamma_f": 3.5, "duration": 30, "lattice": 3}
+    body = {"kind": "twin", "gamma_f": 3.5, "duration": 600, "lattice": 3}  # still running when aborted
     first = client.post("/api/runs", json=body, headers=AUTH).json()["id"]
     second = client.post("/api/runs", json=body, headers=AUTH).json()["id"]
     _wait(client, first, lambda r: r["status"] == "running")

@@ -99,8 +99,9 @@ def test_second_start_skips_completed_runs(ci_sweep, client, world):
 
 def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
     store, folder = world
-    # long enough that the stop (seen by the task within ~0.3 s of wall time) lands mid-run
-    long_s = 1.0
+    # long enough that the stop (seen by the task within ~0.3 s of wall time) lands mid-run: the 6 × 6
+    # twin now runs near real time on one core, so 1 s of it could end before the stop
+    long_s = 3.0
     reference = SweepSpec(gamma_f=(CI["gamma_f"][0],), realizations=1, lattice=6, duration_s=long_s,
                           name="uninterrupted")
     assert list(run_sweep(store, reference, folder, client, progress=False).finished.values()) == [
