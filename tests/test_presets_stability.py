@@ -63,10 +63,9 @@ def test_layer_just_inside_the_bound_is_accurate(scene):
 
 @pytest.mark.parametrize("scene", ["crystal", "melt"])
 def test_undamped_layer_beyond_the_measured_edge_blows_up_when_forced(scene):
-    # measured: stable at 1.5× the (undamped) bound, unstable at 2×. Which symptom stops the run first
-    # (an overlap beyond 0.5 r_s, checked between chunks of steps, or a cube beyond the speed limit,
-    # checked every step) depends on where the chunks end (neighbour-list rebuilds end one): either
-    # is the NumericalInstability asked for, and each message names its cause.
+    # measured: stable at 1.5× the (undamped) bound, blown up at 2×. Both limits are checked every
+    # step; at 2× the crystal passes the overlap limit first, the melt the speed limit (the map's
+    # "overlap failure" came from overlaps being checked only between chunks of steps, before).
     _layer(scene, 1.5, UNDAMPED, force=True)
     with pytest.raises(NumericalInstability, match="overlap|faster than"):
         _layer(scene, 2.0, UNDAMPED, force=True)

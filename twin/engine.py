@@ -203,6 +203,7 @@ class Simulation:
         # rebuild before any cube has moved skin/2: leave room for one more step at the speed limit
         prm[K.P_REBUILD] = 0.5 * SKIN * m.side_m - SPEED_LIMIT_M_S * self.dt
         prm[K.P_VLIM] = SPEED_LIMIT_M_S
+        prm[K.P_OVLIM] = OVERLAP_LIMIT * m.r_s
         prm[K.P_FADE0] = 0.02
         prm[K.P_FADE1] = m.r_s / (2.0 * m.half_core)
         return prm

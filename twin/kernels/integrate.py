@@ -21,10 +21,21 @@ import numba
 from numba import prange
 
 from drivers.protocol import plate_state
-from twin.kernels import P_GX, P_GY, P_GZ, P_H, P_INERTIA, P_MASS, P_REBUILD, P_VLIM, bind_cache_to_sources
+from twin.kernels import (
+    P_GX,
+    P_GY,
+    P_GZ,
+    P_H,
+    P_INERTIA,
+    P_MASS,
+    P_OVLIM,
+    P_REBUILD,
+    P_VLIM,
+    bind_cache_to_sources,
+)
 from twin.kernels.contacts import pair_block, wall_block
 
-STATUS_OK, STATUS_BAD, STATUS_REBUILD = 0, 1, 2
+STATUS_OK, STATUS_BAD, STATUS_REBUILD, STATUS_OVERLAP = 0, 1, 2, 3
 
 
 @numba.njit(cache=True)
@@ -218,11 +229,13 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, r
 
     The closing half kick of one step and the opening half kick and drift of the next run in the same
     loop over cubes: two loops (pairs, cubes) per step. Stops early after a step in which a cube moved
-    beyond the neighbour list's reach (status 2: the caller rebuilds the list and calls again) or went
-    faster than the speed limit / became NaN (status 1). Writes (steps done, status, floor height)
+    beyond the neighbour list's reach (status 2: the caller rebuilds the list and calls again), went
+    faster than the speed limit / became NaN (status 1) or an overlap passed prm[P_OVLIM] (status 3).
+    Writes (steps done, status, floor height)
     into ``out``."""
     zf = 0.0
     n = pos.shape[0]
+    ovlim = prm[P_OVLIM]
     # the first step's opening half kick and drift: a pass with no force to add and no closing kick
     _cube_block(0, n, 0.0, dt, True, False, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
                 nb_entry, pf, pti, ptj, prm, flags)
@@ -236,9 +249,16 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, r
             _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
                        pov, pen, prm)
         status = 0
+        overlap = False
         for c in range(n):
             if flags[c] > status:
                 status = flags[c]
+            overlap = overlap or wov[c] > ovlim
+        for p in range(pov.shape[0]):
+            overlap = overlap or pov[p] > ovlim
+        if overlap and status != STATUS_BAD:
+            # checked every step, so the stop does not depend on where the chunks end
+            status = STATUS_OVERLAP
         last = s == n_steps - 1 or status != 0
         # closing half kick; unless this is the chunk's last step also the next step's kick and drift
         if parallel:
