@@ -3,13 +3,14 @@
     .venv/bin/python benchmarks/energy_drift.py                 # dt = recommended / 1, 1.25, 1.5, 2, 3
     .venv/bin/python benchmarks/energy_drift.py --divisors 1 4
 
-The scene of tests/test_twin_dynamics.py::test_energy_is_conserved_without_damping_and_friction:
-4 cubes tumbling in a closed 3.2 d box under gravity, ε = 1 and μ = 0 everywhere, 1 s. For each step
-dt = recommended / divisor it reports the relative energy error (kinetic + gravitational + elastic,
-taken when nothing touches) every 0.1 s, and splits the run into contact episodes (maximal runs of
-steps in which anything touches): the energy change of each episode, its length in steps and what
-touched (vertex–shape pair terms and how many at once, edge–edge crossings, vertex–wall contacts).
-The largest episodes say which contacts the integrator resolves worst.
+The scene of tests/test_twin_dynamics.py::test_energy_is_conserved_without_damping_and_friction
+(twin.accuracy_scenes.tumbling_box): 4 cubes tumbling in a closed 3.2 d box under gravity, ε = 1 and
+μ = 0 everywhere, 1 s. For each step dt = recommended / divisor it reports the relative energy error
+(kinetic + gravitational + elastic, taken when nothing touches) every 0.1 s, and splits the run into
+contact episodes (maximal runs of steps in which anything touches): the energy change of each
+episode, its length in steps and what touched (vertex–shape pair terms and how many at once,
+edge–edge crossings, vertex–wall contacts). The largest episodes say which contacts the integrator
+resolves worst.
 
 Writes benchmarks/results/energy_drift.json.
 """
@@ -27,29 +28,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
 
-import numpy as np  # noqa: E402
 
 from drivers.protocol import QuenchProtocol, Segment  # noqa: E402
+from twin.accuracy_scenes import tumbling_box  # noqa: E402
 from twin.engine import Simulation  # noqa: E402
-from twin.scene import Materials, Scene, cubes_at  # noqa: E402
 
-D = 5e-3
 DURATION_S = 1.0
 
 
-def scene_and_state():
-    mat = Materials(restitution_wall=1.0, restitution_cube=1.0, friction_wall=0.0, friction_cube=0.0)
-    scene = Scene(lattice=(2, 2), materials=mat, box_m=(3.2 * D, 3.2 * D))
-    rng = np.random.default_rng(3)
-    pos = [[1.0 * D, 1.0 * D, 1.0 * D], [2.2 * D, 1.0 * D, 1.2 * D], [1.0 * D, 2.2 * D, 1.4 * D],
-           [2.2 * D, 2.2 * D, 1.6 * D]]
-    state = cubes_at(pos, velocities=rng.uniform(-0.3, 0.3, (4, 3)),
-                     angular_velocities=rng.uniform(-40, 40, (4, 3)))
-    return scene, state
-
-
 def one(divisor: float) -> dict:
-    scene, state = scene_and_state()
+    scene, state = tumbling_box()
     still = QuenchProtocol((Segment(0.0, 60.0, DURATION_S),), quench_index=0)
     dt = Simulation(scene, still, initial=state).dt / divisor
     sim = Simulation(scene, still, initial=state, dt=dt, frame_interval_s=dt)

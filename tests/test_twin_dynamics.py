@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from drivers.protocol import QuenchProtocol, Segment
+from twin.accuracy_scenes import tumbling_box
 from twin.engine import NumericalInstability, Simulation, StepTooLarge
-from twin.scene import Materials, Scene, cubes_at
+from twin.scene import Scene, cubes_at
 
 D = 5e-3
 
@@ -29,13 +30,7 @@ def test_energy_is_conserved_without_damping_and_friction(divisor):
     """ε = 1 and μ = 0 everywhere: 4 tumbling cubes in a small box under gravity keep their energy
     (kinetic + gravitational + elastic) within 1e-3 over more than 100 collisions — at a quarter of
     the recommended step; at the recommended step this fails (xfail)."""
-    mat = Materials(restitution_wall=1.0, restitution_cube=1.0, friction_wall=0.0, friction_cube=0.0)
-    scene = Scene(lattice=(2, 2), materials=mat, box_m=(3.2 * D, 3.2 * D))
-    rng = np.random.default_rng(3)
-    pos = [[1.0 * D, 1.0 * D, 1.0 * D], [2.2 * D, 1.0 * D, 1.2 * D], [1.0 * D, 2.2 * D, 1.4 * D],
-           [2.2 * D, 2.2 * D, 1.6 * D]]
-    state = cubes_at(pos, velocities=rng.uniform(-0.3, 0.3, (4, 3)),
-                     angular_velocities=rng.uniform(-40, 40, (4, 3)))
+    scene, state = tumbling_box()
     dt = Simulation(scene, still(1.0), initial=state).dt / divisor
     sim = Simulation(scene, still(1.0), initial=state, dt=dt, frame_interval_s=1e-4)
     onsets = []

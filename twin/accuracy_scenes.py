@@ -1,4 +1,5 @@
-"""The single-cube reference scenes of the speed–accuracy study (issue 8) and what each one measures.
+"""The single-cube reference scenes of the speed–accuracy study (issue 8) and what each one measures,
+and the 4-cube box of the energy-conservation check (:func:`tumbling_box`).
 
     from twin.accuracy_scenes import measure_drop, SCENES
     res = measure_drop(settings)            # settings: twin.presets.Settings (k_n, dt, model)
@@ -36,7 +37,7 @@ import numpy as np
 
 from drivers.protocol import G, QuenchProtocol
 from twin.engine import Simulation
-from twin.scene import Scene
+from twin.scene import CubeState, Materials, Scene, cubes_at
 from twin.shapes import vertices
 
 DROP_GAP_M = 2e-3
@@ -53,6 +54,20 @@ TAKEOFF_WINDOW_S = (0.1, 0.2)
 INCLINE_WINDOW_S = (0.05, 0.15)
 OPEN_BOX_M = (1.0, 1.0)
 """Box of the single-cube scenes (no walls): wide enough that nothing reaches its edge."""
+
+
+def tumbling_box() -> tuple[Scene, CubeState]:
+    """The energy-conservation scene (twin issue): 4 cubes tumbling in a closed 3.2 d box under gravity,
+    ε = 1 and μ = 0 everywhere, random velocities (≤ 0.3 m/s) and spins (≤ 40 rad/s) from seed 3."""
+    d = Materials().side_m
+    mat = Materials(restitution_wall=1.0, restitution_cube=1.0, friction_wall=0.0, friction_cube=0.0)
+    scene = Scene(lattice=(2, 2), materials=mat, box_m=(3.2 * d, 3.2 * d))
+    rng = np.random.default_rng(3)
+    pos = [[1.0 * d, 1.0 * d, 1.0 * d], [2.2 * d, 1.0 * d, 1.2 * d], [1.0 * d, 2.2 * d, 1.4 * d],
+           [2.2 * d, 2.2 * d, 1.6 * d]]
+    state = cubes_at(pos, velocities=rng.uniform(-0.3, 0.3, (4, 3)),
+                     angular_velocities=rng.uniform(-40, 40, (4, 3)))
+    return scene, state
 
 
 @dataclass
