@@ -72,7 +72,7 @@ def one_run(restitution: float, friction: float, seed: int, duration_s: float, l
 
     def on_frame(f):
         r = obs.compute(f)
-        tracker.update(f)
+        tracker.update(f, r)
         t = float(f.t)
         t_list.append(t)
         phi.append(float(r.phi_s))

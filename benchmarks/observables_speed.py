@@ -103,10 +103,10 @@ def main() -> None:
         clock = [frame.t]
 
         def ours(frame=frame, tracker=tracker, det=det, clock=clock):
-            res = obs.compute(frame)
             clock[0] += 1e-3
             frame.t = clock[0]
-            tracker.update(frame)
+            res = obs.compute(frame)
+            tracker.update(frame, res)
             det.update(frame.t, res.phi_s)
             return res
 

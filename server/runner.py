@@ -514,8 +514,7 @@ def warm_twin_kernels() -> float:
     obs = LayerObservables(side=first.side, box=first.box, r_max=rdf_range(first.side, first.box))
     tracker = EscapeTracker(side=first.side)
     for fr in frames:
-        obs.compute(fr)
-        tracker.update(fr)
+        tracker.update(fr, obs.compute(fr))
     return time.perf_counter() - t0
 
 

@@ -69,7 +69,7 @@ def run_twin(spec: dict, out, stop) -> None:
         state["k"] += 1
         t = float(frame.t)
         res = state["obs"].compute(frame)
-        escapes = state["tracker"].update(frame)
+        escapes = state["tracker"].update(frame, res)
         out.put(("samples", "gamma", [t], [floor_gamma(plate, protocol, t)]))
         out.put(("samples", "phi_s", [t], [float(res.phi_s)]))
         out.put(("samples", "n_c", [t], [float(state["tracker"].n_c)]))

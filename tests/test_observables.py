@@ -331,6 +331,8 @@ def test_a_region_of_the_layer_in_flight_stays_solid_and_only_cubes_on_top_escap
     assert res.phi_s >= 0.99
     events = EscapeTracker(side=D).update(frame)
     assert sorted(e.cube for e in events) == sorted([on_flying, on_resting])
+    # the same from the heights compute() already has
+    assert [e.cube for e in EscapeTracker(side=D).update(frame, res)] == [e.cube for e in events]
 
 
 def test_a_cube_thrown_up_above_its_own_site_has_not_escaped():

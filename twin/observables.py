@@ -9,7 +9,7 @@ Usage::
     tracker, det = EscapeTracker(side=d), MeltingDetector()
     for frame in frames:
         res = obs.compute(frame)                   # res.phi_s, res.rdf_r, res.rdf_g, ...
-        events = tracker.update(frame)             # escapes in this frame, each counted once
+        events = tracker.update(frame, res)        # escapes in this frame, each counted once
         det.update(frame.t, res.phi_s)
     tau = det.result(t_end_s)                      # MeltingTime(value_s | None, censored, lower bound)
 
@@ -169,6 +169,8 @@ class LayerResult:
     solid_mask     (N,) bool, cubes counted as crystalline
     escaped_mask   (N,) bool, the same cubes as ``n_above``
     in_layer_mask  (N,) bool, centre at most ``layer_height`` above its local base (module docstring)
+    height         (N,) centre height above the local base of the layer, m
+    over_mask      (N,) bool, the cube is over another cube (module docstring)
     psi4           (N,) complex local square bond order ψ₄ (0 for cubes without bonds)
     n_bonds        (N,) int, bonds of each in-layer cube (walls included)
     theta          (N,) in-plane orientation of each cube, rad in (−π/4, π/4]
@@ -181,6 +183,8 @@ class LayerResult:
     solid_mask: np.ndarray
     escaped_mask: np.ndarray
     in_layer_mask: np.ndarray
+    height: np.ndarray
+    over_mask: np.ndarray
     psi4: np.ndarray
     n_bonds: np.ndarray
     theta: np.ndarray
@@ -294,6 +298,8 @@ class LayerObservables:
             solid_mask=solid,
             escaped_mask=escaped,
             in_layer_mask=in_layer,
+            height=height,
+            over_mask=over,
             psi4=psi4,
             n_bonds=nb,
             theta=np.angle(own) / 4,
@@ -402,13 +408,18 @@ class EscapeTracker:
             raise ObservableError(f"n_c={n_c!r}: must be an integer >= 1")
         return self.events[n_c - 1].t_s if n_c <= len(self.events) else None
 
-    def update(self, frame: Frame) -> list[EscapeEvent]:
-        """Read one frame (times must increase); returns the first escapes that happened in it."""
+    def update(self, frame: Frame, layer: LayerResult | None = None) -> list[EscapeEvent]:
+        """Read one frame (times must increase); returns the first escapes that happened in it.
+        ``layer``, this frame's :meth:`LayerObservables.compute` result, saves computing the heights
+        again."""
         pos, _ = _frame_arrays(frame)
         t = float(frame.t)
         if t <= self._t_last:
             raise ObservableError(f"frame time t={t} s is not after the previous frame's t={self._t_last} s")
-        height, over = layer_heights(pos, frame.floor_z, self.side)
+        if layer is not None and layer.t_s == t and layer.height.shape[0] == pos.shape[0]:
+            height, over = layer.height, layer.over_mask
+        else:
+            height, over = layer_heights(pos, frame.floor_z, self.side)
         if self.out_mask is None:
             self.out_mask = np.zeros(pos.shape[0], dtype=bool)
             self._ever = np.zeros(pos.shape[0], dtype=bool)
