@@ -262,14 +262,16 @@ def test_abort_a_running_run(service, page):
     page.goto(f"{service}/web/run.html?id={run_id}")
     page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
     page.wait_for_selector('[data-status="running"]', timeout=30_000)
-    abort = page.locator('[data-role="abort"]')
-    abort.click()
-    assert _api(service, "GET", f"/api/runs/{run_id}").json()["status"] == "running"  # one click only arms it
-    # a runs table opened while the run goes must follow it without being reloaded
+    # a runs table opened while the run goes must follow it without being reloaded (opened before the
+    # clicks: the first click arms the button for 4 s only, and a busy machine can take that long to
+    # load a page)
     table = page.context.new_page()
     table.goto(f"{service}/")
     table.wait_for_selector(f'tr[data-run="{run_id}"][data-status="running"]')
     table.evaluate("window.sameDocument = true")  # gone if the table were reloaded
+    abort = page.locator('[data-role="abort"]')
+    abort.click()
+    assert _api(service, "GET", f"/api/runs/{run_id}").json()["status"] == "running"  # one click only arms it
     abort.click()
     page.wait_for_selector('[data-status="aborted"]', timeout=COLD_START_S * 1000)
     assert _api(service, "GET", f"/api/runs/{run_id}").json()["status"] == "aborted"
