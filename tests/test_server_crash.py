@@ -161,3 +161,69 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
                 checked.add(key)
         # the bench's Γ(t) and the twin's Φ_s(t) both had committed samples to check
         assert {(bench, "gamma"), (twin, "phi_s")} <= checked, produced
+
+
+def test_sigterm_with_a_live_stream_open_ends_the_runs_and_leaves_the_bench_safe(tmp_path):
+    """A stop (SIGTERM, as systemd or Ctrl-C sends) while a dashboard follows a run: live streams never
+    end by themselves, so the service must cut them rather than wait, then end its runs itself —
+    ``interrupted`` on the way down, not at the next start — with the bench left safe."""
+    import sqlite3
+    import threading
+
+    from server.commands.serve import GRACEFUL_SHUTDOWN_S
+
+    port = _free_port()
+    env = dict(os.environ, SHAKELAB_DATA_DIR=str(tmp_path), SHAKELAB_PORT=str(port), SHAKELAB_TOKEN=TOKEN,
+               SHAKELAB_SIM_SPEEDUP="5")
+    service = subprocess.Popen([sys.executable, "-m", "server.cli", "serve"], cwd=ROOT, env=env,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    stream_ended = threading.Event()
+
+    def follow(run_id):
+        try:
+            with httpx.stream("GET", f"{base}/api/runs/{run_id}/stream", timeout=None) as reply:
+                for _ in reply.iter_lines():
+                    pass
+        except httpx.HTTPError:
+            pass
+        stream_ended.set()
+
+    try:
+        with httpx.Client(base_url=base, timeout=10) as http:
+            _wait_for(lambda: http.get("/api/health").status_code == 200, 60, "the service")
+            twin = http.post("/api/runs", headers=auth, json={
+                "kind": "twin", "gamma_f": 3.5, "duration": 600, "lattice": 3}).json()["id"]
+            bench = http.post("/api/runs", headers=auth, json={
+                "kind": "bench", "gamma_f": 3.36, "prep_s": 1, "duration": 600}).json()["id"]
+            _wait_for(lambda: len(http.get(f"/api/runs/{twin}/series/phi_s").json()["t"]) >= 1, 180,
+                      "twin samples")
+            _wait_for(lambda: (http.get(f"/api/runs/{bench}").json()["progress"]["t_s"] or -1) > 1.0, 60,
+                      "bench samples after the quench")
+            threading.Thread(target=follow, args=(twin,), daemon=True).start()
+            time.sleep(1.0)
+            assert not stream_ended.is_set()
+        t_stop = time.monotonic()
+        service.send_signal(signal.SIGTERM)
+        try:
+            service.wait(timeout=GRACEFUL_SHUTDOWN_S + 20)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"the service did not stop within {GRACEFUL_SHUTDOWN_S + 20} s of SIGTERM "
+                        "with a live stream open")
+        stop_s = time.monotonic() - t_stop
+    finally:
+        if service.poll() is None:
+            service.kill()
+            service.wait()
+        os.killpg(service.pid, signal.SIGKILL)  # whatever is left of the session
+    assert service.returncode in (0, -signal.SIGTERM), service.returncode  # uvicorn re-raises the signal
+    assert stream_ended.wait(5)
+    # read the database as the stopped service left it (a new service would mark leftovers itself)
+    with sqlite3.connect(tmp_path / "shakelab.db") as db:
+        statuses = dict(db.execute("SELECT id, status FROM runs WHERE id IN (?, ?)", (twin, bench)))
+        errors = [e for (e,) in db.execute("SELECT error FROM runs WHERE id IN (?, ?)", (twin, bench))]
+        kinds = {k for (k,) in db.execute("SELECT kind FROM events WHERE run_id = ?", (bench,))}
+    assert statuses == {twin: "interrupted", bench: "interrupted"}, (statuses, stop_s)
+    assert all("shut down" in e for e in errors), errors
+    assert "safe" in kinds, kinds

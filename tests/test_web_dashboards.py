@@ -427,6 +427,8 @@ def test_bench_waiting_for_the_operator_shows_the_instruction_and_takes_the_answ
 
 
 def test_page_reconnects_after_the_service_restarts_and_misses_nothing(tmp_path, page):
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
     port = _free_port()
     with _running_service(tmp_path, port) as base:
         reply = httpx.post(f"{base}/api/runs", json=LONG_RUN, headers={"Authorization": f"Bearer {TOKEN}"},
@@ -449,6 +451,13 @@ def test_page_reconnects_after_the_service_restarts_and_misses_nothing(tmp_path,
         assert page.evaluate("window.shakelabViews[0].series.phi_s.t") == pytest.approx(stored)
         # the top view shows the last frame, fetched again if the outage interrupted its fetch
         last_k = httpx.get(f"{base}/api/runs/{run_id}/frames", timeout=10).json()["items"][-1]["k"]
-        page.wait_for_function(f"document.querySelector('[data-role=\"top\"]').dataset.frame === '{last_k}'",
-                               timeout=10_000)
+        try:
+            page.wait_for_function(
+                f"document.querySelector('[data-role=\"top\"]').dataset.frame === '{last_k}'", timeout=10_000)
+        except PlaywrightTimeout:
+            shown = page.evaluate("""() => ['top', 'top-t', 'top-legend'].map((r) => {
+                const e = document.querySelector(`[data-role="${r}"]`);
+                return e.dataset.frame ?? e.textContent; })""")
+            pytest.fail(f"the top view shows {shown}, not the last frame {last_k}:\n"
+                        f"{(tmp_path / 'service.log').read_text()[-3000:]}")
         _shot(page, "run-after-service-restart")

@@ -7,6 +7,9 @@ import sys
 
 from server.settings import SettingsError, load_settings
 
+GRACEFUL_SHUTDOWN_S = 2
+"""Seconds a stop waits for open requests (live streams among them) before it cancels them."""
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("serve", help="run the web service (REST API and dashboards)")
@@ -36,5 +39,9 @@ def run(args: argparse.Namespace) -> int:
     app = create_app(settings)
     print(f"shakelab: serving on http://{settings.host}:{settings.port} (bench: {settings.bench}, "
           f"database: {settings.resolved_database_url})", flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
+    # Live streams never end by themselves: without a limit, an open dashboard would hold a stop
+    # (Ctrl-C, SIGTERM) until the process is killed, and the runs would not be ended, nor the bench
+    # left safe, on the way down. After the limit the remaining requests are cancelled.
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info",
+                timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
     return 0
