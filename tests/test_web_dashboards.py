@@ -368,6 +368,39 @@ def test_live_series_keep_each_sample_once_and_thin_without_losing_extremes(serv
     assert got["sigmaAligned"]
 
 
+def test_top_view_is_not_painted_over_by_an_older_frame_whose_reply_comes_last(service, page):
+    """Frames arrive while the page fetches the one before: when the older frame's reply comes last
+    (concurrent requests finish in any order), the top view must still show the newest frame. Made
+    deterministic here: the page first learns of all frames but the last, the reply for that one is
+    held back 1.5 s, and the last frame comes by the stream meanwhile."""
+    reply = _api(service, "POST", "/api/runs", json={"kind": "twin", "gamma_f": 3.6, "duration": 0.2,
+                                                      "lattice": 2})
+    assert reply.status_code == 201, reply.text
+    run_id = reply.json()["id"]
+    deadline = time.monotonic() + COLD_START_S
+    while _api(service, "GET", f"/api/runs/{run_id}").json()["status"] in ("queued", "running"):
+        assert time.monotonic() < deadline, "the twin run did not end"
+        time.sleep(0.2)
+    frames = _api(service, "GET", f"/api/runs/{run_id}/frames").json()["items"]
+    assert len(frames) >= 3
+    older, newest = frames[-2]["k"], frames[-1]["k"]
+
+    def list_without_the_newest(route):
+        route.fulfill(json={"items": frames[:-1]})
+
+    def hold_back_the_older(route):
+        time.sleep(1.5)
+        route.continue_()
+
+    page.route(f"**/api/runs/{run_id}/frames", list_without_the_newest)
+    page.route(f"**/api/runs/{run_id}/frames/{older}", hold_back_the_older)
+    page.goto(f"{service}/web/run.html?id={run_id}")
+    page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'ended'")
+    page.wait_for_timeout(2500)  # the held-back reply has come and been handled
+    assert page.get_attribute('[data-role="top"]', "data-frame") == str(newest)
+    assert f"frame {newest}," in page.text_content('[data-role="top-t"]')
+
+
 def test_paired_run_shows_bench_and_twin_side_by_side_on_shared_time_axes(service, page):
     reply = _api(service, "POST", "/api/runs", json=PAIRED_RUN)
     assert reply.status_code == 201, reply.text

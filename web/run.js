@@ -541,12 +541,17 @@
       }, PLOT_CONFIG);
     }
 
+    /** The frame number the top view's slider points at (frames arrive in any order). */
+    sliderFrame() {
+      const ks = [...this.frames.keys()].sort((a, b) => a - b);
+      const i = Math.min(+this.q("top-slider").value, ks.length - 1);
+      return { k: ks[i], i, count: ks.length };
+    }
+
     async showFrame() {
       if (!this.isTwin || !this.frames.size) return;
-      const ks = [...this.frames.keys()].sort((a, b) => a - b);
-      const ts = this.q("top-slider");
-      const k = ks[Math.min(+ts.value, ks.length - 1)];
-      this.q("top-t").textContent = `t = ${S.num(this.frames.get(k))} s (frame ${k}, ${+ts.value + 1}/${ks.length})`;
+      const { k, i, count } = this.sliderFrame();
+      this.q("top-t").textContent = `t = ${S.num(this.frames.get(k))} s (frame ${k}, ${i + 1}/${count})`;
       let frame = this.frameCache.get(k);
       if (!frame) {
         try {
@@ -562,8 +567,9 @@
         if (this.frameCache.size > 200) this.frameCache.delete(this.frameCache.keys().next().value);
         if (!this.side && frame.side) { this.side = frame.side; this.markDirty("rdf"); }
       }
-      // a slower fetch must not paint over the frame the slider has moved on to
-      if (ks[Math.min(+ts.value, ks.length - 1)] !== k) return;
+      // a slower fetch must not paint over the frame the slider has moved on to (asked for again
+      // now: frames that arrived meanwhile count, or an older reply would pass for the newest)
+      if (this.sliderFrame().k !== k) return;
       const counts = topview.draw(this.q("top"), frame);
       this.q("top").dataset.frame = String(k);
       this.q("top-legend").innerHTML = ["solid", "liquid", "escaped"]
