@@ -22,6 +22,10 @@ import numpy as np
 from drivers.errors import InstrumentError, SetpointError
 from drivers.monitor import GammaMonitor
 
+NO_DRIVE_FRACTION = 0.02
+"""At the amplitude ceiling, a Γ below this fraction of the target (a setting 50× beyond the ceiling)
+means the drive does not reach the shaker — relay, output, amplifier — not a weak amplifier."""
+
 
 @dataclass(frozen=True)
 class CalibrationPoint:
@@ -112,7 +116,7 @@ class Calibrator:
                 v_next = v * target / p.gamma
                 v_next = min(v_next, v * self.max_step, v * self.gamma_max / p.gamma)
             if v_next > lim.vpp_ceiling:
-                if v >= lim.vpp_ceiling and p.gamma <= 3 * p.sigma:
+                if v >= lim.vpp_ceiling and self._no_vibration(p, target):
                     raise InstrumentError(
                         "accelerometer",
                         f"no vibration measured with generator {slot} at {f_hz:g} Hz even at the ceiling "
@@ -133,6 +137,13 @@ class Calibrator:
             f"Γ did not reach {target} ± {tolerance} in {self.max_steps} "
             f"steps (last Γ={p.gamma:.4f} at {p.vpp:.4g} Vpp)",
         )
+
+    @staticmethod
+    def _no_vibration(p: CalibrationPoint, target: float) -> bool:
+        """Nothing measurable at the ceiling: Γ within 3 σ of zero, or below NO_DRIVE_FRACTION of the
+        target. The second test is needed because Γ of pure noise is an amplitude, biased above zero:
+        averaged over windows its σ shrinks and noise alone passed 3 σ a few times in a hundred."""
+        return p.gamma <= 3 * p.sigma or p.gamma < NO_DRIVE_FRACTION * target
 
     def tune_frequency(
         self,

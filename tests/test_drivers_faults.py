@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from drivers.bench import BenchConfig, open_bench
+from drivers.errors import SetpointError
 from drivers.protocol import QuenchProtocol
 from drivers.quench import GammaNotReached, InstrumentFault, QuenchError, QuenchProcedure
 
@@ -149,7 +150,7 @@ def test_relay_that_does_not_answer_the_status_query():
 
 def test_relay_without_readback_that_never_switches_is_caught_by_the_accelerometer():
     err, samples, events, safe, coil, gens = run_faulty({"relay": "dead=1"})
-    assert err.instrument == "accelerometer"
+    assert err.instrument == "accelerometer", str(err)
     assert "no vibration measured with generator 2" in str(err) and "relay" in str(err)
     assert safe and not any(gens)
 
@@ -230,5 +231,29 @@ def test_manual_generator_dialled_off_its_frequency_is_caught_by_the_acceleromet
             proc.run()
         assert sim.is_safe()
         assert any("f_mismatch" in s.flags for s in samples)
+    finally:
+        bench.close()
+
+
+def test_noise_that_passes_three_sigma_at_the_ceiling_is_still_no_vibration(monkeypatch):
+    """Γ of pure noise is an amplitude, biased above zero: once in a few dozen runs (seen in CI) it
+    came out at 3.1 σ with the relay dead, and the calibration blamed a weak generator ("needs about
+    835 Vpp") instead of the drive path. A Γ at the ceiling far below the target is no vibration."""
+    from drivers.calibrate import CalibrationPoint, Calibrator
+    from drivers.errors import InstrumentError
+
+    bench = open_bench("sim", BenchConfig(generators="scpi", speed=SPEED))
+    try:
+        cal = Calibrator(bench, monitor=None)
+        monkeypatch.setattr(cal, "measure", lambda slot, f, vpp: CalibrationPoint(f, vpp, 0.0030, 0.00097))
+        with pytest.raises(InstrumentError, match="no vibration measured with generator 2") as info:
+            cal.tune_amplitude(2, 78.0, 0.5, 0.02)
+        assert info.value.instrument == "accelerometer"
+        # a generator that is merely too weak (a third of the target at the ceiling) is told so
+        monkeypatch.setattr(cal, "measure",
+                            lambda slot, f, vpp: CalibrationPoint(f, vpp, 0.17 * vpp / 5, 0.001))
+        with pytest.raises(SetpointError, match="above the ceiling") as info:
+            cal.tune_amplitude(2, 78.0, 0.5, 0.02)
+        assert info.value.instrument == "generator 2"
     finally:
         bench.close()
