@@ -48,6 +48,7 @@ from twin.kernels import (
     P_MU_WALL,
     P_RS,
     P_WALLS,
+    WALL_SLOTS,
     bind_cache_to_sources,
 )
 
@@ -624,6 +625,19 @@ def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, 
                 reach |= 8
             if x1 + ey > ly:
                 reach |= 16
+        if reach == 0:
+            # in flight, clear of every plane (most cubes of a hot layer): nothing but stale histories
+            if had:
+                for slot in range(WALL_SLOTS):
+                    if (had >> slot) & 1:
+                        whist[i, slot, 0] = 0.0
+                        whist[i, slot, 1] = 0.0
+                        whist[i, slot, 2] = 0.0
+            wact[i] = 0
+            frc[i, 0] = frc[i, 1] = frc[i, 2] = 0.0
+            trq[i, 0] = trq[i, 1] = trq[i, 2] = 0.0
+            wen[i] = 0.0
+            continue
         for k in range(8):
             px, py, pz = W[i, k, 0], W[i, k, 1], W[i, k, 2]
             for plane in range(5):

@@ -63,7 +63,7 @@ def _pose(i, pos, quat, R, W, h):
 
 @numba.njit(cache=True)
 def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc, trq, R, W, ref,
-                nb_start, nb_entry, pf, pti, ptj, prm, flags):
+                nb_start, nb_entry, pf, pti, ptj, pact, prm, flags):
     """Cubes c_lo ≤ c < c_hi: with ``gather``, add gravity and the cube's pair slots to its wall forces
     (already in frc, trq) and close the step with a half kick by t_kick s; with ``drift`` also open the
     next step (half kick, drift by dt, new pose) and flag the cube if it needs a new neighbour list (2)
@@ -90,6 +90,10 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
         t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
         for e in range(nb_start[c], nb_start[c + 1]):
             p = nb_entry[e] >> 1
+            # most listed pairs are not touching (their slots hold zeros): one load of pact skips
+            # them instead of six scattered loads and an unpredictable branch
+            if pact[p] == 0:
+                continue
             if nb_entry[e] & 1:
                 f0 -= pf[p, 0]
                 f1 -= pf[p, 1]
@@ -181,22 +185,22 @@ def _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti
 
 @numba.njit(cache=True, parallel=True)
 def _cubes_par(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry, pf,
-               pti, ptj, whist, wact, wov, wen, prm, zf, vf, flags):
+               pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags):
     n = pos.shape[0]
     for b in prange((n + CUBE_BLOCK - 1) // CUBE_BLOCK):
         lo, hi = b * CUBE_BLOCK, min(n, (b + 1) * CUBE_BLOCK)
         wall_block(lo, hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
         _cube_block(lo, hi, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
-                    nb_entry, pf, pti, ptj, prm, flags)
+                    nb_entry, pf, pti, ptj, pact, prm, flags)
 
 
 @numba.njit(cache=True)
 def _cubes_ser(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry, pf,
-               pti, ptj, whist, wact, wov, wen, prm, zf, vf, flags):
+               pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags):
     n = pos.shape[0]
     wall_block(0, n, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
     _cube_block(0, n, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry,
-                pf, pti, ptj, prm, flags)
+                pf, pti, ptj, pact, prm, flags)
 
 
 @numba.njit(cache=True)
@@ -216,7 +220,7 @@ def forces(t, dt, pos, vel, omg, frc, trq, R, W, pairs, nb_start, nb_entry, vhis
     _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
                pen, prm)
     _cubes_ser(0.0, dt, False, pos, vel, pos, omg, frc, trq, R, W, pos, nb_start, nb_entry, pf, pti,
-               ptj, whist, wact, wov, wen, prm, zf, vf, flags)
+               ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags)
     return zf
 
 
@@ -238,7 +242,7 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, r
     ovlim = prm[P_OVLIM]
     # the first step's opening half kick and drift: a pass with no force to add and no closing kick
     _cube_block(0, n, 0.0, dt, True, False, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
-                nb_entry, pf, pti, ptj, prm, flags)
+                nb_entry, pf, pti, ptj, pact, prm, flags)
     for s in range(n_steps):
         t = t_origin + (step0 + s + 1) * dt
         zf, vf, _ = plate_state(table, t)
@@ -263,10 +267,10 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, r
         # closing half kick; unless this is the chunk's last step also the next step's kick and drift
         if parallel:
             _cubes_par(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
-                       nb_entry, pf, pti, ptj, whist, wact, wov, wen, prm, zf, vf, flags)
+                       nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags)
         else:
             _cubes_ser(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
-                       nb_entry, pf, pti, ptj, whist, wact, wov, wen, prm, zf, vf, flags)
+                       nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags)
         if not math.isfinite(frc[0, 0] + frc[n - 1, 2]):
             status = STATUS_BAD
         if last:
