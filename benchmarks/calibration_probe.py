@@ -55,14 +55,18 @@ THREADS = 2
 TAIL_S = 2.0
 
 
-def key_of(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10) -> str:
-    size = "" if lattice == 10 else f":L{lattice}"  # the first runs were all 10 × 10 and keyed without it
-    return f"e{restitution:g}:mu{friction:g}:s{seed}:d{duration_s:g}{size}"
+def key_of(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10,
+           model: str = "spherocube") -> str:
+    # the first runs were all 10 × 10 spherocubes and keyed without lattice or model
+    size = "" if lattice == 10 else f":L{lattice}"
+    shape = "" if model == "spherocube" else f":{model}"
+    return f"e{restitution:g}:mu{friction:g}:s{seed}:d{duration_s:g}{size}{shape}"
 
 
-def one_run(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10) -> dict:
+def one_run(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10,
+            model: str = "spherocube") -> dict:
     mat = Materials(restitution_cube=restitution, friction_cube=friction)
-    applied = apply_preset("standard", Scene(lattice=(lattice, lattice), materials=mat))
+    applied = apply_preset("standard", Scene(lattice=(lattice, lattice), materials=mat, model=model))
     scene = applied.scene
     d = scene.materials.side_m
     obs = LayerObservables(side=d, box=scene.box, r_max=min(3 * d, 0.999 * (min(scene.box) - d)))
@@ -82,8 +86,9 @@ def one_run(restitution: float, friction: float, seed: int, duration_s: float, l
     protocol = QuenchProtocol.quench(0.0, GAMMA_F, prep_s=0, f_hz=F_HZ, duration_s=duration_s)
     sim = Simulation(scene, protocol, seed=seed, dt=applied.dt, threads=THREADS, frame_interval_s=FRAME_S,
                      on_frame=on_frame)
-    rec = {"key": key_of(restitution, friction, seed, duration_s, lattice), "restitution_cube": restitution,
-           "friction_cube": friction, "seed": seed, "lattice": lattice, "gamma_f": GAMMA_F, "f_hz": F_HZ,
+    rec = {"key": key_of(restitution, friction, seed, duration_s, lattice, model),
+           "restitution_cube": restitution, "friction_cube": friction, "seed": seed, "lattice": lattice,
+           "model": model, "gamma_f": GAMMA_F, "f_hz": F_HZ,
            "duration_s": duration_s, "frame_interval_s": FRAME_S, "threads": THREADS, "dt": applied.dt,
            "preset": "standard", "materials": asdict(scene.materials),
            "melting_detector": {"phi_liquid": det.phi_liquid, "phi_recover": det.phi_recover,
@@ -109,7 +114,7 @@ def row_of(r: dict) -> dict:
     tail = phi[t >= t[-1] - TAIL_S] if t.size else phi
     tau = r["tau_m"]
     return {"restitution_cube": r["restitution_cube"], "friction_cube": r["friction_cube"], "seed": r["seed"],
-            "lattice": r["lattice"],
+            "lattice": r["lattice"], "model": r.get("model", "spherocube"),
             "t_end_s": round(r["t_end_s"], 3),
             "tau_m_s": tau["value_s"], "tau_m_lower_s": tau["lower_bound_s"],
             "phi_s_tail_mean": float(tail.mean()) if tail.size else None,
@@ -117,17 +122,21 @@ def row_of(r: dict) -> dict:
             "tau_nc": r["tau_nc"], "wall_s": round(r["wall_s"], 1), "failed": r.get("failed")}
 
 
+def sort_key(r: dict) -> tuple:
+    return (r["lattice"], r.get("model", "spherocube"), r["restitution_cube"], r["friction_cube"], r["seed"])
+
+
 def markdown_table(runs) -> str:
-    lines = ["| lattice | ε_cube | μ_m | seed | dt, µs | simulated, s | N_c at end | τ_1, s | τ_6, s "
-             "| Φ_s, last 2 s | τ_m, s | wall, s |", "|" + "---|" * 12]
-    order = ("lattice", "restitution_cube", "friction_cube", "seed")
-    for r in sorted(runs, key=lambda r: tuple(r[k] for k in order)):
+    lines = ["| lattice | model | ε_cube | μ_m | seed | dt, µs | simulated, s | N_c at end | τ_1, s | τ_6, s "
+             "| Φ_s, last 2 s | τ_m, s | wall, s |", "|" + "---|" * 13]
+    for r in sorted(runs, key=sort_key):
         row = row_of(r)
         tau1, tau6 = row["tau_nc"]["1"], row["tau_nc"]["6"]
         tau = (f"{row['tau_m_s']:.2f}" if row["tau_m_s"] is not None
                else f"> {row['tau_m_lower_s']:.2f}")
         lines.append(
-            f"| {r['lattice']} | {r['restitution_cube']:g} | {r['friction_cube']:g} | {r['seed']} "
+            f"| {r['lattice']} | {r.get('model', 'spherocube')} | {r['restitution_cube']:g} "
+            f"| {r['friction_cube']:g} | {r['seed']} "
             f"| {1e6 * r['dt']:g} | {row['t_end_s']:g} | {row['n_c_end']} "
             f"| {'-' if tau1 is None else f'{tau1:.2f}'} | {'-' if tau6 is None else f'{tau6:.2f}'} "
             f"| {row['phi_s_tail_mean']:.2f} | {tau} | {row['wall_s']:.0f} |")
@@ -151,6 +160,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (at most)")
     ap.add_argument("--lattice", type=int, default=10, help="N of the N × N lattice")
+    ap.add_argument("--model", default="spherocube", choices=["spherocube", "wireframe"],
+                    help="cube shape (the study's own is wireframe)")
     ap.add_argument("--runs", type=Path, default=RUNS, help="the JSONL file of results (appended to)")
     ap.add_argument("--table", action="store_true", help="only print the table of the results so far")
     ap.add_argument("--markdown", action="store_true", help="that table in Markdown")
@@ -163,17 +174,16 @@ def main(argv=None) -> int:
         for seed in args.seeds:
             for point in args.grid:
                 e, mu = parse_point(point)
-                key = key_of(e, mu, seed, args.duration, args.lattice)
+                key = key_of(e, mu, seed, args.duration, args.lattice, args.model)
                 if key in done:
                     continue
-                rec = one_run(e, mu, seed, args.duration, args.lattice)
+                rec = one_run(e, mu, seed, args.duration, args.lattice, args.model)
                 args.runs.parent.mkdir(parents=True, exist_ok=True)
                 with args.runs.open("a") as fh:
                     fh.write(json.dumps(rec) + "\n")
                 done[key] = rec
                 print(json.dumps(row_of(rec)), flush=True)
-    order = ("lattice", "restitution_cube", "friction_cube", "seed")
-    for r in sorted(done.values(), key=lambda r: tuple(r[k] for k in order)):
+    for r in sorted(done.values(), key=sort_key):
         print(json.dumps(row_of(r)))
     return 0
 

@@ -145,8 +145,8 @@ class Simulation:
             self.frames_written = 0
             self.ov_past = np.zeros(1)
             self.R = np.empty((n, 3, 3))
-            self.W = np.empty((n, 9, 3))
-            poses(self.pos, self.quat, self.R, self.W, self.prm)
+            self.ext = np.empty((n, 3))
+            poses(self.pos, self.quat, self.R, self.ext, self.prm)
             self._new_pairs(carry=False)
         else:
             a = _resume
@@ -160,8 +160,8 @@ class Simulation:
             self.frames_written = int(a["frames_written"][0])
             n = self.pos.shape[0]
             self.R = np.empty((n, 3, 3))
-            self.W = np.empty((n, 9, 3))
-            poses(self.pos, self.quat, self.R, self.W, self.prm)
+            self.ext = np.empty((n, 3))
+            poses(self.pos, self.quat, self.R, self.ext, self.prm)
             # a fresh list: the checkpoint's may have been built with another skin (older versions)
             self._new_pairs()
         self.n = n
@@ -247,7 +247,7 @@ class Simulation:
 
     def _initial_forces(self) -> None:
         self.floor_z = forces(self.t, self.dt, self.pos, self.vel, self.omg, self.frc, self.trq,
-                              self.R, self.W, self.pairs, self.nb_start, self.nb_entry, self.vhist,
+                              self.R, self.ext, self.pairs, self.nb_start, self.nb_entry, self.vhist,
                               self.ekey, self.ehist, self.pact, self.pf, self.pti, self.ptj, self.pov,
                               self.pen, self.whist, self.wact, self.wov, self.wen,
                               self.prm, self.table, self.flags)
@@ -335,7 +335,7 @@ class Simulation:
         done_total = 0
         while done_total < n:
             advance(n - done_total, self.step, self.t_origin, self.dt, self.pos, self.vel, self.quat,
-                    self.omg, self.frc, self.trq, self.R, self.W, self.ref, self.pairs, self.nb_start,
+                    self.omg, self.frc, self.trq, self.R, self.ext, self.ref, self.pairs, self.nb_start,
                     self.nb_entry, self.vhist, self.ekey, self.ehist, self.pact, self.pf, self.pti,
                     self.ptj, self.pov, self.pen, self.whist, self.wact, self.wov,
                     self.wen, self.prm, self.table, self.flags, self._out, self.parallel)

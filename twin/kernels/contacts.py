@@ -209,7 +209,20 @@ def _edge_ends(e):
 
 
 @numba.njit(cache=True)
-def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehist, pact,
+def vertex_lab(i, k, pos, R, h):
+    """Lab-frame centre (m) of vertex k of cube i: bit k&1, k>>1&1, k>>2&1 set the sign of its x, y, z
+    in the cube's frame. Computed where needed rather than stored for every cube each step: only
+    the few cubes touching a plane and the vertices in contact use it."""
+    vx = h * (2.0 * (k & 1) - 1.0)
+    vy = h * (2.0 * ((k >> 1) & 1) - 1.0)
+    vz = h * (2.0 * ((k >> 2) & 1) - 1.0)
+    return (pos[i, 0] + R[i, 0, 0] * vx + R[i, 0, 1] * vy + R[i, 0, 2] * vz,
+            pos[i, 1] + R[i, 1, 0] * vx + R[i, 1, 1] * vy + R[i, 1, 2] * vz,
+            pos[i, 2] + R[i, 2, 0] * vx + R[i, 2, 1] * vy + R[i, 2, 2] * vz)
+
+
+@numba.njit(cache=True)
+def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, ehist, pact,
                pf, pti, ptj, pov, pen):
     """All contacts of the listed pairs p_lo ≤ p < p_hi (cubes i < j, pair slot p): writes the force
     on i (pf[p], N), the torques on i and j (pti[p], ptj[p], N m), the largest overlap seen (pov[p],
@@ -235,9 +248,9 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
         c0, c1, c2 = xj0 - xi0, xj1 - xi1, xj2 - xi2
         had = pact[p]
         # lab-frame bounding boxes first (3 comparisons), then the separating-axis test on 6 face axes
-        separated = (abs(c0) > W[i, 8, 0] + W[j, 8, 0] + two_rs
-                     or abs(c1) > W[i, 8, 1] + W[j, 8, 1] + two_rs
-                     or abs(c2) > W[i, 8, 2] + W[j, 8, 2] + two_rs)
+        separated = (abs(c0) > ext[i, 0] + ext[j, 0] + two_rs
+                     or abs(c1) > ext[i, 1] + ext[j, 1] + two_rs
+                     or abs(c2) > ext[i, 2] + ext[j, 2] + two_rs)
         if not separated:
             for a in range(3):
                 for b in range(3):
@@ -333,9 +346,10 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
                     nx = R[i, 0, 0] * lx + R[i, 0, 1] * ly + R[i, 0, 2] * lz
                     ny = R[i, 1, 0] * lx + R[i, 1, 1] * ly + R[i, 1, 2] * lz
                     nz = R[i, 2, 0] * lx + R[i, 2, 1] * ly + R[i, 2, 2] * lz
-                    cx = W[j, k, 0] - 0.5 * dist * nx
-                    cy = W[j, k, 1] - 0.5 * dist * ny
-                    cz = W[j, k, 2] - 0.5 * dist * nz
+                    wx, wy, wz = vertex_lab(j, k, pos, R, h)
+                    cx = wx - 0.5 * dist * nx
+                    cy = wy - 0.5 * dist * ny
+                    cz = wz - 0.5 * dist * nz
                     fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
                                                    xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
                                                    xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
@@ -345,9 +359,10 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
                     nx = R[j, 0, 0] * lx + R[j, 0, 1] * ly + R[j, 0, 2] * lz
                     ny = R[j, 1, 0] * lx + R[j, 1, 1] * ly + R[j, 1, 2] * lz
                     nz = R[j, 2, 0] * lx + R[j, 2, 1] * ly + R[j, 2, 2] * lz
-                    cx = W[i, k, 0] - 0.5 * dist * nx
-                    cy = W[i, k, 1] - 0.5 * dist * ny
-                    cz = W[i, k, 2] - 0.5 * dist * nz
+                    wx, wy, wz = vertex_lab(i, k, pos, R, h)
+                    cx = wx - 0.5 * dist * nx
+                    cy = wy - 0.5 * dist * ny
+                    cz = wz - 0.5 * dist * nz
                     fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
                                                    xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
                                                    xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
@@ -592,12 +607,13 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehi
 
 
 @numba.njit(cache=True)
-def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen):
+def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen):
     """Vertex spheres of cubes c_lo ≤ i < c_hi against the floor (height zf m, velocity vf m/s) and the
     4 walls: writes the force (frc[i], N), torque (trq[i], N m) and elastic energy (wen[i], J) and
     updates wov[i] (running max overlap, m) and wact[i] (bit 5 k + plane: vertex k touches the plane;
     only those slots' histories can be non-zero, so only they need clearing when contact ends)."""
     rs = prm[P_RS]
+    h = prm[P_H]
     kn, kt = prm[P_KN], prm[P_KT]
     gn, gt, mu = prm[P_GN_WALL], prm[P_GT_WALL], prm[P_MU_WALL]
     lx, ly = prm[P_LX], prm[P_LY]
@@ -612,7 +628,7 @@ def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, 
         ovmax = wov[i]
         had = wact[i]
         active = 0
-        ex, ey, ez = W[i, 8, 0] + rs, W[i, 8, 1] + rs, W[i, 8, 2] + rs
+        ex, ey, ez = ext[i, 0] + rs, ext[i, 1] + rs, ext[i, 2] + rs
         reach = 0  # planes the cube's bounding box touches
         if x2 - ez < zf:
             reach |= 1
@@ -639,7 +655,7 @@ def wall_block(c_lo, c_hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, 
             wen[i] = 0.0
             continue
         for k in range(8):
-            px, py, pz = W[i, k, 0], W[i, k, 1], W[i, k, 2]
+            px, py, pz = vertex_lab(i, k, pos, R, h)
             for plane in range(5):
                 slot = 5 * k + plane
                 if not (reach >> plane) & 1:

@@ -39,7 +39,7 @@ STATUS_OK, STATUS_BAD, STATUS_REBUILD, STATUS_OVERLAP = 0, 1, 2, 3
 
 
 @numba.njit(cache=True)
-def _pose(i, pos, quat, R, W, h):
+def _pose(i, pos, quat, R, ext, h):
     w, x, y, z = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
     R[i, 0, 0] = 1.0 - 2.0 * (y * y + z * z)
     R[i, 0, 1] = 2.0 * (x * y - w * z)
@@ -50,19 +50,13 @@ def _pose(i, pos, quat, R, W, h):
     R[i, 2, 0] = 2.0 * (x * z - w * y)
     R[i, 2, 1] = 2.0 * (y * z + w * x)
     R[i, 2, 2] = 1.0 - 2.0 * (x * x + y * y)
-    for k in range(8):
-        vx = h * (2.0 * (k & 1) - 1.0)
-        vy = h * (2.0 * ((k >> 1) & 1) - 1.0)
-        vz = h * (2.0 * ((k >> 2) & 1) - 1.0)
-        for a in range(3):
-            W[i, k, a] = pos[i, a] + R[i, a, 0] * vx + R[i, a, 1] * vy + R[i, a, 2] * vz
     for a in range(3):
-        # row 8: half-extents of the skeleton's lab-frame bounding box (add r_s for the surface)
-        W[i, 8, a] = h * (abs(R[i, a, 0]) + abs(R[i, a, 1]) + abs(R[i, a, 2]))
+        # half-extents of the skeleton's lab-frame bounding box (add r_s for the surface)
+        ext[i, a] = h * (abs(R[i, a, 0]) + abs(R[i, a, 1]) + abs(R[i, a, 2]))
 
 
 @numba.njit(cache=True)
-def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc, trq, R, W, ref,
+def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc, trq, R, ext, ref,
                 nb_start, nb_entry, pf, pti, ptj, pact, prm, flags):
     """Cubes c_lo ≤ c < c_hi: with ``gather``, add gravity and the cube's pair slots to its wall forces
     (already in frc, trq) and close the step with a half kick by t_kick s; with ``drift`` also open the
@@ -81,7 +75,7 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
                 omg[c, a] += half * trq[c, a] / inertia
                 pos[c, a] += dt * vel[c, a]
             _rotate(c, dt, quat, omg)
-            _pose(c, pos, quat, R, W, h)
+            _pose(c, pos, quat, R, ext, h)
             flags[c] = 0
             continue
         f0 = frc[c, 0] + m * prm[P_GX]
@@ -122,7 +116,7 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
             omg[c, a] += half * trq[c, a] / inertia
             pos[c, a] += dt * vel[c, a]
         _rotate(c, dt, quat, omg)
-        _pose(c, pos, quat, R, W, h)
+        _pose(c, pos, quat, R, ext, h)
         d0, d1, d2 = pos[c, 0] - ref[c, 0], pos[c, 1] - ref[c, 1], pos[c, 2] - ref[c, 2]
         v2 = vel[c, 0] ** 2 + vel[c, 1] ** 2 + vel[c, 2] ** 2
         flag = 0
@@ -168,64 +162,64 @@ CUBE_BLOCK = 32
 # results, whatever the number of threads.
 
 @numba.njit(cache=True, parallel=True)
-def _pairs_par(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
+def _pairs_par(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
                pen, prm):
     n = pairs.shape[0]
     for b in prange((n + PAIR_BLOCK - 1) // PAIR_BLOCK):
-        pair_block(b * PAIR_BLOCK, min(n, (b + 1) * PAIR_BLOCK), pairs, pos, vel, omg, R, W,
+        pair_block(b * PAIR_BLOCK, min(n, (b + 1) * PAIR_BLOCK), pairs, pos, vel, omg, R, ext,
                    prm, dt, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen)
 
 
 @numba.njit(cache=True)
-def _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
+def _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
                pen, prm):
-    pair_block(0, pairs.shape[0], pairs, pos, vel, omg, R, W, prm, dt, vhist, ekey, ehist, pact, pf,
+    pair_block(0, pairs.shape[0], pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, ehist, pact, pf,
                pti, ptj, pov, pen)
 
 
 @numba.njit(cache=True, parallel=True)
-def _cubes_par(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry, pf,
+def _cubes_par(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start, nb_entry, pf,
                pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags):
     n = pos.shape[0]
     for b in prange((n + CUBE_BLOCK - 1) // CUBE_BLOCK):
         lo, hi = b * CUBE_BLOCK, min(n, (b + 1) * CUBE_BLOCK)
-        wall_block(lo, hi, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
-        _cube_block(lo, hi, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
+        wall_block(lo, hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
+        _cube_block(lo, hi, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
                     nb_entry, pf, pti, ptj, pact, prm, flags)
 
 
 @numba.njit(cache=True)
-def _cubes_ser(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry, pf,
+def _cubes_ser(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start, nb_entry, pf,
                pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags):
     n = pos.shape[0]
-    wall_block(0, n, pos, vel, omg, W, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
-    _cube_block(0, n, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start, nb_entry,
+    wall_block(0, n, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
+    _cube_block(0, n, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start, nb_entry,
                 pf, pti, ptj, pact, prm, flags)
 
 
 @numba.njit(cache=True)
-def poses(pos, quat, R, W, prm):
-    """Rotation matrices R (N,3,3), lab-frame vertex centres W[:, :8] and bounding half-extents of the
-    skeleton W[:, 8] (N,9,3) of every cube."""
+def poses(pos, quat, R, ext, prm):
+    """Rotation matrices R (N,3,3) and the half-extents (N,3, m) of the lab-frame bounding box of each
+    cube's skeleton (the vertex centres)."""
     for i in range(pos.shape[0]):
-        _pose(i, pos, quat, R, W, prm[P_H])
+        _pose(i, pos, quat, R, ext, prm[P_H])
 
 
 @numba.njit(cache=True)
-def forces(t, dt, pos, vel, omg, frc, trq, R, W, pairs, nb_start, nb_entry, vhist, ekey, ehist, pact,
+def forces(t, dt, pos, vel, omg, frc, trq, R, ext, pairs, nb_start, nb_entry, vhist, ekey, ehist, pact,
            pf, pti, ptj, pov, pen, whist, wact, wov, wen, prm, table, flags):
     """Forces (frc, N) and torques (trq, N m) at time t without moving anything (the run's start).
     Returns the floor height (m)."""
     zf, vf, _ = plate_state(table, t)
-    _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
+    _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
                pen, prm)
-    _cubes_ser(0.0, dt, False, pos, vel, pos, omg, frc, trq, R, W, pos, nb_start, nb_entry, pf, pti,
+    _cubes_ser(0.0, dt, False, pos, vel, pos, omg, frc, trq, R, ext, pos, nb_start, nb_entry, pf, pti,
                ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags)
     return zf
 
 
 @numba.njit(cache=True)
-def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, ref, pairs, nb_start,
+def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, ext, ref, pairs, nb_start,
             nb_entry, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, whist, wact, wov, wen, prm,
             table, flags, out, parallel):
     """Up to ``n_steps`` velocity-Verlet steps from step number step0 (t = t_origin + step·dt), from
@@ -241,16 +235,16 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, r
     n = pos.shape[0]
     ovlim = prm[P_OVLIM]
     # the first step's opening half kick and drift: a pass with no force to add and no closing kick
-    _cube_block(0, n, 0.0, dt, True, False, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
+    _cube_block(0, n, 0.0, dt, True, False, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
                 nb_entry, pf, pti, ptj, pact, prm, flags)
     for s in range(n_steps):
         t = t_origin + (step0 + s + 1) * dt
         zf, vf, _ = plate_state(table, t)
         if parallel:
-            _pairs_par(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
+            _pairs_par(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
                        pov, pen, prm)
         else:
-            _pairs_ser(dt, pos, vel, omg, R, W, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
+            _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
                        pov, pen, prm)
         status = 0
         overlap = False
@@ -266,10 +260,10 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, W, r
         last = s == n_steps - 1 or status != 0
         # closing half kick; unless this is the chunk's last step also the next step's kick and drift
         if parallel:
-            _cubes_par(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
+            _cubes_par(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
                        nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags)
         else:
-            _cubes_ser(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, W, ref, nb_start,
+            _cubes_ser(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
                        nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags)
         if not math.isfinite(frc[0, 0] + frc[n - 1, 2]):
             status = STATUS_BAD
