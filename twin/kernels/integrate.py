@@ -246,15 +246,16 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, ext,
         else:
             _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
                        pov, pen, prm)
+        # running maxima rather than short-circuit tests: loops without an early exit the compiler
+        # can vectorise (this part of a step runs on one thread)
         status = 0
-        overlap = False
+        ov = 0.0
         for c in range(n):
-            if flags[c] > status:
-                status = flags[c]
-            overlap = overlap or wov[c] > ovlim
+            status = max(status, flags[c])
+            ov = max(ov, wov[c])
         for p in range(pov.shape[0]):
-            overlap = overlap or pov[p] > ovlim
-        if overlap and status != STATUS_BAD:
+            ov = max(ov, pov[p])
+        if ov > ovlim and status != STATUS_BAD:
             # checked every step, so the stop does not depend on where the chunks end
             status = STATUS_OVERLAP
         last = s == n_steps - 1 or status != 0
