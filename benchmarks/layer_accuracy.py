@@ -1,20 +1,27 @@
-"""Scene 4 of the speed-against-accuracy study: a 10 × 10 crystal at Γ = 2 for 5 s, per preset.
+"""Scenes 4 and 5 of the speed-against-accuracy study: a 10 × 10 layer at Γ = 2 (crystal) or 4.25
+(melting scene) for 5 s, per preset.
 
     .venv/bin/python benchmarks/layer_accuracy.py                  # draft, standard, reference; seeds 0 1
     .venv/bin/python benchmarks/layer_accuracy.py --duration 1 --seeds 0
+    .venv/bin/python benchmarks/layer_accuracy.py --gamma 4.25 --seeds 0 1 2 3    # scene 5
 
 For each preset (twin.presets) and seed: the study's lattice quenched straight to Γ = 2 (60 Hz), frames
 every 1/29 s (not commensurate with the shaking), and over the frames after the first 0.5 s:
 
 - ``rattle_rms_d``: RMS in-plane distance of the cube centres from their own mean position, / d;
 - ``g_d``, ``g_sqrt2d``, ``g_2d``: heights of the time-averaged g(r) peaks near d, √2 d and 2 d;
-- ``phi_s``: mean solid fraction; ``max_overlap_d``: the largest overlap of the run, / d.
+- ``phi_s``: mean solid fraction; ``max_overlap_d``: the largest overlap of the run, / d;
+- ``n_c``: cubes out of the layer at the end, ``tau_1`` the first escape (None: none), ``tau_m`` the
+  melting time (censored at the run's end when it did not melt), ``phi_s_t`` Φ_s at whole seconds.
+
+Scene 5 is compared as distributions over seeds: per preset the mean and its standard error of each
+observable (``per_preset``), since single runs of a melting layer are not comparable seed by seed.
 
 The crystal is chaotic: two seeds of one preset differ as much as two presets may. So the table gives,
 per observable, each preset's relative difference from the reference preset (same seed), next to the
 reference's own seed-to-seed difference — a preset error below that scatter is not resolved.
 
-Writes benchmarks/results/layer_accuracy.json.
+Writes benchmarks/results/layer_accuracy.json (Γ = 2) or layer_accuracy_g<Γ>.json.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ import numpy as np  # noqa: E402
 
 from drivers.protocol import QuenchProtocol  # noqa: E402
 from twin.engine import Simulation  # noqa: E402
-from twin.observables import LayerObservables  # noqa: E402
+from twin.observables import EscapeTracker, LayerObservables, MeltingDetector  # noqa: E402
 from twin.presets import apply_preset  # noqa: E402
 from twin.scene import Scene  # noqa: E402
 
@@ -43,26 +50,31 @@ F_HZ = 60.0
 FRAME_S = 1.0 / 29.0
 SKIP_S = 0.5
 PEAKS = {"g_d": (0.9, 1.1), "g_sqrt2d": (1.3, 1.5), "g_2d": (1.9, 2.1)}
-OBSERVABLES = ("rattle_rms_d", *PEAKS, "phi_s")
+OBSERVABLES = ("rattle_rms_d", *PEAKS, "phi_s", "n_c")
 
 
-def one(preset: str, seed: int, duration_s: float) -> dict:
+def one(preset: str, seed: int, duration_s: float, gamma: float = GAMMA) -> dict:
     applied = apply_preset(preset, Scene(lattice=(10, 10)))
     scene = applied.scene
     d = scene.materials.side_m
     obs = LayerObservables(side=d, box=scene.box, r_max=3 * d)
     xy, g, phi = [], [], []
+    tracker, melt, phi_t = EscapeTracker(side=d), MeltingDetector(), {}
 
     def on_frame(f):
+        r = obs.compute(f)
+        tracker.update(f, r)
+        melt.update(float(f.t), float(r.phi_s))
+        if int(f.t) not in phi_t:
+            phi_t[int(f.t)] = float(r.phi_s)  # the first frame of each whole second
         if f.t < SKIP_S:
             return
-        r = obs.compute(f)
         xy.append(np.asarray(f.positions)[:, :2].copy())
         g.append(r.rdf_g)
         phi.append(r.phi_s)
         on_frame.r = r.rdf_r
 
-    proto = QuenchProtocol.quench(0.0, GAMMA, prep_s=0, f_hz=F_HZ, duration_s=duration_s)
+    proto = QuenchProtocol.quench(0.0, gamma, prep_s=0, f_hz=F_HZ, duration_s=duration_s)
     sim = Simulation(scene, proto, seed=seed, dt=applied.dt, threads=2, frame_interval_s=FRAME_S,
                      on_frame=on_frame)
     w0 = time.perf_counter()
@@ -72,13 +84,20 @@ def one(preset: str, seed: int, duration_s: float) -> dict:
     rattle = np.sqrt(((xy - xy.mean(axis=0)) ** 2).sum(axis=2).mean()) / d
     g_mean = np.mean(g, axis=0)
     r_d = on_frame.r / d
-    out = {"preset": preset, "seed": seed, "dt": applied.dt, "duration_s": duration_s,
+    out = {"preset": preset, "seed": seed, "gamma": gamma, "dt": applied.dt, "duration_s": duration_s,
            "frames": len(phi), "rattle_rms_d": float(rattle), "phi_s": float(np.mean(phi)),
-           "max_overlap_d": summ.max_overlap_m / d, "wall_s": wall,
+           "n_c": int(tracker.n_c), "tau_1": tracker.tau_nc(1), "tau_m": melt.result(sim.t).to_dict(),
+           "phi_s_t": phi_t, "max_overlap_d": summ.max_overlap_m / d, "wall_s": wall,
            "cube_steps_per_s": scene.n * summ.steps / wall}
     for name, (lo, hi) in PEAKS.items():
         out[name] = float(g_mean[(r_d >= lo) & (r_d <= hi)].max())
     return out
+
+
+def mean_and_error(values) -> tuple[float, float]:
+    """Mean and its standard error (0 for a single value)."""
+    v = np.asarray(values, float)
+    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0
 
 
 def rel(a: float, b: float) -> float:
@@ -90,12 +109,17 @@ def main(argv=None) -> int:
     ap.add_argument("--presets", nargs="+", default=["draft", "standard", "reference"])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--duration", type=float, default=5.0, help="simulated s per run")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "layer_accuracy.json")
+    ap.add_argument("--gamma", type=float, default=GAMMA, help="Γ_f: 2 is scene 4, 4.25 scene 5")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="default: benchmarks/results/layer_accuracy[_g<Γ>].json")
     args = ap.parse_args(argv)
+    if args.out is None:
+        name = "layer_accuracy.json" if args.gamma == GAMMA else f"layer_accuracy_g{args.gamma:g}.json"
+        args.out = ROOT / "benchmarks" / "results" / name
     runs = []
     for seed in args.seeds:
         for p in args.presets:
-            r = one(p, seed, args.duration)
+            r = one(p, seed, args.duration, args.gamma)
             runs.append(r)
             print(json.dumps({k: (round(v, 5) if isinstance(v, float) else v) for k, v in r.items()}),
                   flush=True)
@@ -106,22 +130,37 @@ def main(argv=None) -> int:
         row = {}
         for o in OBSERVABLES:
             errs = [rel(by[(p, s)][o], by[("reference", s)][o]) for s in ref_seeds if (p, s) in by]
+            errs = [e for e in errs if np.isfinite(e)]  # none where the reference's value is 0
             row[o] = float(np.median(errs)) if errs else None
         table[p] = row
+    per_preset = {}
+    for p in args.presets:
+        mine = [r for r in runs if r["preset"] == p]
+        per_preset[p] = {o: mean_and_error([r[o] for r in mine]) for o in (*OBSERVABLES, "max_overlap_d")}
+        per_preset[p]["melted"] = f"{sum(not r['tau_m']['censored'] for r in mine)}/{len(mine)}"
+        per_preset[p]["tau_1"] = [r["tau_1"] for r in mine]
+        per_preset[p]["phi_s_t"] = {t: mean_and_error([r["phi_s_t"][t] for r in mine if t in r["phi_s_t"]])
+                                    for t in sorted({t for r in mine for t in r["phi_s_t"]})}
+    print("per preset, mean ± standard error over seeds:")
+    for p, row in per_preset.items():
+        print(f"  {p:10s} " + "  ".join(f"{o}={row[o][0]:.4g}±{row[o][1]:.2g}" for o in ("phi_s", "n_c",
+                                                                                        "rattle_rms_d"))
+              + f"  melted {row['melted']}  τ_1 {row['tau_1']}")
     scatter = None
     if len(ref_seeds) >= 2:
         a, b = by[("reference", ref_seeds[0])], by[("reference", ref_seeds[1])]
-        scatter = {o: rel(a[o], b[o]) for o in OBSERVABLES}
+        scatter = {o: rel(a[o], b[o]) if np.isfinite(rel(a[o], b[o])) else None for o in OBSERVABLES}
     print("relative difference from the reference preset (median over seeds):")
     for p, row in table.items():
         print(f"  {p:10s} " + "  ".join(f"{o}={v:.3g}" for o, v in row.items() if v is not None))
     if scatter:
-        print("  reference seed-to-seed: " + "  ".join(f"{o}={v:.3g}" for o, v in scatter.items()))
+        print("  reference seed-to-seed: " + "  ".join(f"{o}={v:.3g}" for o, v in scatter.items()
+                                                        if v is not None))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     command = "benchmarks/layer_accuracy.py " + " ".join(argv or sys.argv[1:])
-    args.out.write_text(json.dumps({"command": command, "gamma": GAMMA, "lattice": 10, "runs": runs,
-                                    "relative_to_reference": table, "reference_seed_scatter": scatter},
-                                   indent=1))
+    args.out.write_text(json.dumps({"command": command, "gamma": args.gamma, "lattice": 10, "runs": runs,
+                                    "relative_to_reference": table, "reference_seed_scatter": scatter,
+                                    "per_preset": per_preset}, indent=1))
     print(f"wrote {args.out}")
     return 0
 
