@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import re
+import threading
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
@@ -76,6 +77,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="shakelab", version=__version__, lifespan=lifespan,
                   description="Vibrated cube monolayers: bench + twin. Contract: docs/api.md")
     app.state.settings = settings
+    # set when the server begins to stop (server.commands.serve): live streams end on it, since
+    # the server waits for open responses before it shuts the application down
+    app.state.stopping = threading.Event()
     app.state.engine = engine
     app.state.store = store
     app.state.runner = runner

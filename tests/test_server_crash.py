@@ -175,8 +175,10 @@ def test_sigterm_with_a_live_stream_open_ends_the_runs_and_leaves_the_bench_safe
     port = _free_port()
     env = dict(os.environ, SHAKELAB_DATA_DIR=str(tmp_path), SHAKELAB_PORT=str(port), SHAKELAB_TOKEN=TOKEN,
                SHAKELAB_SIM_SPEEDUP="5")
+    log_path = tmp_path / "service.log"
+    log = log_path.open("w")
     service = subprocess.Popen([sys.executable, "-m", "server.cli", "serve"], cwd=ROOT, env=env,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+                               stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     base = f"http://127.0.0.1:{port}"
     auth = {"Authorization": f"Bearer {TOKEN}"}
     stream_ended = threading.Event()
@@ -217,8 +219,13 @@ def test_sigterm_with_a_live_stream_open_ends_the_runs_and_leaves_the_bench_safe
             service.kill()
             service.wait()
         os.killpg(service.pid, signal.SIGKILL)  # whatever is left of the session
+        log.close()
     assert service.returncode in (0, -signal.SIGTERM), service.returncode  # uvicorn re-raises the signal
     assert stream_ended.wait(5)
+    # the stream ended by itself on the stop, rather than being cancelled at the limit with a traceback
+    text = log_path.read_text()
+    assert "timeout graceful shutdown exceeded" not in text and "Traceback" not in text, text[-3000:]
+    assert stop_s < GRACEFUL_SHUTDOWN_S + 15, stop_s
     # read the database as the stopped service left it (a new service would mark leftovers itself)
     with sqlite3.connect(tmp_path / "shakelab.db") as db:
         statuses = dict(db.execute("SELECT id, status FROM runs WHERE id IN (?, ?)", (twin, bench)))

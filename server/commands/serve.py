@@ -39,9 +39,15 @@ def run(args: argparse.Namespace) -> int:
     app = create_app(settings)
     print(f"shakelab: serving on http://{settings.host}:{settings.port} (bench: {settings.bench}, "
           f"database: {settings.resolved_database_url})", flush=True)
-    # Live streams never end by themselves: without a limit, an open dashboard would hold a stop
-    # (Ctrl-C, SIGTERM) until the process is killed, and the runs would not be ended, nor the bench
-    # left safe, on the way down. After the limit the remaining requests are cancelled.
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info",
-                timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
+    class Server(uvicorn.Server):
+        def handle_exit(self, sig, frame):
+            # Live streams never end by themselves, and the server waits for open responses before
+            # it stops the application (ending the runs, leaving the bench safe): tell them to end.
+            app.state.stopping.set()
+            super().handle_exit(sig, frame)
+
+    # the limit is the backstop for any other request that does not finish: it is then cancelled
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info",
+                            timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
+    Server(config).run()
     return 0

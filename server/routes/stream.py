@@ -70,7 +70,10 @@ def _collect(store: Store, run_id: RunId, cur: Cursor):
 
 async def follow(request: Request, store: Store, run_id: RunId, cur: Cursor):
     last_status = None
-    while True:
+    # the server is stopping: end here; the client sees a dropped connection and resumes, by its
+    # cursor, with the next server
+    stopping = request.app.state.stopping
+    while not stopping.is_set():
         seen = store.generation
         run, chunks, events, rdf, frames = await run_in_threadpool(_collect, store, run_id, cur)
         status = jsonable_encoder(run_out(run))
@@ -101,7 +104,7 @@ async def follow(request: Request, store: Store, run_id: RunId, cur: Cursor):
             continue
         waited = 0.0
         while store.generation == seen:
-            if await request.is_disconnected():
+            if await request.is_disconnected() or stopping.is_set():
                 return
             await asyncio.sleep(POLL_S)
             waited += POLL_S
