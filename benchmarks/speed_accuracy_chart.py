@@ -64,9 +64,11 @@ def load() -> dict:
     if cost_file.exists():  # the interleaved cost rounds replace the single runs of ``presets``
         for name, c in json.loads(cost_file.read_text())["presets"].items():
             if name in compact_presets:
-                compact_presets[name]["cost"] = {**compact_presets[name]["cost"],
-                                                 "cube_steps_per_s": c["cube_steps_per_s_median"],
-                                                 "real_time_factor": c["real_time_factor"]}
+                old = compact_presets[name]["cost"]
+                compact_presets[name]["cost"] = {
+                    **old, "cube_steps_per_s": c["cube_steps_per_s_median"],
+                    "steps_per_s": c["cube_steps_per_s_median"] / old["n_cubes"],
+                    "real_time_factor": c["real_time_factor"], "repeats": len(c["cube_steps_per_s_all"])}
     return {"points": [{k: v for k, v in p.items() if k != "values"} for p in points],
             "presets": compact_presets, "machine": presets.get("machine"), "rates": rate,
             "note": "cost = cube-steps at the median measured rate (threads, frame interval: measured "
