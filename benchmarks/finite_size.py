@@ -3,13 +3,16 @@
     .venv/bin/python benchmarks/finite_size.py --lattices 10 16 20 30 --seeds 3 --duration 3
     .venv/bin/python benchmarks/finite_size.py --table           # the table from the results so far
     .venv/bin/python benchmarks/finite_size.py --ci              # 6 × 6, one seed, 0.3 s (< 1 min)
+    .venv/bin/python benchmarks/finite_size.py --lattices 10 16 20 --seeds 2 --duration 20 \
+        --material friction_cube=0.05                                # a material pair that melts
 
 Each (lattice, seed) is one run with the standard preset from the study's initial lattice straight at
-Γ_f = 4.25 (60 Hz), cut at ``--duration`` s. Per run: Φ_s every 20 ms, the half-melting time t½ (first
-time the 0.2 s running mean of Φ_s is ≤ 0.5), and τ_m from twin.observables.MeltingDetector with its
-defaults except ``hold_s`` = 0.5 s (the runs are short); a run that has not melted gives a censored
-lower bound. The table compares each lattice's mean t½ and Φ_s(t) with the largest lattice measured,
-with the sampling error over seeds.
+Γ_f = 4.25 (60 Hz), cut at ``--duration`` s or when it has melted; ``--material FIELD=VALUE``
+overrides the calibrated materials (twin.scene.Materials). Per run: Φ_s every 20 ms, the
+half-melting time t½ (first time the 0.2 s running mean of Φ_s is ≤ 0.5), and τ_m from
+twin.observables.MeltingDetector with its defaults except ``hold_s`` = 0.5 s (the runs are short); a
+run that has not melted gives a censored lower bound. The table compares each lattice's mean t½ and
+Φ_s(t) with the largest lattice measured, with the sampling error over seeds.
 
 Results: benchmarks/results/finite_size.jsonl (one line per run, appended; a rerun skips done runs).
 """
@@ -32,7 +35,7 @@ from drivers.protocol import QuenchProtocol  # noqa: E402
 from twin.engine import NumericalInstability, Simulation  # noqa: E402
 from twin.observables import LayerObservables, MeltingDetector  # noqa: E402
 from twin.presets import apply_preset  # noqa: E402
-from twin.scene import Scene  # noqa: E402
+from twin.scene import Materials, Scene  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 RUNS = RESULTS / "finite_size.jsonl"
@@ -40,8 +43,15 @@ GAMMA_F = 4.25
 FRAME_S = 0.02
 
 
-def one_run(lattice: int, seed: int, duration_s: float, threads: int | None = None) -> dict:
-    applied = apply_preset("standard", Scene(lattice=(lattice, lattice)))
+def material_key(materials: dict) -> str:
+    """"" for the calibrated materials (the first runs were keyed without), else ":field=value,…"."""
+    return "".join(f":{k}={v:g}" for k, v in sorted(materials.items()))
+
+
+def one_run(lattice: int, seed: int, duration_s: float, threads: int | None = None,
+            materials: dict | None = None) -> dict:
+    materials = materials or {}
+    applied = apply_preset("standard", Scene(lattice=(lattice, lattice), materials=Materials(**materials)))
     scene = applied.scene
     d = scene.materials.side_m
     obs = LayerObservables(side=d, box=scene.box, r_max=min(3 * d, 0.999 * (min(scene.box) - d)))
@@ -56,11 +66,12 @@ def one_run(lattice: int, seed: int, duration_s: float, threads: int | None = No
 
     sim = Simulation(scene, QuenchProtocol.quench(0.0, GAMMA_F, prep_s=0, f_hz=60.0, duration_s=duration_s),
                      seed=seed, dt=applied.dt, threads=threads, frame_interval_s=FRAME_S, on_frame=on_frame)
-    rec = {"key": f"{lattice}:{seed}:{duration_s}", "lattice": lattice, "seed": seed, "gamma_f": GAMMA_F,
-           "duration_s": duration_s, "dt": applied.dt}
+    rec = {"key": f"{lattice}:{seed}:{duration_s}{material_key(materials)}", "lattice": lattice,
+           "seed": seed, "gamma_f": GAMMA_F, "duration_s": duration_s, "dt": applied.dt,
+           "materials": materials}
     w0 = time.perf_counter()
     try:
-        summ = sim.run()
+        summ = sim.run(should_stop=lambda: det.value_s is not None)
         rec["steps"] = summ.steps
     except NumericalInstability as exc:
         rec["failed"] = str(exc)
@@ -99,7 +110,7 @@ def table(recs: list[dict]) -> list[dict]:
         halves = [r["t_half_s"] if r["t_half_s"] is not None else r["duration_s"] for r in rs]
         cens = sum(r["t_half_s"] is None for r in rs)
         melted = [r["tau_m"]["value_s"] for r in rs if not r["tau_m"]["censored"]]
-        t_end = min(r["duration_s"] for r in rs)
+        t_end = min(r["t"][-1] for r in rs)  # a run stops early once it has melted
         phi_end = [float(smoothed([p for t, p in zip(r["t"], r["phi_s"], strict=True) if t <= t_end])[-1])
                    for r in rs]
         rows.append({"lattice": n, "duration_s": rs[0]["duration_s"], "runs": len(rs),
@@ -123,7 +134,13 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run")
     ap.add_argument("--table", action="store_true", help="only print the table of the results so far")
     ap.add_argument("--ci", action="store_true", help="6 × 6, one seed, 0.3 s; writes nothing")
+    ap.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a calibrated material, e.g. friction_cube=0.05 (repeatable)")
     args = ap.parse_args(argv)
+    materials = {}
+    for item in args.material:
+        field, _, value = item.partition("=")
+        materials[field.strip()] = float(value)
     if args.ci:
         rec = one_run(6, 0, 0.3)
         print(json.dumps({k: rec[k] for k in ("lattice", "t_half_s", "tau_m", "wall_s")}))
@@ -134,10 +151,10 @@ def main(argv=None) -> int:
     if not args.table:
         for n in args.lattices:
             for seed in range(args.seeds):
-                key = f"{n}:{seed}:{args.duration}"
+                key = f"{n}:{seed}:{args.duration}{material_key(materials)}"
                 if key in done:
                     continue
-                rec = one_run(n, seed, args.duration)
+                rec = one_run(n, seed, args.duration, materials=materials)
                 print(f"{n}×{n} seed {seed}: t½ {rec['t_half_s']}, τ_m {rec['tau_m']}, "
                       f"wall {rec['wall_s']:.0f} s", flush=True)
                 RESULTS.mkdir(parents=True, exist_ok=True)
@@ -145,8 +162,11 @@ def main(argv=None) -> int:
                     fh.write(json.dumps(rec) + "\n")
                 done[key] = rec
     rows = []
-    for dur in sorted({r["duration_s"] for r in done.values()}):
-        rows += table([r for r in done.values() if r["duration_s"] == dur])
+    groups = {(r["duration_s"], material_key(r.get("materials", {}))) for r in done.values()}
+    for dur, mat in sorted(groups):
+        part = table([r for r in done.values()
+                      if r["duration_s"] == dur and material_key(r.get("materials", {})) == mat])
+        rows += [{**row, "materials": mat.lstrip(":")} for row in part]
     (RESULTS / "finite_size_table.json").write_text(json.dumps(rows, indent=1))
     for r in rows:
         print(json.dumps(r))
