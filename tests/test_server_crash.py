@@ -10,6 +10,7 @@ series' cumulative count, a ``swap`` line per series when the writer takes a bat
 samples up to its last committed batch (or, if the kill hit a commit, up to the batch before): only
 the batch in flight and the one being collected can be lost, and batches are taken every 0.5 s."""
 
+import contextlib
 import os
 import signal
 import socket
@@ -164,9 +165,9 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
 
 
 def test_sigterm_with_a_live_stream_open_ends_the_runs_and_leaves_the_bench_safe(tmp_path):
-    """A stop (SIGTERM, as systemd or Ctrl-C sends) while a dashboard follows a run: live streams never
-    end by themselves, so the service must cut them rather than wait, then end its runs itself —
-    ``interrupted`` on the way down, not at the next start — with the bench left safe."""
+    """A stop (SIGTERM, as systemd or Ctrl-C sends) while a dashboard follows a run: a live stream does
+    not end by itself, so the service must end it on the stop rather than wait for it, then end its
+    runs itself — ``interrupted`` on the way down, not at the next start — with the bench left safe."""
     import sqlite3
     import threading
 
@@ -218,7 +219,8 @@ def test_sigterm_with_a_live_stream_open_ends_the_runs_and_leaves_the_bench_safe
         if service.poll() is None:
             service.kill()
             service.wait()
-        os.killpg(service.pid, signal.SIGKILL)  # whatever is left of the session
+        with contextlib.suppress(ProcessLookupError):  # a clean stop leaves nothing behind
+            os.killpg(service.pid, signal.SIGKILL)
         log.close()
     assert service.returncode in (0, -signal.SIGTERM), service.returncode  # uvicorn re-raises the signal
     assert stream_ended.wait(5)
