@@ -395,8 +395,11 @@ def test_top_view_is_not_painted_over_by_an_older_frame_whose_reply_comes_last(s
     page.route(f"**/api/runs/{run_id}/frames", list_without_the_newest)
     page.route(f"**/api/runs/{run_id}/frames/{older}", hold_back_the_older)
     page.goto(f"{service}/web/run.html?id={run_id}")
-    page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'ended'")
-    page.wait_for_timeout(2500)  # the held-back reply has come and been handled
+    # both replies have come and been handled (a frame enters the page's cache when its reply does)
+    page.wait_for_function(f"window.shakelabViews && window.shakelabViews[0]"
+                           f" && window.shakelabViews[0].frameCache.has({older})"
+                           f" && window.shakelabViews[0].frameCache.has({newest})", timeout=60_000)
+    page.wait_for_timeout(100)
     assert page.get_attribute('[data-role="top"]', "data-frame") == str(newest)
     assert f"frame {newest}," in page.text_content('[data-role="top-t"]')
 
