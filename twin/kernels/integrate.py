@@ -39,7 +39,7 @@ STATUS_OK, STATUS_BAD, STATUS_REBUILD, STATUS_OVERLAP = 0, 1, 2, 3
 
 
 @numba.njit(cache=True)
-def _pose(i, pos, quat, R, ext, h):
+def _pose(i, quat, R, ext, h):
     w, x, y, z = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
     R[i, 0, 0] = 1.0 - 2.0 * (y * y + z * z)
     R[i, 0, 1] = 2.0 * (x * y - w * z)
@@ -75,7 +75,7 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
                 omg[c, a] += half * trq[c, a] / inertia
                 pos[c, a] += dt * vel[c, a]
             _rotate(c, dt, quat, omg)
-            _pose(c, pos, quat, R, ext, h)
+            _pose(c, quat, R, ext, h)
             flags[c] = 0
             continue
         f0 = frc[c, 0] + m * prm[P_GX]
@@ -116,7 +116,7 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
             omg[c, a] += half * trq[c, a] / inertia
             pos[c, a] += dt * vel[c, a]
         _rotate(c, dt, quat, omg)
-        _pose(c, pos, quat, R, ext, h)
+        _pose(c, quat, R, ext, h)
         d0, d1, d2 = pos[c, 0] - ref[c, 0], pos[c, 1] - ref[c, 1], pos[c, 2] - ref[c, 2]
         v2 = vel[c, 0] ** 2 + vel[c, 1] ** 2 + vel[c, 2] ** 2
         flag = 0
@@ -202,7 +202,7 @@ def poses(pos, quat, R, ext, prm):
     """Rotation matrices R (N,3,3) and the half-extents (N,3, m) of the lab-frame bounding box of each
     cube's skeleton (the vertex centres)."""
     for i in range(pos.shape[0]):
-        _pose(i, pos, quat, R, ext, prm[P_H])
+        _pose(i, quat, R, ext, prm[P_H])
 
 
 @numba.njit(cache=True)
