@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
@@ -236,6 +237,8 @@ def main(argv=None) -> int:
     store = Store(make_engine(url))
     spec, runs = load(store, args.sweep)
     figs = Path(args.figures)
+    # image links relative to the report, wherever --out and --figures put them
+    link = Path(os.path.relpath(figs.resolve(), Path(args.out).resolve().parent)).as_posix()
     figs.mkdir(parents=True, exist_ok=True)
     mat = Materials(**spec["materials"])
     bound = step_bound(mat)
@@ -287,8 +290,9 @@ def main(argv=None) -> int:
         lines += ["", f"Time per run: median {np.median(walls):.0f} s of wall time for "
                       f"{spec['duration_s']:g} s simulated (real-time factor median "
                       f"{np.median(rtfs):.3f} per worker, one numba thread, on the 2 shared cores of the "
-                      "development machine while other work ran). A 16 × 16 run "
-                      "costs about (256/36)× more per simulated second."]
+                      "development machine while other work ran)."
+                  + (f" A 30 × 30 run does about {900 / spec['lattice'] ** 2:.2g}× the work per "
+                     "simulated second." if spec["lattice"] < 30 else "")]
 
     # -- τ_m and τ_Nc
     fits = {}
@@ -296,7 +300,7 @@ def main(argv=None) -> int:
     for k in (None, 1, 2, 3, 4, 5, 6):
         fits[k], errs[k] = try_fit(*melting_points(runs, k))
     plot_tau(plt, figs / "melting_tau.png", runs, fits, title)
-    lines += ["", "## τ_m(Γ_f) and τ_{N_c}(Γ_f)", "", "![τ_m and τ_Nc](figures/melting_tau.png)", "",
+    lines += ["", "## τ_m(Γ_f) and τ_{N_c}(Γ_f)", "", f"![τ_m and τ_Nc]({link}/melting_tau.png)", "",
               "Censored maximum likelihood (`twin.fits.fit_melting_time`: log-normal scatter, a run that "
               "ended before melting counts as τ > its duration), 95 % profile-likelihood intervals:", ""]
     lines += fit_lines(fits[None], errs[None], "τ_m", EXPERIMENT)
@@ -321,7 +325,7 @@ def main(argv=None) -> int:
     lines += ["", "## Φ_s(t) with JMAK fits", ""]
     if chosen:
         plot_phi(plt, figs / "melting_phi.png", chosen, title)
-        lines += ["![Φ_s](figures/melting_phi.png)", "",
+        lines += [f"![Φ_s]({link}/melting_phi.png)", "",
                   "| Γ_f | run | fit | k, 1/s | t0, s | γ | rms |", "|---|---|---|---|---|---|---|"]
         for r, f in chosen:
             for free in (True, False):
@@ -348,7 +352,7 @@ def main(argv=None) -> int:
         plot_rdf(plt, figs / "melting_rdf.png", rdf_runs, mat.side_m, title)
         src = ("the twin's fitted Γ_c" if fits[None] is not None
                else "the experiment's Γ_c = 3.225 (no twin fit)")
-        lines += ["![g(r;t)](figures/melting_rdf.png)", "",
+        lines += [f"![g(r;t)]({link}/melting_rdf.png)", "",
                   f"Γ_f relative to {src} = {gc:.4g}: below {below[-1:] or 'none run'}, above "
                   f"{above[:1] + above[-1:]}. Curves at the first, middle and last stored snapshot; the "
                   f"range is limited to the box (box − d) by the exact edge correction."]
@@ -405,7 +409,7 @@ def main(argv=None) -> int:
             fig.tight_layout()
             fig.savefig(figs / "melting_friction.png", dpi=110)
             plt.close(fig)
-            lines += ["", "![N_c(t), base and halved friction](figures/melting_friction.png)"]
+            lines += ["", f"![N_c(t), base and halved friction]({link}/melting_friction.png)"]
     else:
         lines += ["Not run (see the report's last section)."]
     out = Path(args.out)
