@@ -20,6 +20,7 @@ Results: benchmarks/results/finite_size.jsonl (one line per run, appended; a rer
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -32,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from drivers.protocol import QuenchProtocol  # noqa: E402
+from server.commands.sweep import parse_materials  # noqa: E402
 from twin.engine import NumericalInstability, Simulation  # noqa: E402
 from twin.observables import LayerObservables, MeltingDetector  # noqa: E402
 from twin.presets import apply_preset  # noqa: E402
@@ -137,10 +139,14 @@ def main(argv=None) -> int:
     ap.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a calibrated material, e.g. friction_cube=0.05 (repeatable)")
     args = ap.parse_args(argv)
-    materials = {}
-    for item in args.material:
-        field, _, value = item.partition("=")
-        materials[field.strip()] = float(value)
+    try:
+        materials = parse_materials(args.material)
+    except ValueError as exc:
+        ap.error(str(exc))
+    unknown = set(materials) - {f.name for f in dataclasses.fields(Materials)}
+    if unknown:
+        ap.error(f"--material {', '.join(sorted(unknown))}: not a field of twin.scene.Materials "
+                 f"(allowed: {', '.join(f.name for f in dataclasses.fields(Materials))})")
     if args.ci:
         rec = one_run(6, 0, 0.3)
         print(json.dumps({k: rec[k] for k in ("lattice", "t_half_s", "tau_m", "wall_s")}))

@@ -50,7 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _materials(items: list[str]) -> dict:
+def parse_materials(items: list[str]) -> dict:
+    """``--material FIELD=VALUE`` items as the twin.scene.Materials overrides they name."""
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
@@ -106,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
                 spec = SweepSpec(gamma_f=parse_gamma_f(args.gamma_f), realizations=args.realizations,
                                  lattice=args.lattice, model=args.model, preset=args.preset,
                                  duration_s=args.duration, f_hz=args.f, gamma0=args.gamma0, f0_hz=args.f0,
-                                 prep_s=args.prep, seed=args.seed, materials=_materials(args.material),
+                                 prep_s=args.prep, seed=args.seed, materials=parse_materials(args.material),
                                  name=args.name)
             else:
                 print("shakelab sweep: give --gamma-f (a new or grown sweep), --resume NAME or --list",
