@@ -146,7 +146,7 @@ class Simulation:
             self.ov_past = np.zeros(1)
             self.R = np.empty((n, 3, 3))
             self.ext = np.empty((n, 3))
-            poses(self.pos, self.quat, self.R, self.ext, self.prm)
+            poses(self.quat, self.R, self.ext, self.prm)
             self._new_pairs(carry=False)
         else:
             a = _resume
@@ -161,7 +161,7 @@ class Simulation:
             n = self.pos.shape[0]
             self.R = np.empty((n, 3, 3))
             self.ext = np.empty((n, 3))
-            poses(self.pos, self.quat, self.R, self.ext, self.prm)
+            poses(self.quat, self.R, self.ext, self.prm)
             # a fresh list: the checkpoint's may have been built with another skin (older versions)
             self._new_pairs()
         self.n = n

@@ -198,10 +198,10 @@ def _cubes_ser(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, ext, ref, nb
 
 
 @numba.njit(cache=True)
-def poses(pos, quat, R, ext, prm):
+def poses(quat, R, ext, prm):
     """Rotation matrices R (N,3,3) and the half-extents (N,3, m) of the lab-frame bounding box of each
     cube's skeleton (the vertex centres)."""
-    for i in range(pos.shape[0]):
+    for i in range(quat.shape[0]):
         _pose(i, quat, R, ext, prm[P_H])
 
 
