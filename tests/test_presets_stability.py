@@ -63,9 +63,10 @@ def test_layer_just_inside_the_bound_is_accurate(scene):
 
 @pytest.mark.parametrize("scene", ["crystal", "melt"])
 def test_undamped_layer_beyond_the_measured_edge_blows_up_when_forced(scene):
-    # measured: stable at 1.5× the (undamped) bound, blown up at 2×. Both limits are checked every
-    # step; at 2× the crystal passes the overlap limit first, the melt the speed limit (the map's
-    # "overlap failure" came from overlaps being checked only between chunks of steps, before).
+    # measured (benchmarks/stability_map.py): stable at 1.5× the (undamped) bound; at 2× the crystal
+    # runs too hot (mean kinetic energy +41 %) and the melt still runs; at 2.5× both pass the overlap
+    # limit within 0.3 ms. (Before the spring's onset was averaged over the kick's window, both
+    # failed at 2×.)
     _layer(scene, 1.5, UNDAMPED, force=True)
     with pytest.raises(NumericalInstability, match="overlap|faster than"):
-        _layer(scene, 2.0, UNDAMPED, force=True)
+        _layer(scene, 2.5, UNDAMPED, force=True)

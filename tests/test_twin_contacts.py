@@ -134,3 +134,24 @@ def test_free_collision_conserves_linear_and_angular_momentum():
     assert np.linalg.norm(sim.vel[0] - state.velocities[0]) > 0.05
     assert np.abs(p1 - p0).max() < 1e-12 * np.abs(p0).max() * 1e3
     assert np.abs(l1 - l0).max() < 1e-9 * np.abs(l0).max()
+
+
+@pytest.mark.parametrize("delta_over_s", [-1.5, -1.0, -0.6, 0.0, 0.3, 0.99, 1.0, 2.0])
+def test_spring_onset_is_the_mean_over_the_kicks_window(delta_over_s):
+    # the kick at t carries the spring over [t - dt/2, t + dt/2]: along a straight path at the rate
+    # u that is the mean of max(δ', 0), and the potential G integrates it
+    from twin.kernels.contacts import onset_spring
+    u, dt = 0.2, 1e-5
+    s = 0.5 * u * dt
+    delta = delta_over_s * s
+    g, pot, phi = onset_spring(delta, u, dt, 1.0)
+    path = delta + u * np.linspace(-0.5 * dt, 0.5 * dt, 200001)
+    assert g == pytest.approx(np.maximum(path, 0.0).mean(), rel=1e-4, abs=1e-12 * s)
+    assert phi == pytest.approx((path > 0).mean(), abs=1e-4)
+    dd = 1e-4 * s
+    g_lo, pot_lo, _ = onset_spring(delta - dd, u, dt, 1.0)
+    g_hi, pot_hi, _ = onset_spring(delta + dd, u, dt, 1.0)
+    assert (pot_hi - pot_lo) / (2 * dd) == pytest.approx(g, rel=1e-3, abs=1e-9 * s)
+    # far from the kink nothing changes, and the window never exceeds its cap
+    assert onset_spring(3 * s, u, dt, 1.0)[0] == 3 * s
+    assert onset_spring(-0.5 * s, u, dt, 0.1 * s)[0] == 0.0

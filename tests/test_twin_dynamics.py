@@ -18,18 +18,13 @@ def still(duration: float) -> QuenchProtocol:
     return QuenchProtocol((Segment(0.0, 60.0, duration),), quench_index=0)
 
 
-@pytest.mark.parametrize("divisor", [
-    pytest.param(1, marks=pytest.mark.xfail(strict=True, reason=(
-        "at the recommended dt each contact episode (10-25 steps: single vertex terms, edge crossings, "
-        "1-2 vertices on a wall) changes the energy by up to ~3e-3 of the total, the leapfrog's error "
-        "at the entry and exit of a linear spring, ~dt²; over ~600 episodes in 1 s that adds up to "
-        "3e-3..7e-3 (benchmarks/energy_drift.py)"))),
-    4,
-])
+@pytest.mark.parametrize("divisor", [1, 4])
 def test_energy_is_conserved_without_damping_and_friction(divisor):
     """ε = 1 and μ = 0 everywhere: 4 tumbling cubes in a small box under gravity keep their energy
-    (kinetic + gravitational + elastic) within 1e-3 over more than 100 collisions — at a quarter of
-    the recommended step; at the recommended step this fails (xfail)."""
+    (kinetic + gravitational + elastic) within 1e-3 over more than 100 collisions, at the recommended
+    step and at a quarter of it. (Over 12 starting states at the recommended step the worst error in
+    0.5 s has median 4e-4 and maximum 1.2e-3; without the spring's onset averaged over the kick's
+    window, twin.kernels.contacts.onset_spring, median 5e-3.)"""
     scene, state = tumbling_box()
     dt = Simulation(scene, still(1.0), initial=state).dt / divisor
     sim = Simulation(scene, still(1.0), initial=state, dt=dt, frame_interval_s=1e-4)

@@ -18,11 +18,12 @@ Each preset carries the errors measured for it on the single-cube reference scen
 (``REFERENCE``), and its cost; ``stated_errors`` are those measurements × 1.25 rounded up to
 1, 1.5, 2, 3 or 5 × 10ⁿ (floors: 10⁻³ for the dimensionless ones, 10⁻⁶ m/s for the creep, 10⁻⁴ for
 the sliding acceleration, which all presets get exactly), which tests/test_presets_errors.py
-re-measures. The hop-height errors (``hop_mean``, ``hop_ks``) take the larger of the measurements on
-two engine versions (before and after commit c433060, which changed the half kicks) and are
-sampling-limited: the cube's hopping at Γ = 3.5 is chaotic, every change of dt or of the integrator
-gives another orbit, and ~60 hops from two starts do not resolve the presets (the reference preset's
-hop error went from 0.57 to 0.05 with that commit); they bound the scatter, not a bias. The figures
+re-measures. The hop-height errors (``hop_mean``, ``hop_ks``) take the largest of the measurements on
+three engine versions (before and after commit c433060, which changed the half kicks, and after the
+spring's onset was averaged over the kick's window) and are sampling-limited: the cube's hopping at
+Γ = 3.5 is chaotic, every change of dt or of the integrator gives another orbit, and ~60 hops from
+two starts do not resolve the presets (the reference preset's hop error went from 0.57 to 0.05 with
+that commit, and back to 0.46 with the onset); they bound the scatter, not a bias. The figures
 come from ``.venv/bin/python benchmarks/speed_accuracy.py presets`` (benchmarks/results/presets.json).
 """
 
@@ -100,21 +101,21 @@ PRESETS: dict[str, Preset] = {
         "draft", Settings(k_scale=0.25, dt_fraction=0.8),
         "quick looks and long sweeps: contacts 4× softer, so twice the step; restitution, take-off and "
         "sliding stay close, contact times and overlaps double",
-        stated_errors={"restitution": 0.015, "contact_time": 1.5, "peak_overlap": 1.5, "creep": 1e-6,
-                       "slide_accel": 1e-4, "takeoff_phase": 0.015, "hop_mean": 0.2, "hop_ks": 0.3},
+        stated_errors={"restitution": 0.01, "contact_time": 1.5, "peak_overlap": 1.5, "creep": 1e-6,
+                       "slide_accel": 1e-4, "takeoff_phase": 0.02, "hop_mean": 1.0, "hop_ks": 0.5},
         speedup=2.0),
     "standard": Preset(
         "standard", Settings(),
         "the engine's defaults (calibrated k_n, 0.8 of the stability bound): production runs",
-        stated_errors={"restitution": 0.01, "contact_time": 0.02, "peak_overlap": 0.02, "creep": 1e-6,
-                       "slide_accel": 1e-4, "takeoff_phase": 0.015, "hop_mean": 0.5, "hop_ks": 0.2},
+        stated_errors={"restitution": 0.005, "contact_time": 0.02, "peak_overlap": 0.015, "creep": 1e-6,
+                       "slide_accel": 1e-4, "takeoff_phase": 0.03, "hop_mean": 0.5, "hop_ks": 0.3},
         speedup=1.0),
     "reference": Preset(
         "reference", Settings(k_scale=1.0, dt_fraction=0.2),
         "checks of the others and contact-resolved observables: the calibrated materials at 1/5 of the "
         "bound",
-        stated_errors={"restitution": 0.003, "contact_time": 0.002, "peak_overlap": 0.005, "creep": 1e-6,
-                       "slide_accel": 1e-4, "takeoff_phase": 0.001, "hop_mean": 1.0, "hop_ks": 0.5},
+        stated_errors={"restitution": 0.001, "contact_time": 0.002, "peak_overlap": 0.002, "creep": 1e-6,
+                       "slide_accel": 1e-4, "takeoff_phase": 0.0015, "hop_mean": 1.0, "hop_ks": 0.5},
         speedup=0.25),
 }
 """Name → Preset, cheapest first."""

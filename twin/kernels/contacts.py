@@ -19,8 +19,16 @@ Contacts of a cube pair (A = cube i, B = cube j):
    gradient of the weight (the closest-point parameters' derivatives), so the term is conservative:
    energy is kept where the weight changes during a contact.
 
-Separating-axis pre-test: the cores' 6 face axes and the line of centres, with a 2 r_s margin, reject
-pairs that cannot touch before any vertex is examined.
+The spring's onset (onset_spring): each kick stands for the force over the step around it, and a
+linear spring switched on between two kicks makes the leapfrog gain or lose ~(dt/t_c)³ of the impact
+energy at every contact's start and end (3e-3..8e-3 of the total over the energy test's ~600 contact
+episodes at the recommended step). Within ½|u|dt of contact (u the closing rate) the kick carries
+instead the spring's mean over its window along a straight path, so features up to that far apart
+(at most smax, ½ dt × the speed limit) are examined too; everywhere else the force is the plain one,
+and the change vanishes as dt → 0.
+
+Separating-axis pre-test: the cores' 6 face axes and the line of centres, with a 2 r_s + smax margin,
+reject pairs that cannot touch before any vertex is examined.
 """
 
 from __future__ import annotations
@@ -39,13 +47,16 @@ from twin.kernels import (
     P_GT_CUBE,
     P_GT_WALL,
     P_H,
+    P_INERTIA,
     P_KN,
     P_KT,
     P_LX,
     P_LY,
+    P_MASS,
     P_MODEL,
     P_MU_CUBE,
     P_MU_WALL,
+    P_ONSET,
     P_RS,
     P_WALLS,
     WALL_SLOTS,
@@ -54,19 +65,56 @@ from twin.kernels import (
 
 
 @numba.njit(cache=True)
+def onset_spring(delta, u, dt, smax):
+    """Spring extension g (m) the step's kick should carry for an overlap δ (m) changing at the rate u
+    (m/s, positive while closing), and its potential per k_n, G (m², dG/dδ = g): g = δ, except within
+    s = ½|u|dt (at most smax) of contact, where it is the mean of max(δ', 0) over the kick's window
+    [t - dt/2, t + dt/2] along a straight path, (δ + s)²/(4 s). The plain δ⁺ puts the spring's kink
+    between two kicks and makes the leapfrog gain or lose ~(dt/t_c)³ of the impact energy at each
+    contact's start and end; the window's mean takes that error ~10× down and vanishes as dt → 0."""
+    s = min(0.5 * abs(u) * dt, smax)
+    if delta >= s:
+        return delta, 0.5 * delta * delta + s * s / 6.0, 1.0
+    if delta <= -s:
+        return 0.0, 0.0, 0.0
+    e = delta + s
+    return e * e / (4.0 * s), e * e * e / (12.0 * s), e / (2.0 * s)
+
+
+@numba.njit(cache=True)
 def contact_force(nx, ny, nz, cx, cy, cz, delta, w,
                   xa0, xa1, xa2, va0, va1, va2, wa0, wa1, wa2,
                   xb0, xb1, xb2, vb0, vb1, vb2, wb0, wb1, wb2,
-                  kn, gn, kt, gt, mu, dt, hist, p, s):
+                  kn, gn, kt, gt, mu, dt, hist, p, s, ima, iia, imb, iib, smax):
     """Force on body b (N) at contact point c (m) with unit normal n pointing from a to b, overlap δ
-    (m) and weight w; updates the tangential spring hist[p, s] (m). Returns (F_x, F_y, F_z, energy J)."""
+    (m; down to -smax: the spring's onset, see onset_spring) and weight w; updates the tangential
+    spring hist[p, s] (m). ima, imb are the inverse masses (1/kg), iia, iib the inverse moments of
+    inertia (1/(kg m²)) of a and b (0 for a plane). Returns (F_x, F_y, F_z, elastic energy J, the
+    normal spring's potential per k_n G, m², for the edge terms' weight gradient)."""
     rbx, rby, rbz = cx - xb0, cy - xb1, cz - xb2
     rax, ray, raz = cx - xa0, cy - xa1, cz - xa2
     gx = (vb0 + wb1 * rbz - wb2 * rby) - (va0 + wa1 * raz - wa2 * ray)
     gy = (vb1 + wb2 * rbx - wb0 * rbz) - (va1 + wa2 * rax - wa0 * raz)
     gz = (vb2 + wb0 * rby - wb1 * rbx) - (va2 + wa0 * ray - wa1 * rax)
     vn = gx * nx + gy * ny + gz * nz
-    fn = w * (kn * delta - gn * vn)
+    g, pot, phi = onset_spring(delta, -vn, dt, smax)
+    if g != delta:
+        # the window's mean depends on the closing rate at the kick, half a step after the velocities
+        # used here: advance it by half a step of this contact's own force on the effective mass
+        # along n (without this the correction loses ~1e-4 of the impact energy per impact)
+        qa = (ray * nz - raz * ny) ** 2 + (raz * nx - rax * nz) ** 2 + (rax * ny - ray * nx) ** 2
+        qb = (rby * nz - rbz * ny) ** 2 + (rbz * nx - rbx * nz) ** 2 + (rbx * ny - rby * nx) ** 2
+        inv_meff = ima + imb + qa * iia + qb * iib
+        g, pot, phi = onset_spring(delta, -vn - 0.5 * dt * w * kn * g * inv_meff, dt, smax)
+    if delta <= 0.0:
+        # not yet (or no longer) touching: the spring's share of the kick only; no dashpot, and the
+        # tangential spring starts afresh
+        hist[p, s, 0] = 0.0
+        hist[p, s, 1] = 0.0
+        hist[p, s, 2] = 0.0
+        fn = max(w * (kn * g - gn * vn * phi), 0.0)
+        return fn * nx, fn * ny, fn * nz, 0.0, pot
+    fn = w * (kn * g - gn * vn * phi)
     if fn < 0.0:
         fn = 0.0
     tx, ty, tz = gx - vn * nx, gy - vn * ny, gz - vn * nz
@@ -105,7 +153,7 @@ def contact_force(nx, ny, nz, cx, cy, cz, delta, w,
     hist[p, s, 1] = h1
     hist[p, s, 2] = h2
     energy = 0.5 * w * (kn * delta * delta + kt * (h0 * h0 + h1 * h1 + h2 * h2))
-    return fn * nx + fx, fn * ny + fy, fn * nz + fz, energy
+    return fn * nx + fx, fn * ny + fy, fn * nz + fz, energy, pot
 
 
 @numba.njit(cache=True)
@@ -237,6 +285,9 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     h = prm[P_H]
     rs = prm[P_RS]
     two_rs = 2.0 * rs
+    smax = prm[P_ONSET]
+    inv_m, inv_i = 1.0 / prm[P_MASS], 1.0 / prm[P_INERTIA]
+    r_far = math.sqrt(3.0) * h + rs  # the farthest a surface point lies from the centre
     model = int(prm[P_MODEL])
     kn, kt = prm[P_KN], prm[P_KT]
     gn, gt, mu = prm[P_GN_CUBE], prm[P_GT_CUBE], prm[P_MU_CUBE]
@@ -248,10 +299,20 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         c0, c1, c2 = xj0 - xi0, xj1 - xi1, xj2 - xi2
         had = pact[p]
         # lab-frame bounding boxes first (3 comparisons), then the separating-axis test on 6 face axes
-        separated = (abs(c0) > ext[i, 0] + ext[j, 0] + two_rs
-                     or abs(c1) > ext[i, 1] + ext[j, 1] + two_rs
-                     or abs(c2) > ext[i, 2] + ext[j, 2] + two_rs)
+        reach = two_rs + smax
+        smax_p = smax
+        separated = (abs(c0) > ext[i, 0] + ext[j, 0] + reach
+                     or abs(c1) > ext[i, 1] + ext[j, 1] + reach
+                     or abs(c2) > ext[i, 2] + ext[j, 2] + reach)
         if not separated:
+            # the onset window this pair can need: half a step at the fastest its surfaces can close
+            # (an L1 bound, no square roots). A resting lattice's 5 µm gaps stay outside it, so its
+            # face neighbours' near vertices are not examined every step.
+            u_bound = (abs(vel[j, 0] - vel[i, 0]) + abs(vel[j, 1] - vel[i, 1]) + abs(vel[j, 2] - vel[i, 2])
+                       + r_far * (abs(omg[i, 0]) + abs(omg[i, 1]) + abs(omg[i, 2])
+                                  + abs(omg[j, 0]) + abs(omg[j, 1]) + abs(omg[j, 2])))
+            smax_p = min(smax, 0.5 * dt * u_bound)
+            reach = two_rs + smax_p
             for a in range(3):
                 for b in range(3):
                     pm[3 * a + b] = (R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b]
@@ -261,7 +322,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
             for a in range(3):
                 rb = h * (abs(pm[3 * a + 0]) + abs(pm[3 * a + 1]) + abs(pm[3 * a + 2]))
                 ra = h * (abs(pm[a]) + abs(pm[3 + a]) + abs(pm[6 + a]))
-                if abs(pm[9 + a]) > h + rb + two_rs or abs(pm[12 + a]) > h + ra + two_rs:
+                if abs(pm[9 + a]) > h + rb + reach or abs(pm[12 + a]) > h + ra + reach:
                     separated = True
                     break
         if not separated:
@@ -270,7 +331,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
             cc = c0 * c0 + c1 * c1 + c2 * c2
             proj = h * (abs(pm[9]) + abs(pm[10]) + abs(pm[11])
                         + abs(pm[12]) + abs(pm[13]) + abs(pm[14]))
-            separated = cc > proj + two_rs * math.sqrt(cc)
+            separated = cc > proj + reach * math.sqrt(cc)
         if separated:
             if had:
                 for a in range(3):
@@ -297,7 +358,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         ovmax = pov[p]
         energy = 0.0
         active = 0
-        code_lim = h + two_rs
+        code_lim = h + reach
         codes_a = 0  # 6-bit outcodes of i's vertices in j's frame, packed
         codes_b = 0  # of j's vertices in i's frame
         for side in range(2):
@@ -325,16 +386,16 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     qx, qy, qz = closest_on_shape(px, py, pz, h, model)
                     dx, dy, dz = px - qx, py - qy, pz - qz
                     d2 = dx * dx + dy * dy + dz * dz
-                    touching = d2 < two_rs * two_rs
+                    touching = d2 < reach * reach
                 if not touching:
                     if (had >> slot) & 1:
                         vhist[p, slot, 0] = 0.0
                         vhist[p, slot, 1] = 0.0
                         vhist[p, slot, 2] = 0.0
                     continue
-                active |= 1 << slot
                 if d2 < 1e-30:
                     # vertex centre on the other's skeleton: far beyond any sane overlap, reported upstream
+                    active |= 1 << slot
                     ovmax = max(ovmax, two_rs)
                     continue
                 dist = math.sqrt(d2)
@@ -350,10 +411,11 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     cx = wx - 0.5 * dist * nx
                     cy = wy - 0.5 * dist * ny
                     cz = wz - 0.5 * dist * nz
-                    fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                    fx, fy, fz, en, pot = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
                                                    xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
                                                    xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
-                                                   kn, gn, kt, gt, mu, dt, vhist, p, slot)
+                                                   kn, gn, kt, gt, mu, dt, vhist, p, slot,
+                                                   inv_m, inv_i, inv_m, inv_i, smax_p)
                     fx, fy, fz = -fx, -fy, -fz  # on i
                 else:
                     nx = R[j, 0, 0] * lx + R[j, 0, 1] * ly + R[j, 0, 2] * lz
@@ -363,10 +425,14 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     cx = wx - 0.5 * dist * nx
                     cy = wy - 0.5 * dist * ny
                     cz = wz - 0.5 * dist * nz
-                    fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                    fx, fy, fz, en, pot = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
                                                    xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
                                                    xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
-                                                   kn, gn, kt, gt, mu, dt, vhist, p, slot)
+                                                   kn, gn, kt, gt, mu, dt, vhist, p, slot,
+                                                   inv_m, inv_i, inv_m, inv_i, smax_p)
+                if pot == 0.0:
+                    continue  # within reach but not closing fast enough to feel the spring
+                active |= 1 << slot
                 energy += en
                 fi0 += fx
                 fi1 += fy
@@ -416,13 +482,13 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 qa_hi = max(bloc[kb0, aax], bloc[kb1, aax])
                 if qa_lo > interior or qa_hi < -interior:
                     continue
-                if min(bloc[kb0, o1], bloc[kb1, o1]) > f1 + two_rs:
+                if min(bloc[kb0, o1], bloc[kb1, o1]) > f1 + reach:
                     continue
-                if max(bloc[kb0, o1], bloc[kb1, o1]) < f1 - two_rs:
+                if max(bloc[kb0, o1], bloc[kb1, o1]) < f1 - reach:
                     continue
-                if min(bloc[kb0, o2], bloc[kb1, o2]) > f2 + two_rs:
+                if min(bloc[kb0, o2], bloc[kb1, o2]) > f2 + reach:
                     continue
-                if max(bloc[kb0, o2], bloc[kb1, o2]) < f2 - two_rs:
+                if max(bloc[kb0, o2], bloc[kb1, o2]) < f2 - reach:
                     continue
                 # closest points of P(s) = P0 + s d1 (i's edge) and Q(t) = Q0 + t d2 (j's edge)
                 if aax == 0:
@@ -471,7 +537,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 dy = q01 + t * d21 - pa1
                 dz = q02 + t * d22 - pa2
                 d2 = dx * dx + dy * dy + dz * dz
-                if d2 >= two_rs * two_rs:
+                if d2 >= reach * reach:
                     continue
                 active |= 1 << 16
                 if d2 < 1e-30:
@@ -506,10 +572,13 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 cx = xi0 + R[i, 0, 0] * mx + R[i, 0, 1] * my + R[i, 0, 2] * mz
                 cy = xi1 + R[i, 1, 0] * mx + R[i, 1, 1] * my + R[i, 1, 2] * mz
                 cz = xi2 + R[i, 2, 0] * mx + R[i, 2, 1] * my + R[i, 2, 2] * mz
-                fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, w,
-                                               xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
-                                               xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
-                                               kn, gn, kt, gt, mu, dt, ehist, p, slot)
+                fx, fy, fz, en, pot = contact_force(nx, ny, nz, cx, cy, cz, delta, w,
+                                                    xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
+                                                    xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
+                                                    kn, gn, kt, gt, mu, dt, ehist, p, slot,
+                                                    inv_m, inv_i, inv_m, inv_i, smax_p)
+                if pot == 0.0:
+                    continue
                 fx, fy, fz = -fx, -fy, -fz
                 energy += en
                 fi0 += fx
@@ -526,7 +595,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 # The weight's own gradient: U = w(s) w(t) w_c(cos²) ½ k δ² with s, t the closest-point
                 # parameters of the two edge lines. -∇U adds forces and torques on both cubes so that
                 # the edge term conserves energy (and momentum) like the vertex terms. Frame of i.
-                qe = 0.5 * kn * delta * delta
+                qe = kn * pot
                 dws = fade_slope(s, u0, u1) * wt * wc * qe
                 dwt = ws * fade_slope(t, u0, u1) * wc * qe
                 dwc = ws * wt * fade_parallel_slope(cos2) * qe
@@ -618,17 +687,23 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
     gn, gt, mu = prm[P_GN_WALL], prm[P_GT_WALL], prm[P_MU_WALL]
     lx, ly = prm[P_LX], prm[P_LY]
     walls = prm[P_WALLS] > 0.5
+    smax = prm[P_ONSET]
+    inv_m, inv_i = 1.0 / prm[P_MASS], 1.0 / prm[P_INERTIA]
+    r_far = math.sqrt(3.0) * h + rs
     for i in range(c_lo, c_hi):
         x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
         v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
         w0, w1, w2 = omg[i, 0], omg[i, 1], omg[i, 2]
+        # as for cube pairs: the onset window this cube can need (the floor moves at vf along z)
+        u_bound = abs(v0) + abs(v1) + abs(v2 - vf) + r_far * (abs(w0) + abs(w1) + abs(w2))
+        smax_c = min(smax, 0.5 * dt * u_bound)
         f0 = f1 = f2 = 0.0
         t0 = t1 = t2 = 0.0
         energy = 0.0
         ovmax = wov[i]
         had = wact[i]
         active = 0
-        ex, ey, ez = ext[i, 0] + rs, ext[i, 1] + rs, ext[i, 2] + rs
+        ex, ey, ez = ext[i, 0] + rs + smax_c, ext[i, 1] + rs + smax_c, ext[i, 2] + rs + smax_c
         reach = 0  # planes the cube's bounding box touches
         if x2 - ez < zf:
             reach |= 1
@@ -690,18 +765,21 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
                     delta = rs - (ly - py)
                     ny = -1.0
                     cx, cy, cz = px, ly, pz
-                if delta <= 0.0:
+                if delta <= -smax_c:
                     if (had >> slot) & 1:
                         whist[i, slot, 0] = 0.0
                         whist[i, slot, 1] = 0.0
                         whist[i, slot, 2] = 0.0
                     continue
-                active |= 1 << slot
                 ovmax = max(ovmax, delta)
-                fx, fy, fz, en = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
-                                               cx, cy, cz, 0.0, 0.0, pv, 0.0, 0.0, 0.0,
-                                               x0, x1, x2, v0, v1, v2, w0, w1, w2,
-                                               kn, gn, kt, gt, mu, dt, whist, i, slot)
+                fx, fy, fz, en, pot = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                                                    cx, cy, cz, 0.0, 0.0, pv, 0.0, 0.0, 0.0,
+                                                    x0, x1, x2, v0, v1, v2, w0, w1, w2,
+                                                    kn, gn, kt, gt, mu, dt, whist, i, slot,
+                                                    0.0, 0.0, inv_m, inv_i, smax_c)
+                if pot == 0.0:
+                    continue
+                active |= 1 << slot
                 energy += en
                 f0 += fx
                 f1 += fy
