@@ -168,9 +168,9 @@ def test_dense_lattice_at_gamma_2_stays_crystalline(lattice_at_gamma_2):
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "borderline: cubes rock (tilt, not yaw) by 8–10.5° at some instants while hopping at Γ = 2; "
-    "benchmarks/lattice_rotation.py: seeds 0-3 reach 7.8, 10.5, 8.9, 9.4° at this step and 9.2, 9.4, "
-    "8.7, 9.2° at 2.5 µs (the lattice is chaotic: a build differing only in rounding is another "
+    "borderline: cubes rock (tilt, not yaw) by 9–10.4° at some instants while hopping at Γ = 2; "
+    "benchmarks/lattice_rotation.py: seeds 0-3 reach 8.9, 10.0, 9.1, 10.2° at this step and 9.7, 9.6, "
+    "10.0, 10.4° at 2.5 µs (the lattice is chaotic: a build differing only in rounding is another "
     "sample); the criterion holds without margin, so this may pass or fail"))
 def test_no_cube_of_the_lattice_at_gamma_2_rotates_more_than_10_degrees(lattice_at_gamma_2):
     _, _, frames = lattice_at_gamma_2
