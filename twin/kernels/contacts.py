@@ -24,7 +24,8 @@ linear spring switched on between two kicks makes the leapfrog gain or lose ~(dt
 energy at every contact's start and end (3e-3..8e-3 of the total over the energy test's ~600 contact
 episodes at the recommended step). Within ½|u|dt of contact (u the closing rate) the kick carries
 instead the spring's mean over its window along a straight path, so features up to that far apart
-(at most smax, ½ dt × the speed limit) are examined too; everywhere else the force is the plain one,
+are examined too (at most ½ dt × the fastest the pair's surfaces can close, an L1 bound from the
+cubes' velocities and spins, and ½ dt × the speed limit); everywhere else the force is the plain one,
 and the change vanishes as dt → 0.
 
 Separating-axis pre-test: the cores' 6 face axes and the line of centres, with a 2 r_s + smax margin,
@@ -67,7 +68,8 @@ from twin.kernels import (
 @numba.njit(cache=True)
 def onset_spring(delta, u, dt, smax):
     """Spring extension g (m) the step's kick should carry for an overlap δ (m) changing at the rate u
-    (m/s, positive while closing), and its potential per k_n, G (m², dG/dδ = g): g = δ, except within
+    (m/s, positive while closing), its potential per k_n, G (m², dG/dδ = g), and the fraction of the
+    window in contact (the dashpot's share). g = δ, except within
     s = ½|u|dt (at most smax) of contact, where it is the mean of max(δ', 0) over the kick's window
     [t - dt/2, t + dt/2] along a straight path, (δ + s)²/(4 s). The plain δ⁺ puts the spring's kink
     between two kicks and makes the leapfrog gain or lose ~(dt/t_c)³ of the impact energy at each
