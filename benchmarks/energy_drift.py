@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/energy_drift.py                 # dt = recommended / 1, 1.25, 1.5, 2, 3
     .venv/bin/python benchmarks/energy_drift.py --divisors 1 4
+    .venv/bin/python benchmarks/energy_drift.py --divisors 1 --seeds 0 1 2 3 4 5 6 7 8 9 10 11
 
 The scene of tests/test_twin_dynamics.py::test_energy_is_conserved_without_damping_and_friction
 (twin.accuracy_scenes.tumbling_box): 4 cubes tumbling in a closed 3.2 d box under gravity, ε = 1 and
@@ -10,7 +11,8 @@ The scene of tests/test_twin_dynamics.py::test_energy_is_conserved_without_dampi
 contact episodes (maximal runs of steps in which anything touches): the energy change of each
 episode, its length in steps and what touched (vertex–shape pair terms and how many at once,
 edge–edge crossings, vertex–wall contacts). The largest episodes say which contacts the integrator
-resolves worst.
+resolves worst. ``--seeds`` runs other starting states of the same scene (the test's is 3): the
+lattice of contacts is chaotic, so one state is one sample of the error.
 
 Writes benchmarks/results/energy_drift.json.
 """
@@ -36,8 +38,8 @@ from twin.engine import Simulation  # noqa: E402
 DURATION_S = 1.0
 
 
-def one(divisor: float) -> dict:
-    scene, state = tumbling_box()
+def one(divisor: float, seed: int) -> dict:
+    scene, state = tumbling_box(seed)
     still = QuenchProtocol((Segment(0.0, 60.0, DURATION_S),), quench_index=0)
     dt = Simulation(scene, still, initial=state).dt / divisor
     sim = Simulation(scene, still, initial=state, dt=dt, frame_interval_s=dt)
@@ -73,7 +75,7 @@ def one(divisor: float) -> dict:
     w0 = time.perf_counter()
     sim.run(until=DURATION_S)
     episodes.sort(key=lambda c: -abs(c["de_rel"]))
-    return {"divisor": divisor, "dt": dt, "episodes": len(episodes),
+    return {"divisor": divisor, "seed": seed, "dt": dt, "episodes": len(episodes),
             "worst_error_rel": max(abs(s["error_rel"]) for s in samples), "samples": samples,
             "largest_episodes": episodes[:10], "wall_s": time.perf_counter() - w0}
 
@@ -81,14 +83,16 @@ def one(divisor: float) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--divisors", type=float, nargs="+", default=[1, 1.25, 1.5, 2, 3])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[3])
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "energy_drift.json")
     args = ap.parse_args(argv)
     rows = []
-    for div in args.divisors:
-        r = one(div)
+    for div, seed in ((d, s) for d in args.divisors for s in args.seeds):
+        r = one(div, seed)
         rows.append(r)
-        print(f"dt = recommended/{div:g} = {r['dt']:.3g} s: worst |ΔE|/E {r['worst_error_rel']:.2e} over "
-              f"{DURATION_S:g} s, {r['episodes']} contact episodes; largest:", flush=True)
+        print(f"seed {seed}, dt = recommended/{div:g} = {r['dt']:.3g} s: worst |ΔE|/E "
+              f"{r['worst_error_rel']:.2e} over {DURATION_S:g} s, {r['episodes']} contact episodes; largest:",
+              flush=True)
         for c in r["largest_episodes"][:5]:
             what = ", ".join(x for x, on in (
                 (f"{c['vertex_terms_max']} vertex term(s)", c["vertex_terms_max"]),

@@ -56,13 +56,14 @@ OPEN_BOX_M = (1.0, 1.0)
 """Box of the single-cube scenes (no walls): wide enough that nothing reaches its edge."""
 
 
-def tumbling_box() -> tuple[Scene, CubeState]:
+def tumbling_box(seed: int = 3) -> tuple[Scene, CubeState]:
     """The energy-conservation scene (twin issue): 4 cubes tumbling in a closed 3.2 d box under gravity,
-    ε = 1 and μ = 0 everywhere, random velocities (≤ 0.3 m/s) and spins (≤ 40 rad/s) from seed 3."""
+    ε = 1 and μ = 0 everywhere, random velocities (≤ 0.3 m/s) and spins (≤ 40 rad/s) from ``seed``
+    (the test's is 3)."""
     d = Materials().side_m
     mat = Materials(restitution_wall=1.0, restitution_cube=1.0, friction_wall=0.0, friction_cube=0.0)
     scene = Scene(lattice=(2, 2), materials=mat, box_m=(3.2 * d, 3.2 * d))
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(seed)
     pos = [[1.0 * d, 1.0 * d, 1.0 * d], [2.2 * d, 1.0 * d, 1.2 * d], [1.0 * d, 2.2 * d, 1.4 * d],
            [2.2 * d, 2.2 * d, 1.6 * d]]
     state = cubes_at(pos, velocities=rng.uniform(-0.3, 0.3, (4, 3)),
