@@ -204,8 +204,6 @@ class Simulation:
         prm[K.P_REBUILD] = 0.5 * SKIN * m.side_m - SPEED_LIMIT_M_S * self.dt
         prm[K.P_VLIM] = SPEED_LIMIT_M_S
         prm[K.P_OVLIM] = OVERLAP_LIMIT * m.r_s
-        # the widest onset window a contact closing at the speed limit needs (kernels.contacts)
-        prm[K.P_ONSET] = 0.5 * SPEED_LIMIT_M_S * self.dt
         prm[K.P_FADE0] = 0.02
         prm[K.P_FADE1] = m.r_s / (2.0 * m.half_core)
         return prm

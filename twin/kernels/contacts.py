@@ -57,8 +57,8 @@ from twin.kernels import (
     P_MODEL,
     P_MU_CUBE,
     P_MU_WALL,
-    P_ONSET,
     P_RS,
+    P_VLIM,
     P_WALLS,
     WALL_SLOTS,
     bind_cache_to_sources,
@@ -287,7 +287,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     h = prm[P_H]
     rs = prm[P_RS]
     two_rs = 2.0 * rs
-    smax = prm[P_ONSET]
+    smax = 0.5 * prm[P_VLIM] * dt  # the widest onset window: a contact closing at the speed limit
     inv_m, inv_i = 1.0 / prm[P_MASS], 1.0 / prm[P_INERTIA]
     r_far = math.sqrt(3.0) * h + rs  # the farthest a surface point lies from the centre
     model = int(prm[P_MODEL])
@@ -689,7 +689,7 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
     gn, gt, mu = prm[P_GN_WALL], prm[P_GT_WALL], prm[P_MU_WALL]
     lx, ly = prm[P_LX], prm[P_LY]
     walls = prm[P_WALLS] > 0.5
-    smax = prm[P_ONSET]
+    smax = 0.5 * prm[P_VLIM] * dt  # the widest onset window: a contact closing at the speed limit
     inv_m, inv_i = 1.0 / prm[P_MASS], 1.0 / prm[P_INERTIA]
     r_far = math.sqrt(3.0) * h + rs
     for i in range(c_lo, c_hi):
