@@ -253,7 +253,9 @@ def cmd_knobs(args) -> list[dict]:
                                  "g1_peak": abs(got["g1_peak"] - ref["g1_peak"]) / ref["g1_peak"]}
                 rec.update({k: got[k] for k in ("steps", "wall_s", "dt", "rattle", "g1_peak")})
                 rec["cube_steps_per_s"] = got["steps"] * lat * lat / got["wall_s"]
-        except NumericalInstability as exc:
+        except (NumericalInstability, RuntimeError) as exc:
+            # RuntimeError: a scene that could not measure its observable (e.g. no take-off from rest
+            # when the cube chatters); recorded as failed, left out of the chart
             rec["failed"] = str(exc)
         print(f"{p['key']:32s} " + (rec.get("failed", "")[:60] or
               f"wall {rec['wall_s']:.2f} s  " + " ".join(f"{k}={v:.3g}" for k, v in rec["errors"].items())))

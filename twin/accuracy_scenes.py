@@ -216,7 +216,9 @@ def measure_plate(settings) -> SceneResult:
     period = 1.0 / PLATE_F_HZ
     tk, _ = flights(t, gap, bottom, TAKEOFF_WINDOW_S[0], min_gap_m=1e-7, min_contact_s=0.1 * period)
     if tk.size == 0:
-        raise RuntimeError(f"plate: the cube never left the floor at Γ = {GAMMA_TAKEOFF}")
+        raise RuntimeError(f"plate: no take-off from rest at Γ = {GAMMA_TAKEOFF} (none after a contact of "
+                           f"at least 0.1 period, from {TAKEOFF_WINDOW_S[0]} s): the cube never left the "
+                           f"floor, or it chattered without resting")
     omega = 2 * math.pi * PLATE_F_HZ
     phase = np.mod(omega * tk, 2 * math.pi)
     steps, wall = s1.steps, s1.wall_s
