@@ -47,10 +47,10 @@ def test_layer_needs_keep_the_calibrated_model_and_the_lattice_without_data(monk
 
 
 def test_measured_finite_size_answers_phi_s_on_a_smaller_lattice():
-    # Φ_s(1 s) at Γ = 4.25: 16 × 16 is within 6.4 % of 30 × 30, 10 × 10 is 18 % off
-    assert choose(SceneRequest(needs={"phi_s": 0.1}, lattice=30)).lattice == 16
-    assert choose(SceneRequest(needs={"phi_s": 0.05}, lattice=30)).lattice == 20
-    assert choose(SceneRequest(needs={"phi_s": 0.01}, lattice=30)).lattice == 30
+    # Φ_s(1 s) at Γ = 4.25: 10 × 10 is within 0.49 % of 30 × 30, 16 × 16 within 0.26 %, 20 × 20 0.39 %
+    assert choose(SceneRequest(needs={"phi_s": 0.01}, lattice=30)).lattice == 10
+    assert choose(SceneRequest(needs={"phi_s": 0.004}, lattice=30)).lattice == 16
+    assert choose(SceneRequest(needs={"phi_s": 0.002}, lattice=30)).lattice == 30
     assert choose(SceneRequest(needs={"tau_m": 0.5}, lattice=30)).lattice == 30
 
 

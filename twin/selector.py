@@ -30,14 +30,16 @@ PLATE_OBSERVABLES = ("gamma", "plate_accel")
 LAYER_OBSERVABLES = ("phi_s", "tau_m", "n_c", "g_r", "rattle")
 
 FINITE_SIZE: dict[int, dict[str, float]] = {
-    10: {"phi_s_rel_err": 0.18}, 16: {"phi_s_rel_err": 0.064}, 20: {"phi_s_rel_err": 0.040},
+    10: {"phi_s_rel_err": 0.0049}, 16: {"phi_s_rel_err": 0.0026}, 20: {"phi_s_rel_err": 0.0039},
     30: {"phi_s_rel_err": 0.0},
 }
 """Lattice side N → relative difference of an observable from the 30 × 30 lattice (the bench's).
-Measured by benchmarks/finite_size.py (2 seeds per lattice, standard preset): Φ_s (0.2 s running mean)
-1 s after a quench to Γ = 4.25 — 0.77, 0.88, 0.90, 0.94 for N = 10, 16, 20, 30; the seeds agree within
-0.04. Smaller layers hold a larger share of edge cubes, which do not count as solid. No lattice melted
-within 1 s, so there is no τ_m entry: a τ_m need keeps the requested lattice."""
+Measured by benchmarks/finite_size.py (2 seeds per lattice, standard preset, session 4): Φ_s (0.2 s
+running mean) 1 s after a quench to Γ = 4.25 — 0.9915, 0.9938, 0.9925, 0.9964 for N = 10, 16, 20, 30;
+the seeds of one lattice differ by up to 0.003, so these differences are at the seed scatter. (The
+first table, 0.77–0.94, was read with the observables before session 2's fixes, which counted crystal
+regions in flight as out of the layer.) No lattice melted within 1 s, so there is no τ_m entry: a
+τ_m need keeps the requested lattice."""
 
 
 class SelectionError(ValueError):
