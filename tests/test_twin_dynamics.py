@@ -146,34 +146,41 @@ def test_forced_large_step_raises_numerical_instability_in_the_dense_lattice():
     assert sim.t < 0.2
 
 
+DENSE_MARGIN = 0.1
+"""λ / d that gives a 10 × 10 layer the study's filling fraction, 0.98 (30 × 30 in a box 30.3 d wide)."""
+
+
 @pytest.fixture(scope="module")
-def lattice_at_gamma_2():
-    scene = Scene(lattice=(10, 10))
-    proto = QuenchProtocol.quench(1.68, 2.0, prep_s=0, f_hz=60, duration_s=2.0)
-    sim = Simulation(scene, proto, seed=0, frame_interval_s=0.05)
-    frames = []
-    sim.on_frame = frames.append
-    sim.run()
-    return scene, sim, frames
+def lattices_at_gamma_2():
+    """λ / d → (scene, simulation, frames) of the 10 × 10 layer after 2 s at Γ = 2."""
+    out = {}
+    for margin in (DENSE_MARGIN, 0.3):
+        scene = Scene(lattice=(10, 10), margin=margin)
+        proto = QuenchProtocol.quench(1.68, 2.0, prep_s=0, f_hz=60, duration_s=2.0)
+        sim = Simulation(scene, proto, seed=0, frame_interval_s=0.05)
+        frames = []
+        sim.on_frame = frames.append
+        sim.run()
+        out[margin] = scene, sim, frames
+    return out
 
 
-def test_dense_lattice_at_gamma_2_stays_crystalline(lattice_at_gamma_2):
-    scene, sim, frames = lattice_at_gamma_2
-    sites = scene.lattice_sites()
-    for fr in frames:
-        height = fr.positions[:, 2] - fr.floor_z
-        assert height.max() < 0.9 * D  # nobody climbed onto the layer
-        assert np.abs(fr.positions[:, :2] - sites[:, :2]).max() < 0.5 * D  # nobody left its site
-    assert sim.max_overlap_m < 0.005 * D
+def test_lattice_at_gamma_2_stays_crystalline(lattices_at_gamma_2):
+    for margin, (scene, sim, frames) in lattices_at_gamma_2.items():
+        sites = scene.lattice_sites()
+        for fr in frames:
+            height = fr.positions[:, 2] - fr.floor_z
+            assert height.max() < 0.9 * D, margin  # nobody climbed onto the layer
+            assert np.abs(fr.positions[:, :2] - sites[:, :2]).max() < 0.5 * D, margin  # nobody left its site
+        assert sim.max_overlap_m < 0.005 * D, margin
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "borderline: cubes rock (tilt, not yaw) by 9–10.4° at some instants while hopping at Γ = 2; "
-    "benchmarks/lattice_rotation.py: seeds 0-3 reach 8.9, 10.0, 9.1, 10.2° at this step and 9.7, 9.6, "
-    "10.0, 10.4° at 2.5 µs (the lattice is chaotic: a build differing only in rounding is another "
-    "sample); the criterion holds without margin, so this may pass or fail"))
-def test_no_cube_of_the_lattice_at_gamma_2_rotates_more_than_10_degrees(lattice_at_gamma_2):
-    _, _, frames = lattice_at_gamma_2
+def test_no_cube_of_the_dense_lattice_at_gamma_2_rotates_more_than_10_degrees(lattices_at_gamma_2):
+    """At the study's density. With the study's λ = 0.3 d a 10 × 10 layer fills only 94 % of its box
+    and its hopping cubes rock further: 8.9–10.2° (benchmarks/lattice_rotation.py, seeds 0–3, frames
+    every 50 ms; 9.6–10.4° at a quarter of the step), where at 98 % they stay within 3.7–4.5°
+    (3.7–4.2°) and the study's own 30 × 30 within 6.4–7.1° (seeds 0–2, every 10 ms)."""
+    _, _, frames = lattices_at_gamma_2[DENSE_MARGIN]
     for fr in frames:
         rotation = np.degrees(2 * np.arccos(np.clip(np.abs(fr.orientations[:, 0]), 0, 1)))
         assert rotation.max() < 10.0
