@@ -114,6 +114,27 @@ def test_rattling_crystal_stays_solid_but_tilted_or_turned_cubes_do_not(obs):
     assert not res.solid_mask[turned].any() and res.phi_s == pytest.approx(800 / 900)
 
 
+def test_a_row_slipped_by_half_a_site_is_slipped_not_solid_and_tilted_cubes_are_neither(obs):
+    """Row 15 of the lattice (fixed x) slides along y by half a site: its cubes stay upright and aligned
+    but their bonds to rows 14 and 16 point at ±27° and the square order is gone."""
+    xy = lattice_xy().reshape(30, 30, 2)
+    xy[15, :, 1] += 0.5 * D
+    xy = xy.reshape(900, 2)[xy.reshape(900, 2)[:, 1] < BOX - 0.5 * D]  # the one pushed into the wall leaves
+    n = len(xy)
+    row = np.flatnonzero(np.isclose(xy[:, 0], lattice_xy()[15 * 30, 0]))
+    res = obs.compute(make_frame(xy, np.zeros(n)))
+    assert not res.solid_mask[row].any()
+    assert res.slipped_mask[row].all()
+    assert not (res.slipped_mask & res.solid_mask).any()
+    # tilted by 45°: neither solid nor slipped
+    q = quat_z(np.zeros(n))
+    q[row] = [math.cos(math.pi / 8), math.sin(math.pi / 8), 0, 0]
+    res = obs.compute(make_frame(xy, np.zeros(n), q=q))
+    assert not res.slipped_mask[row].any() and not res.solid_mask[row].any()
+    # a perfect lattice has no slipped cube
+    assert not obs.compute(make_frame(lattice_xy(), np.zeros(900))).slipped_mask.any()
+
+
 @pytest.mark.parametrize("aligned", [False, True])
 def test_random_liquid_is_not_solid_and_its_g_tends_to_one(obs, aligned):
     """Random non-overlapping centres near jamming; with aligned=True every cube faces the walls, so

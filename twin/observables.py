@@ -46,6 +46,11 @@ Definitions (all thresholds are constructor parameters, in units of the cube sid
   θ is the cube's in-plane orientation. Random points already give |ψ₄| ≈ 0.45 with four neighbours,
   and |ψ₄| = 1 with a single one: hence the minimum bond count and the two orientation tests, which
   a liquid passes only by chance (1 in 3 each for random θ). Φ_s is the solid count over all cubes.
+* **slipped**: in the layer, upright and aligned with the lattice, yet not solid — its bonds are not
+  square (ψ₄ or the face-to-bond test fails, or too few bonds). With low cube–cube friction whole rows
+  slide along their neighbours by part of a site: each cube of such a row keeps its orientation but
+  sees its neighbours at ±25–30°. Φ_s counts them out of the crystal; ``slipped_mask`` tells them from
+  a liquid.
 * **g(r)**: see :func:`radial_distribution`.
 * **τ_m**: see :class:`MeltingDetector`.
 
@@ -167,6 +172,7 @@ class LayerResult:
     phi_s          solid fraction Φ_s (solid cubes / all cubes)
     n_above        cubes above ``escape_height`` and over another cube in this frame (no hysteresis)
     solid_mask     (N,) bool, cubes counted as crystalline
+    slipped_mask   (N,) bool, in-layer cubes upright and aligned with the lattice but not solid
     escaped_mask   (N,) bool, the same cubes as ``n_above``
     in_layer_mask  (N,) bool, centre at most ``layer_height`` above its local base (module docstring)
     height         (N,) centre height above the local base of the layer, m
@@ -181,6 +187,7 @@ class LayerResult:
     phi_s: float
     n_above: int
     solid_mask: np.ndarray
+    slipped_mask: np.ndarray
     escaped_mask: np.ndarray
     in_layer_mask: np.ndarray
     height: np.ndarray
@@ -281,21 +288,17 @@ class LayerObservables:
         mag = np.abs(psi4)
         # cos(arg ψ₄ − 4θ) = Re(ψ₄ e^{−4iθ}) / |ψ₄|
         faces_on_bonds = (psi4 * np.conj(own)).real >= self.cos_align_min * mag
-        solid = (
-            in_layer
-            & (cos_tilt >= self.cos_tilt_min)
-            & (nb >= self.min_bonds)
-            & (mag >= self.psi4_min)
-            & faces_on_bonds
-        )
+        upright_aligned = in_layer & (cos_tilt >= self.cos_tilt_min)
         if self.lattice_phase is not None:
-            solid &= (own * self.lattice_phase).real >= self.cos_align_min
+            upright_aligned &= (own * self.lattice_phase).real >= self.cos_align_min
+        solid = upright_aligned & (nb >= self.min_bonds) & (mag >= self.psi4_min) & faces_on_bonds
         r, g = _normalise_rdf(counts, pos.shape[0], self.r_max, self._w, self._h)
         return LayerResult(
             t_s=float(frame.t),
             phi_s=float(solid.sum()) / pos.shape[0],
             n_above=int(escaped.sum()),
             solid_mask=solid,
+            slipped_mask=upright_aligned & ~solid,
             escaped_mask=escaped,
             in_layer_mask=in_layer,
             height=height,
