@@ -2,8 +2,10 @@
 
 The limits a quench request is checked against, with why:
 
-- Γ (``gamma0``, ``gamma_f``): 0 ≤ Γ ≤ Γ_max = 6, the bench's safety ceiling (the quench procedure's
-  default Γ_max).
+- Γ (``gamma0``, ``gamma_f``): 0 ≤ Γ ≤ Γ_max = 6 for bench and paired runs, the bench's safety
+  ceiling (the quench procedure's default Γ_max). Twin runs and sweeps have no hardware to protect and
+  go to 12: the twin's defaults melt only at Γ_f ≈ 7–8 (docs/calibration.md), and at 12 the plate's
+  amplitude at 60 Hz is still 0.17 d.
 - Frequencies (``f0_hz``, ``f_hz``): 1 Hz ≤ f ≤ 1280 Hz. The generators allow 1 … 1500 Hz
   (``drivers.funcgen.GeneratorLimits``); the accelerometer's Γ windows need f below half its
   3200 Hz data rate, and the quench procedure keeps a margin: f ≤ 0.4 × 3200 Hz = 1280 Hz.
@@ -21,6 +23,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 GAMMA_MAX = 6.0
+TWIN_GAMMA_MAX = 12.0
 F_MIN_HZ = 1.0
 F_MAX_HZ = 1280.0  # 0.4 × the accelerometer's 3200 Hz rate (the procedure's aliasing margin), < 1500 Hz
 PREP_MAX_S = 600.0
@@ -56,10 +59,12 @@ class RunRequest(BaseModel):
         "examples": [{"kind": "twin", "gamma_f": 3.5, "duration": 2.0, "lattice": 6}]})
 
     kind: Literal["bench", "twin", "paired"]
-    gamma_f: float = Field(ge=0.0, le=GAMMA_MAX, allow_inf_nan=False,
-                           description=f"Γ after the quench, 0 ≤ Γ_f ≤ {GAMMA_MAX}")
-    gamma0: float = Field(default=1.68, ge=0.0, le=GAMMA_MAX, allow_inf_nan=False,
-                          description=f"Γ during preparation, 0 ≤ Γ₀ ≤ {GAMMA_MAX}")
+    gamma_f: float = Field(ge=0.0, le=TWIN_GAMMA_MAX, allow_inf_nan=False,
+                           description=f"Γ after the quench, 0 ≤ Γ_f ≤ {GAMMA_MAX:g} (bench, paired), "
+                                       f"≤ {TWIN_GAMMA_MAX:g} (twin)")
+    gamma0: float = Field(default=1.68, ge=0.0, le=TWIN_GAMMA_MAX, allow_inf_nan=False,
+                          description=f"Γ during preparation, 0 ≤ Γ₀ ≤ {GAMMA_MAX:g} (bench, paired), "
+                                      f"≤ {TWIN_GAMMA_MAX:g} (twin)")
     f0_hz: float = Field(default=125.0, ge=F_MIN_HZ, le=F_MAX_HZ, allow_inf_nan=False,
                          description=f"preparation frequency, Hz, {F_MIN_HZ} ≤ f ≤ {F_MAX_HZ}")
     f_hz: float | None = Field(default=None, ge=F_MIN_HZ, le=F_MAX_HZ, allow_inf_nan=False,
@@ -92,6 +97,9 @@ class RunRequest(BaseModel):
                 if getattr(self, name) <= 0:
                     raise ValueError(f"{name}: must be > 0 for bench and paired runs (a generator cannot be "
                                      f"tuned to Γ = 0); allowed 0 < Γ ≤ {GAMMA_MAX:g}")
+                if getattr(self, name) > GAMMA_MAX:
+                    raise ValueError(f"{name}: above the bench's safety ceiling for bench and paired runs; "
+                                     f"allowed 0 < Γ ≤ {GAMMA_MAX:g} (twin runs: ≤ {TWIN_GAMMA_MAX:g})")
         return self
 
     def resolved(self) -> dict:

@@ -56,7 +56,7 @@ from sqlalchemy.orm import Session
 
 from drivers.protocol import QuenchProtocol
 from server.database import utcnow
-from server.schemas import DURATION_MAX_S, F_MAX_HZ, F_MIN_HZ, GAMMA_MAX, LATTICE_MAX, LATTICE_MIN
+from server.schemas import DURATION_MAX_S, F_MAX_HZ, F_MIN_HZ, LATTICE_MAX, LATTICE_MIN, TWIN_GAMMA_MAX
 from server.store import Store
 from server.tables import Event, FrameRef, RdfSnapshot, Run, SeriesChunk
 
@@ -126,9 +126,9 @@ def check_gamma_f(values) -> tuple[float, ...]:
     out = sorted({round(float(v), 9) for v in values})
     if not out:
         raise SweepError("gamma_f: no values; give at least one Γ_f")
-    bad = [v for v in out if not (math.isfinite(v) and 0.0 < v <= GAMMA_MAX)]
+    bad = [v for v in out if not (math.isfinite(v) and 0.0 < v <= TWIN_GAMMA_MAX)]
     if bad:
-        raise SweepError(f"gamma_f: {bad[:5]} outside the allowed 0 < Γ_f ≤ {GAMMA_MAX:g}")
+        raise SweepError(f"gamma_f: {bad[:5]} outside the allowed 0 < Γ_f ≤ {TWIN_GAMMA_MAX:g}")
     return tuple(out)
 
 
@@ -190,8 +190,8 @@ class SweepSpec:
             v = getattr(self, name)
             if not (math.isfinite(v) and F_MIN_HZ <= v <= F_MAX_HZ):
                 raise SweepError(f"{name}={v!r}: allowed {F_MIN_HZ:g} … {F_MAX_HZ:g} Hz")
-        if not (math.isfinite(self.gamma0) and 0 <= self.gamma0 <= GAMMA_MAX):
-            raise SweepError(f"gamma0={self.gamma0!r}: allowed 0 … {GAMMA_MAX:g}")
+        if not (math.isfinite(self.gamma0) and 0 <= self.gamma0 <= TWIN_GAMMA_MAX):
+            raise SweepError(f"gamma0={self.gamma0!r}: allowed 0 … {TWIN_GAMMA_MAX:g}")
         if not (math.isfinite(self.prep_s) and 0 <= self.prep_s <= 600):
             raise SweepError(f"prep_s={self.prep_s!r}: allowed 0 … 600 s")
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**31):

@@ -33,7 +33,9 @@ def client(tmp_path):
 
 
 @pytest.mark.parametrize(("body", "field", "allowed"), [
-    ({"kind": "twin", "gamma_f": 7.0}, "gamma_f", "6"),
+    ({"kind": "twin", "gamma_f": 13.0}, "gamma_f", "12"),
+    ({"kind": "bench", "gamma_f": 7.0}, "gamma_f", "6"),
+    ({"kind": "paired", "gamma_f": 3.0, "gamma0": 6.5}, "gamma0", "6"),
     ({"kind": "twin", "gamma_f": -0.1}, "gamma_f", "0"),
     ({"kind": "bench", "gamma_f": 3.0, "gamma0": 9}, "gamma0", "6"),
     ({"kind": "bench", "gamma_f": 3.0, "f_hz": 1281}, "f_hz", "1280"),

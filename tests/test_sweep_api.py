@@ -22,7 +22,7 @@ def client(tmp_path):
 
 @pytest.mark.parametrize(("body", "says"), [
     ({"gamma_f": "4:3:0.1"}, "stop must not be below start"),
-    ({"gamma_f": [7.0]}, "0 < Γ_f ≤ 6"),
+    ({"gamma_f": [13.0]}, "0 < Γ_f ≤ 12"),
     ({"gamma_f": "3.5", "lattice": 1}, "lattice"),
     ({"gamma_f": "3.5", "preset": "turbo"}, "preset"),
     ({"gamma_f": "3.5", "materials": {"stiffness": 1.0}}, "stiffness"),

@@ -45,7 +45,7 @@ def test_range_includes_its_stop_and_rounds_away_float_noise():
     ("4.5:3.3:0.1", "stop must not be below start"),
     ("3.3:4.5", "three numbers"),
     ("a,b", "not numbers"),
-    ("3.0,7.0", "0 < Γ_f ≤ 6"),
+    ("3.0,13.0", "0 < Γ_f ≤ 12"),
     ("0:6:0.001", "at most"),
     ("", "empty"),
 ])

@@ -177,23 +177,23 @@ def _watch(pg, drop_when: str, timeout_s: float = COLD_START_S) -> list[dict]:
 
 def test_invalid_form_shows_the_services_message_next_to_the_field(service, page):
     page.goto(f"{service}/web/quench.html")
-    _fill_quench(page, "twin", {"gamma_f": "9", "lattice": "1"})
+    _fill_quench(page, "twin", {"gamma_f": "13", "lattice": "1"})
     page.click("#start")
     _give_token(page)  # the first control action asks for the token
     gamma_err = page.locator('[data-error-for="gamma_f"]')
     gamma_err.wait_for(state="visible")
     page.wait_for_function("document.querySelector('[data-error-for=\"gamma_f\"]').textContent.length > 0")
-    # the text is the service's: Γ_f ≤ 6 and lattice ≥ 2 (server/schemas.py)
-    assert "6" in gamma_err.inner_text()
+    # the text is the service's: a twin's Γ_f ≤ 12 and lattice ≥ 2 (server/schemas.py)
+    assert "12" in gamma_err.inner_text()
     assert "2" in page.inner_text('[data-error-for="lattice"]')
     assert page.get_attribute('[name="gamma_f"]', "aria-invalid") == "true"
     assert page.inner_text('[data-error-for="duration"]') == ""
     assert page.evaluate("sessionStorage.getItem('shakelab.token')") == TOKEN
     _shot(page, "quench-form-invalid")
     # kept for the session: a second submission does not ask again
-    page.fill('[name="gamma_f"]', "7")
+    page.fill('[name="gamma_f"]', "14")
     page.click("#start")
-    page.wait_for_function("document.querySelector('[data-error-for=\"gamma_f\"]').textContent.includes('7')")
+    page.wait_for_function("document.querySelector('[data-error-for=\"gamma_f\"]').textContent.includes('14')")
     assert not page.locator("#token-dialog").is_visible()
     assert page.url.endswith("/web/quench.html")
 

@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.auth import control
 from server.routes.common import store_of
-from server.schemas import DURATION_MAX_S, F_MAX_HZ, F_MIN_HZ, GAMMA_MAX, LATTICE_MAX, LATTICE_MIN
+from server.schemas import DURATION_MAX_S, F_MAX_HZ, F_MIN_HZ, LATTICE_MAX, LATTICE_MIN, TWIN_GAMMA_MAX
 
 router = APIRouter(prefix="/api/sweeps", tags=["sweeps"])
 
@@ -36,7 +36,7 @@ class SweepRequest(BaseModel):
         "examples": [{"gamma_f": "3.6:4.4:0.4", "realizations": 2, "lattice": 6, "duration": 1.0}]})
 
     gamma_f: str | list[float] = Field(description="start:stop:step (stop included), a,b,c, or a list; "
-                                                   f"0 < Γ_f ≤ {GAMMA_MAX:g}")
+                                                   f"0 < Γ_f ≤ {TWIN_GAMMA_MAX:g}")
     realizations: int = Field(default=5, ge=1, le=100, description="runs per Γ_f")
     lattice: int = Field(default=16, ge=LATTICE_MIN, le=LATTICE_MAX, description="cubes per side")
     model: str = Field(default="spherocube", description="spherocube or wireframe")
