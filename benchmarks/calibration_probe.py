@@ -1,4 +1,5 @@
-"""Calibration probe: which cube–cube contact parameter moves a layer at Γ_f = 4.25 towards melting.
+"""Calibration probe: which cube–cube contact parameter moves a quenched layer (Γ_f = 4.25 unless told)
+towards melting.
 
     .venv/bin/python benchmarks/calibration_probe.py --grid 0.3:0.47 0.6:0.47 0.9:0.47 0.3:0.235 \\
         0.6:0.235 0.9:0.235 --seeds 0 --duration 10
@@ -6,12 +7,17 @@
     .venv/bin/python benchmarks/calibration_probe.py --table     # the table of the results so far
     .venv/bin/python benchmarks/calibration_probe.py --markdown  # the same for docs/calibration.md
 
-Each point ``restitution:friction`` (twin.scene.Materials ``restitution_cube`` : ``friction_cube``;
-every other field at its default) × seed is one run of an N × N lattice (``--lattice``, default 10)
-with the standard preset, straight from the study's initial lattice to Γ_f = 4.25 at 60 Hz
-(``QuenchProtocol.quench(0, 4.25, prep_s=0, f_hz=60, duration_s=...)``), on ``threads=2``, cut at
-``--duration`` s of simulated time or as soon as the MeltingDetector (its defaults: Φ_s ≤ 0.2 held
-for 2 s) confirms τ_m.
+Each point ``restitution:friction[:k_n]`` (twin.scene.Materials ``restitution_cube`` : ``friction_cube``
+: ``k_n``; every other field at its default) × seed is one run of an N × N lattice (``--lattice``,
+default 10) with the standard preset (its step follows k_n), straight from the study's initial lattice
+to Γ_f (``--gamma-f``, default 4.25) at 60 Hz (``QuenchProtocol.quench(0, Γ_f, prep_s=0, f_hz=60,
+duration_s=...)``), on ``threads=2``, cut at ``--duration`` s of simulated time or as soon as the
+MeltingDetector (its defaults: Φ_s ≤ 0.2 held for 2 s) confirms τ_m.
+
+Not every cube Φ_s counts out of the crystal is liquid: with low cube–cube friction whole rows slip by
+part of a site along their neighbours and stay upright and aligned with the lattice, their bonds no
+longer square (ψ₄ < 0.7). Each frame also records ``n_slip``, the cubes the observables call slipped
+(twin.observables: in the layer, upright and aligned, not solid) — slipped rather than molten.
 
 Frames are taken every 1/29 s, deliberately *not* commensurate with the 60 Hz shaking (a 1/30 s
 frame interval is exactly two plate periods, so every frame would see the same phase of the
@@ -20,7 +26,9 @@ censored lower bound, τ_{N_c} for N_c = 1 … 6, wall time and the settings. Th
 mean Φ_s over the last 2 s of the run, a number that still moves when τ_m is censored.
 
 Results: benchmarks/results/calibration_probe.jsonl (one line per run, appended; a rerun skips the
-(restitution, friction, seed, duration, lattice) points already there). calibration_probe_v1.jsonl
+(restitution, friction, seed, duration, lattice) points already there). calibration_probe_v2.jsonl
+holds session 3's runs, on the engine before the spring's onset was averaged over the step
+(twin.kernels.contacts.onset_spring). calibration_probe_v1.jsonl
 holds the first runs, read with the observables before the local layer base and the "over another
 cube" escape test (twin/observables.py): their N_c counts cubes that jumped in place and regions of
 the layer in flight; ``--runs benchmarks/results/calibration_probe_v1.jsonl --markdown`` shows them.
@@ -56,23 +64,25 @@ TAIL_S = 2.0
 
 
 def key_of(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10,
-           model: str = "spherocube") -> str:
+           model: str = "spherocube", k_n: float = Materials.k_n, gamma_f: float = GAMMA_F) -> str:
     # the first runs were all 10 × 10 spherocubes and keyed without lattice or model
     size = "" if lattice == 10 else f":L{lattice}"
     shape = "" if model == "spherocube" else f":{model}"
-    return f"e{restitution:g}:mu{friction:g}:s{seed}:d{duration_s:g}{size}{shape}"
+    stiff = "" if k_n == Materials.k_n else f":k{k_n:g}"
+    shaking = "" if gamma_f == GAMMA_F else f":G{gamma_f:g}"
+    return f"e{restitution:g}:mu{friction:g}:s{seed}:d{duration_s:g}{size}{shape}{stiff}{shaking}"
 
 
 def one_run(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10,
-            model: str = "spherocube") -> dict:
-    mat = Materials(restitution_cube=restitution, friction_cube=friction)
+            model: str = "spherocube", k_n: float = Materials.k_n, gamma_f: float = GAMMA_F) -> dict:
+    mat = Materials(restitution_cube=restitution, friction_cube=friction, k_n=k_n)
     applied = apply_preset("standard", Scene(lattice=(lattice, lattice), materials=mat, model=model))
     scene = applied.scene
     d = scene.materials.side_m
     obs = LayerObservables(side=d, box=scene.box, r_max=min(3 * d, 0.999 * (min(scene.box) - d)))
     tracker = EscapeTracker(side=d)
     det = MeltingDetector()
-    t_list, phi, n_c = [], [], []
+    t_list, phi, n_c, n_slip = [], [], [], []
 
     def on_frame(f):
         r = obs.compute(f)
@@ -81,14 +91,15 @@ def one_run(restitution: float, friction: float, seed: int, duration_s: float, l
         t_list.append(t)
         phi.append(float(r.phi_s))
         n_c.append(int(tracker.n_c))
+        n_slip.append(int(r.slipped_mask.sum()))
         det.update(t, float(r.phi_s))
 
-    protocol = QuenchProtocol.quench(0.0, GAMMA_F, prep_s=0, f_hz=F_HZ, duration_s=duration_s)
+    protocol = QuenchProtocol.quench(0.0, gamma_f, prep_s=0, f_hz=F_HZ, duration_s=duration_s)
     sim = Simulation(scene, protocol, seed=seed, dt=applied.dt, threads=THREADS, frame_interval_s=FRAME_S,
                      on_frame=on_frame)
-    rec = {"key": key_of(restitution, friction, seed, duration_s, lattice, model),
+    rec = {"key": key_of(restitution, friction, seed, duration_s, lattice, model, k_n, gamma_f),
            "restitution_cube": restitution, "friction_cube": friction, "seed": seed, "lattice": lattice,
-           "model": model, "gamma_f": GAMMA_F, "f_hz": F_HZ,
+           "model": model, "gamma_f": gamma_f, "f_hz": F_HZ,
            "duration_s": duration_s, "frame_interval_s": FRAME_S, "threads": THREADS, "dt": applied.dt,
            "preset": "standard", "materials": asdict(scene.materials),
            "melting_detector": {"phi_liquid": det.phi_liquid, "phi_recover": det.phi_recover,
@@ -102,7 +113,7 @@ def one_run(restitution: float, friction: float, seed: int, duration_s: float, l
         rec["failed"] = str(exc)
     rec["wall_s"] = time.perf_counter() - w0
     rec["t_end_s"] = t_list[-1] if t_list else 0.0
-    rec["t"], rec["phi_s"], rec["n_c"] = t_list, phi, n_c
+    rec["t"], rec["phi_s"], rec["n_c"], rec["n_slip"] = t_list, phi, n_c, n_slip
     rec["tau_m"] = det.result(rec["t_end_s"]).to_dict()
     rec["tau_nc"] = {str(k): tracker.tau_nc(k) for k in range(1, 7)}
     return rec
@@ -114,32 +125,39 @@ def row_of(r: dict) -> dict:
     tail = phi[t >= t[-1] - TAIL_S] if t.size else phi
     tau = r["tau_m"]
     return {"restitution_cube": r["restitution_cube"], "friction_cube": r["friction_cube"], "seed": r["seed"],
-            "lattice": r["lattice"], "model": r.get("model", "spherocube"),
+            "lattice": r["lattice"], "model": r.get("model", "spherocube"), "k_n": r["materials"]["k_n"],
+            "gamma_f": r["gamma_f"],
             "t_end_s": round(r["t_end_s"], 3),
             "tau_m_s": tau["value_s"], "tau_m_lower_s": tau["lower_bound_s"],
             "phi_s_tail_mean": float(tail.mean()) if tail.size else None,
             "n_c_end": r["n_c"][-1] if r["n_c"] else None,
+            "n_slip_tail_mean": (float(np.asarray(r["n_slip"], float)[t >= t[-1] - TAIL_S].mean())
+                                 if r.get("n_slip") else None),
             "tau_nc": r["tau_nc"], "wall_s": round(r["wall_s"], 1), "failed": r.get("failed")}
 
 
 def sort_key(r: dict) -> tuple:
-    return (r["lattice"], r.get("model", "spherocube"), r["restitution_cube"], r["friction_cube"], r["seed"])
+    return (r["lattice"], r["gamma_f"], r.get("model", "spherocube"), r["materials"]["k_n"],
+            r["restitution_cube"], r["friction_cube"], r["seed"])
 
 
 def markdown_table(runs) -> str:
-    lines = ["| lattice | model | ε_cube | μ_m | seed | dt, µs | simulated, s | N_c at end | τ_1, s | τ_6, s "
-             "| Φ_s, last 2 s | τ_m, s | wall, s |", "|" + "---|" * 13]
+    lines = ["| lattice | Γ_f | model | k_n, N/m | ε_cube | μ_m | seed | dt, µs | simulated, s | N_c at end "
+             "| τ_1, s | τ_6, s | Φ_s, last 2 s | slipped, last 2 s | τ_m, s | wall, s |", "|" + "---|" * 16]
     for r in sorted(runs, key=sort_key):
         row = row_of(r)
         tau1, tau6 = row["tau_nc"]["1"], row["tau_nc"]["6"]
         tau = (f"{row['tau_m_s']:.2f}" if row["tau_m_s"] is not None
                else f"> {row['tau_m_lower_s']:.2f}")
+        slip = "-" if row["n_slip_tail_mean"] is None else f"{row['n_slip_tail_mean']:.0f}"
         lines.append(
-            f"| {r['lattice']} | {r.get('model', 'spherocube')} | {r['restitution_cube']:g} "
+            f"| {r['lattice']} | {r['gamma_f']:g} | {r.get('model', 'spherocube')} "
+            f"| {r['materials']['k_n']:.3g} "
+            f"| {r['restitution_cube']:g} "
             f"| {r['friction_cube']:g} | {r['seed']} "
             f"| {1e6 * r['dt']:g} | {row['t_end_s']:g} | {row['n_c_end']} "
             f"| {'-' if tau1 is None else f'{tau1:.2f}'} | {'-' if tau6 is None else f'{tau6:.2f}'} "
-            f"| {row['phi_s_tail_mean']:.2f} | {tau} | {row['wall_s']:.0f} |")
+            f"| {row['phi_s_tail_mean']:.2f} | {slip} | {tau} | {row['wall_s']:.0f} |")
     return "\n".join(lines)
 
 
@@ -149,17 +167,22 @@ def load(path: Path) -> dict:
     return {json.loads(line)["key"]: json.loads(line) for line in path.read_text().splitlines() if line}
 
 
-def parse_point(s: str) -> tuple[float, float]:
-    e, mu = s.split(":")
-    return float(e), float(mu)
+def parse_point(s: str) -> tuple[float, float, float]:
+    """``restitution:friction`` or ``restitution:friction:k_n`` (N/m; default Materials.k_n)."""
+    parts = s.split(":")
+    if len(parts) not in (2, 3):
+        raise SystemExit(f"calibration_probe: point {s!r}: need restitution:friction[:k_n]")
+    return float(parts[0]), float(parts[1]), float(parts[2]) if len(parts) == 3 else Materials.k_n
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--grid", nargs="+", default=["0.6:0.47"], help="points restitution:friction")
+    ap.add_argument("--grid", nargs="+", default=["0.6:0.47"],
+                    help="points restitution:friction[:k_n], k_n in N/m")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (at most)")
     ap.add_argument("--lattice", type=int, default=10, help="N of the N × N lattice")
+    ap.add_argument("--gamma-f", type=float, default=GAMMA_F, help="Γ_f of the quench")
     ap.add_argument("--model", default="spherocube", choices=["spherocube", "wireframe"],
                     help="cube shape (the study's own is wireframe)")
     ap.add_argument("--runs", type=Path, default=RUNS, help="the JSONL file of results (appended to)")
@@ -173,11 +196,11 @@ def main(argv=None) -> int:
     if not args.table:
         for seed in args.seeds:
             for point in args.grid:
-                e, mu = parse_point(point)
-                key = key_of(e, mu, seed, args.duration, args.lattice, args.model)
+                e, mu, k_n = parse_point(point)
+                key = key_of(e, mu, seed, args.duration, args.lattice, args.model, k_n, args.gamma_f)
                 if key in done:
                     continue
-                rec = one_run(e, mu, seed, args.duration, args.lattice, args.model)
+                rec = one_run(e, mu, seed, args.duration, args.lattice, args.model, k_n, args.gamma_f)
                 args.runs.parent.mkdir(parents=True, exist_ok=True)
                 with args.runs.open("a") as fh:
                     fh.write(json.dumps(rec) + "\n")
