@@ -1,13 +1,16 @@
-"""Finite size of the melting layer: Φ_s(t) and τ_m at Γ = 4.25 for N × N lattices, over seeds.
+"""Finite size of the melting layer: Φ_s(t) and τ_m after a quench (Γ_f = 4.25 unless told) for N × N
+lattices, over seeds.
 
     .venv/bin/python benchmarks/finite_size.py --lattices 10 16 20 30 --seeds 3 --duration 3
     .venv/bin/python benchmarks/finite_size.py --table           # the table from the results so far
     .venv/bin/python benchmarks/finite_size.py --ci              # 6 × 6, one seed, 0.3 s (< 1 min)
     .venv/bin/python benchmarks/finite_size.py --lattices 10 16 20 --seeds 2 --duration 20 \
         --material friction_cube=0.05                                # a material pair that melts
+    .venv/bin/python benchmarks/finite_size.py --lattices 10 16 20 30 --seeds 3 --duration 8 \
+        --gamma-f 8                                      # where the calibrated materials melt
 
 Each (lattice, seed) is one run with the standard preset from the study's initial lattice straight at
-Γ_f = 4.25 (60 Hz), cut at ``--duration`` s or when it has melted; ``--material FIELD=VALUE``
+Γ_f (``--gamma-f``, 60 Hz), cut at ``--duration`` s or when it has melted; ``--material FIELD=VALUE``
 overrides the calibrated materials (twin.scene.Materials). Per run: Φ_s every 20 ms, the
 half-melting time t½ (first time the 0.2 s running mean of Φ_s is ≤ 0.5), and τ_m from
 twin.observables.MeltingDetector with its defaults except ``hold_s`` = 0.5 s (the runs are short); a
@@ -50,8 +53,14 @@ def material_key(materials: dict) -> str:
     return "".join(f":{k}={v:g}" for k, v in sorted(materials.items()))
 
 
+def run_key(lattice: int, seed: int, duration_s: float, materials: dict, gamma_f: float) -> str:
+    # the first runs were all at Γ_f = 4.25 and keyed without it
+    shaking = "" if gamma_f == GAMMA_F else f":G{gamma_f:g}"
+    return f"{lattice}:{seed}:{duration_s}{material_key(materials)}{shaking}"
+
+
 def one_run(lattice: int, seed: int, duration_s: float, threads: int | None = None,
-            materials: dict | None = None) -> dict:
+            materials: dict | None = None, gamma_f: float = GAMMA_F) -> dict:
     materials = materials or {}
     applied = apply_preset("standard", Scene(lattice=(lattice, lattice), materials=Materials(**materials)))
     scene = applied.scene
@@ -66,10 +75,10 @@ def one_run(lattice: int, seed: int, duration_s: float, threads: int | None = No
         phi.append(float(r.phi_s))
         det.update(float(f.t), float(r.phi_s))
 
-    sim = Simulation(scene, QuenchProtocol.quench(0.0, GAMMA_F, prep_s=0, f_hz=60.0, duration_s=duration_s),
+    sim = Simulation(scene, QuenchProtocol.quench(0.0, gamma_f, prep_s=0, f_hz=60.0, duration_s=duration_s),
                      seed=seed, dt=applied.dt, threads=threads, frame_interval_s=FRAME_S, on_frame=on_frame)
-    rec = {"key": f"{lattice}:{seed}:{duration_s}{material_key(materials)}", "lattice": lattice,
-           "seed": seed, "gamma_f": GAMMA_F, "duration_s": duration_s, "dt": applied.dt,
+    rec = {"key": run_key(lattice, seed, duration_s, materials, gamma_f), "lattice": lattice,
+           "seed": seed, "gamma_f": gamma_f, "duration_s": duration_s, "dt": applied.dt,
            "materials": materials}
     w0 = time.perf_counter()
     try:
@@ -120,12 +129,17 @@ def table(recs: list[dict]) -> list[dict]:
                      "t_half_sem_s": float(np.std(halves, ddof=1) / math.sqrt(len(rs))) if len(rs) > 1
                      else None, "t_half_censored": cens, "tau_m_melted": len(melted),
                      "tau_m_mean_s": float(np.mean(melted)) if melted else None,
+                     "tau_m_sem_s": float(np.std(melted, ddof=1) / math.sqrt(len(melted)))
+                     if len(melted) > 1 else None,
                      "phi_s_end_mean": float(np.mean(phi_end)), "t_end_s": t_end,
                      "cube_steps_per_s": float(np.median([n * n * r["steps"] / r["wall_s"] for r in rs]))})
     big = rows[-1]
     for row in rows:
         row["t_half_rel_diff"] = abs(row["t_half_mean_s"] - big["t_half_mean_s"]) / big["t_half_mean_s"]
         row["phi_s_end_abs_diff"] = abs(row["phi_s_end_mean"] - big["phi_s_end_mean"])
+        every_run_melted = row["tau_m_melted"] == row["runs"] and big["tau_m_melted"] == big["runs"]
+        row["tau_m_rel_diff"] = (abs(row["tau_m_mean_s"] - big["tau_m_mean_s"]) / big["tau_m_mean_s"]
+                                 if every_run_melted else None)
     return rows
 
 
@@ -134,6 +148,7 @@ def main(argv=None) -> int:
     ap.add_argument("--lattices", type=int, nargs="+", default=[10, 16, 20, 30])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run")
+    ap.add_argument("--gamma-f", type=float, default=GAMMA_F, help="Γ_f of the quench")
     ap.add_argument("--table", action="store_true", help="only print the table of the results so far")
     ap.add_argument("--ci", action="store_true", help="6 × 6, one seed, 0.3 s; writes nothing")
     ap.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
@@ -157,10 +172,10 @@ def main(argv=None) -> int:
     if not args.table:
         for n in args.lattices:
             for seed in range(args.seeds):
-                key = f"{n}:{seed}:{args.duration}{material_key(materials)}"
+                key = run_key(n, seed, args.duration, materials, args.gamma_f)
                 if key in done:
                     continue
-                rec = one_run(n, seed, args.duration, materials=materials)
+                rec = one_run(n, seed, args.duration, materials=materials, gamma_f=args.gamma_f)
                 print(f"{n}×{n} seed {seed}: t½ {rec['t_half_s']}, τ_m {rec['tau_m']}, "
                       f"wall {rec['wall_s']:.0f} s", flush=True)
                 RESULTS.mkdir(parents=True, exist_ok=True)
@@ -168,11 +183,11 @@ def main(argv=None) -> int:
                     fh.write(json.dumps(rec) + "\n")
                 done[key] = rec
     rows = []
-    groups = {(r["duration_s"], material_key(r.get("materials", {}))) for r in done.values()}
-    for dur, mat in sorted(groups):
-        part = table([r for r in done.values()
-                      if r["duration_s"] == dur and material_key(r.get("materials", {})) == mat])
-        rows += [{**row, "materials": mat.lstrip(":")} for row in part]
+    groups = {(r["gamma_f"], r["duration_s"], material_key(r.get("materials", {}))) for r in done.values()}
+    for gamma_f, dur, mat in sorted(groups):
+        part = table([r for r in done.values() if r["gamma_f"] == gamma_f and r["duration_s"] == dur
+                      and material_key(r.get("materials", {})) == mat])
+        rows += [{**row, "gamma_f": gamma_f, "materials": mat.lstrip(":")} for row in part]
     (RESULTS / "finite_size_table.json").write_text(json.dumps(rows, indent=1))
     for r in rows:
         print(json.dumps(r))

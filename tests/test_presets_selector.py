@@ -46,12 +46,17 @@ def test_layer_needs_keep_the_calibrated_model_and_the_lattice_without_data(monk
     assert choose(SceneRequest(needs={"tau_m": 0.05}, lattice=30)).lattice == 30
 
 
-def test_measured_finite_size_answers_phi_s_on_a_smaller_lattice():
+def test_measured_finite_size_answers_phi_s_and_tau_m_on_a_smaller_lattice():
     # Φ_s(1 s) at Γ = 4.25: 10 × 10 is within 0.49 % of 30 × 30, 16 × 16 within 0.26 %, 20 × 20 0.39 %
     assert choose(SceneRequest(needs={"phi_s": 0.01}, lattice=30)).lattice == 10
     assert choose(SceneRequest(needs={"phi_s": 0.004}, lattice=30)).lattice == 16
     assert choose(SceneRequest(needs={"phi_s": 0.002}, lattice=30)).lattice == 30
-    assert choose(SceneRequest(needs={"tau_m": 0.5}, lattice=30)).lattice == 30
+    # τ_m at Γ_f = 8: 10 × 10 melts 43 % sooner than 30 × 30, 16 × 16 20 %, 20 × 20 22 %
+    assert choose(SceneRequest(needs={"tau_m": 0.5}, lattice=30)).lattice == 10
+    assert choose(SceneRequest(needs={"tau_m": 0.25}, lattice=30)).lattice == 16
+    assert choose(SceneRequest(needs={"tau_m": 0.1}, lattice=30)).lattice == 30
+    assert choose(SceneRequest(needs={"tau_m": 0.25, "phi_s": 0.003}, lattice=30)).lattice == 16
+    assert choose(SceneRequest(needs={"tau_m": 0.5, "phi_s": 0.003}, lattice=30)).lattice == 16
 
 
 def test_bad_requests_are_named():

@@ -10,9 +10,11 @@ absolute, relative or KS distance), plus:
 
 - plate observables (``gamma``, ``plate_accel``): answered by the plate-only scene (twin.plate_only), no
   particle engine at all, whatever the tolerance;
-- layer observables (``phi_s``, ``tau_m``, ``n_c``, ``g_r``, ``rattle``): their preset errors are not
-  measured per preset (benchmarks/speed_accuracy.py knobs measures rattling and g(r) for the knobs, not
-  for τ_m), so they get ``standard`` — the calibrated model — and the reason says so. The lattice is
+- layer observables (``phi_s``, ``tau_m``, ``n_c``, ``g_r``, ``rattle``): they get at least
+  ``standard`` — the calibrated model — and the reason says so. Their per-preset errors come from
+  10 × 10 layers over seeds (benchmarks/layer_accuracy.py), not from the scenes 1–3 the stated errors
+  are: at Γ_f = 8 ``draft`` melts 37 % too early (τ_m outside the sampling error), ``standard`` is
+  within it (docs/speed_accuracy.md, scene 5). The lattice is
   the smallest one of the finite-size table (``FINITE_SIZE``) whose τ_m and Φ_s agree with the
   30 × 30 lattice's within the tolerance; without such data the requested lattice is kept.
 
@@ -30,16 +32,22 @@ PLATE_OBSERVABLES = ("gamma", "plate_accel")
 LAYER_OBSERVABLES = ("phi_s", "tau_m", "n_c", "g_r", "rattle")
 
 FINITE_SIZE: dict[int, dict[str, float]] = {
-    10: {"phi_s_rel_err": 0.0049}, 16: {"phi_s_rel_err": 0.0026}, 20: {"phi_s_rel_err": 0.0039},
-    30: {"phi_s_rel_err": 0.0},
+    10: {"phi_s_rel_err": 0.0049, "tau_m_rel_err": 0.43},
+    16: {"phi_s_rel_err": 0.0026, "tau_m_rel_err": 0.20},
+    20: {"phi_s_rel_err": 0.0039, "tau_m_rel_err": 0.22},
+    30: {"phi_s_rel_err": 0.0, "tau_m_rel_err": 0.0},
 }
 """Lattice side N → relative difference of an observable from the 30 × 30 lattice (the bench's).
-Measured by benchmarks/finite_size.py (2 seeds per lattice, standard preset, session 4): Φ_s (0.2 s
-running mean) 1 s after a quench to Γ = 4.25 — 0.9915, 0.9938, 0.9925, 0.9964 for N = 10, 16, 20, 30;
-the seeds of one lattice differ by up to 0.003, so these differences are at the seed scatter. (The
-first table, 0.77–0.94, was read with the observables before session 2's fixes, which counted crystal
-regions in flight as out of the layer.) No lattice melted within 1 s, so there is no τ_m entry: a
-τ_m need keeps the requested lattice."""
+Measured by benchmarks/finite_size.py, standard preset:
+
+- Φ_s (0.2 s running mean) 1 s after a quench to Γ = 4.25, 2 seeds per lattice (session 4): 0.9915,
+  0.9938, 0.9925, 0.9964 for N = 10, 16, 20, 30; the seeds of one lattice differ by up to 0.003, so
+  these differences are at the seed scatter. (The first table, 0.77–0.94, was read with the
+  observables before session 2's fixes, which counted crystal regions in flight as out of the layer.)
+- τ_m (MeltingDetector, hold 0.5 s) after a quench to Γ_f = 8, where the calibrated materials melt
+  (they do not at 4.25), 3 seeds per lattice (session 5): 2.10 ± 0.12, 2.93 ± 0.38, 2.87 ± 0.47,
+  3.69 ± 0.02 s for N = 10, 16, 20, 30 (mean ± standard error). Smaller layers melt sooner; the 16
+  and 20 entries carry a sampling error of about ±0.12 of their own."""
 
 
 class SelectionError(ValueError):
