@@ -21,7 +21,7 @@ their mean and standard error, and against the reference's: the difference of th
 combined standard error and the two-sample Kolmogorov–Smirnov p-value (both only when no run of either
 is censored). The calibrated defaults do not melt at Γ_f = 4.25 (docs/calibration.md); they do at 8,
 
-    .venv/bin/python benchmarks/layer_accuracy.py --gamma 8 --seeds 0 1 2 3 4 5 6 7 --duration 6
+    .venv/bin/python benchmarks/layer_accuracy.py --gamma 8 --seeds 0 1 2 3 4 5 6 7 8 9 10 11 --duration 6
 
 The crystal is chaotic: two seeds of one preset differ as much as two presets may. So the table gives,
 per observable, each preset's relative difference from the reference preset (same seed), next to the
