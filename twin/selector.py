@@ -11,12 +11,12 @@ absolute, relative or KS distance), plus:
 - plate observables (``gamma``, ``plate_accel``): answered by the plate-only scene (twin.plate_only), no
   particle engine at all, whatever the tolerance;
 - layer observables (``phi_s``, ``tau_m``, ``n_c``, ``g_r``, ``rattle``): they get at least
-  ``standard`` — the calibrated model — and the reason says so. Their per-preset errors come from
-  10 × 10 layers over seeds (benchmarks/layer_accuracy.py), not from the scenes 1–3 the stated errors
-  are: at Γ_f = 8 ``draft`` melts 37 % too early (τ_m outside the sampling error), ``standard`` is
-  within it (docs/speed_accuracy.md, scene 5). The lattice is
-  the smallest one of the finite-size table (``FINITE_SIZE``) whose τ_m and Φ_s agree with the
-  30 × 30 lattice's within the tolerance; without such data the requested lattice is kept.
+  ``standard`` — the calibrated model — and the reason says so. Their per-preset errors are measured
+  on 10 × 10 layers over seeds (benchmarks/layer_accuracy.py), not among the presets' stated errors
+  (scenes 1–3): at Γ_f = 8 ``draft`` melts 37 % too early (τ_m outside the sampling error) and
+  ``standard`` is within the sampling error of ``reference`` (docs/speed_accuracy.md, scene 5). The
+  lattice is the smallest one of the finite-size table (``FINITE_SIZE``) whose τ_m and Φ_s agree with
+  the 30 × 30 lattice's within the tolerance; without such data the requested lattice is kept.
 
 Presets are tried cheapest first (twin.presets.PRESETS order); the reason names the binding need.
 """
