@@ -37,6 +37,7 @@ the layer in flight; ``--runs benchmarks/results/calibration_probe_v1.jsonl --ma
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -49,6 +50,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from drivers.protocol import QuenchProtocol  # noqa: E402
+from server.commands.sweep import parse_materials  # noqa: E402
 from twin.engine import NumericalInstability, Simulation  # noqa: E402
 from twin.observables import EscapeTracker, LayerObservables, MeltingDetector  # noqa: E402
 from twin.presets import apply_preset  # noqa: E402
@@ -64,18 +66,21 @@ TAIL_S = 2.0
 
 
 def key_of(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10,
-           model: str = "spherocube", k_n: float = Materials.k_n, gamma_f: float = GAMMA_F) -> str:
+           model: str = "spherocube", k_n: float = Materials.k_n, gamma_f: float = GAMMA_F,
+           others: dict | None = None) -> str:
     # the first runs were all 10 × 10 spherocubes and keyed without lattice or model
     size = "" if lattice == 10 else f":L{lattice}"
     shape = "" if model == "spherocube" else f":{model}"
     stiff = "" if k_n == Materials.k_n else f":k{k_n:g}"
     shaking = "" if gamma_f == GAMMA_F else f":G{gamma_f:g}"
-    return f"e{restitution:g}:mu{friction:g}:s{seed}:d{duration_s:g}{size}{shape}{stiff}{shaking}"
+    rest = "".join(f":{k}={v:g}" for k, v in sorted((others or {}).items()))
+    return f"e{restitution:g}:mu{friction:g}:s{seed}:d{duration_s:g}{size}{shape}{stiff}{shaking}{rest}"
 
 
 def one_run(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10,
-            model: str = "spherocube", k_n: float = Materials.k_n, gamma_f: float = GAMMA_F) -> dict:
-    mat = Materials(restitution_cube=restitution, friction_cube=friction, k_n=k_n)
+            model: str = "spherocube", k_n: float = Materials.k_n, gamma_f: float = GAMMA_F,
+            others: dict | None = None) -> dict:
+    mat = Materials(restitution_cube=restitution, friction_cube=friction, k_n=k_n, **(others or {}))
     applied = apply_preset("standard", Scene(lattice=(lattice, lattice), materials=mat, model=model))
     scene = applied.scene
     d = scene.materials.side_m
@@ -97,7 +102,7 @@ def one_run(restitution: float, friction: float, seed: int, duration_s: float, l
     protocol = QuenchProtocol.quench(0.0, gamma_f, prep_s=0, f_hz=F_HZ, duration_s=duration_s)
     sim = Simulation(scene, protocol, seed=seed, dt=applied.dt, threads=THREADS, frame_interval_s=FRAME_S,
                      on_frame=on_frame)
-    rec = {"key": key_of(restitution, friction, seed, duration_s, lattice, model, k_n, gamma_f),
+    rec = {"key": key_of(restitution, friction, seed, duration_s, lattice, model, k_n, gamma_f, others),
            "restitution_cube": restitution, "friction_cube": friction, "seed": seed, "lattice": lattice,
            "model": model, "gamma_f": gamma_f, "f_hz": F_HZ,
            "duration_s": duration_s, "frame_interval_s": FRAME_S, "threads": THREADS, "dt": applied.dt,
@@ -141,6 +146,14 @@ def sort_key(r: dict) -> tuple:
             r["restitution_cube"], r["friction_cube"], r["seed"])
 
 
+def model_of(r: dict) -> str:
+    """The shape model, and any Materials field other than ε, μ_m and k_n that differs from default."""
+    default = dataclasses.asdict(Materials())
+    others = [f"{k} = {v:g}" for k, v in r["materials"].items()
+              if k not in ("restitution_cube", "friction_cube", "k_n") and v != default[k]]
+    return ", ".join([r.get("model", "spherocube"), *others])
+
+
 def markdown_table(runs) -> str:
     lines = ["| lattice | Γ_f | model | k_n, N/m | ε_cube | μ_m | seed | dt, µs | simulated, s | N_c at end "
              "| τ_1, s | τ_6, s | Φ_s, last 2 s | slipped, last 2 s | τ_m, s | wall, s |", "|" + "---|" * 16]
@@ -151,7 +164,7 @@ def markdown_table(runs) -> str:
                else f"> {row['tau_m_lower_s']:.2f}")
         slip = "-" if row["n_slip_tail_mean"] is None else f"{row['n_slip_tail_mean']:.0f}"
         lines.append(
-            f"| {r['lattice']} | {r['gamma_f']:g} | {r.get('model', 'spherocube')} "
+            f"| {r['lattice']} | {r['gamma_f']:g} | {model_of(r)} "
             f"| {r['materials']['k_n']:.3g} "
             f"| {r['restitution_cube']:g} "
             f"| {r['friction_cube']:g} | {r['seed']} "
@@ -183,12 +196,22 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (at most)")
     ap.add_argument("--lattice", type=int, default=10, help="N of the N × N lattice")
     ap.add_argument("--gamma-f", type=float, default=GAMMA_F, help="Γ_f of the quench")
+    ap.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
+                    help="another twin.scene.Materials field for every point, e.g. friction_wall=0.35")
     ap.add_argument("--model", default="spherocube", choices=["spherocube", "wireframe"],
                     help="cube shape (the study's own is wireframe)")
     ap.add_argument("--runs", type=Path, default=RUNS, help="the JSONL file of results (appended to)")
     ap.add_argument("--table", action="store_true", help="only print the table of the results so far")
     ap.add_argument("--markdown", action="store_true", help="that table in Markdown")
     args = ap.parse_args(argv)
+    try:
+        others = parse_materials(args.material)
+    except ValueError as exc:
+        ap.error(str(exc))
+    fields = {f.name for f in dataclasses.fields(Materials)} - {"restitution_cube", "friction_cube", "k_n"}
+    if set(others) - fields:
+        ap.error(f"--material {', '.join(sorted(set(others) - fields))}: not allowed here (allowed: "
+                 f"{', '.join(sorted(fields))}; ε, μ_m and k_n go in the points)")
     done = load(args.runs)
     if args.markdown:
         print(markdown_table(done.values()))
@@ -197,10 +220,10 @@ def main(argv=None) -> int:
         for seed in args.seeds:
             for point in args.grid:
                 e, mu, k_n = parse_point(point)
-                key = key_of(e, mu, seed, args.duration, args.lattice, args.model, k_n, args.gamma_f)
+                key = key_of(e, mu, seed, args.duration, args.lattice, args.model, k_n, args.gamma_f, others)
                 if key in done:
                     continue
-                rec = one_run(e, mu, seed, args.duration, args.lattice, args.model, k_n, args.gamma_f)
+                rec = one_run(e, mu, seed, args.duration, args.lattice, args.model, k_n, args.gamma_f, others)
                 args.runs.parent.mkdir(parents=True, exist_ok=True)
                 with args.runs.open("a") as fh:
                     fh.write(json.dumps(rec) + "\n")
