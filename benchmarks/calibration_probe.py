@@ -37,7 +37,6 @@ the layer in flight; ``--runs benchmarks/results/calibration_probe_v1.jsonl --ma
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -148,7 +147,7 @@ def sort_key(r: dict) -> tuple:
 
 def model_of(r: dict) -> str:
     """The shape model, and any Materials field other than ε, μ_m and k_n that differs from default."""
-    default = dataclasses.asdict(Materials())
+    default = asdict(Materials())
     others = [f"{k} = {v:g}" for k, v in r["materials"].items()
               if k not in ("restitution_cube", "friction_cube", "k_n") and v != default[k]]
     return ", ".join([r.get("model", "spherocube"), *others])
@@ -197,7 +196,8 @@ def main(argv=None) -> int:
     ap.add_argument("--lattice", type=int, default=10, help="N of the N × N lattice")
     ap.add_argument("--gamma-f", type=float, default=GAMMA_F, help="Γ_f of the quench")
     ap.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
-                    help="another twin.scene.Materials field for every point, e.g. friction_wall=0.35")
+                    help="another twin.scene.Materials field for every point, e.g. friction_wall=0.35 "
+                         "(ε, μ_m and k_n go in the points)")
     ap.add_argument("--model", default="spherocube", choices=["spherocube", "wireframe"],
                     help="cube shape (the study's own is wireframe)")
     ap.add_argument("--runs", type=Path, default=RUNS, help="the JSONL file of results (appended to)")
@@ -205,13 +205,9 @@ def main(argv=None) -> int:
     ap.add_argument("--markdown", action="store_true", help="that table in Markdown")
     args = ap.parse_args(argv)
     try:
-        others = parse_materials(args.material)
+        others = parse_materials(args.material, exclude=("restitution_cube", "friction_cube", "k_n"))
     except ValueError as exc:
         ap.error(str(exc))
-    fields = {f.name for f in dataclasses.fields(Materials)} - {"restitution_cube", "friction_cube", "k_n"}
-    if set(others) - fields:
-        ap.error(f"--material {', '.join(sorted(set(others) - fields))}: not allowed here (allowed: "
-                 f"{', '.join(sorted(fields))}; ε, μ_m and k_n go in the points)")
     done = load(args.runs)
     if args.markdown:
         print(markdown_table(done.values()))

@@ -23,7 +23,6 @@ Results: benchmarks/results/finite_size.jsonl (one line per run, appended; a rer
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -158,10 +157,6 @@ def main(argv=None) -> int:
         materials = parse_materials(args.material)
     except ValueError as exc:
         ap.error(str(exc))
-    unknown = set(materials) - {f.name for f in dataclasses.fields(Materials)}
-    if unknown:
-        ap.error(f"--material {', '.join(sorted(unknown))}: not a field of twin.scene.Materials "
-                 f"(allowed: {', '.join(f.name for f in dataclasses.fields(Materials))})")
     if args.ci:
         rec = one_run(6, 0, 0.3)
         print(json.dumps({k: rec[k] for k in ("lattice", "t_half_s", "tau_m", "wall_s")}))

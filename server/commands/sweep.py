@@ -50,13 +50,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def parse_materials(items: list[str]) -> dict:
-    """``--material FIELD=VALUE`` items as the twin.scene.Materials overrides they name."""
+def parse_materials(items: list[str], exclude: tuple[str, ...] = ()) -> dict:
+    """``--material FIELD=VALUE`` items as the twin.scene.Materials overrides they name; a FIELD that is
+    not a Materials field, or is one of ``exclude``, is refused with the allowed ones."""
+    from twin.scene import Materials  # lazy: the command line starts without the twin
+
+    allowed = sorted(set(Materials.__dataclass_fields__) - set(exclude))
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise ValueError(f"--material {item!r}: write FIELD=VALUE, e.g. friction_cube=0.235")
+        if key.strip() not in allowed:
+            raise ValueError(f"--material {item!r}: {key.strip()!r} is not a twin.scene.Materials field "
+                             f"that can be set here; allowed: {', '.join(allowed)}")
         try:
             out[key.strip()] = json.loads(value)
         except ValueError:
