@@ -84,6 +84,24 @@ def onset_spring(delta, u, dt, smax):
 
 
 @numba.njit(cache=True)
+def onset_limits(prm, dt):
+    """What the onset windows of one step need: the widest window (m; a contact closing at the speed
+    limit), the cube's inverse mass (1/kg) and inverse moment of inertia (1/(kg m²)), and the farthest
+    a surface point lies from the cube's centre (m)."""
+    return (0.5 * prm[P_VLIM] * dt, 1.0 / prm[P_MASS], 1.0 / prm[P_INERTIA],
+            math.sqrt(3.0) * prm[P_H] + prm[P_RS])
+
+
+@numba.njit(cache=True)
+def onset_reach(speed_l1, spin_l1, r_far, dt, smax):
+    """The onset window a contact can need, m: half a step at the fastest its surfaces can close — an L1
+    bound from the relative velocity (speed_l1, m/s) and the spins (spin_l1, rad/s) — and at most smax.
+    A resting lattice's 5 µm gaps stay outside it, so face neighbours' near vertices are not examined
+    every step."""
+    return min(smax, 0.5 * dt * (speed_l1 + r_far * spin_l1))
+
+
+@numba.njit(cache=True)
 def contact_force(nx, ny, nz, cx, cy, cz, delta, w,
                   xa0, xa1, xa2, va0, va1, va2, wa0, wa1, wa2,
                   xb0, xb1, xb2, vb0, vb1, vb2, wb0, wb1, wb2,
@@ -287,9 +305,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     h = prm[P_H]
     rs = prm[P_RS]
     two_rs = 2.0 * rs
-    smax = 0.5 * prm[P_VLIM] * dt  # the widest onset window: a contact closing at the speed limit
-    inv_m, inv_i = 1.0 / prm[P_MASS], 1.0 / prm[P_INERTIA]
-    r_far = math.sqrt(3.0) * h + rs  # the farthest a surface point lies from the centre
+    smax, inv_m, inv_i, r_far = onset_limits(prm, dt)
     model = int(prm[P_MODEL])
     kn, kt = prm[P_KN], prm[P_KT]
     gn, gt, mu = prm[P_GN_CUBE], prm[P_GT_CUBE], prm[P_MU_CUBE]
@@ -307,13 +323,10 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                      or abs(c1) > ext[i, 1] + ext[j, 1] + reach
                      or abs(c2) > ext[i, 2] + ext[j, 2] + reach)
         if not separated:
-            # the onset window this pair can need: half a step at the fastest its surfaces can close
-            # (an L1 bound, no square roots). A resting lattice's 5 µm gaps stay outside it, so its
-            # face neighbours' near vertices are not examined every step.
-            u_bound = (abs(vel[j, 0] - vel[i, 0]) + abs(vel[j, 1] - vel[i, 1]) + abs(vel[j, 2] - vel[i, 2])
-                       + r_far * (abs(omg[i, 0]) + abs(omg[i, 1]) + abs(omg[i, 2])
-                                  + abs(omg[j, 0]) + abs(omg[j, 1]) + abs(omg[j, 2])))
-            smax_p = min(smax, 0.5 * dt * u_bound)
+            smax_p = onset_reach(abs(vel[j, 0] - vel[i, 0]) + abs(vel[j, 1] - vel[i, 1])
+                                 + abs(vel[j, 2] - vel[i, 2]),
+                                 abs(omg[i, 0]) + abs(omg[i, 1]) + abs(omg[i, 2])
+                                 + abs(omg[j, 0]) + abs(omg[j, 1]) + abs(omg[j, 2]), r_far, dt, smax)
             reach = two_rs + smax_p
             for a in range(3):
                 for b in range(3):
@@ -689,16 +702,13 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
     gn, gt, mu = prm[P_GN_WALL], prm[P_GT_WALL], prm[P_MU_WALL]
     lx, ly = prm[P_LX], prm[P_LY]
     walls = prm[P_WALLS] > 0.5
-    smax = 0.5 * prm[P_VLIM] * dt  # the widest onset window: a contact closing at the speed limit
-    inv_m, inv_i = 1.0 / prm[P_MASS], 1.0 / prm[P_INERTIA]
-    r_far = math.sqrt(3.0) * h + rs
+    smax, inv_m, inv_i, r_far = onset_limits(prm, dt)
     for i in range(c_lo, c_hi):
         x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
         v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
         w0, w1, w2 = omg[i, 0], omg[i, 1], omg[i, 2]
-        # as for cube pairs: the onset window this cube can need (the floor moves at vf along z)
-        u_bound = abs(v0) + abs(v1) + abs(v2 - vf) + r_far * (abs(w0) + abs(w1) + abs(w2))
-        smax_c = min(smax, 0.5 * dt * u_bound)
+        # the floor moves at vf along z; walls stand still
+        smax_c = onset_reach(abs(v0) + abs(v1) + abs(v2 - vf), abs(w0) + abs(w1) + abs(w2), r_far, dt, smax)
         f0 = f1 = f2 = 0.0
         t0 = t1 = t2 = 0.0
         energy = 0.0
