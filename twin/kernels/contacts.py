@@ -26,7 +26,11 @@ episodes at the recommended step). Within ½|u|dt of contact (u the closing rate
 instead the spring's mean over its window along a straight path, so features up to that far apart
 are examined too (at most ½ dt × the fastest the pair's surfaces can close, an L1 bound from the
 cubes' velocities and spins, and ½ dt × the speed limit); everywhere else the force is the plain one,
-and the change vanishes as dt → 0.
+and the change vanishes as dt → 0. The window needs the closing rate at the kick, half a step after
+the velocities the forces see: each contact first advances it by its own force, then a second pass
+over the contacts near their onset advances it by all the forces of the pair (or of the cube on the
+planes, with gravity) from the first pass (window_change) — where several contacts act at once the
+own force alone misses the others' push, and that lost energy systematically.
 
 Separating-axis pre-test: the cores' 6 face axes and the line of centres, with a 2 r_s + smax margin,
 reject pairs that cannot touch before any vertex is examined.
@@ -47,6 +51,9 @@ from twin.kernels import (
     P_GN_WALL,
     P_GT_CUBE,
     P_GT_WALL,
+    P_GX,
+    P_GY,
+    P_GZ,
     P_H,
     P_INERTIA,
     P_KN,
@@ -60,6 +67,7 @@ from twin.kernels import (
     P_RS,
     P_VLIM,
     P_WALLS,
+    VERTEX_SLOTS,
     WALL_SLOTS,
     bind_cache_to_sources,
 )
@@ -110,7 +118,8 @@ def contact_force(nx, ny, nz, cx, cy, cz, delta, w,
     (m; down to -smax: the spring's onset, see onset_spring) and weight w; updates the tangential
     spring hist[p, s] (m). ima, imb are the inverse masses (1/kg), iia, iib the inverse moments of
     inertia (1/(kg m²)) of a and b (0 for a plane). Returns (F_x, F_y, F_z, elastic energy J, the
-    normal spring's potential per k_n G, m², for the edge terms' weight gradient)."""
+    normal spring's potential per k_n G, m², for the edge terms' weight gradient, the normal force's
+    magnitude N and the normal relative velocity m/s, for window_change)."""
     rbx, rby, rbz = cx - xb0, cy - xb1, cz - xb2
     rax, ray, raz = cx - xa0, cy - xa1, cz - xa2
     gx = (vb0 + wb1 * rbz - wb2 * rby) - (va0 + wa1 * raz - wa2 * ray)
@@ -133,7 +142,7 @@ def contact_force(nx, ny, nz, cx, cy, cz, delta, w,
         hist[p, s, 1] = 0.0
         hist[p, s, 2] = 0.0
         fn = max(w * (kn * g - gn * vn * phi), 0.0)
-        return fn * nx, fn * ny, fn * nz, 0.0, pot
+        return fn * nx, fn * ny, fn * nz, 0.0, pot, fn, vn
     fn = w * (kn * g - gn * vn * phi)
     if fn < 0.0:
         fn = 0.0
@@ -173,7 +182,48 @@ def contact_force(nx, ny, nz, cx, cy, cz, delta, w,
     hist[p, s, 1] = h1
     hist[p, s, 2] = h2
     energy = 0.5 * w * (kn * delta * delta + kt * (h0 * h0 + h1 * h1 + h2 * h2))
-    return fn * nx + fx, fn * ny + fy, fn * nz + fz, energy, pot
+    return fn * nx + fx, fn * ny + fy, fn * nz + fz, energy, pot, fn, vn
+
+
+WINDOW_FIELDS = 11
+"""What window_record keeps of a contact: normal (3), point (3, m), δ (m), weight, normal force (N),
+normal velocity (m/s) and which body the force acts on (+1: the pair's second cube or the wall's
+cube, -1: the pair's first)."""
+
+
+@numba.njit(cache=True)
+def window_record(win, k, nx, ny, nz, cx, cy, cz, delta, w, fn, vn, flip):
+    """Keep contact k (near enough to contact for its onset window to matter) for window_change;
+    returns the next free row."""
+    win[k, 0], win[k, 1], win[k, 2] = nx, ny, nz
+    win[k, 3], win[k, 4], win[k, 5] = cx, cy, cz
+    win[k, 6], win[k, 7], win[k, 8] = delta, w, fn
+    win[k, 9], win[k, 10] = vn, flip
+    return k + 1
+
+
+@numba.njit(cache=True)
+def point_accel_n(f0, f1, f2, t0, t1, t2, r0, r1, r2, nx, ny, nz, inv_m, inv_i):
+    """Acceleration (m/s²) along n of a body's point at r (m from its centre) under the force f (N)
+    and torque t (N m), isotropic inertia."""
+    return (nx * (f0 * inv_m + inv_i * (t1 * r2 - t2 * r1))
+            + ny * (f1 * inv_m + inv_i * (t2 * r0 - t0 * r2))
+            + nz * (f2 * inv_m + inv_i * (t0 * r1 - t1 * r0)))
+
+
+@numba.njit(cache=True)
+def window_change(win, k, accel_n, kn, gn, dt, smax):
+    """Change (N, along the recorded normal) of recorded contact k's normal force when its onset window
+    uses the closing rate advanced by half a step of accel_n (m/s², the bodies' relative acceleration
+    along n under all the forces of their first pass) instead of by its own force alone. Where
+    several contacts act together (a vertex and an edge crossing, two vertices, four corners on the
+    floor) the own-force advance misses the others' push, and the leapfrog lost energy systematically
+    (−8e-4 over 1 s of the energy test's scene, 4 of 12 states above 1e-3); with the total, the error
+    is ~3× smaller and random in sign, like the oracle that recomputes every force with the predicted
+    velocities (benchmarks/energy_drift.py, docs in the module docstring)."""
+    delta, w, fn_old, vn = win[k, 6], win[k, 7], win[k, 8], win[k, 9]
+    g, _, phi = onset_spring(delta, -vn - 0.5 * dt * accel_n, dt, smax)
+    return max(w * (kn * g - gn * vn * phi), 0.0) - fn_old
 
 
 @numba.njit(cache=True)
@@ -302,6 +352,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     # bloc the vertices of j in i's frame
     pm = np.empty(15)
     bloc = np.empty((8, 3))
+    win = np.empty((VERTEX_SLOTS + EDGE_SLOTS, WINDOW_FIELDS))
     h = prm[P_H]
     rs = prm[P_RS]
     two_rs = 2.0 * rs
@@ -373,6 +424,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         ovmax = pov[p]
         energy = 0.0
         active = 0
+        nwin = 0
         code_lim = h + reach
         codes_a = 0  # 6-bit outcodes of i's vertices in j's frame, packed
         codes_b = 0  # of j's vertices in i's frame
@@ -426,7 +478,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     cx = wx - 0.5 * dist * nx
                     cy = wy - 0.5 * dist * ny
                     cz = wz - 0.5 * dist * nz
-                    fx, fy, fz, en, pot = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                    fx, fy, fz, en, pot, fn, vn = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
                                                    xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
                                                    xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
                                                    kn, gn, kt, gt, mu, dt, vhist, p, slot,
@@ -440,13 +492,16 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     cx = wx - 0.5 * dist * nx
                     cy = wy - 0.5 * dist * ny
                     cz = wz - 0.5 * dist * nz
-                    fx, fy, fz, en, pot = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                    fx, fy, fz, en, pot, fn, vn = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
                                                    xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
                                                    xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
                                                    kn, gn, kt, gt, mu, dt, vhist, p, slot,
                                                    inv_m, inv_i, inv_m, inv_i, smax_p)
                 if pot == 0.0:
                     continue  # within reach but not closing fast enough to feel the spring
+                if delta < smax_p:
+                    nwin = window_record(win, nwin, nx, ny, nz, cx, cy, cz, delta, 1.0, fn, vn,
+                                         1.0 if side == 0 else -1.0)
                 active |= 1 << slot
                 energy += en
                 fi0 += fx
@@ -587,13 +642,15 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 cx = xi0 + R[i, 0, 0] * mx + R[i, 0, 1] * my + R[i, 0, 2] * mz
                 cy = xi1 + R[i, 1, 0] * mx + R[i, 1, 1] * my + R[i, 1, 2] * mz
                 cz = xi2 + R[i, 2, 0] * mx + R[i, 2, 1] * my + R[i, 2, 2] * mz
-                fx, fy, fz, en, pot = contact_force(nx, ny, nz, cx, cy, cz, delta, w,
+                fx, fy, fz, en, pot, fn, vn = contact_force(nx, ny, nz, cx, cy, cz, delta, w,
                                                     xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
                                                     xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
                                                     kn, gn, kt, gt, mu, dt, ehist, p, slot,
                                                     inv_m, inv_i, inv_m, inv_i, smax_p)
                 if pot == 0.0:
                     continue
+                if delta < smax_p:
+                    nwin = window_record(win, nwin, nx, ny, nz, cx, cy, cz, delta, w, fn, vn, 1.0)
                 fx, fy, fz = -fx, -fy, -fz
                 energy += en
                 fi0 += fx
@@ -682,6 +739,31 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 ehist[p, sl, 0] = 0.0
                 ehist[p, sl, 1] = 0.0
                 ehist[p, sl, 2] = 0.0
+        if nwin > 0:
+            # second pass over the contacts near their onset: the closing rate advanced by the pair's
+            # whole first-pass force (i gets fi, j gets -fi) instead of each contact's own
+            fa0, fa1, fa2, ta0, ta1, ta2 = fi0, fi1, fi2, ti0, ti1, ti2
+            tb0, tb1, tb2 = tj0, tj1, tj2
+            for k in range(nwin):
+                nx, ny, nz = win[k, 0], win[k, 1], win[k, 2]
+                ri0, ri1, ri2 = win[k, 3] - xi0, win[k, 4] - xi1, win[k, 5] - xi2
+                rj0, rj1, rj2 = win[k, 3] - xj0, win[k, 4] - xj1, win[k, 5] - xj2
+                flip = win[k, 10]
+                accel = flip * (point_accel_n(-fa0, -fa1, -fa2, tb0, tb1, tb2, rj0, rj1, rj2,
+                                              nx, ny, nz, inv_m, inv_i)
+                                - point_accel_n(fa0, fa1, fa2, ta0, ta1, ta2, ri0, ri1, ri2,
+                                                nx, ny, nz, inv_m, inv_i))
+                d = -flip * window_change(win, k, accel, kn, gn, dt, smax_p)
+                fx, fy, fz = d * nx, d * ny, d * nz  # on i
+                fi0 += fx
+                fi1 += fy
+                fi2 += fz
+                ti0 += ri1 * fz - ri2 * fy
+                ti1 += ri2 * fx - ri0 * fz
+                ti2 += ri0 * fy - ri1 * fx
+                tj0 -= rj1 * fz - rj2 * fy
+                tj1 -= rj2 * fx - rj0 * fz
+                tj2 -= rj0 * fy - rj1 * fx
         pf[p, 0], pf[p, 1], pf[p, 2] = fi0, fi1, fi2
         pti[p, 0], pti[p, 1], pti[p, 2] = ti0, ti1, ti2
         ptj[p, 0], ptj[p, 1], ptj[p, 2] = tj0, tj1, tj2
@@ -703,6 +785,8 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
     lx, ly = prm[P_LX], prm[P_LY]
     walls = prm[P_WALLS] > 0.5
     smax, inv_m, inv_i, r_far = onset_limits(prm, dt)
+    mg0, mg1, mg2 = prm[P_MASS] * prm[P_GX], prm[P_MASS] * prm[P_GY], prm[P_MASS] * prm[P_GZ]
+    win = np.empty((WALL_SLOTS, WINDOW_FIELDS))
     for i in range(c_lo, c_hi):
         x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
         v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
@@ -715,6 +799,7 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
         ovmax = wov[i]
         had = wact[i]
         active = 0
+        nwin = 0
         ex, ey, ez = ext[i, 0] + rs + smax_c, ext[i, 1] + rs + smax_c, ext[i, 2] + rs + smax_c
         reach = 0  # planes the cube's bounding box touches
         if x2 - ez < zf:
@@ -784,19 +869,38 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
                         whist[i, slot, 2] = 0.0
                     continue
                 ovmax = max(ovmax, delta)
-                fx, fy, fz, en, pot = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                fx, fy, fz, en, pot, fn, vn = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
                                                     cx, cy, cz, 0.0, 0.0, pv, 0.0, 0.0, 0.0,
                                                     x0, x1, x2, v0, v1, v2, w0, w1, w2,
                                                     kn, gn, kt, gt, mu, dt, whist, i, slot,
                                                     0.0, 0.0, inv_m, inv_i, smax_c)
                 if pot == 0.0:
                     continue
+                if delta < smax_c:
+                    nwin = window_record(win, nwin, nx, ny, nz, cx, cy, cz, delta, 1.0, fn, vn, 1.0)
                 active |= 1 << slot
                 energy += en
                 f0 += fx
                 f1 += fy
                 f2 += fz
                 r0, r1, r2 = cx - x0, cy - x1, cz - x2
+                t0 += r1 * fz - r2 * fy
+                t1 += r2 * fx - r0 * fz
+                t2 += r0 * fy - r1 * fx
+        if nwin > 0:
+            # as in pair_block: the closing rates advanced by the cube's whole first-pass plane force and
+            # gravity (the planes' own motion is exact: their velocity is taken at the step's time)
+            fa0, fa1, fa2, ta0, ta1, ta2 = f0 + mg0, f1 + mg1, f2 + mg2, t0, t1, t2
+            for k in range(nwin):
+                nx, ny, nz = win[k, 0], win[k, 1], win[k, 2]
+                r0, r1, r2 = win[k, 3] - x0, win[k, 4] - x1, win[k, 5] - x2
+                accel = point_accel_n(fa0, fa1, fa2, ta0, ta1, ta2, r0, r1, r2, nx, ny, nz,
+                                      inv_m, inv_i)
+                d = window_change(win, k, accel, kn, gn, dt, smax_c)
+                fx, fy, fz = d * nx, d * ny, d * nz
+                f0 += fx
+                f1 += fy
+                f2 += fz
                 t0 += r1 * fz - r2 * fy
                 t1 += r2 * fx - r0 * fz
                 t2 += r0 * fy - r1 * fx
