@@ -12,7 +12,8 @@ contact episodes (maximal runs of steps in which anything touches): the energy c
 episode, its length in steps and what touched (vertex–shape pair terms and how many at once,
 edge–edge crossings, vertex–wall contacts). The largest episodes say which contacts the integrator
 resolves worst. ``--seeds`` runs other starting states of the same scene (the test's is 3): the
-lattice of contacts is chaotic, so one state is one sample of the error.
+lattice of contacts is chaotic, so one state is one sample of the error. The summary gives, per step,
+the median and largest worst error over the states in the first 0.5 s (the test's span) and in 1 s.
 
 Writes benchmarks/results/energy_drift.json.
 """
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -99,6 +101,14 @@ def main(argv=None) -> int:
                 ("edge crossing", c["edge"]),
                 (f"{c['wall_vertices_max']} wall vertex(es)", c["wall_vertices_max"])) if on)
             print(f"    t = {c['t_s']:.4f} s  ΔE/E {c['de_rel']:+.2e}  {c['steps']} steps  {what}")
+    for div in args.divisors:
+        # the test's measure is the first half second (samples every 0.1 s, between contacts)
+        for span in (0.5, DURATION_S):
+            worst = [max(abs(x["error_rel"]) for x in r["samples"] if x["t_s"] <= span + 1e-9)
+                     for r in rows if r["divisor"] == div]
+            print(f"dt = recommended/{div:g}, worst |ΔE|/E in {span:g} s over {len(worst)} state(s): "
+                  f"median {statistics.median(worst):.2e}, max {max(worst):.2e}, "
+                  f"{sum(w > 1e-3 for w in worst)} above 1e-3")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"command": "benchmarks/energy_drift.py " + " ".join(argv or sys.argv[1:]),
                                     "rows": rows}, indent=1))
