@@ -6,12 +6,16 @@ towards melting.
     .venv/bin/python benchmarks/calibration_probe.py --lattice 30 --duration 6   # the study's 30 × 30
     .venv/bin/python benchmarks/calibration_probe.py --table     # the table of the results so far
     .venv/bin/python benchmarks/calibration_probe.py --markdown  # the same for docs/calibration.md
+    .venv/bin/python benchmarks/calibration_probe.py --lattice 16 --duration 8 --prep-s 5   # Γ₀ first
+    .venv/bin/python benchmarks/calibration_probe.py --lattice 16 --duration 8 --margin 0.16  # 98 % full
 
 Each point ``restitution:friction[:k_n]`` (twin.scene.Materials ``restitution_cube`` : ``friction_cube``
 : ``k_n``; every other field at its default) × seed is one run of an N × N lattice (``--lattice``,
 default 10) with the standard preset (its step follows k_n), straight from the study's initial lattice
 to Γ_f (``--gamma-f``, default 4.25) at 60 Hz (``QuenchProtocol.quench(0, Γ_f, prep_s=0, f_hz=60,
-duration_s=...)``), on ``threads=2``, cut at ``--duration`` s of simulated time or as soon as the
+duration_s=...)``) — or after ``--prep-s`` s at Γ₀ = 1.68 (60 Hz, the amplitude switched as in the study's
+simulation), frames before the quench not analysed — in a box ``--margin`` λ / d wider than the lattice
+(default the study's 0.3), on ``threads=2``, cut at ``--duration`` s of simulated time or as soon as the
 MeltingDetector (its defaults: Φ_s ≤ 0.2 held for 2 s) confirms τ_m.
 
 Not every cube Φ_s counts out of the crystal is liquid: with low cube–cube friction whole rows slip by
@@ -40,7 +44,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,29 +62,47 @@ from twin.scene import Materials, Scene  # noqa: E402
 RESULTS = ROOT / "benchmarks" / "results"
 RUNS = RESULTS / "calibration_probe.jsonl"
 GAMMA_F = 4.25
+GAMMA_0 = 1.68
 F_HZ = 60.0
 FRAME_S = 1.0 / 29.0
 THREADS = 2
 TAIL_S = 2.0
 
 
-def key_of(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10,
-           model: str = "spherocube", k_n: float = Materials.k_n, gamma_f: float = GAMMA_F,
-           others: dict | None = None) -> str:
-    # the first runs were all 10 × 10 spherocubes and keyed without lattice or model
-    size = "" if lattice == 10 else f":L{lattice}"
-    shape = "" if model == "spherocube" else f":{model}"
-    stiff = "" if k_n == Materials.k_n else f":k{k_n:g}"
-    shaking = "" if gamma_f == GAMMA_F else f":G{gamma_f:g}"
-    rest = "".join(f":{k}={v:g}" for k, v in sorted((others or {}).items()))
-    return f"e{restitution:g}:mu{friction:g}:s{seed}:d{duration_s:g}{size}{shape}{stiff}{shaking}{rest}"
+@dataclass(frozen=True)
+class Probe:
+    """One probe's settings, all but the seed and the duration. ``others``: other Materials fields as
+    sorted (name, value) pairs; ``prep_s``: seconds at Γ₀ = GAMMA_0 (60 Hz) before the quench, 0 for the
+    study's straight start; ``margin``: λ / d, the box's slack (N d + λ wide)."""
+
+    restitution: float
+    friction: float
+    k_n: float = Materials.k_n
+    lattice: int = 10
+    model: str = "spherocube"
+    gamma_f: float = GAMMA_F
+    others: tuple = ()
+    prep_s: float = 0.0
+    margin: float = Scene.margin
+
+    def key(self, seed: int, duration_s: float) -> str:
+        # the first runs were all 10 × 10 spherocubes and keyed without the settings added since
+        size = "" if self.lattice == 10 else f":L{self.lattice}"
+        shape = "" if self.model == "spherocube" else f":{self.model}"
+        stiff = "" if self.k_n == Materials.k_n else f":k{self.k_n:g}"
+        shaking = "" if self.gamma_f == GAMMA_F else f":G{self.gamma_f:g}"
+        rest = "".join(f":{k}={v:g}" for k, v in self.others)
+        prep = "" if self.prep_s == 0 else f":P{self.prep_s:g}"
+        box = "" if self.margin == Scene.margin else f":M{self.margin:g}"
+        return (f"e{self.restitution:g}:mu{self.friction:g}:s{seed}:d{duration_s:g}"
+                f"{size}{shape}{stiff}{shaking}{rest}{prep}{box}")
 
 
-def one_run(restitution: float, friction: float, seed: int, duration_s: float, lattice: int = 10,
-            model: str = "spherocube", k_n: float = Materials.k_n, gamma_f: float = GAMMA_F,
-            others: dict | None = None) -> dict:
-    mat = Materials(restitution_cube=restitution, friction_cube=friction, k_n=k_n, **(others or {}))
-    applied = apply_preset("standard", Scene(lattice=(lattice, lattice), materials=mat, model=model))
+def one_run(probe: Probe, seed: int, duration_s: float) -> dict:
+    mat = Materials(restitution_cube=probe.restitution, friction_cube=probe.friction, k_n=probe.k_n,
+                    **dict(probe.others))
+    applied = apply_preset("standard", Scene(lattice=(probe.lattice, probe.lattice), materials=mat,
+                                             model=probe.model, margin=probe.margin))
     scene = applied.scene
     d = scene.materials.side_m
     obs = LayerObservables(side=d, box=scene.box, r_max=min(3 * d, 0.999 * (min(scene.box) - d)))
@@ -89,21 +111,25 @@ def one_run(restitution: float, friction: float, seed: int, duration_s: float, l
     t_list, phi, n_c, n_slip = [], [], [], []
 
     def on_frame(f):
+        t = float(f.t)
+        if t < 0.0:
+            return  # preparing at Γ₀: escapes and melting count from the quench
         r = obs.compute(f)
         tracker.update(f, r)
-        t = float(f.t)
         t_list.append(t)
         phi.append(float(r.phi_s))
         n_c.append(int(tracker.n_c))
         n_slip.append(int(r.slipped_mask.sum()))
         det.update(t, float(r.phi_s))
 
-    protocol = QuenchProtocol.quench(0.0, gamma_f, prep_s=0, f_hz=F_HZ, duration_s=duration_s)
+    protocol = QuenchProtocol.quench(GAMMA_0, probe.gamma_f, f0_hz=F_HZ, f_hz=F_HZ, prep_s=probe.prep_s,
+                                     duration_s=duration_s)
     sim = Simulation(scene, protocol, seed=seed, dt=applied.dt, threads=THREADS, frame_interval_s=FRAME_S,
                      on_frame=on_frame)
-    rec = {"key": key_of(restitution, friction, seed, duration_s, lattice, model, k_n, gamma_f, others),
-           "restitution_cube": restitution, "friction_cube": friction, "seed": seed, "lattice": lattice,
-           "model": model, "gamma_f": gamma_f, "f_hz": F_HZ,
+    rec = {"key": probe.key(seed, duration_s),
+           "restitution_cube": probe.restitution, "friction_cube": probe.friction, "seed": seed,
+           "lattice": probe.lattice, "model": probe.model, "gamma_f": probe.gamma_f, "f_hz": F_HZ,
+           "prep_s": probe.prep_s, "gamma_0": GAMMA_0, "margin": probe.margin,
            "duration_s": duration_s, "frame_interval_s": FRAME_S, "threads": THREADS, "dt": applied.dt,
            "preset": "standard", "materials": asdict(scene.materials),
            "melting_detector": {"phi_liquid": det.phi_liquid, "phi_recover": det.phi_recover,
@@ -146,10 +172,15 @@ def sort_key(r: dict) -> tuple:
 
 
 def model_of(r: dict) -> str:
-    """The shape model, and any Materials field other than ε, μ_m and k_n that differs from default."""
+    """The shape model, any Materials field other than ε, μ_m and k_n that differs from default, a
+    preparation at Γ₀ and a box other than the study's."""
     default = asdict(Materials())
     others = [f"{k} = {v:g}" for k, v in r["materials"].items()
               if k not in ("restitution_cube", "friction_cube", "k_n") and v != default[k]]
+    if r.get("prep_s"):
+        others.append(f"{r['prep_s']:g} s at Γ₀ = {r['gamma_0']:g} first")
+    if r.get("margin", Scene.margin) != Scene.margin:
+        others.append(f"λ = {r['margin']:g} d")
     return ", ".join([r.get("model", "spherocube"), *others])
 
 
@@ -200,6 +231,11 @@ def main(argv=None) -> int:
                          "(ε, μ_m and k_n go in the points)")
     ap.add_argument("--model", default="spherocube", choices=["spherocube", "wireframe"],
                     help="cube shape (the study's own is wireframe)")
+    ap.add_argument("--prep-s", type=float, default=0.0,
+                    help=f"seconds at Γ₀ = {GAMMA_0} (60 Hz) before the quench (default 0: straight to Γ_f)")
+    ap.add_argument("--margin", type=float, default=Scene.margin,
+                    help="λ / d, the box's slack: N d + λ wide (the study's 0.3 fills 98 %% of a 30 × 30 "
+                         "floor; the same filling on 16 × 16 is 0.16)")
     ap.add_argument("--runs", type=Path, default=RUNS, help="the JSONL file of results (appended to)")
     ap.add_argument("--table", action="store_true", help="only print the table of the results so far")
     ap.add_argument("--markdown", action="store_true", help="that table in Markdown")
@@ -208,6 +244,8 @@ def main(argv=None) -> int:
         others = parse_materials(args.material, exclude=("restitution_cube", "friction_cube", "k_n"))
     except ValueError as exc:
         ap.error(str(exc))
+    if not (args.prep_s >= 0 and args.margin >= 0):
+        ap.error(f"--prep-s {args.prep_s}, --margin {args.margin}: both must be ≥ 0")
     done = load(args.runs)
     if args.markdown:
         print(markdown_table(done.values()))
@@ -216,10 +254,12 @@ def main(argv=None) -> int:
         for seed in args.seeds:
             for point in args.grid:
                 e, mu, k_n = parse_point(point)
-                key = key_of(e, mu, seed, args.duration, args.lattice, args.model, k_n, args.gamma_f, others)
+                probe = Probe(e, mu, k_n, args.lattice, args.model, args.gamma_f,
+                              tuple(sorted(others.items())), args.prep_s, args.margin)
+                key = probe.key(seed, args.duration)
                 if key in done:
                     continue
-                rec = one_run(e, mu, seed, args.duration, args.lattice, args.model, k_n, args.gamma_f, others)
+                rec = one_run(probe, seed, args.duration)
                 args.runs.parent.mkdir(parents=True, exist_ok=True)
                 with args.runs.open("a") as fh:
                     fh.write(json.dumps(rec) + "\n")
