@@ -220,7 +220,7 @@ def window_change(win, k, accel_n, kn, gn, dt, smax):
     floor) the own-force advance misses the others' push, and the leapfrog lost energy systematically
     (−8e-4 over 1 s of the energy test's scene, 4 of 12 states above 1e-3); with the total, the error
     is ~3× smaller and random in sign, like the oracle that recomputes every force with the predicted
-    velocities (benchmarks/energy_drift.py, docs in the module docstring)."""
+    velocities (benchmarks/energy_drift.py)."""
     delta, w, fn_old, vn = win[k, 6], win[k, 7], win[k, 8], win[k, 9]
     g, _, phi = onset_spring(delta, -vn - 0.5 * dt * accel_n, dt, smax)
     return max(w * (kn * g - gn * vn * phi), 0.0) - fn_old
