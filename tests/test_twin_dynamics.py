@@ -18,15 +18,16 @@ def still(duration: float) -> QuenchProtocol:
     return QuenchProtocol((Segment(0.0, 60.0, duration),), quench_index=0)
 
 
-@pytest.mark.parametrize("divisor", [1, 4])
-def test_energy_is_conserved_without_damping_and_friction(divisor):
+@pytest.mark.parametrize(("divisor", "seed"), [(1, 3), (4, 3), (1, 10)])
+def test_energy_is_conserved_without_damping_and_friction(divisor, seed):
     """ε = 1 and μ = 0 everywhere: 4 tumbling cubes in a small box under gravity keep their energy
     (kinetic + gravitational + elastic) within 1e-3 over more than 100 collisions, at the recommended
     step and at a quarter of it. (Over 12 starting states at the recommended step the worst error in
     0.5 s has median 2.6e-4 and maximum 4.7e-4, in 1 s 3.0e-4 and 5.0e-4; with each onset window's
     closing rate advanced by its own contact's force alone, 4.2e-4 and 1.2e-3; without the spring's
-    onset averaged over the kick's window, twin.kernels.contacts.onset_spring, median 5e-3.)"""
-    scene, state = tumbling_box()
+    onset averaged over the kick's window, twin.kernels.contacts.onset_spring, median 5e-3. State 10
+    is the one that failed with the own-force advance: 1.2e-3.)"""
+    scene, state = tumbling_box(seed)
     dt = Simulation(scene, still(1.0), initial=state).dt / divisor
     sim = Simulation(scene, still(1.0), initial=state, dt=dt, frame_interval_s=1e-4)
     onsets = []
