@@ -70,7 +70,9 @@ class Materials:
     k_n: float = 2.4e4
     """Normal stiffness of one contact, N/m (same for cube–cube and cube–wall)."""
     kt_over_kn: float = 2.0 / 7.0
-    """Tangential stiffness k_t / k_n (2/7 makes the tangential and normal periods of a sphere match)."""
+    """Tangential stiffness k_t / k_n (2/7 makes the tangential and normal periods of a sphere match).
+    0.003 is the twin calibrated to the bench (docs/calibration.md): impacts nearly frictionless,
+    lasting contacts with full static friction."""
     restitution_wall: float = 0.8
     """ε_w of a cube landing flat on the floor or a wall (the study: 0.8)."""
     friction_wall: float = 0.2
