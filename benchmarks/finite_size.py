@@ -7,11 +7,11 @@ lattices, over seeds.
     .venv/bin/python benchmarks/finite_size.py --lattices 10 16 20 --seeds 2 --duration 20 \
         --material friction_cube=0.05                                # a material pair that melts
     .venv/bin/python benchmarks/finite_size.py --lattices 10 16 20 30 --seeds 3 --duration 8 \
-        --gamma-f 8                                      # where the calibrated materials melt
+        --gamma-f 8                                      # where the default materials melt
 
 Each (lattice, seed) is one run with the standard preset from the study's initial lattice straight at
 Γ_f (``--gamma-f``, 60 Hz), cut at ``--duration`` s or when it has melted; ``--material FIELD=VALUE``
-overrides the calibrated materials (twin.scene.Materials). Per run: Φ_s every 20 ms, the
+overrides the default materials (twin.scene.Materials). Per run: Φ_s every 20 ms, the
 half-melting time t½ (first time the 0.2 s running mean of Φ_s is ≤ 0.5), and τ_m from
 twin.observables.MeltingDetector with its defaults except ``hold_s`` = 0.5 s (the runs are short); a
 run that has not melted gives a censored lower bound. The table compares each lattice's mean t½ and
@@ -48,7 +48,7 @@ FRAME_S = 0.02
 
 
 def material_key(materials: dict) -> str:
-    """"" for the calibrated materials (the first runs were keyed without), else ":field=value,…"."""
+    """"" for the default materials (the first runs were keyed without), else ":field=value,…"."""
     return "".join(f":{k}={v:g}" for k, v in sorted(materials.items()))
 
 

@@ -19,7 +19,7 @@ observable (``per_preset``), since single runs of a melting layer are not compar
 the layer melts, ``per_preset[p]["tau_m"]`` holds the melting times (censored ones as lower bounds),
 their mean and standard error, and against the reference's: the difference of the means over their
 combined standard error and the two-sample Kolmogorov–Smirnov p-value (both only when no run of either
-is censored). The calibrated defaults do not melt at Γ_f = 4.25 (docs/calibration.md); they do at 8,
+is censored). The defaults do not melt at Γ_f = 4.25 (docs/calibration.md); they do at 8,
 
     .venv/bin/python benchmarks/layer_accuracy.py --gamma 8 --seeds 0 1 2 3 4 5 6 7 8 9 10 11 --duration 6
 

@@ -7,7 +7,7 @@
     .venv/bin/python benchmarks/speed_accuracy.py chart        # docs/speed_accuracy.html (+ .png)
     .venv/bin/python benchmarks/speed_accuracy.py all --ci     # the reduced version (CI, < 2 min)
 
-Errors are against the converged reference run (twin.presets.REFERENCE: calibrated materials at 1/10 of
+Errors are against the converged reference run (twin.presets.REFERENCE: default materials at 1/10 of
 the stability bound) on the same scene; the single-cube scenes are twin.accuracy_scenes (drop, incline,
 vibrated plate), the layer scene is a 10 × 10 lattice at Γ = 2 for 0.1 s (rattling amplitude, first
 g(r) peak; the lattice knob compares with the 16 × 16 lattice instead).

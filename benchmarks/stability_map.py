@@ -5,8 +5,8 @@
     .venv/bin/python benchmarks/stability_map.py --chart    # redraw docs/stability_map.html only
 
 Axes: dt as a fraction of the engine's refusal bound for those materials (twin.stability.step_bound,
-the dense lattice's step map), the stiffness as a multiple of the calibrated k_n, and the damping
-through the restitutions (ε_wall, ε_cube): (1, 1) no dashpots, (0.8, 0.6) the calibrated ones,
+the dense lattice's step map), the stiffness as a multiple of the default k_n, and the damping
+through the restitutions (ε_wall, ε_cube): (1, 1) no dashpots, (0.8, 0.6) the default ones,
 (0.3, 0.3) heavy damping. Every run is forced (``force_dt``) so that the region beyond the bound is
 measured rather than refused.
 

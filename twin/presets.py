@@ -95,7 +95,7 @@ class Preset:
 
 
 REFERENCE = Settings(k_scale=1.0, dt_fraction=0.1)
-"""The converged run every error is measured against: the calibrated materials at 1/10 of the bound."""
+"""The converged run every error is measured against: the default materials at 1/10 of the bound."""
 
 PRESETS: dict[str, Preset] = {
     "draft": Preset(
@@ -107,13 +107,13 @@ PRESETS: dict[str, Preset] = {
         speedup=2.0),
     "standard": Preset(
         "standard", Settings(),
-        "the engine's defaults (calibrated k_n, 0.8 of the stability bound): production runs",
+        "the engine's defaults (default k_n, 0.8 of the stability bound): production runs",
         stated_errors={"restitution": 0.005, "contact_time": 0.02, "peak_overlap": 0.015, "creep": 1e-6,
                        "slide_accel": 1e-4, "takeoff_phase": 0.03, "hop_mean": 0.5, "hop_ks": 0.3},
         speedup=1.0),
     "reference": Preset(
         "reference", Settings(k_scale=1.0, dt_fraction=0.2),
-        "checks of the others and contact-resolved observables: the calibrated materials at 1/5 of the "
+        "checks of the others and contact-resolved observables: the default materials at 1/5 of the "
         "bound",
         stated_errors={"restitution": 0.001, "contact_time": 0.002, "peak_overlap": 0.002, "creep": 1e-6,
                        "slide_accel": 1e-4, "takeoff_phase": 0.0015, "hop_mean": 1.0, "hop_ks": 0.5},

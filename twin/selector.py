@@ -11,7 +11,7 @@ absolute, relative or KS distance), plus:
 - plate observables (``gamma``, ``plate_accel``): answered by the plate-only scene (twin.plate_only), no
   particle engine at all, whatever the tolerance;
 - layer observables (``phi_s``, ``tau_m``, ``n_c``, ``g_r``, ``rattle``): they get at least
-  ``standard`` — the calibrated model — and the reason says so. Their per-preset errors are measured
+  ``standard`` — the default model — and the reason says so. Their per-preset errors are measured
   on 10 × 10 layers over seeds (benchmarks/layer_accuracy.py), not among the presets' stated errors
   (scenes 1–3): at Γ_f = 8 ``draft`` melts 37 % too early (τ_m outside the sampling error) and
   ``standard`` is within the sampling error of ``reference`` (docs/speed_accuracy.md, scene 5). The
@@ -44,7 +44,7 @@ Measured by benchmarks/finite_size.py, standard preset:
   0.9938, 0.9925, 0.9964 for N = 10, 16, 20, 30; the seeds of one lattice differ by up to 0.003, so
   these differences are at the seed scatter. (The first table, 0.77–0.94, was read with the
   observables before session 2's fixes, which counted crystal regions in flight as out of the layer.)
-- τ_m (MeltingDetector, hold 0.5 s) after a quench to Γ_f = 8, where the calibrated materials melt
+- τ_m (MeltingDetector, hold 0.5 s) after a quench to Γ_f = 8, where the default materials melt
   (they do not at 4.25), 3 seeds per lattice (session 5): 2.10 ± 0.12, 2.93 ± 0.38, 2.87 ± 0.47,
   3.69 ± 0.02 s for N = 10, 16, 20, 30 (mean ± standard error). Smaller layers melt sooner; the 16
   and 20 entries carry a sampling error of about ±0.12 of their own."""
@@ -120,10 +120,10 @@ def choose(request: SceneRequest) -> Choice:
     lattice, lat_reason = _lattice_for(request)
     order = list(PRESETS)
     if layer_needs:
-        # no preset cheaper than the calibrated one has measured layer errors: none of them is safe
+        # no preset cheaper than the default one has measured layer errors: none of them is safe
         candidates = order[order.index("standard"):]
         why_layer = (f"{', '.join(layer_needs)}: errors measured for no cheaper preset, so at least "
-                     "standard (the calibrated model)")
+                     "standard (the default model)")
     else:
         candidates = order
         why_layer = ""
