@@ -71,8 +71,8 @@ class Materials:
     """Normal stiffness of one contact, N/m (same for cube–cube and cube–wall)."""
     kt_over_kn: float = 2.0 / 7.0
     """Tangential stiffness k_t / k_n (2/7 makes the tangential and normal periods of a sphere match).
-    0.003 is the twin calibrated to the bench (docs/calibration.md): impacts nearly frictionless,
-    lasting contacts with full static friction."""
+    With 0.003 the twin melts on the bench's time scale for Γ_f ≥ 3.45 (docs/calibration.md): impacts
+    nearly frictionless, lasting contacts with full static friction."""
     restitution_wall: float = 0.8
     """ε_w of a cube landing flat on the floor or a wall (the study: 0.8)."""
     friction_wall: float = 0.2
