@@ -203,6 +203,12 @@ def window_record(win, k, nx, ny, nz, cx, cy, cz, delta, w, fn, vn, flip):
 
 
 @numba.njit(cache=True)
+def moment(t0, t1, t2, r0, r1, r2, f0, f1, f2):
+    """t + r × f: a torque (N m) with the moment of the force f (N) applied at r (m from the centre)."""
+    return t0 + (r1 * f2 - r2 * f1), t1 + (r2 * f0 - r0 * f2), t2 + (r0 * f1 - r1 * f0)
+
+
+@numba.njit(cache=True)
 def point_accel_n(f0, f1, f2, t0, t1, t2, r0, r1, r2, nx, ny, nz, inv_m, inv_i):
     """Acceleration (m/s²) along n of a body's point at r (m from its centre) under the force f (N)
     and torque t (N m), isotropic inertia."""
@@ -509,12 +515,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 fi2 += fz
                 ri0, ri1, ri2 = cx - xi0, cy - xi1, cz - xi2
                 rj0, rj1, rj2 = cx - xj0, cy - xj1, cz - xj2
-                ti0 += ri1 * fz - ri2 * fy
-                ti1 += ri2 * fx - ri0 * fz
-                ti2 += ri0 * fy - ri1 * fx
-                tj0 -= rj1 * fz - rj2 * fy
-                tj1 -= rj2 * fx - rj0 * fz
-                tj2 -= rj0 * fy - rj1 * fx
+                ti0, ti1, ti2 = moment(ti0, ti1, ti2, ri0, ri1, ri2, fx, fy, fz)
+                tj0, tj1, tj2 = moment(tj0, tj1, tj2, rj0, rj1, rj2, -fx, -fy, -fz)
 
         # edge–edge crossings, in i's frame (its edges are axis-aligned there)
         u0, u1 = prm[P_FADE0], prm[P_FADE1]
@@ -658,12 +660,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 fi2 += fz
                 ri0, ri1, ri2 = cx - xi0, cy - xi1, cz - xi2
                 rj0, rj1, rj2 = cx - xj0, cy - xj1, cz - xj2
-                ti0 += ri1 * fz - ri2 * fy
-                ti1 += ri2 * fx - ri0 * fz
-                ti2 += ri0 * fy - ri1 * fx
-                tj0 -= rj1 * fz - rj2 * fy
-                tj1 -= rj2 * fx - rj0 * fz
-                tj2 -= rj0 * fy - rj1 * fx
+                ti0, ti1, ti2 = moment(ti0, ti1, ti2, ri0, ri1, ri2, fx, fy, fz)
+                tj0, tj1, tj2 = moment(tj0, tj1, tj2, rj0, rj1, rj2, -fx, -fy, -fz)
                 # The weight's own gradient: U = w(s) w(t) w_c(cos²) ½ k δ² with s, t the closest-point
                 # parameters of the two edge lines. -∇U adds forces and torques on both cubes so that
                 # the edge term conserves energy (and momentum) like the vertex terms. Frame of i.
@@ -758,12 +756,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 fi0 += fx
                 fi1 += fy
                 fi2 += fz
-                ti0 += ri1 * fz - ri2 * fy
-                ti1 += ri2 * fx - ri0 * fz
-                ti2 += ri0 * fy - ri1 * fx
-                tj0 -= rj1 * fz - rj2 * fy
-                tj1 -= rj2 * fx - rj0 * fz
-                tj2 -= rj0 * fy - rj1 * fx
+                ti0, ti1, ti2 = moment(ti0, ti1, ti2, ri0, ri1, ri2, fx, fy, fz)
+                tj0, tj1, tj2 = moment(tj0, tj1, tj2, rj0, rj1, rj2, -fx, -fy, -fz)
         pf[p, 0], pf[p, 1], pf[p, 2] = fi0, fi1, fi2
         pti[p, 0], pti[p, 1], pti[p, 2] = ti0, ti1, ti2
         ptj[p, 0], ptj[p, 1], ptj[p, 2] = tj0, tj1, tj2
@@ -884,9 +878,7 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
                 f1 += fy
                 f2 += fz
                 r0, r1, r2 = cx - x0, cy - x1, cz - x2
-                t0 += r1 * fz - r2 * fy
-                t1 += r2 * fx - r0 * fz
-                t2 += r0 * fy - r1 * fx
+                t0, t1, t2 = moment(t0, t1, t2, r0, r1, r2, fx, fy, fz)
         if nwin > 0:
             # as in pair_block: the closing rates advanced by the cube's whole first-pass plane force and
             # gravity (the planes' own motion is exact: their velocity is taken at the step's time)
@@ -901,9 +893,7 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
                 f0 += fx
                 f1 += fy
                 f2 += fz
-                t0 += r1 * fz - r2 * fy
-                t1 += r2 * fx - r0 * fz
-                t2 += r0 * fy - r1 * fx
+                t0, t1, t2 = moment(t0, t1, t2, r0, r1, r2, fx, fy, fz)
         wov[i] = ovmax
         wact[i] = active
         frc[i, 0], frc[i, 1], frc[i, 2] = f0, f1, f2
