@@ -148,6 +148,8 @@ class SweepSpec:
     gamma0, f0_hz, prep_s  preparation before the quench (prep_s = 0: the run starts at Γ_f)
     seed               base seed; run seeds are derived from (seed, Γ_f, realization)
     materials          overrides of twin.scene.Materials fields (a calibration's contact parameters)
+    stop_when_melted   end each run once its τ_m is confirmed (Φ_s ≤ 0.2 held 2 s) instead of running
+                       the whole duration: near Γ_c most of a long run comes after the melting
     name               the sweep's name; None: derived from the identity
     """
 
@@ -163,6 +165,7 @@ class SweepSpec:
     prep_s: float = 0.0
     seed: int = 0
     materials: dict = field(default_factory=dict)
+    stop_when_melted: bool = False
     name: str | None = None
 
     def __post_init__(self) -> None:
@@ -208,6 +211,8 @@ class SweepSpec:
                 Materials(**self.materials)
             except (TypeError, ValueError, OverflowError) as exc:
                 raise SweepError(f"materials: {exc}") from None
+        if not isinstance(self.stop_when_melted, bool):
+            raise SweepError(f"stop_when_melted={self.stop_when_melted!r}: allowed true or false")
         if self.name is not None and not _valid_name(self.name):
             raise SweepError(f"name={self.name!r}: 1 … 64 characters of letters, digits, '-', '_', '.'")
 
@@ -217,6 +222,8 @@ class SweepSpec:
         for k in ("gamma_f", "realizations", "name"):
             out.pop(k)
         out["materials"] = dict(sorted(self.materials.items()))
+        if not self.stop_when_melted:  # absent by default, so sweeps stored before it keep their identity
+            out.pop("stop_when_melted")
         return out
 
     @property
@@ -364,7 +371,7 @@ def task_spec(spec: SweepSpec, run: PlannedRun, data_dir, *, threads: int = 1) -
             "frame_interval_s": FRAME_INTERVAL_S, "frames_path": str(frames),
             "checkpoint_path": str(checkpoint), "resume": True, "materials": spec.materials,
             "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "rdf_every": 10, "threads": threads,
-            "t_end_s": spec.duration_s}
+            "t_end_s": spec.duration_s, "stop_when_melted": spec.stop_when_melted}
 
 
 class _Collector:
@@ -702,7 +709,9 @@ def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on
         status = store_result(store, result)
         outcome.finished[run_id] = status
         with lock:
-            reached.pop(run_id, None)
+            left = spec.duration_s - reached.pop(run_id, spec.duration_s)
+        if bar is not None and status == "completed" and left > 0:  # a run that ended at its melting
+            bar.update(round(left, 3))
         if on_result is not None:
             on_result(run_id, status)
 

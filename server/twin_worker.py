@@ -24,7 +24,8 @@ import traceback
 def run_twin(spec: dict, out, stop) -> None:
     """Run one twin quench described by ``spec`` (see :meth:`server.runner.RunManager._twin_spec`).
 
-    Optional keys: ``materials`` (overrides of :class:`twin.scene.Materials` fields), ``resume``
+    Optional keys: ``materials`` (overrides of :class:`twin.scene.Materials` fields),
+    ``stop_when_melted`` (end the run, ``completed``, once τ_m is confirmed), ``resume``
     (continue from ``checkpoint_path`` when that file exists; used by :mod:`server.sweep`) and ``needs``
     (observable → tolerance: twin.selector picks the preset and lattice, recorded as a
     ``model_selected`` event; a plate-only request runs no particle engine and sends the ``gamma``
@@ -32,10 +33,14 @@ def run_twin(spec: dict, out, stop) -> None:
     parent = os.getppid()
     if spec.get("numba_cache_dir"):
         os.environ.setdefault("NUMBA_CACHE_DIR", spec["numba_cache_dir"])
-    state = {"k": 0, "obs": None, "tracker": None, "det": None, "t_last": None}
+    state = {"k": 0, "obs": None, "tracker": None, "det": None, "t_last": None, "melted": False}
+    until_melted = bool(spec.get("stop_when_melted"))
+
+    def stopped() -> bool:
+        return stop.is_set() or os.getppid() != parent
 
     def should_stop() -> bool:
-        return stop.is_set() or os.getppid() != parent
+        return stopped() or (until_melted and state["melted"])
 
     try:
         from drivers.protocol import QuenchProtocol
@@ -78,6 +83,7 @@ def run_twin(spec: dict, out, stop) -> None:
                                                              "n_c": state["tracker"].n_c}))
         tau = state["det"].update(t, float(res.phi_s))
         if tau is not None:
+            state["melted"] = True
             out.put(("event", float(tau), "melted", {"tau_m_s": float(tau), "confirmed_at_s": t}))
         if k % rdf_every == 0:
             out.put(("rdf", t, res.rdf_r.tolist(), res.rdf_g.tolist()))
@@ -107,7 +113,7 @@ def run_twin(spec: dict, out, stop) -> None:
         out.put(("done", "failed", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}",
                  _tau(state, protocol)))
         return
-    status = "aborted" if should_stop() else "completed"
+    status = "aborted" if stopped() else "completed"
     out.put(("done", status, None, _tau(state, protocol)))
 
 

@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="base seed of the realizations (default 0)")
     p.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a twin.scene.Materials field, e.g. friction_cube=0.235 (repeatable)")
+    p.add_argument("--stop-when-melted", action="store_true",
+                   help="end each run once its τ_m is confirmed (Φ_s ≤ 0.2 held 2 s) instead of running the "
+                        "whole --duration (default: the whole duration, as the study)")
     p.add_argument("--name", help="the sweep's name (default: derived from its parameters)")
     p.add_argument("--resume", metavar="NAME", help="continue the stored sweep NAME with its parameters")
     p.add_argument("--list", action="store_true", help="list the stored sweeps and their runs' states")
@@ -115,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
                                  lattice=args.lattice, model=args.model, preset=args.preset,
                                  duration_s=args.duration, f_hz=args.f, gamma0=args.gamma0, f0_hz=args.f0,
                                  prep_s=args.prep, seed=args.seed, materials=parse_materials(args.material),
-                                 name=args.name)
+                                 stop_when_melted=args.stop_when_melted, name=args.name)
             else:
                 print("shakelab sweep: give --gamma-f (a new or grown sweep), --resume NAME or --list",
                       file=sys.stderr)

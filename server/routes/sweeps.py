@@ -48,6 +48,8 @@ class SweepRequest(BaseModel):
     seed: int = Field(default=0, ge=0, le=2**31 - 1, description="base seed of the realizations")
     materials: dict[str, float] = Field(default_factory=dict,
                                         description="overrides of twin.scene.Materials fields")
+    stop_when_melted: bool = Field(default=False, description="end each run once its τ_m is confirmed "
+                                                               "instead of running the whole duration")
     name: str | None = Field(default=None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")
     workers: int | None = Field(default=None, ge=1, le=1024,
                                 description="LocalCluster worker processes (default: one per core)")
@@ -80,7 +82,8 @@ def start_sweep(body: SweepRequest, request: Request) -> dict:
         gammas = parse_gamma_f(body.gamma_f) if isinstance(body.gamma_f, str) else check_gamma_f(body.gamma_f)
         spec = SweepSpec(gamma_f=gammas, realizations=body.realizations, lattice=body.lattice,
                          model=body.model, preset=body.preset, duration_s=body.duration, f_hz=body.f_hz,
-                         seed=body.seed, materials=body.materials, name=body.name)
+                         seed=body.seed, materials=body.materials, stop_when_melted=body.stop_when_melted,
+                         name=body.name)
         if body.scheduler is not None and not body.scheduler.startswith(("tcp://", "tls://")):
             raise SweepError(f"scheduler={body.scheduler!r}: give the scheduler's address, tcp://host:port")
     except SweepError as exc:
