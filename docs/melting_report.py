@@ -294,8 +294,11 @@ def main(argv=None) -> int:
                f"{r['tau_m']:.2f}" if r["tau_m"] is not None else f"> {r['tau_lower']:.2f} (censored)")
         wall = "—" if r["wall_s"] is None else f"{r['wall_s']:.0f}"
         rtf = "—" if r["rtf"] is None else f"{r['rtf']:.3f}"
+        span = f"{r['duration']:g}"
+        if r["status"] == "completed" and r["covered_s"] and r["covered_s"] < r["duration"] - 0.1:
+            span += f" (ended at {r['covered_s']:.1f}, melted)"  # a --stop-when-melted sweep
         lines.append(f"| {r['id']} | {r['gamma_f']:g} | {r['realization']} | {r['seed']} | {r['lattice']} | "
-                     f"{r['preset']} | {r['duration']:g} | {r['status']} | {tau} | {len(r['escapes'])} | "
+                     f"{r['preset']} | {span} | {r['status']} | {tau} | {len(r['escapes'])} | "
                      f"{wall} | {rtf} |")
     walls = [r["wall_s"] for r in done if r["wall_s"]]
     rtfs = [r["rtf"] for r in done if r["rtf"]]

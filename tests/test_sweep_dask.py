@@ -168,3 +168,42 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
         np.testing.assert_array_equal(_series(store, run_id, name)[1], _series(store, ref.id, name)[1])
     assert stored == [(e.t_s, e.detail["cube"]) for e in store.read_events(ref.id)
                       if e.kind == "cube_escaped"]
+
+
+def _melting_report():
+    """docs/melting_report.py, the generator of docs/melting.md (a script, not a package module)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "melting_report.py"
+    spec = importlib.util.spec_from_file_location("melting_report", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path):
+    import re
+
+    from server.sweep import plan_sweep
+
+    store, folder = world
+    spec, outcome = ci_sweep
+    report = _melting_report()
+    url = f"sqlite:///{folder / 'shakelab.db'}"
+    out, figures = tmp_path / "melting.md", tmp_path / "figures"
+    assert report.main(["--sweep", spec.sweep_name, "--database-url", url, "--out", str(out),
+                        "--figures", str(figures)]) == 0
+    text = out.read_text()
+    rows = re.findall(r"^\| (\d+) \| ([\d.]+) \| \d \| \d+ \| 6 \| standard \| 0\.3 \| completed \| "
+                      r"> 0\.30 \(censored\) \|", text, flags=re.M)
+    assert sorted(int(r) for r, _ in rows) == sorted(outcome.finished), "one table row per stored run"
+    assert {float(g) for _, g in rows} == set(CI["gamma_f"])
+    links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
+    assert links and all((out.parent / link).is_file() for link in links), links
+    # a curve is one lattice, model, preset and material set: a sweep that differs is refused by name
+    plan_sweep(store, SweepSpec(gamma_f=(4.0,), realizations=1, lattice=8, duration_s=DURATION_S,
+                                name="other-lattice"))
+    with pytest.raises(SystemExit, match="differs from .* in lattice"):
+        report.main(["--sweep", spec.sweep_name, "other-lattice", "--database-url", url,
+                     "--out", str(tmp_path / "refused.md"), "--figures", str(figures)])
