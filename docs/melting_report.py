@@ -389,10 +389,13 @@ def main(argv=None) -> int:
             lines += fit_lines(f1, e1, f"τ_{{N_c={k}}}, halved μ_m")
         common = sorted({r["gamma_f"] for r in fruns if r["status"] == "completed"}
                         & {r["gamma_f"] for r in done})
-        lines += ["", "Run by run at the Γ_f both sweeps ran (the same seed for the same Γ_f and "
-                  "realization):", "",
-                  "| Γ_f | μ_m | run | real. | τ_{N_c=1}, s | τ_{N_c=6}, s | N_c at end | τ_m, s |",
-                  "|---|---|---|---|---|---|---|---|"]
+        seeds = {(r["gamma_f"], r["realization"]): r["seed"] for r in done}
+        shared = sum(seeds.get((r["gamma_f"], r["realization"])) == r["seed"] for r in fruns
+                     if r["gamma_f"] in common and r["status"] == "completed")
+        lines += ["", f"Run by run at the Γ_f both sweeps ran ({shared} of the halved sweep's runs there "
+                  "start from the same seed as the base run of their Γ_f and realization):", "",
+                  "| Γ_f | μ_m | run | real. | seed | τ_{N_c=1}, s | τ_{N_c=6}, s | N_c at end | τ_m, s |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         pairs = []
         for g in common:
             for mu, rs in ((mat.friction_cube, by_g.get(g, [])),
@@ -404,8 +407,8 @@ def main(argv=None) -> int:
                     t1 = f"{e[0]:.2f}" if e else bound
                     t6 = f"{e[5]:.2f}" if len(e) >= 6 else bound
                     tm = f"{r['tau_m']:.2f}" if r["tau_m"] is not None else f"> {r['tau_lower']:.2f}"
-                    lines.append(f"| {g:g} | {mu:g} | {r['id']} | {r['realization']} | {t1} | {t6} | "
-                                 f"{len(e)} | {tm} |")
+                    lines.append(f"| {g:g} | {mu:g} | {r['id']} | {r['realization']} | {r['seed']} | {t1} | "
+                                 f"{t6} | {len(e)} | {tm} |")
                     pairs.append((g, mu, r))
         if pairs:
             fig, axes = plt.subplots(1, len(common), figsize=(4.5 * len(common), 3.6), squeeze=False)

@@ -71,8 +71,9 @@ class Materials:
     """Normal stiffness of one contact, N/m (same for cube–cube and cube–wall)."""
     kt_over_kn: float = 2.0 / 7.0
     """Tangential stiffness k_t / k_n (2/7 makes the tangential and normal periods of a sphere match).
-    With 0.003 the twin melts on the bench's time scale for Γ_f ≥ 3.45 (docs/calibration.md): impacts
-    nearly frictionless, lasting contacts with full static friction."""
+    A soft k_t makes impacts nearly frictionless and leaves lasting contacts their full static friction:
+    with 0.003 (or 0.008 with restitution_cube 0.85) the twin melts on the bench's time scale on 16 × 16
+    for Γ_f ≥ 3.45, its Γ_c still below the bench's (docs/calibration.md)."""
     restitution_wall: float = 0.8
     """ε_w of a cube landing flat on the floor or a wall (the study: 0.8)."""
     friction_wall: float = 0.2
