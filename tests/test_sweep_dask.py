@@ -3,7 +3,7 @@
 start skips them all; a sweep stopped mid-run leaves its run interrupted with a checkpoint, and the
 next start resumes it: the stored series and escapes are those of the frame file's trajectory, every
 frame once (replayed before the checkpoint, computed live after it), and equal to those of an
-uninterrupted run of the same seed."""
+uninterrupted run of the same seed. docs/melting_report.py turns the stored sweep into its report."""
 
 import threading
 import time
