@@ -1,4 +1,5 @@
-"""A twin run applies its preset and, given needs, the selector's choice, and records both."""
+"""A twin run applies its preset and, given needs, the selector's choice, and records both; told to
+stop when melted, it ends at the confirmation of τ_m."""
 
 import threading
 
@@ -52,3 +53,16 @@ def test_unmeetable_needs_fail_the_run_with_the_reason(tmp_path):
     out = _Out()
     run_twin(_spec(tmp_path, needs={"contact_time": 1e-6}), out, threading.Event())
     assert out[-1][:2] == ("done", "failed") and "best stated" in out[-1][2]
+
+
+def test_a_run_told_to_stop_when_melted_ends_at_the_confirmation(tmp_path):
+    """4 × 4 cubes with the soft tangential spring at Γ_f = 8 melt within 0.3 s; τ_m is confirmed 2 s
+    later (Φ_s ≤ 0.2 held), and the run of 10 s ends there, completed, its τ_m not censored."""
+    proto = QuenchProtocol.quench(1.68, 8.0, f0_hz=125.0, f_hz=60.0, prep_s=0.0, duration_s=10.0)
+    out = _Out()
+    run_twin(_spec(tmp_path, protocol=proto.to_dict(), lattice=4, frame_interval_s=1 / 29, threads=1,
+                   materials={"kt_over_kn": 0.003}, stop_when_melted=True), out, threading.Event())
+    (melted,) = _events(out, "melted")
+    last_frame_t = [m[2] for m in out if m[0] == "frame"][-1]
+    assert out[-1][:2] == ("done", "completed") and out[-1][3]["censored"] is False
+    assert melted["confirmed_at_s"] <= last_frame_t < melted["confirmed_at_s"] + 0.5

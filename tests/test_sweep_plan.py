@@ -1,15 +1,13 @@
 """Sweep planning without running anything: the Γ_f grid, the spec's checks, runs created once in the
 service's store (and grown, never duplicated), storing a task's result, clearing a rerun's data, and
-the command line's plan-only and error paths; a run that stops at its melting."""
+the command line's plan-only and error paths."""
 
 import json
 import os
-import threading
 
 import numpy as np
 import pytest
 
-from drivers.protocol import QuenchProtocol
 from server.cli import main
 from server.database import make_engine, migrate
 from server.store import Store
@@ -24,12 +22,6 @@ from server.sweep import (
     sweep_runs,
     sweep_summary,
 )
-from server.twin_worker import run_twin
-
-
-class _Out(list):
-    def put(self, msg):
-        self.append(msg)
 
 
 @pytest.fixture
@@ -103,22 +95,6 @@ def test_stop_when_melted_is_part_of_the_identity_only_when_set(store):
     assert stored_spec(store, until.sweep_name).stop_when_melted is True
     with pytest.raises(SweepError, match="stop_when_melted"):
         SweepSpec(gamma_f=(3.5,), stop_when_melted="yes")
-
-
-def test_a_run_told_to_stop_when_melted_ends_at_the_confirmation(tmp_path):
-    """4 × 4 cubes with the soft tangential spring at Γ_f = 8 melt within 0.3 s; τ_m is confirmed 2 s
-    later (Φ_s ≤ 0.2 held), and the run of 10 s ends there, completed, its τ_m not censored."""
-    proto = QuenchProtocol.quench(1.68, 8.0, f0_hz=125.0, f_hz=60.0, prep_s=0.0, duration_s=10.0)
-    spec = {"run_id": 1, "protocol": proto.to_dict(), "lattice": 4, "model": "spherocube",
-            "preset": "standard", "seed": 0, "frame_interval_s": 1 / 29,
-            "frames_path": str(tmp_path / "run.frames"), "checkpoint_path": None, "threads": 1,
-            "materials": {"kt_over_kn": 0.003}, "stop_when_melted": True}
-    out = _Out()
-    run_twin(spec, out, threading.Event())
-    (melted,) = [m[3] for m in out if m[0] == "event" and m[2] == "melted"]
-    last_frame_t = [m[2] for m in out if m[0] == "frame"][-1]
-    assert out[-1][:2] == ("done", "completed") and out[-1][3]["censored"] is False
-    assert melted["confirmed_at_s"] <= last_frame_t < melted["confirmed_at_s"] + 0.5
 
 
 def test_same_name_with_other_parameters_is_refused(store):
