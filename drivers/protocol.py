@@ -98,8 +98,9 @@ class QuenchProtocol:
 
     @property
     def t_start(self) -> float:
-        """Time of the protocol's start relative to the quench, s (≤ 0)."""
-        return -sum(s.duration_s for s in self.segments[: self.quench_index])
+        """Time of the protocol's start relative to the quench, s (≤ 0). A float also without segments before
+        the quench: the engine passes it to its kernels, which an int would compile a second time."""
+        return -float(sum(s.duration_s for s in self.segments[: self.quench_index]))
 
     @property
     def t_end(self) -> float:
