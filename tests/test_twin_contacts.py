@@ -112,6 +112,33 @@ def test_friction_on_an_inclined_floor(factor):
         assert abs(acc - expected) < 0.05 * expected, (acc, expected)
 
 
+def oblique_floor_impact(mat: Materials, dt: float) -> np.ndarray:
+    """A flat cube landing on the floor at 0.3 m/s down and 0.3 m/s along x (no gravity): its velocity
+    after the impact, m/s."""
+    scene = Scene(lattice=(1, 1), box_m=(0.1, 0.1), gravity=(0.0, 0.0, 0.0), materials=mat)
+    sim = Simulation(scene, still(0.01), dt=dt, initial=cubes_at(
+        [[0.05, 0.05, 0.5 * D + 1e-4]], velocities=[[0.3, 0.0, -0.3]]))
+    sim.run()
+    return sim.vel[0].copy()
+
+
+def test_the_floor_takes_its_own_tangential_stiffness():
+    """kt_over_kn_wall sets the planes' k_t apart from the cube–cube one: a single cube on the floor
+    moves as with the default materials when the planes keep 2/7, and loses far less of its sliding
+    speed in an impact when they follow a soft cube–cube k_t (the tangential spring does not load
+    within the contact's ~0.1 ms)."""
+    dt = 5e-6
+    default = oblique_floor_impact(Materials(), dt)
+    split = oblique_floor_impact(Materials(kt_over_kn=0.003, kt_over_kn_wall=2 / 7), dt)
+    soft = oblique_floor_impact(Materials(kt_over_kn=0.003), dt)
+    assert np.array_equal(split, default)
+    lost_default, lost_soft = 0.3 - default[0], 0.3 - soft[0]
+    assert lost_default > 0.02  # friction does act on the default floor
+    assert lost_soft < 0.25 * lost_default, (lost_soft, lost_default)
+    with pytest.raises(ValueError, match="kt_over_kn_wall"):
+        Materials(kt_over_kn_wall=0.0)
+
+
 def test_free_collision_conserves_linear_and_angular_momentum():
     mat = Materials()
     scene = Scene(lattice=(2, 1), box_m=(0.1, 0.1), gravity=(0.0, 0.0, 0.0), walls=False)

@@ -74,6 +74,10 @@ class Materials:
     A soft k_t makes impacts nearly frictionless and leaves lasting contacts their full static friction:
     with 0.003 (or 0.008 with restitution_cube 0.85) the twin melts on the bench's time scale on 16 × 16
     for Γ_f ≥ 3.45, its Γ_c still below the bench's (docs/calibration.md)."""
+    kt_over_kn_wall: float | None = None
+    """k_t / k_n of the floor and wall contacts; None: the cube–cube ``kt_over_kn``. The study gives the
+    planes only ε_w and μ_w, so a cube–cube calibration of k_t may leave the planes at the default 2/7
+    (a soft k_t on the floor also makes its impacts nearly frictionless)."""
     restitution_wall: float = 0.8
     """ε_w of a cube landing flat on the floor or a wall (the study: 0.8)."""
     friction_wall: float = 0.2
@@ -94,6 +98,10 @@ class Materials:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"Materials.{name}={v!r}: must be a positive finite number")
+        w = self.kt_over_kn_wall
+        if w is not None and not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0):
+            raise ValueError(f"Materials.kt_over_kn_wall={w!r}: must be a positive finite number, or None "
+                             "for the cube–cube kt_over_kn")
         if not 0.01 <= self.rounding <= 0.45:
             raise ValueError(f"Materials.rounding={self.rounding}: allowed 0.01..0.45 (r_s / d)")
         for name in ("restitution_wall", "restitution_cube"):
@@ -125,7 +133,18 @@ class Materials:
 
     @property
     def k_t(self) -> float:
+        """Tangential stiffness of one cube–cube contact, N/m."""
         return self.k_n * self.kt_over_kn
+
+    @property
+    def wall_kt_over_kn(self) -> float:
+        """k_t / k_n of the floor and wall contacts (``kt_over_kn_wall``, else ``kt_over_kn``)."""
+        return self.kt_over_kn if self.kt_over_kn_wall is None else self.kt_over_kn_wall
+
+    @property
+    def k_t_wall(self) -> float:
+        """Tangential stiffness of one floor or wall contact, N/m."""
+        return self.k_n * self.wall_kt_over_kn
 
     @property
     def damping_wall(self) -> float:

@@ -30,7 +30,7 @@ def _skew(r: np.ndarray) -> np.ndarray:
 
 
 def _lattice(side: float, mass: float, inertia: float, k_n: float, k_t: float, h: float,
-             g_wall: float, g_cube: float, kt_over_kn: float):
+             g_wall: float, g_cube: float, kt_over_kn: float, k_t_wall: float, wall_kt_over_kn: float):
     n = 2  # periodic: each cube's ±x (±y) neighbours are one cube, the checkerboard mode k = π
     cubes = n * n
     dof = 6 * cubes
@@ -40,9 +40,12 @@ def _lattice(side: float, mass: float, inertia: float, k_n: float, k_t: float, h
     def add(a: int | None, ra: np.ndarray, b: int, rb: np.ndarray, normal: int) -> None:
         # relative displacement of b's material point rb against a's ra: u = x_b + θ_b×r_b - x_a - θ_a×r_a
         for axis in range(3):
-            k = k_n if axis == normal else k_t
-            g = g_wall if a is None else g_cube
-            g = g if axis == normal else g * math.sqrt(kt_over_kn)
+            if a is None:
+                k = k_n if axis == normal else k_t_wall
+                g = g_wall if axis == normal else g_wall * math.sqrt(wall_kt_over_kn)
+            else:
+                k = k_n if axis == normal else k_t
+                g = g_cube if axis == normal else g_cube * math.sqrt(kt_over_kn)
             e = np.zeros(3)
             e[axis] = 1.0
             row = np.zeros(dof)
@@ -96,8 +99,8 @@ def _growth(dt: float, K: np.ndarray, C: np.ndarray, minv: np.ndarray) -> float:
 
 
 @lru_cache(maxsize=32)
-def _bound(side, mass, inertia, k_n, k_t, h, g_wall, g_cube, kt_over_kn) -> tuple[float, float]:
-    omega, K, C, minv = _lattice(side, mass, inertia, k_n, k_t, h, g_wall, g_cube, kt_over_kn)
+def _bound(*key) -> tuple[float, float]:
+    omega, K, C, minv = _lattice(*key)
     lo, hi = 0.1 / omega, 2.0 / omega
     for _ in range(30):  # bisection on the step where the largest eigenvalue leaves the unit circle
         mid = 0.5 * (lo + hi)
@@ -110,7 +113,7 @@ def _bound(side, mass, inertia, k_n, k_t, h, g_wall, g_cube, kt_over_kn) -> tupl
 
 def _key(m: Materials) -> tuple:
     return (m.side_m, m.mass_kg, m.inertia, m.k_n, m.k_t, m.half_core, m.damping_wall, m.damping_cube,
-            m.kt_over_kn)
+            m.kt_over_kn, m.k_t_wall, m.wall_kt_over_kn)
 
 
 def lattice_omega_max(materials: Materials) -> float:

@@ -58,6 +58,7 @@ from twin.kernels import (
     P_INERTIA,
     P_KN,
     P_KT,
+    P_KT_WALL,
     P_LX,
     P_LY,
     P_MASS,
@@ -774,7 +775,7 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
     only those slots' histories can be non-zero, so only they need clearing when contact ends)."""
     rs = prm[P_RS]
     h = prm[P_H]
-    kn, kt = prm[P_KN], prm[P_KT]
+    kn, kt = prm[P_KN], prm[P_KT_WALL]
     gn, gt, mu = prm[P_GN_WALL], prm[P_GT_WALL], prm[P_MU_WALL]
     lx, ly = prm[P_LX], prm[P_LY]
     walls = prm[P_WALLS] > 0.5
