@@ -30,8 +30,8 @@ censored lower bound, τ_{N_c} for N_c = 1 … 6, wall time and the settings. Th
 mean Φ_s over the last 2 s of the run, a number that still moves when τ_m is censored.
 
 Results: benchmarks/results/calibration_probe.jsonl (one line per run, appended; a rerun skips the
-points already there, keyed by every setting). calibration_probe_s6.jsonl, _s7.jsonl and _s8.jsonl hold sessions
-6, 7 and 8's runs (``--runs``; docs/calibration.md has their commands). calibration_probe_v2.jsonl
+points already there, keyed by every setting). calibration_probe_s6.jsonl, _s7.jsonl and _s8.jsonl hold
+sessions 6, 7 and 8's runs (``--runs``; docs/calibration.md has their commands). calibration_probe_v2.jsonl
 holds session 3's runs, on the engine before the spring's onset was averaged over the step
 (twin.kernels.contacts.onset_spring). calibration_probe_v1.jsonl
 holds the first runs, read with the observables before the local layer base and the "over another
