@@ -280,7 +280,7 @@ def main(argv=None) -> int:
         f"(prep_s = {spec['prep_s']:g}: the run starts at Γ_f from the study's lattice, as its simulations), "
         f"f = {spec['f_hz']:g} Hz, frames at 30 /s. The study ran up to 220 s.",
         f"- Γ_f = {', '.join(f'{g:g}' for g in gam)}; {len(runs)} runs, {len(done)} completed.",
-        f"- Materials: {', '.join(f'{k} = {v:g}' for k, v in mat.to_dict().items())} "
+        f"- Materials: {', '.join(f'{k} = {v:g}' for k, v in mat.to_dict().items() if v is not None)} "
         f"({'overrides: ' + str(spec['materials']) if spec['materials'] else 'the twin defaults'}).",
         "",
         "Every point of every figure below is one of these runs:",
