@@ -182,11 +182,11 @@ class Simulation:
         prm[K.P_KN] = m.k_n
         prm[K.P_KT] = m.k_t
         prm[K.P_GN_CUBE] = m.damping_cube
-        prm[K.P_GT_CUBE] = m.damping_cube * math.sqrt(m.kt_over_kn)
+        prm[K.P_GT_CUBE] = m.damping_t_cube
         prm[K.P_MU_CUBE] = m.friction_cube
         prm[K.P_GN_WALL] = m.damping_wall
         prm[K.P_KT_WALL] = m.k_t_wall
-        prm[K.P_GT_WALL] = m.damping_wall * math.sqrt(m.wall_kt_over_kn)
+        prm[K.P_GT_WALL] = m.damping_t_wall
         prm[K.P_MU_WALL] = m.friction_wall
         prm[K.P_MASS] = m.mass_kg
         prm[K.P_INERTIA] = m.inertia

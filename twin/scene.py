@@ -93,15 +93,13 @@ class Materials:
     """Contacts in parallel for the cube–cube calibration (face to face: 4 + 4 vertices)."""
 
     def __post_init__(self) -> None:
-        positive = ("side_m", "mass_kg", "k_n", "kt_over_kn")
+        positive = ("side_m", "mass_kg", "k_n", "kt_over_kn", "kt_over_kn_wall")
         for name in positive:
             v = getattr(self, name)
+            if v is None and name == "kt_over_kn_wall":  # None: the planes follow kt_over_kn
+                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"Materials.{name}={v!r}: must be a positive finite number")
-        w = self.kt_over_kn_wall
-        if w is not None and not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0):
-            raise ValueError(f"Materials.kt_over_kn_wall={w!r}: must be a positive finite number, or None "
-                             "for the cube–cube kt_over_kn")
         if not 0.01 <= self.rounding <= 0.45:
             raise ValueError(f"Materials.rounding={self.rounding}: allowed 0.01..0.45 (r_s / d)")
         for name in ("restitution_wall", "restitution_cube"):
@@ -157,6 +155,16 @@ class Materials:
         """γ_n of one cube–cube contact, N s/m."""
         z = damping_ratio(self.restitution_cube)
         return 2.0 * z * math.sqrt(0.5 * self.mass_kg * self.k_n / self.cube_contacts_face)
+
+    @property
+    def damping_t_wall(self) -> float:
+        """γ_t of one wall/floor contact, N s/m (the normal damping ratio: γ_n √(k_t / k_n))."""
+        return self.damping_wall * math.sqrt(self.wall_kt_over_kn)
+
+    @property
+    def damping_t_cube(self) -> float:
+        """γ_t of one cube–cube contact, N s/m (the normal damping ratio: γ_n √(k_t / k_n))."""
+        return self.damping_cube * math.sqrt(self.kt_over_kn)
 
     def contact_time(self) -> float:
         """Duration of a single-vertex impact on the floor, s: π / ω_d with ω_d = √(k_n/m)·√(1-ζ²)."""

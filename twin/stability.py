@@ -29,8 +29,8 @@ def _skew(r: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
 
 
-def _lattice(side: float, mass: float, inertia: float, k_n: float, k_t: float, h: float,
-             g_wall: float, g_cube: float, kt_over_kn: float, k_t_wall: float, wall_kt_over_kn: float):
+def _lattice(side: float, mass: float, inertia: float, h: float, k_n: float, k_t_wall: float,
+             k_t_cube: float, g_wall: float, gt_wall: float, g_cube: float, gt_cube: float):
     n = 2  # periodic: each cube's ±x (±y) neighbours are one cube, the checkerboard mode k = π
     cubes = n * n
     dof = 6 * cubes
@@ -41,11 +41,9 @@ def _lattice(side: float, mass: float, inertia: float, k_n: float, k_t: float, h
         # relative displacement of b's material point rb against a's ra: u = x_b + θ_b×r_b - x_a - θ_a×r_a
         for axis in range(3):
             if a is None:
-                k = k_n if axis == normal else k_t_wall
-                g = g_wall if axis == normal else g_wall * math.sqrt(wall_kt_over_kn)
+                k, g = (k_n, g_wall) if axis == normal else (k_t_wall, gt_wall)
             else:
-                k = k_n if axis == normal else k_t
-                g = g_cube if axis == normal else g_cube * math.sqrt(kt_over_kn)
+                k, g = (k_n, g_cube) if axis == normal else (k_t_cube, gt_cube)
             e = np.zeros(3)
             e[axis] = 1.0
             row = np.zeros(dof)
@@ -112,8 +110,8 @@ def _bound(*key) -> tuple[float, float]:
 
 
 def _key(m: Materials) -> tuple:
-    return (m.side_m, m.mass_kg, m.inertia, m.k_n, m.k_t, m.half_core, m.damping_wall, m.damping_cube,
-            m.kt_over_kn, m.k_t_wall, m.wall_kt_over_kn)
+    return (m.side_m, m.mass_kg, m.inertia, m.half_core, m.k_n, m.k_t_wall, m.k_t, m.damping_wall,
+            m.damping_t_wall, m.damping_cube, m.damping_t_cube)
 
 
 def lattice_omega_max(materials: Materials) -> float:
