@@ -5,6 +5,7 @@ Usage::
     fit = fit_melting_time(gamma_f, tau_s, censored)     # one entry per run
     fit.gamma_c, fit.nu, fit.A, fit.ci["nu"], fit.alternative.aic
     tau, lo, hi = fit.curve(np.linspace(3.25, 3.6, 100))
+    pooled = fit_common_threshold(gamma_f, tau_s, censored, group)   # shared Γ_c, ν; A per group
     jmak = fit_jmak(t_s, phi_s, gamma_free=False)        # k (1/s), t0 (s), gamma
 
 **Melting time.** τ = A (Γ_f − Γ_c)^(−ν) is the *median* melting time at Γ_f; runs scatter around
@@ -42,7 +43,9 @@ __all__ = [
     "AlternativeFit",
     "FitError",
     "JMAKFit",
+    "CommonThresholdFit",
     "MeltingTimeFit",
+    "fit_common_threshold",
     "fit_jmak",
     "fit_melting_time",
     "simulate_melting_times",
@@ -529,6 +532,126 @@ def fit_melting_time(
         censored=cens,
         gamma_c_range=(float(gamma_c_min), g_top),
         _cov=cov,
+    )
+
+
+class _GroupedPowerLaw:
+    """μ = ln A_k − ν ln(Γ − Γ_c) for a run of group k; parameters (Γ_c, ν, ln A_1 … ln A_K)."""
+
+    def __init__(self, codes: np.ndarray, n_groups: int):
+        self.onehot = np.eye(n_groups)[codes]
+
+    def mu(self, p, g):
+        mu, jac, active = _PowerLaw.mu(p[:3], g)
+        mu = mu - p[2] + self.onehot @ p[2:]
+        return mu, np.column_stack([jac[:, :2], self.onehot]), active
+
+
+@dataclass
+class CommonThresholdFit:
+    """τ = A_k (Γ_f − Γ_c)^(−ν) over groups of runs that share Γ_c, ν and σ (one A_k per group).
+
+    gamma_c, nu, sigma   maximum-likelihood values shared by the groups
+    A                    {group: A_k, s}
+    ci                   {"gamma_c", "nu"}: (lo, hi) profile-likelihood intervals (None: open side)
+    log_likelihood       of the shared fit
+    separate_log_likelihood, lr_p_value
+                         the sum of the groups' own :func:`fit_melting_time` log-likelihoods and the
+                         likelihood-ratio test of sharing (Γ_c, ν, σ) against them (χ² with 3 (K − 1)
+                         degrees of freedom; small: the groups do not share a threshold and exponent);
+                         None where a group cannot be fitted alone. The χ² law is asymptotic: with about
+                         ten runs per group each group's own σ comes out too small and the test rejects
+                         too often (three groups of 12 runs simulated from one shared law, 60 times:
+                         13 % of p < 0.05, 7 % of p < 0.01), so read a p of a few 0.01 as weak evidence
+    """
+
+    gamma_c: float
+    nu: float
+    sigma: float
+    A: dict
+    ci: dict
+    ci_level: float
+    log_likelihood: float
+    separate_log_likelihood: float | None
+    lr_p_value: float | None
+    n_runs: dict
+    gamma_c_range: tuple[float, float]
+
+
+def fit_common_threshold(gamma_f, tau_s, censored, group, *, gamma_c_min: float = 1.0,
+                         ci_level: float = 0.95) -> CommonThresholdFit:
+    """Fit one Γ_c, ν and σ to several groups of runs, each with its own time scale A_k.
+
+    For sweeps that differ in a parameter believed to rescale time only (the twin's restitution,
+    say): if they share the threshold, pooling them pins Γ_c better than any one sweep, and the
+    likelihood-ratio test says whether sharing is consistent with the runs. Arguments as
+    :func:`fit_melting_time`, plus ``group`` (n,): any hashable label per run.
+    """
+    g, tau, cens = _runs(gamma_f, tau_s, censored)
+    labels = list(np.asarray(group, dtype=object))
+    if len(labels) != g.size:
+        raise FitError(f"group has {len(labels)} entries for {g.size} runs: give one label per run")
+    names = list(dict.fromkeys(labels))
+    if len(names) < 2:
+        raise FitError(f"only one group ({names[0]!r}): use fit_melting_time, or give two or more groups")
+    codes = np.array([names.index(v) for v in labels])
+    melted = ~cens
+    empty = [n for k, n in enumerate(names) if not np.any(melted & (codes == k))]
+    if empty:
+        raise FitError(f"groups {empty} have no melted run, so nothing fixes their time scale A: "
+                       "run them longer or at larger Γ_f")
+    if np.unique(g[melted]).size < 3:
+        raise FitError("runs melted at fewer than 3 distinct Γ_f: Γ_c and ν need 3 or more")
+    if not 0 < ci_level < 1:
+        raise FitError(f"ci_level={ci_level!r}: must lie in (0, 1), e.g. 0.95")
+    g_top = float(g[melted].min())
+    if not math.isfinite(gamma_c_min) or g_top <= gamma_c_min:
+        raise FitError(f"no Γ_c candidate between gamma_c_min={gamma_c_min:g} and the lowest melted "
+                       f"Γ_f {g_top:g}")
+    K = len(names)
+    y = np.log(tau)
+    span = g_top - gamma_c_min
+    prob = _Problem(_GroupedPowerLaw(codes, K), g, y, cens,
+                    [(gamma_c_min, g_top - 1e-6 * span), (1e-3, 50.0)] + [(-60.0, 60.0)] * K)
+    best = (math.inf, None)
+    for gc in g_top - span * np.geomspace(1e-3, 1.0, 24):
+        x = np.log(g[melted] - gc)
+        _, b, s = _ols_start(x, y[melted])
+        nu = max(-b, 1e-2)
+        ln_a = [float(np.mean(y[melted & (codes == k)] + nu * np.log(g[melted & (codes == k)] - gc)))
+                for k in range(K)]
+        val, p = prob.minimise(np.array([gc, nu, *ln_a, math.log(s)]), {0: gc})
+        if val < best[0]:
+            best = (val, p)
+    nll_min, p_hat = prob.minimise(best[1])
+    if nll_min > best[0]:
+        nll_min, p_hat = best
+    crit = float(stats.chi2.ppf(ci_level, 1))
+    profile_grid = g_top - span * np.geomspace(1e-3, 1.0, 10)
+    ci = {}
+    for name, i in (("gamma_c", 0), ("nu", 1)):
+        lo_b, hi_b = prob.bounds[i]
+        ci[name] = _profile_interval(prob, p_hat, nll_min, i, 0.05 * (hi_b - lo_b) if i == 0 else 0.3,
+                                     crit, lo_b, hi_b, None if i == 0 else profile_grid)
+    separate = 0.0
+    for k in range(K):
+        sel = codes == k
+        try:
+            separate += fit_melting_time(g[sel], tau[sel], cens[sel], gamma_c_min=gamma_c_min,
+                                         compute_ci=()).log_likelihood
+        except FitError:
+            separate = None
+            break
+    lr_p = None
+    if separate is not None:
+        stat = max(2 * (separate + nll_min), 0.0)
+        lr_p = float(stats.chi2.sf(stat, 3 * (K - 1)))
+    return CommonThresholdFit(
+        gamma_c=float(p_hat[0]), nu=float(p_hat[1]), sigma=math.exp(p_hat[-1]),
+        A={n: math.exp(p_hat[2 + k]) for k, n in enumerate(names)},
+        ci=ci, ci_level=ci_level, log_likelihood=-nll_min, separate_log_likelihood=separate,
+        lr_p_value=lr_p, n_runs={n: int(np.sum(codes == k)) for k, n in enumerate(names)},
+        gamma_c_range=(float(gamma_c_min), g_top),
     )
 
 
