@@ -15,13 +15,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from melting_report import EXPERIMENT, ROOT, load, melting_points  # noqa: E402
-
-sys.path.insert(0, str(ROOT))
-
-
-def interval(lo, hi) -> str:
-    return f"[{'open' if lo is None else f'{lo:.2f}'}, {'open' if hi is None else f'{hi:.2f}'}]"
+from melting_report import EXPERIMENT, fmt_ci, load, melting_points  # noqa: E402  (puts the repo on sys.path)
 
 
 def main(groups: list[str]) -> int:
@@ -45,14 +39,14 @@ def main(groups: list[str]) -> int:
         try:
             own = fit_melting_time(gg, tt, cc, compute_ci=("gamma_c",))
             print(f"- {group} alone ({len(gg)} runs): Γ_c = {own.gamma_c:.2f} "
-                  f"{interval(*own.ci['gamma_c'])}, ν = {own.nu:.2f}, A = {own.A:.2f} s, σ = {own.sigma:.2f}")
+                  f"{fmt_ci(own.ci['gamma_c'])}, ν = {own.nu:.2f}, A = {own.A:.2f} s, σ = {own.sigma:.2f}")
         except FitError as exc:
             print(f"- {group} alone ({len(gg)} runs): no fit: {exc}")
     store.close()
     fit = fit_common_threshold(g, tau, cens, label)
     lr = "not computed" if fit.lr_p_value is None else f"{fit.lr_p_value:.3g}"
     print(f"- **pooled** ({len(g)} runs, shared Γ_c, ν, σ): Γ_c = {fit.gamma_c:.2f} "
-          f"{interval(*fit.ci['gamma_c'])}, ν = {fit.nu:.2f} {interval(*fit.ci['nu'])}, "
+          f"{fmt_ci(fit.ci['gamma_c'])}, ν = {fit.nu:.2f} {fmt_ci(fit.ci['nu'])}, "
           f"σ = {fit.sigma:.2f}; A = "
           + ", ".join(f"{a:.2f} s ({name})" for name, a in fit.A.items())
           + f"; sharing against the groups' own fits: likelihood-ratio p = {lr} (asymptotic: see "

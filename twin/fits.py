@@ -406,6 +406,35 @@ def _runs(gamma_f, tau_s, censored):
     return g, tau, cens
 
 
+def _check_ci_level(ci_level: float) -> None:
+    if not 0 < ci_level < 1:
+        raise FitError(f"ci_level={ci_level!r}: must lie in (0, 1), e.g. 0.95")
+
+
+def _gamma_c_top(g, melted, gamma_c_min: float) -> float:
+    """The lowest Γ_f at which a run melted: Γ_c is searched between ``gamma_c_min`` and it."""
+    g_top = float(g[melted].min())
+    if not math.isfinite(gamma_c_min) or g_top <= gamma_c_min:
+        raise FitError(
+            f"no Γ_c candidate: Γ_c must lie below the lowest Γ_f at which a run melted ({g_top:g}) and "
+            f"above gamma_c_min={gamma_c_min:g}; give runs that melted at Γ_f above gamma_c_min or lower "
+            "gamma_c_min"
+        )
+    return g_top
+
+
+def _fit_from_gamma_c_grid(prob, grid, start_at):
+    """Minimum of the NLL: the best of the fits with Γ_c held at each grid value (each started from
+    ``start_at(Γ_c)``), then polished with Γ_c free. Returns (nll, parameters)."""
+    best = (math.inf, None)
+    for gc in grid:
+        val, p = prob.minimise(start_at(gc), {0: gc})
+        if val < best[0]:
+            best = (val, p)
+    nll_min, p_hat = prob.minimise(best[1])
+    return best if nll_min > best[0] else (nll_min, p_hat)
+
+
 def fit_melting_time(
     gamma_f,
     tau_s,
@@ -431,8 +460,7 @@ def fit_melting_time(
     g, tau, cens = _runs(gamma_f, tau_s, censored)
     if alternative not in _ALTERNATIVES:
         raise FitError(f"alternative={alternative!r}: must be one of {sorted(_ALTERNATIVES)}")
-    if not 0 < ci_level < 1:
-        raise FitError(f"ci_level={ci_level!r}: must lie in (0, 1), e.g. 0.95")
+    _check_ci_level(ci_level)
     unknown = set(compute_ci) - {"gamma_c", "nu", "A", "sigma"}
     if unknown:
         raise FitError(f"compute_ci names {sorted(unknown)}: allowed are gamma_c, nu, A, sigma")
@@ -455,30 +483,18 @@ def fit_melting_time(
             f"only {n_melted} runs melted; the law and its scatter have 4 parameters, so at least 5 melted "
             "runs are needed: add realizations at the Γ_f already used"
         )
-    g_top = float(g[melted].min())
-    if not math.isfinite(gamma_c_min) or g_top <= gamma_c_min:
-        raise FitError(
-            f"no Γ_c candidate: Γ_c must lie below the lowest Γ_f at which a run melted ({g_top:g}) and "
-            f"above gamma_c_min={gamma_c_min:g}; give runs that melted at Γ_f above gamma_c_min or lower "
-            "gamma_c_min"
-        )
+    g_top = _gamma_c_top(g, melted, gamma_c_min)
     y = np.log(tau)
     span = g_top - gamma_c_min
     gc_hi = g_top - 1e-6 * span
     prob = _Problem(_PowerLaw, g, y, cens, [(gamma_c_min, gc_hi), (1e-3, 50.0), (-60.0, 60.0)])
 
     # start: the profile over a grid of Γ_c, each from a least-squares line through the melted runs
-    grid = g_top - span * np.geomspace(1e-3, 1.0, 24)
-    best = (math.inf, None)
-    for gc in grid:
+    def start_at(gc):
         a, b, s = _ols_start(np.log(g[melted] - gc), y[melted])
-        start = np.array([gc, max(-b, 1e-2), a, math.log(s)])
-        val, p = prob.minimise(start, {0: gc})
-        if val < best[0]:
-            best = (val, p)
-    nll_min, p_hat = prob.minimise(best[1])
-    if nll_min > best[0]:
-        nll_min, p_hat = best
+        return np.array([gc, max(-b, 1e-2), a, math.log(s)])
+
+    nll_min, p_hat = _fit_from_gamma_c_grid(prob, g_top - span * np.geomspace(1e-3, 1.0, 24), start_at)
     hess = prob.hessian(p_hat)
     try:
         cov = np.linalg.inv(hess)
@@ -602,30 +618,21 @@ def fit_common_threshold(gamma_f, tau_s, censored, group, *, gamma_c_min: float 
                        "run them longer or at larger Γ_f")
     if np.unique(g[melted]).size < 3:
         raise FitError("runs melted at fewer than 3 distinct Γ_f: Γ_c and ν need 3 or more")
-    if not 0 < ci_level < 1:
-        raise FitError(f"ci_level={ci_level!r}: must lie in (0, 1), e.g. 0.95")
-    g_top = float(g[melted].min())
-    if not math.isfinite(gamma_c_min) or g_top <= gamma_c_min:
-        raise FitError(f"no Γ_c candidate between gamma_c_min={gamma_c_min:g} and the lowest melted "
-                       f"Γ_f {g_top:g}")
+    _check_ci_level(ci_level)
+    g_top = _gamma_c_top(g, melted, gamma_c_min)
     K = len(names)
     y = np.log(tau)
     span = g_top - gamma_c_min
     prob = _Problem(_GroupedPowerLaw(codes, K), g, y, cens,
                     [(gamma_c_min, g_top - 1e-6 * span), (1e-3, 50.0)] + [(-60.0, 60.0)] * K)
-    best = (math.inf, None)
-    for gc in g_top - span * np.geomspace(1e-3, 1.0, 24):
-        x = np.log(g[melted] - gc)
-        _, b, s = _ols_start(x, y[melted])
+    def start_at(gc):
+        _, b, s = _ols_start(np.log(g[melted] - gc), y[melted])
         nu = max(-b, 1e-2)
         ln_a = [float(np.mean(y[melted & (codes == k)] + nu * np.log(g[melted & (codes == k)] - gc)))
                 for k in range(K)]
-        val, p = prob.minimise(np.array([gc, nu, *ln_a, math.log(s)]), {0: gc})
-        if val < best[0]:
-            best = (val, p)
-    nll_min, p_hat = prob.minimise(best[1])
-    if nll_min > best[0]:
-        nll_min, p_hat = best
+        return np.array([gc, nu, *ln_a, math.log(s)])
+
+    nll_min, p_hat = _fit_from_gamma_c_grid(prob, g_top - span * np.geomspace(1e-3, 1.0, 24), start_at)
     crit = float(stats.chi2.ppf(ci_level, 1))
     profile_grid = g_top - span * np.geomspace(1e-3, 1.0, 10)
     ci = {}
