@@ -207,3 +207,19 @@ def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path
     with pytest.raises(SystemExit, match="differs from .* in lattice"):
         report.main(["--sweep", spec.sweep_name, "other-lattice", "--database-url", url,
                      "--out", str(tmp_path / "refused.md"), "--figures", str(figures)])
+
+
+def test_escape_sites_rings_count_the_lattice_from_its_walls():
+    import importlib.util
+    from collections import Counter
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "escape_sites.py"
+    spec = importlib.util.spec_from_file_location("escape_sites", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    n = 16
+    rings = Counter(module.ring(c, n) for c in range(n * n))
+    assert rings == {k: 4 * (n - 2 * k - 1) for k in range(n // 2)}, "ring k holds 4 (N − 2k − 1) sites"
+    assert module.ring(0, n) == module.ring(n - 1, n) == module.ring(n * n - 1, n) == 0
+    assert module.ring(n + 1, n) == 1 and module.ring(7 * n + 7, n) == 7
