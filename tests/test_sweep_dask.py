@@ -170,18 +170,6 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
                       if e.kind == "cube_escaped"]
 
 
-def _melting_report():
-    """docs/melting_report.py, the generator of docs/melting.md (a script, not a package module)."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "docs" / "melting_report.py"
-    spec = importlib.util.spec_from_file_location("melting_report", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path):
     import re
 
@@ -189,7 +177,7 @@ def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path
 
     store, folder = world
     spec, outcome = ci_sweep
-    report = _melting_report()
+    report = _docs_script("melting_report")  # the generator of docs/melting.md
     url = f"sqlite:///{folder / 'shakelab.db'}"
     out, figures = tmp_path / "melting.md", tmp_path / "figures"
     assert report.main(["--sweep", spec.sweep_name, "--database-url", url, "--out", str(out),
@@ -209,15 +197,34 @@ def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path
                      "--out", str(tmp_path / "refused.md"), "--figures", str(figures)])
 
 
-def test_escape_sites_rings_count_the_lattice_from_its_walls():
+def _docs_script(name: str):
     import importlib.util
-    from collections import Counter
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "docs" / "escape_sites.py"
-    spec = importlib.util.spec_from_file_location("escape_sites", path)
+    path = Path(__file__).resolve().parents[1] / "docs" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+    return module
+
+
+def test_sweep_frames_replays_a_run_as_the_worker_stored_it(ci_sweep, world):
+    store, folder = world
+    spec, outcome = ci_sweep
+    replay = _docs_script("sweep_frames").replay
+    for run_id in outcome.finished:
+        got = replay(run_files(folder, spec.sweep_name, run_id)[0])
+        t, phi = _series(store, run_id, "phi_s")
+        assert got["t_end_s"] == t[-1] and got["phi_s"] == phi[-1]
+        assert got["n_c"] == store.get_run(run_id).n_escaped
+        escapes = sorted(e.t_s for e in store.read_events(run_id) if e.kind == "cube_escaped")
+        assert got["first_s"] == escapes[:6]
+
+
+def test_escape_sites_rings_count_the_lattice_from_its_walls():
+    from collections import Counter
+
+    module = _docs_script("escape_sites")
     n = 16
     rings = Counter(module.ring(c, n) for c in range(n * n))
     assert rings == {k: 4 * (n - 2 * k - 1) for k in range(n // 2)}, "ring k holds 4 (N − 2k − 1) sites"
