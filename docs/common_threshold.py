@@ -41,7 +41,7 @@ def main(args: list[str]) -> int:
 
     velocity = "--velocity" in args
     groups = [a for a in args if a != "--velocity"]
-    x = "Γ_60" if velocity else "Γ_c"
+    axis = "Γ_60" if velocity else "Γ_c"
     if len(groups) < 2:
         raise SystemExit("common_threshold: give two or more groups (sweep names; '+' joins the sweeps of "
                          "one group)")
@@ -61,7 +61,7 @@ def main(args: list[str]) -> int:
         label += [group] * len(gg)
         try:
             own = fit_melting_time(gg, tt, cc, compute_ci=("gamma_c",))
-            print(f"- {group} alone ({len(gg)} runs): {x} = {own.gamma_c:.2f} "
+            print(f"- {group} alone ({len(gg)} runs): {axis} = {own.gamma_c:.2f} "
                   f"{fmt_ci(own.ci['gamma_c'])}, ν = {own.nu:.2f}, A = {own.A:.2f} s, σ = {own.sigma:.2f}")
         except FitError as exc:
             print(f"- {group} alone ({len(gg)} runs): no fit: {exc}")
@@ -71,7 +71,7 @@ def main(args: list[str]) -> int:
     v = (f" (V_c = {plate_velocity(fit.gamma_c):.4f} m/s "
          f"{fmt_ci(tuple(None if b is None else plate_velocity(b) for b in fit.ci['gamma_c']))})"
          if velocity else "")
-    print(f"- **pooled** ({len(g)} runs, shared {x}, ν, σ): {x} = {fit.gamma_c:.2f} "
+    print(f"- **pooled** ({len(g)} runs, shared {axis}, ν, σ): {axis} = {fit.gamma_c:.2f} "
           f"{fmt_ci(fit.ci['gamma_c'])}{v}, ν = {fit.nu:.2f} {fmt_ci(fit.ci['nu'])}, "
           f"σ = {fit.sigma:.2f}; A = "
           + ", ".join(f"{a:.2f} s ({name})" for name, a in fit.A.items())

@@ -170,6 +170,18 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
                       if e.kind == "cube_escaped"]
 
 
+def _docs_script(name: str):
+    """docs/<name>.py, a script (not a package module) of the reports."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "docs" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path):
     import re
 
@@ -177,7 +189,7 @@ def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path
 
     store, folder = world
     spec, outcome = ci_sweep
-    report = _docs_script("melting_report")  # the generator of docs/melting.md
+    report = _docs_script("melting_report")
     url = f"sqlite:///{folder / 'shakelab.db'}"
     out, figures = tmp_path / "melting.md", tmp_path / "figures"
     assert report.main(["--sweep", spec.sweep_name, "--database-url", url, "--out", str(out),
@@ -195,17 +207,6 @@ def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path
     with pytest.raises(SystemExit, match="differs from .* in lattice"):
         report.main(["--sweep", spec.sweep_name, "other-lattice", "--database-url", url,
                      "--out", str(tmp_path / "refused.md"), "--figures", str(figures)])
-
-
-def _docs_script(name: str):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "docs" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_sweep_frames_replays_a_run_as_the_worker_stored_it(ci_sweep, world):
