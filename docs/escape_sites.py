@@ -14,9 +14,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from melting_report import load  # noqa: E402  (puts the repo on sys.path)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo, for server and twin
 
 
 def ring(cube: int, n: int) -> int:
@@ -28,6 +26,7 @@ def main(names: list[str]) -> int:
     from server.database import make_engine
     from server.settings import load_settings
     from server.store import Store
+    from server.sweep import sweep_runs
 
     if not names:
         raise SystemExit("escape_sites: give one or more sweep names")
@@ -35,12 +34,14 @@ def main(names: list[str]) -> int:
     sizes = set()
     first, first6, runs = Counter(), Counter(), 0
     for name in names:
-        spec, rows = load(store, name)
-        n = spec["lattice"]
+        members = sweep_runs(store, name)
+        if not members:
+            raise SystemExit(f"escape_sites: no sweep named {name!r} in the database")
+        n = members[0][1]["spec"]["lattice"]
         sizes.add(n)
-        for r in rows:
+        for run, _ in members:
             cubes = [e.detail["cube"] for e in sorted(
-                (e for e in store.read_events(r["id"]) if e.kind == "cube_escaped" and e.t_s is not None),
+                (e for e in store.read_events(run.id) if e.kind == "cube_escaped" and e.t_s is not None),
                 key=lambda e: e.t_s)[:6]]
             if not cubes:
                 continue

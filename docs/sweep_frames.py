@@ -4,8 +4,8 @@
 
 A sweep stores a run's series and events only when the run ends (server.sweep.store_result), so a
 running or stopped (``interrupted``) run shows nothing in the store but how far it got. Its frame file
-holds every frame up to there; this replays them through the same observables as the twin worker
-(twin.observables, with the worker's g(r) range) and prints one line per unfinished run. Completed
+holds every frame up to there; this replays them through the twin worker's own observables
+(server.twin_worker.frame_observers) and prints one line per unfinished run. Completed
 runs are skipped: the store has them.
 """
 
@@ -14,23 +14,19 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from melting_report import load  # noqa: E402  (puts the repo on sys.path)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo, for server and twin
 
 
 def replay(path: Path) -> dict:
     """Observables of the frame file at ``path``: t_end_s, n_c, first escape times (s), Φ_s, τ_m."""
-    from server.twin_worker import rdf_range
+    from server.twin_worker import frame_observers
     from twin.frames import FrameFile
-    from twin.observables import EscapeTracker, LayerObservables, MeltingDetector
 
     obs = tracker = detector = None
     first, phi, t, tau = [], None, None, None
     for frame in FrameFile(path):
         if obs is None:
-            obs = LayerObservables(side=frame.side, box=frame.box, r_max=rdf_range(frame.side, frame.box))
-            tracker, detector = EscapeTracker(side=frame.side), MeltingDetector()
+            obs, tracker, detector = frame_observers(frame)
         res = obs.compute(frame)
         first += [e.t_s for e in tracker.update(frame, res)][:6 - len(first)]
         t, phi = float(frame.t), float(res.phi_s)
@@ -43,19 +39,21 @@ def main(names: list[str]) -> int:
     from server.database import make_engine
     from server.settings import load_settings
     from server.store import Store
-    from server.sweep import run_files
+    from server.sweep import run_files, sweep_runs
 
     if not names:
         raise SystemExit("sweep_frames: give one or more sweep names")
     settings = load_settings()
     store = Store(make_engine(settings.resolved_database_url))
     for name in names:
-        _, runs = load(store, name)
-        for r in sorted(runs, key=lambda r: (r["gamma_f"], r["realization"])):
-            if r["status"] == "completed":
+        runs = sweep_runs(store, name)
+        if not runs:
+            raise SystemExit(f"sweep_frames: no sweep named {name!r} in the database")
+        for run, detail in sorted(runs, key=lambda rd: (rd[0].gamma_f, rd[1]["realization"])):
+            if run.status == "completed":
                 continue
-            frames, _ = run_files(settings.data_dir, name, r["id"])
-            head = f"{name} run {r['id']} Γ_f {r['gamma_f']:g} real. {r['realization']} ({r['status']})"
+            frames, _ = run_files(settings.data_dir, name, run.id)
+            head = f"{name} run {run.id} Γ_f {run.gamma_f:g} real. {detail['realization']} ({run.status})"
             if not frames.exists():
                 print(f"{head}: no frame file")
                 continue

@@ -45,7 +45,6 @@ def run_twin(spec: dict, out, stop) -> None:
     try:
         from drivers.protocol import QuenchProtocol
         from twin.engine import NumericalInstability, Simulation
-        from twin.observables import EscapeTracker, LayerObservables, MeltingDetector
         from twin.scene import Scene
     except ImportError as exc:
         out.put(("done", "failed", f"the twin is not installed: {exc}", None))
@@ -66,10 +65,7 @@ def run_twin(spec: dict, out, stop) -> None:
 
     def on_frame(frame) -> None:
         if state["obs"] is None:
-            state["obs"] = LayerObservables(side=frame.side, box=frame.box,
-                                            r_max=rdf_range(frame.side, frame.box))
-            state["tracker"] = EscapeTracker(side=frame.side)
-            state["det"] = MeltingDetector()
+            state["obs"], state["tracker"], state["det"] = frame_observers(frame)
         k = state["k"]
         state["k"] += 1
         t = float(frame.t)
@@ -189,6 +185,15 @@ def floor_gamma(plate, protocol, t: float, points: int = 64) -> float:
     period = 1.0 / protocol.segment_at(t).f_hz
     _, _, a = plate.state(np.linspace(t - period, t, points))
     return float((a.max() - a.min()) / (2.0 * G))
+
+
+def frame_observers(frame):
+    """(LayerObservables, EscapeTracker, MeltingDetector) for the frames of one run, as the worker sets
+    them up from the run's first frame (anything replaying a frame file must use the same)."""
+    from twin.observables import EscapeTracker, LayerObservables, MeltingDetector
+
+    return (LayerObservables(side=frame.side, box=frame.box, r_max=rdf_range(frame.side, frame.box)),
+            EscapeTracker(side=frame.side), MeltingDetector())
 
 
 def rdf_range(side: float, box) -> float:

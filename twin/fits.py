@@ -423,11 +423,12 @@ def _gamma_c_top(g, melted, gamma_c_min: float) -> float:
     return g_top
 
 
-def _fit_from_gamma_c_grid(prob, grid, start_at):
-    """Minimum of the NLL: the best of the fits with Γ_c held at each grid value (each started from
-    ``start_at(Γ_c)``), then polished with Γ_c free. Returns (nll, parameters)."""
+def _fit_from_gamma_c_grid(prob, g_top: float, span: float, start_at):
+    """Minimum of the NLL: the best of the fits with Γ_c held at each of 24 values crowding towards
+    ``g_top`` from ``g_top − span`` (each started from ``start_at(Γ_c)``), then polished with Γ_c free.
+    Returns (nll, parameters)."""
     best = (math.inf, None)
-    for gc in grid:
+    for gc in g_top - span * np.geomspace(1e-3, 1.0, 24):
         val, p = prob.minimise(start_at(gc), {0: gc})
         if val < best[0]:
             best = (val, p)
@@ -494,7 +495,7 @@ def fit_melting_time(
         a, b, s = _ols_start(np.log(g[melted] - gc), y[melted])
         return np.array([gc, max(-b, 1e-2), a, math.log(s)])
 
-    nll_min, p_hat = _fit_from_gamma_c_grid(prob, g_top - span * np.geomspace(1e-3, 1.0, 24), start_at)
+    nll_min, p_hat = _fit_from_gamma_c_grid(prob, g_top, span, start_at)
     hess = prob.hessian(p_hat)
     try:
         cov = np.linalg.inv(hess)
@@ -625,6 +626,7 @@ def fit_common_threshold(gamma_f, tau_s, censored, group, *, gamma_c_min: float 
     span = g_top - gamma_c_min
     prob = _Problem(_GroupedPowerLaw(codes, K), g, y, cens,
                     [(gamma_c_min, g_top - 1e-6 * span), (1e-3, 50.0)] + [(-60.0, 60.0)] * K)
+
     def start_at(gc):
         _, b, s = _ols_start(np.log(g[melted] - gc), y[melted])
         nu = max(-b, 1e-2)
@@ -632,7 +634,7 @@ def fit_common_threshold(gamma_f, tau_s, censored, group, *, gamma_c_min: float 
                 for k in range(K)]
         return np.array([gc, nu, *ln_a, math.log(s)])
 
-    nll_min, p_hat = _fit_from_gamma_c_grid(prob, g_top - span * np.geomspace(1e-3, 1.0, 24), start_at)
+    nll_min, p_hat = _fit_from_gamma_c_grid(prob, g_top, span, start_at)
     crit = float(stats.chi2.ppf(ci_level, 1))
     profile_grid = g_top - span * np.geomspace(1e-3, 1.0, 10)
     ci = {}
