@@ -2,10 +2,11 @@
 
     SHAKELAB_DATA_DIR=data/melt-s8 .venv/bin/python docs/sweep_frames.py kt0003-e093-w27-f78
 
-A sweep stores a run's series and events only when the run ends (server.sweep.store_result), so a
-running or stopped (``interrupted``) run shows nothing in the store but how far it got. Its frame file
-holds every frame up to there; this replays them through the twin worker's own observables
-(server.twin_worker.frame_observers) and prints one line per unfinished run. Completed
+Until session 11 a sweep stored a run's series and events only when the run ended, so a running
+or stopped (``interrupted``) run of a sweep started by that code shows nothing in the store but how
+far it got (since then a run's data reaches the store as it goes, server.sweep.store_parts). Its
+frame file holds every frame up to there; this replays them through the twin worker's own
+observables (server.twin_worker.frame_observers) and prints one line per unfinished run. Completed
 runs are skipped: the store has them.
 """
 

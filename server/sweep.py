@@ -11,8 +11,11 @@ preset, duration and material set. Usage::
 ``twin``), created ``queued`` when the sweep is planned, so the dashboards and ``/api/fits`` see them.
 Its membership is a ``sweep`` event (source ``sweep``, ``detail``: ``{sweep, realization, spec}``),
 which is how a later start finds the runs again. A run's data (Φ_s and N_c series, escape and melting
-events, g(r) snapshots, frame references, τ_m) is written by the client when its task returns, in one
-batch; until then the run shows ``running`` with its progress.
+events, g(r) snapshots, frame references) is written by the client as it comes: about once a second the
+task's progress message carries what the twin produced since the last one, so a running run shows its
+series and escapes on the run page and in ``sweep --list``. The task's result carries everything again;
+the client stores from it what no message brought (the tail, or a part after a lost message), every
+item once and in order, and then τ_m and the final status.
 
 **Resuming.** Started again with the same spec (or ``resume_sweep(name)``), a sweep skips the runs that
 are ``completed`` (and ``failed`` ones, which would fail the same way: the engine is deterministic),
@@ -21,18 +24,18 @@ and reruns the others. A run whose checkpoint file exists continues from it
 the checkpoint had written are replayed through the observables, so the stored series and events are
 those of the whole trajectory in the run's frame file, every frame once — and, since the engine
 continues the identical trajectory, those of an uninterrupted run of the same seed
-(tests/test_sweep_dask.py checks both). Partial data a stopped client may have left is deleted first.
+(tests/test_sweep_dask.py checks both). What the run stored before its stop is deleted first.
 
 **Tasks.** A task runs :func:`server.twin_worker.run_twin` (the same code as a service twin run) with
 numba limited to ``threads`` threads (default 1: one worker per core, one thread each). Frame files and
 checkpoints live under ``<data dir>/sweeps/<name>/``; a remote cluster (``--scheduler``) needs that
-folder on a file system its workers share. Progress travels as worker events (topic
-``shakelab-sweep``) to the client's progress bar and to each run's ``progress`` column.
+folder on a file system its workers share. Progress and data travel as worker events (topic
+``shakelab-sweep``) to the client's progress bar, each run's ``progress`` column and the store.
 
 **Stopping.** :meth:`SweepControl.stop` (SIGTERM or Ctrl-C on the command line, the REST stop) sets
 a Dask ``Event``; the tasks see it within ~0.3 s, write a checkpoint and return; their runs become
-``interrupted`` with an error saying they are resumable. A worker killed outright loses at most the
-last checkpoint interval (1 s of simulated time, the engine's default).
+``interrupted``, keeping what they reached, with an error saying they are resumable. A worker killed
+outright loses at most the last checkpoint interval (1 s of simulated time, the engine's default).
 
 Units: SI; Γ dimensionless; durations in s of simulated time after the quench.
 """
@@ -50,7 +53,6 @@ from collections import defaultdict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
@@ -374,32 +376,32 @@ def task_spec(spec: SweepSpec, run: PlannedRun, data_dir, *, threads: int = 1) -
             "t_end_s": spec.duration_s, "stop_when_melted": spec.stop_when_melted}
 
 
+_PART_OF = {"event": "events", "rdf": "rdf", "frame": "frames"}
+"""The part of a run's data (below) that run_twin's message of each kind adds to."""
+
+
 class _Collector:
-    """The ``out`` queue of run_twin inside a task: keeps what the store needs, forwards progress."""
+    """The ``out`` queue of run_twin inside a task: keeps what the store needs and, about once a second,
+    publishes the progress with what was collected since the last message, so that the sweep stores a
+    running run's data as it comes (the run page follows it live)."""
 
     def __init__(self, spec: dict, publish):
         self.spec = spec
         self.publish = publish
-        self.samples: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
-        self.events: list = []
-        self.rdf: list = []
-        self.frames: list = []
+        self.parts: dict[str, list] = defaultdict(list)
+        """"samples:<name>" → [(t, v)], "events" → [(t_s, kind, detail)], "rdf" → [(t_s, r, g)],
+        "frames" → [(k, t_s)], each in the order the twin produced it."""
         self.done: tuple | None = None
         self.progress: dict | None = None
         self._last_sent = 0.0
+        self._sent: dict[str, int] = {}
 
     def put(self, msg: tuple) -> None:
         kind = msg[0]
         if kind == "samples":
-            ts, vs = self.samples[msg[1]]
-            ts.extend(msg[2])
-            vs.extend(msg[3])
-        elif kind == "event":
-            self.events.append((msg[1], msg[2], msg[3]))
-        elif kind == "rdf":
-            self.rdf.append((msg[1], np.asarray(msg[2]), np.asarray(msg[3])))
-        elif kind == "frame":
-            self.frames.append((msg[1], msg[2]))
+            self.parts[f"samples:{msg[1]}"].extend(zip(msg[2], msg[3], strict=True))
+        elif kind in _PART_OF:
+            self.parts[_PART_OF[kind]].append(msg[1:])
         elif kind == "progress":
             _, t_s, t_end_s, rtf = msg
             self.progress = {"t_s": t_s, "t_end_s": t_end_s, "rtf": rtf,
@@ -407,16 +409,26 @@ class _Collector:
             now = time.monotonic()
             if self.publish is not None and (now - self._last_sent >= 1.0 or t_s >= t_end_s):
                 self._last_sent = now
-                self.publish({"run_id": self.spec["run_id"], "sweep": self.spec["sweep"], **self.progress})
+                self.publish({"run_id": self.spec["run_id"], "sweep": self.spec["sweep"], **self.progress,
+                              "data": self._unsent()})
         elif kind == "done":
             self.done = msg
+
+    def _unsent(self) -> dict:
+        """{part: [index of its first item, items]} of what no message has carried yet."""
+        data = {}
+        for part, items in self.parts.items():
+            start = self._sent.get(part, 0)
+            if len(items) > start:
+                data[part] = [start, items[start:]]
+                self._sent[part] = len(items)
+        return data
 
     def result(self) -> dict:
         status, error, tau = self.done[1:] if self.done else ("failed", "the twin returned no result", None)
         return {"run_id": self.spec["run_id"], "status": status, "error": error, "tau_m": tau,
-                "samples": {k: (np.asarray(t), np.asarray(v)) for k, (t, v) in self.samples.items()},
-                "events": self.events, "rdf": self.rdf, "frames": self.frames,
-                "frames_path": self.spec["frames_path"], "progress": self.progress}
+                "parts": dict(self.parts), "frames_path": self.spec["frames_path"],
+                "progress": self.progress}
 
 
 class _StopFlag:
@@ -481,14 +493,47 @@ def run_point(spec: dict, stop_event: str | None = None) -> dict:
 # ------------------------------------------------------------------ storing -------------------------
 
 
-def store_result(store: Store, result: dict) -> str:
-    """Write a task's result to the store; returns the run's final status.
+def store_parts(store: Store, run_id: int, parts: dict, stored: dict[str, int], frames_path) -> int:
+    """Store the items of ``parts`` ({part: [index of its first item, items]}, as a task publishes them)
+    that ``stored`` (part → items stored so far; updated) does not hold yet; returns the number of
+    escapes among them. A part that starts past what is stored (a message that never came) is left
+    for the run's result, which carries everything, so every item is stored once and in order."""
+    n_escaped = 0
+    for part, (start, items) in parts.items():
+        have = stored.get(part, 0)
+        new = items[have - start:] if start <= have else []
+        if not new:
+            continue
+        if part.startswith("samples:"):
+            t, v = zip(*new, strict=True)
+            store.append_samples(run_id, part.removeprefix("samples:"), t, v)
+        elif part == "events":
+            for t_s, kind, detail in new:
+                store.add_event(run_id, t_s, kind, detail, "twin")
+                n_escaped += kind == "cube_escaped"
+        elif part == "rdf":
+            for t_s, r, g in new:
+                store.add_rdf(run_id, t_s, r, g)
+        elif part == "frames":
+            for k, t_s in new:
+                store.add_frame(run_id, k, t_s, frames_path)
+        stored[part] = have + len(new)
+    return n_escaped
 
-    A run the sweep stopped (``aborted`` by run_twin) is not stored: it becomes ``interrupted`` and is
-    resumed from its checkpoint by the next start."""
+
+def store_result(store: Store, result: dict, stored: dict[str, int] | None = None) -> str:
+    """Write a task's result to the store: what ``stored`` (part → items the sweep stored while the
+    run went, see :func:`store_parts`) does not hold yet, and the run's final columns; returns the
+    run's final status.
+
+    A run the sweep stopped (``aborted`` by run_twin) keeps what it reached and becomes
+    ``interrupted``; the next start clears it and resumes the run from its checkpoint."""
     run_id = result["run_id"]
     status = result["status"]
     progress = result.get("progress")
+    parts = result.get("parts", {})
+    store_parts(store, run_id, {part: [0, items] for part, items in parts.items()}, stored or {},
+                result["frames_path"])
     if status == "aborted":
         covered = (progress or {}).get("t_s")
         where = f" at t = {covered:.3f} s" if covered is not None else ""
@@ -498,16 +543,7 @@ def store_result(store: Store, result: dict) -> str:
     if result.get("resumed_from_s") is not None:
         store.add_event(run_id, None, "note", {"text": f"resumed from its checkpoint at t = "
                                                        f"{result['resumed_from_s']:.4f} s"}, "sweep")
-    for name, (t, v) in result["samples"].items():
-        store.append_samples(run_id, name, t, v)
-    n_escaped = 0
-    for t_s, kind, detail in result["events"]:
-        store.add_event(run_id, t_s, kind, detail, "twin")
-        n_escaped += kind == "cube_escaped"
-    for t_s, r, g in result["rdf"]:
-        store.add_rdf(run_id, t_s, r, g)
-    for k, t_s in result["frames"]:
-        store.add_frame(run_id, k, t_s, result["frames_path"])
+    n_escaped = sum(kind == "cube_escaped" for _, kind, _ in parts.get("events", []))
     values = {"status": status, "error": result["error"], "ended_at": utcnow(), "n_escaped": n_escaped,
               "frames_path": result["frames_path"]}
     if progress is not None:
@@ -659,6 +695,11 @@ def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on
     control._client = client
     total = spec.duration_s * len(todo)
     reached = {run.run_id: t for run, t in todo}
+    # part → items stored so far, of each run whose data still comes in (dropped when its result does)
+    streamed: dict[int, dict[str, int]] = {run.run_id: {} for run, _ in todo}
+    escaped = dict.fromkeys(streamed, 0)
+    specs = [task_spec(spec, run, data_dir) for run, _ in todo]
+    frames_path = {s["run_id"]: s["frames_path"] for s in specs}
     started: set[int] = set()
     lock = threading.Lock()
     bar = None
@@ -687,10 +728,13 @@ def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on
             reached[run_id] = max(reached[run_id], t_s)
             if bar is not None and gain:
                 bar.update(round(gain, 3))
-        store.update_run_batched(run_id, progress={k: msg.get(k) for k in ("t_s", "t_end_s", "rtf", "eta_s")})
+            if msg.get("data") and run_id in streamed:
+                escaped[run_id] += store_parts(store, run_id, msg["data"], streamed[run_id],
+                                               frames_path[run_id])
+            store.update_run_batched(run_id, n_escaped=escaped[run_id],
+                                     progress={k: msg.get(k) for k in ("t_s", "t_end_s", "rtf", "eta_s")})
 
     client.subscribe_topic(PROGRESS_TOPIC, on_progress)
-    specs = [task_spec(spec, run, data_dir) for run, _ in todo]
     futures = [client.submit(run_point, s, control.event_name, pure=False,
                              key=f"shakelab-{name}-run-{s['run_id']}-{int(time.time() * 1e3)}")
                for s in specs]
@@ -703,13 +747,13 @@ def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on
             result = fut.result()
         except Exception as exc:  # noqa: BLE001 - a task that died is a failed run, the sweep goes on
             result = {"run_id": run_id, "status": "aborted" if control.stopped.is_set() else "failed",
-                      "samples": {}, "events": [], "rdf": [], "frames": [], "frames_path": None,
-                      "tau_m": None, "progress": None,
+                      "parts": {}, "frames_path": None, "tau_m": None, "progress": None,
                       "error": f"the task failed: {type(exc).__name__}: {exc}"}
-        status = store_result(store, result)
-        outcome.finished[run_id] = status
-        with lock:
+        with lock:  # messages of this run that come after its result are not stored
+            stored = streamed.pop(run_id, {})
             left = spec.duration_s - reached.pop(run_id, spec.duration_s)
+        status = store_result(store, result, stored)
+        outcome.finished[run_id] = status
         if bar is not None and status == "completed" and left > 0:  # a run that ended at its melting
             bar.update(round(left, 3))
         if on_result is not None:
@@ -806,6 +850,7 @@ __all__ = [
     "plan_sweep",
     "run_point",
     "run_sweep",
+    "store_parts",
     "store_result",
     "stored_spec",
     "sweep_client",

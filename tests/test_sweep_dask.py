@@ -1,9 +1,10 @@
 """The CI-sized sweep through Dask's LocalCluster with the real twin: two Γ_f, two realizations, a
 6 × 6 lattice, fractions of a second each. Every run ends stored in the service's tables; a second
-start skips them all; a sweep stopped mid-run leaves its run interrupted with a checkpoint, and the
-next start resumes it: the stored series and escapes are those of the frame file's trajectory, every
-frame once (replayed before the checkpoint, computed live after it), and equal to those of an
-uninterrupted run of the same seed. docs/melting_report.py turns the stored sweep into its report."""
+start skips them all; a running run's data is in the store while it runs; a sweep stopped mid-run
+leaves its run interrupted with what it reached and a checkpoint, and the next start resumes it: the
+stored series and escapes are those of the frame file's trajectory, every frame once (replayed before
+the checkpoint, computed live after it), and equal to those of an uninterrupted run of the same seed.
+docs/melting_report.py turns the stored sweep into its report."""
 
 import threading
 import time
@@ -117,26 +118,31 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
 
     worker = threading.Thread(target=first_start)
     worker.start()
-    run_id = None
+    run_id = live = None
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and live is None:
         runs = sweep_runs(store, "stop-and-resume")
         if runs:
             run_id = runs[0][0].id
-            reached = (store.get_run(run_id).progress or {}).get("t_s")
-            if reached is not None and reached >= 0.05:
-                break
-        time.sleep(0.1)
+            run = store.get_run(run_id)
+            # the running run's data reaches the store as it goes, not only when the run ends
+            if run.status == "running" and store.count_samples(run_id, "phi_s") > 1:
+                live = store.read_series(run_id, "phi_s")
+        time.sleep(0.05)
     control.stop()
     worker.join(timeout=120)
     assert not worker.is_alive()
+    assert live is not None, "no Φ_s sample of the running run was stored before it ended"
     assert box["outcome"].finished == {run_id: "interrupted"}
     run = store.get_run(run_id)
     assert run.status == "interrupted" and "resume" in run.error
-    assert store.count_samples(run_id, "phi_s") == 0, "a stopped run stores nothing until it is resumed"
     frames_path, checkpoint = run_files(folder, "stop-and-resume", run_id)
     reached = checkpoint_time(checkpoint)
-    assert reached is not None and 0.05 <= reached < long_s, reached
+    assert reached is not None and 0.0 < reached < long_s, reached
+    # the stopped run keeps what it reached, each frame once, in order
+    t_stopped = store.read_series(run_id, "phi_s").t
+    np.testing.assert_array_equal(t_stopped, FrameFile(frames_path).times())
+    np.testing.assert_array_equal(live.t, t_stopped[:live.t.size])
 
     second = run_sweep(store, resumable, folder, client, progress=False)
     assert second.resumed == [run_id] and second.finished == {run_id: "completed"}

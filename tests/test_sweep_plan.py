@@ -17,6 +17,7 @@ from server.sweep import (
     clear_run_data,
     parse_gamma_f,
     plan_sweep,
+    store_parts,
     store_result,
     stored_spec,
     sweep_runs,
@@ -107,12 +108,12 @@ def _result(run_id, status="completed"):
     t = np.arange(5) / 30.0
     return {"run_id": run_id, "status": status, "error": None,
             "tau_m": {"value_s": None, "censored": True, "lower_bound_s": 0.13},
-            "samples": {"phi_s": (t, np.array([1.0, 1.0, 0.9, 0.8, 0.8])),
-                        "n_c": (t, np.array([0, 0, 1, 1, 2.0]))},
-            "events": [(0.07, "cube_escaped", {"cube": 3, "n_c": 1}),
-                       (0.13, "cube_escaped", {"cube": 5, "n_c": 2})],
-            "rdf": [(0.0, np.linspace(0, 1e-2, 4), np.ones(4))],
-            "frames": [(k, float(t[k])) for k in range(5)],
+            "parts": {"samples:phi_s": list(zip(t, [1.0, 1.0, 0.9, 0.8, 0.8], strict=True)),
+                      "samples:n_c": list(zip(t, [0, 0, 1, 1, 2.0], strict=True)),
+                      "events": [(0.07, "cube_escaped", {"cube": 3, "n_c": 1}),
+                                 (0.13, "cube_escaped", {"cube": 5, "n_c": 2})],
+                      "rdf": [(0.0, np.linspace(0, 1e-2, 4).tolist(), [1.0] * 4)],
+                      "frames": [(k, float(t[k])) for k in range(5)]},
             "frames_path": "/nowhere/run.frames",
             "progress": {"t_s": 0.13, "t_end_s": 0.13, "rtf": 0.1, "eta_s": 0.0}}
 
@@ -131,13 +132,38 @@ def test_store_result_then_clear_keeps_only_the_membership(store):
     assert [e.kind for e in store.read_events(run_id)] == ["sweep"]
 
 
-def test_a_stopped_task_is_left_interrupted_and_stores_nothing(store):
+def test_data_streamed_while_running_is_stored_once_with_the_result(store):
+    spec = SweepSpec(gamma_f=(3.5,), realizations=1, lattice=6, duration_s=0.13)
+    run_id = plan_sweep(store, spec)[0].run_id
+    full = _result(run_id)
+    parts = full["parts"]
+    stored = {}
+    # messages as a task sends them: the first two frames (and the escape at 0.07 s), then, after one
+    # that never came, frames 4 and 5
+    first = {part: [0, items[:1 if part == "events" else 2]] for part, items in parts.items()}
+    assert store_parts(store, run_id, first, stored, full["frames_path"]) == 1
+    store.flush()
+    assert store.count_samples(run_id, "phi_s") == 2 and len(store.read_frames(run_id)) == 2
+    late = {part: [3, items[3:]] for part, items in parts.items() if part != "events"}
+    assert store_parts(store, run_id, late, stored, full["frames_path"]) == 0
+    assert stored["samples:phi_s"] == 2, "a part after a gap waits for the result"
+    assert store_result(store, full, stored) == "completed"
+    phi = store.read_series(run_id, "phi_s")
+    np.testing.assert_array_equal(phi.t, np.arange(5) / 30.0)
+    np.testing.assert_array_equal(phi.v, [1.0, 1.0, 0.9, 0.8, 0.8])
+    assert [f.k for f in store.read_frames(run_id)] == list(range(5))
+    assert [e.t_s for e in store.read_events(run_id) if e.kind == "cube_escaped"] == [0.07, 0.13]
+    assert len(store.read_rdf(run_id)) == 1 and store.get_run(run_id).n_escaped == 2
+
+
+def test_a_stopped_task_is_left_interrupted_with_what_it_reached(store):
     spec = SweepSpec(gamma_f=(3.5,), realizations=1, lattice=6, duration_s=0.13)
     run_id = plan_sweep(store, spec)[0].run_id
     assert store_result(store, _result(run_id, status="aborted")) == "interrupted"
     run = store.get_run(run_id)
     assert run.status == "interrupted" and "resume" in run.error
-    assert store.count_samples(run_id, "phi_s") == 0
+    assert run.tau_m_lower_s is None, "an interrupted run has no τ_m"
+    assert store.count_samples(run_id, "phi_s") == 5
     assert sweep_summary(store, spec.sweep_name)["counts"] == {"interrupted": 1}
 
 
