@@ -297,9 +297,16 @@ def main(argv=None) -> int:
         span = f"{r['duration']:g}"
         if r["status"] == "completed" and r["covered_s"] and r["covered_s"] < r["duration"] - 0.1:
             span += f" (ended at {r['covered_s']:.1f}, melted)"  # a --stop-when-melted sweep
+        status, n_c = r["status"], len(r["escapes"])
+        if status != "completed":
+            status = (f"{status} at {r['covered_s']:.1f} s" if r["covered_s"] else
+                      "not started" if status in ("interrupted", "queued") else status)
+            if status == "not started":
+                wall = rtf = "—"
+            if r["t"].size == 0:
+                n_c = "—"  # nothing stored (a run stopped before its data was stored as it went)
         lines.append(f"| {r['id']} | {r['gamma_f']:g} | {r['realization']} | {r['seed']} | {r['lattice']} | "
-                     f"{r['preset']} | {span} | {r['status']} | {tau} | {len(r['escapes'])} | "
-                     f"{wall} | {rtf} |")
+                     f"{r['preset']} | {span} | {status} | {tau} | {n_c} | {wall} | {rtf} |")
     walls = [r["wall_s"] for r in done if r["wall_s"]]
     rtfs = [r["rtf"] for r in done if r["rtf"]]
     if walls:
