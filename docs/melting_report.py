@@ -255,6 +255,8 @@ def main(argv=None) -> int:
     figs.mkdir(parents=True, exist_ok=True)
     mat = Materials(**spec["materials"])
     bound = step_bound(mat)
+    margin = spec.get("margin", 0.3)  # sweeps at the study's λ do not store it
+    fill = (spec["lattice"] / (spec["lattice"] + margin)) ** 2
     title = (f"twin sweep {names}: {spec['lattice']}×{spec['lattice']} {spec['model']}, preset "
              f"{spec['preset']}, {durations} s per run, f = {spec['f_hz']:g} Hz")
     gam = sorted({r["gamma_f"] for r in runs})
@@ -272,7 +274,8 @@ def main(argv=None) -> int:
         "## What was run",
         "",
         f"- Lattice **{spec['lattice']} × {spec['lattice']}** ({spec['lattice'] ** 2} cubes; the "
-        f"study: 30 × 30), model `{spec['model']}`, preset `{spec['preset']}` (twin.presets' "
+        f"study: 30 × 30) in a box λ = {margin:g} d wider ({fill:.1%} of its floor filled; the study: "
+        f"98 %), model `{spec['model']}`, preset `{spec['preset']}` (twin.presets' "
         f"`standard` is the engine's own defaults: time step dt = {bound.dt_recommended:.3g} s, the "
         f"recommended step of twin.stability; "
         f"stability bound {bound.dt_bound:.3g} s).",

@@ -29,6 +29,7 @@ F_MAX_HZ = 1280.0  # 0.4 × the accelerometer's 3200 Hz rate (the procedure's al
 PREP_MAX_S = 600.0
 DURATION_MAX_S = 3600.0
 LATTICE_MIN, LATTICE_MAX = 2, 30
+MARGIN_DEFAULT, MARGIN_MAX = 0.3, 10.0  # λ / d, the box's slack (twin.scene.Scene.margin: the study's 0.3)
 SEED_MAX = 2**31 - 1
 
 DEFAULTS = {

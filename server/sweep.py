@@ -58,7 +58,16 @@ from sqlalchemy.orm import Session
 
 from drivers.protocol import QuenchProtocol
 from server.database import utcnow
-from server.schemas import DURATION_MAX_S, F_MAX_HZ, F_MIN_HZ, LATTICE_MAX, LATTICE_MIN, TWIN_GAMMA_MAX
+from server.schemas import (
+    DURATION_MAX_S,
+    F_MAX_HZ,
+    F_MIN_HZ,
+    LATTICE_MAX,
+    LATTICE_MIN,
+    MARGIN_DEFAULT,
+    MARGIN_MAX,
+    TWIN_GAMMA_MAX,
+)
 from server.store import Store
 from server.tables import Event, FrameRef, RdfSnapshot, Run, SeriesChunk
 
@@ -152,6 +161,8 @@ class SweepSpec:
     materials          overrides of twin.scene.Materials fields (a calibration's contact parameters)
     stop_when_melted   end each run once its τ_m is confirmed (Φ_s ≤ 0.2 held 2 s) instead of running
                        the whole duration: near Γ_c most of a long run comes after the melting
+    margin             λ / d, the box's slack: the box is N d + λ wide (the study: 0.3 at N = 30, which fills
+                       98 % of the floor; the same λ fills only 96 % at N = 16, 0.16 d fills 98 %)
     name               the sweep's name; None: derived from the identity
     """
 
@@ -168,6 +179,7 @@ class SweepSpec:
     seed: int = 0
     materials: dict = field(default_factory=dict)
     stop_when_melted: bool = False
+    margin: float = MARGIN_DEFAULT
     name: str | None = None
 
     def __post_init__(self) -> None:
@@ -215,6 +227,16 @@ class SweepSpec:
                 raise SweepError(f"materials: {exc}") from None
         if not isinstance(self.stop_when_melted, bool):
             raise SweepError(f"stop_when_melted={self.stop_when_melted!r}: allowed true or false")
+        if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin)
+                and 0 <= self.margin <= MARGIN_MAX):
+            raise SweepError(f"margin={self.margin!r}: allowed 0 … {MARGIN_MAX:g} (λ / d, the box's slack)")
+        object.__setattr__(self, "margin", float(self.margin))
+        from twin.scene import Scene
+
+        try:
+            Scene(lattice=(self.lattice, self.lattice), margin=self.margin)
+        except ValueError as exc:  # a box too tight for the study's lattice spacing
+            raise SweepError(f"margin={self.margin!r}: {exc}") from None
         if self.name is not None and not _valid_name(self.name):
             raise SweepError(f"name={self.name!r}: 1 … 64 characters of letters, digits, '-', '_', '.'")
 
@@ -224,8 +246,11 @@ class SweepSpec:
         for k in ("gamma_f", "realizations", "name"):
             out.pop(k)
         out["materials"] = dict(sorted(self.materials.items()))
-        if not self.stop_when_melted:  # absent by default, so sweeps stored before it keep their identity
+        # absent at their defaults, so sweeps stored before they existed keep their identity
+        if not self.stop_when_melted:
             out.pop("stop_when_melted")
+        if self.margin == MARGIN_DEFAULT:
+            out.pop("margin")
         return out
 
     @property
@@ -373,7 +398,7 @@ def task_spec(spec: SweepSpec, run: PlannedRun, data_dir, *, threads: int = 1) -
             "frame_interval_s": FRAME_INTERVAL_S, "frames_path": str(frames),
             "checkpoint_path": str(checkpoint), "resume": True, "materials": spec.materials,
             "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "rdf_every": 10, "threads": threads,
-            "t_end_s": spec.duration_s, "stop_when_melted": spec.stop_when_melted}
+            "t_end_s": spec.duration_s, "stop_when_melted": spec.stop_when_melted, "margin": spec.margin}
 
 
 _PART_OF = {"event": "events", "rdf": "rdf", "frame": "frames"}

@@ -25,7 +25,8 @@ def run_twin(spec: dict, out, stop) -> None:
     """Run one twin quench described by ``spec`` (see :meth:`server.runner.RunManager._twin_spec`).
 
     Optional keys: ``materials`` (overrides of :class:`twin.scene.Materials` fields),
-    ``stop_when_melted`` (end the run, ``completed``, once τ_m is confirmed), ``resume``
+    ``stop_when_melted`` (end the run, ``completed``, once τ_m is confirmed), ``margin`` (λ / d, the
+    box's slack; default the study's 0.3), ``resume``
     (continue from ``checkpoint_path`` when that file exists; used by :mod:`server.sweep`) and ``needs``
     (observable → tolerance: twin.selector picks the preset and lattice, recorded as a
     ``model_selected`` event; a plate-only request runs no particle engine and sends the ``gamma``
@@ -95,7 +96,7 @@ def run_twin(spec: dict, out, stop) -> None:
             sim = _resumed(Simulation, spec, checkpoint, on_frame)
         else:
             scene = Scene(lattice=(spec["lattice"], spec["lattice"]), model=spec["model"],
-                          **_materials(spec))
+                          margin=spec.get("margin", Scene.margin), **_materials(spec))
             applied = _preset(spec, scene, out)
             sim = Simulation(applied.scene, protocol, seed=spec["seed"], dt=applied.dt,
                              frame_interval_s=spec["frame_interval_s"],

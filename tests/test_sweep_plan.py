@@ -104,6 +104,24 @@ def test_same_name_with_other_parameters_is_refused(store):
         plan_sweep(store, SweepSpec(gamma_f=(3.5,), realizations=1, lattice=8, duration_s=0.5, name="mine"))
 
 
+def test_the_box_margin_reaches_the_twin_and_keeps_old_identities(store, tmp_path):
+    from server.sweep import run_point, task_spec
+    from twin.frames import FrameFile
+
+    assert "margin" not in SweepSpec(gamma_f=(3.5,)).identity(), "sweeps stored before --margin keep their name"
+    assert SweepSpec(gamma_f=(3.5,), margin=0.16).sweep_name != SweepSpec(gamma_f=(3.5,)).sweep_name
+    with pytest.raises(SweepError, match="does not fit the box"):
+        SweepSpec(gamma_f=(3.5,), margin=0.001)
+    with pytest.raises(SweepError, match="allowed 0 … 10"):
+        SweepSpec(gamma_f=(3.5,), margin=float("nan"))
+    spec = SweepSpec(gamma_f=(3.5,), realizations=1, lattice=4, duration_s=0.04, margin=1.5)
+    planned = plan_sweep(store, spec)[0]
+    result = run_point(task_spec(spec, planned, tmp_path))
+    assert result["status"] == "completed", result["error"]
+    side = FrameFile(result["frames_path"]).side
+    np.testing.assert_allclose(FrameFile(result["frames_path"]).box, (5.5 * side, 5.5 * side))
+
+
 def _result(run_id, status="completed"):
     t = np.arange(5) / 30.0
     return {"run_id": run_id, "status": status, "error": None,

@@ -21,7 +21,16 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.auth import control
 from server.routes.common import store_of
-from server.schemas import DURATION_MAX_S, F_MAX_HZ, F_MIN_HZ, LATTICE_MAX, LATTICE_MIN, TWIN_GAMMA_MAX
+from server.schemas import (
+    DURATION_MAX_S,
+    F_MAX_HZ,
+    F_MIN_HZ,
+    LATTICE_MAX,
+    LATTICE_MIN,
+    MARGIN_DEFAULT,
+    MARGIN_MAX,
+    TWIN_GAMMA_MAX,
+)
 
 router = APIRouter(prefix="/api/sweeps", tags=["sweeps"])
 
@@ -50,6 +59,8 @@ class SweepRequest(BaseModel):
                                         description="overrides of twin.scene.Materials fields")
     stop_when_melted: bool = Field(default=False, description="end each run once its τ_m is confirmed "
                                                                "instead of running the whole duration")
+    margin: float = Field(default=MARGIN_DEFAULT, ge=0.0, le=MARGIN_MAX, allow_inf_nan=False,
+                          description="λ / d, the box's slack: the box is N d + λ wide")
     name: str | None = Field(default=None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")
     workers: int | None = Field(default=None, ge=1, le=1024,
                                 description="LocalCluster worker processes (default: one per core)")
@@ -83,7 +94,7 @@ def start_sweep(body: SweepRequest, request: Request) -> dict:
         spec = SweepSpec(gamma_f=gammas, realizations=body.realizations, lattice=body.lattice,
                          model=body.model, preset=body.preset, duration_s=body.duration, f_hz=body.f_hz,
                          seed=body.seed, materials=body.materials, stop_when_melted=body.stop_when_melted,
-                         name=body.name)
+                         margin=body.margin, name=body.name)
         if body.scheduler is not None and not body.scheduler.startswith(("tcp://", "tls://")):
             raise SweepError(f"scheduler={body.scheduler!r}: give the scheduler's address, tcp://host:port")
     except SweepError as exc:
