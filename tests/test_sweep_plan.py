@@ -108,7 +108,7 @@ def test_the_box_margin_reaches_the_twin_and_keeps_old_identities(store, tmp_pat
     from server.sweep import run_point, task_spec
     from twin.frames import FrameFile
 
-    assert "margin" not in SweepSpec(gamma_f=(3.5,)).identity(), "sweeps stored before --margin keep their name"
+    assert "margin" not in SweepSpec(gamma_f=(3.5,)).identity(), "stored sweeps keep their names"
     assert SweepSpec(gamma_f=(3.5,), margin=0.16).sweep_name != SweepSpec(gamma_f=(3.5,)).sweep_name
     with pytest.raises(SweepError, match="does not fit the box"):
         SweepSpec(gamma_f=(3.5,), margin=0.001)
