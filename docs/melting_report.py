@@ -230,6 +230,7 @@ def main(argv=None) -> int:
     import matplotlib.pyplot as plt
 
     from server.database import make_engine
+    from server.schemas import MARGIN_DEFAULT
     from server.settings import load_settings
     from server.store import Store
     from twin.scene import Materials
@@ -255,7 +256,7 @@ def main(argv=None) -> int:
     figs.mkdir(parents=True, exist_ok=True)
     mat = Materials(**spec["materials"])
     bound = step_bound(mat)
-    margin = spec.get("margin", 0.3)  # sweeps at the study's λ do not store it
+    margin = spec.get("margin", MARGIN_DEFAULT)  # sweeps at the study's λ do not store it
     fill = (spec["lattice"] / (spec["lattice"] + margin)) ** 2
     title = (f"twin sweep {names}: {spec['lattice']}×{spec['lattice']} {spec['model']}, preset "
              f"{spec['preset']}, {durations} s per run, f = {spec['f_hz']:g} Hz")
