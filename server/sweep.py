@@ -753,7 +753,7 @@ def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on
             reached[run_id] = max(reached[run_id], t_s)
             if bar is not None and gain:
                 bar.update(round(gain, 3))
-            if msg.get("data") and run_id in streamed:
+            if msg.get("data"):  # a run still in ``reached`` is still in ``streamed``: both go together
                 escaped[run_id] += store_parts(store, run_id, msg["data"], streamed[run_id],
                                                frames_path[run_id])
             store.update_run_batched(run_id, n_escaped=escaped[run_id],
