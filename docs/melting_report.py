@@ -362,8 +362,8 @@ def main(argv=None) -> int:
                     lines.append(f"| {r['gamma_f']:g} | {r['id']} | {name} | no fit: {fit} | | | |")
                 elif _at_bound(fit, r["t"]):
                     lines.append(f"| {r['gamma_f']:g} | {r['id']} | {name} | not identified: t0 = "
-                                 f"{fit.t0:.3g} s or γ = {fit.gamma:.3g} sits on its search bound (no decay "
-                                 "to fit) | | | |")
+                                 f"{fit.t0:.3g} s or γ = {fit.gamma:.3g} sits on its search bound (the "
+                                 "decay's shape does not fix t0 and γ apart) | | | |")
                 else:
                     lines.append(f"| {r['gamma_f']:g} | {r['id']} | {name} | {fit.k:.3g} ± "
                                  f"{fit.stderr['k']:.2g} | {fit.t0:.3g} ± {fit.stderr['t0']:.2g} | "
