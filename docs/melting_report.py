@@ -106,7 +106,9 @@ def plot_tau(plt, path, runs, fits_by_nc, title):
                     label="censored: τ > bound" if k in (None, 1) else None)
             fit = fits_by_nc.get(k)
             if fit is not None:
-                grid = np.linspace(fit.gamma_c + 0.01, max(g.max(), fit.gamma_c + 0.1), 200)
+                # a Γ_c far below the data would stretch the axes over the law's empty divergence
+                start = max(fit.gamma_c + 0.01, g.min() - 0.4) if g.size else fit.gamma_c + 0.01
+                grid = np.linspace(start, max(g.max(), start + 0.1), 200)
                 med, lo, hi = fit.curve(grid)
                 ax.plot(grid, med, "-", color=color)
                 if k is None:
@@ -124,6 +126,10 @@ def plot_tau(plt, path, runs, fits_by_nc, title):
                 ax.plot(grid, e["a"] * (grid - e["gamma"]) ** -e["nu"], ":", color=colors[k - 1],
                         label=f"experiment N_c = {k}")
         ax.set_yscale("log")
+        times = np.concatenate([ser[2] for ser in series])
+        times = times[np.isfinite(times) & (times > 0)]
+        if times.size:  # the measured times set the scale, the fitted curves run off it near Γ_c
+            ax.set_ylim(times.min() / 3, times.max() * 30)
         ax.set_xlabel("Γ_f")
         ax.set_ylabel("time, s")
         ax.grid(alpha=0.3)
