@@ -70,6 +70,20 @@ def _twin_workers(pid: int) -> list[int]:
     return [k for k in kids if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
 
 
+def _batch_starts(trace: Path) -> list[float]:
+    """When the writer took each batch (its first swap line), from the service's sample trace."""
+    starts, taking = [], False
+    for line in trace.read_text().splitlines() if trace.exists() else []:
+        fields = line.split()
+        if len(fields) < 2:  # a line still being written
+            continue
+        t, what = fields[:2]
+        if what == "swap" and not taking:
+            starts.append(float(t))
+        taking = what == "swap" or (taking and what == "accept")
+    return starts
+
+
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -104,7 +118,9 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
             _wait_for(lambda: (http.get(f"/api/runs/{bench}").json()["progress"]["t_s"] or -1) > 1.0, 60,
                       "bench samples after the quench")
             assert {http.get(f"/api/runs/{i}").json()["status"] for i in (twin, bench)} == {"running"}
-            # the waits above end just after a commit; kill mid-interval, with samples uncommitted
+            # enough batches to judge the writer's pace by, however slowly a loaded machine got here
+            _wait_for(lambda: len(_batch_starts(trace)) >= 4, 60, "four batches taken by the writer")
+            # the waits above end just after a batch was taken; kill mid-interval, with samples uncommitted
             time.sleep(2.3 * FLUSH_S)
         workers = _twin_workers(service.pid)
         assert len(workers) == 1
@@ -127,11 +143,7 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
             swaps[(int(rest[0]), rest[1])].append((k, int(rest[2]), float(t)))
         elif what == "commit":
             commits.append(k)
-    swap_times, taking = [], False  # when each batch was taken: its first swap line
-    for t, what, *_ in lines:
-        if what == "swap" and not taking:
-            swap_times.append(float(t))
-        taking = what == "swap" or (taking and what == "accept")
+    swap_times = _batch_starts(trace)
     assert len(swap_times) >= 4
     # batches are taken every flush interval (a loaded machine may stretch it, not double it)
     assert sorted(b - a for a, b in zip(swap_times, swap_times[1:], strict=False))[
