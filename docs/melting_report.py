@@ -107,7 +107,7 @@ def plot_tau(plt, path, runs, fits_by_nc, title):
             fit = fits_by_nc.get(k)
             if fit is not None:
                 # a Γ_c far below the data would stretch the axes over the law's empty divergence
-                start = max(fit.gamma_c + 0.01, g.min() - 0.4) if g.size else fit.gamma_c + 0.01
+                start = max(fit.gamma_c + 0.01, g.min() - 0.4)  # a fit has points
                 grid = np.linspace(start, max(g.max(), start + 0.1), 200)
                 med, lo, hi = fit.curve(grid)
                 ax.plot(grid, med, "-", color=color)

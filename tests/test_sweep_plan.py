@@ -118,8 +118,8 @@ def test_the_box_margin_reaches_the_twin_and_keeps_old_identities(store, tmp_pat
     planned = plan_sweep(store, spec)[0]
     result = run_point(task_spec(spec, planned, tmp_path))
     assert result["status"] == "completed", result["error"]
-    side = FrameFile(result["frames_path"]).side
-    np.testing.assert_allclose(FrameFile(result["frames_path"]).box, (5.5 * side, 5.5 * side))
+    frames = FrameFile(result["frames_path"])
+    np.testing.assert_allclose(frames.box, (5.5 * frames.side, 5.5 * frames.side))
 
 
 def _result(run_id, status="completed"):
