@@ -218,6 +218,23 @@ def fit_lines(fit, err, what, ref=None) -> list[str]:
     return [line]
 
 
+def bench_shape_line(fit) -> list[str]:
+    """τ_m with the bench's Γ_c and ν held and only A fitted: is the twin's curve the bench's, rescaled?"""
+    from twin.fits import FitError, fit_time_scale
+
+    if fit is None:
+        return []
+    e = EXPERIMENT
+    head = f"- τ_m with the bench's Γ_c = {e['gamma_c']} and ν = {e['nu']} held, A free"
+    try:
+        held = fit_time_scale(fit, e["gamma_c"], e["nu"])
+    except FitError as exc:
+        return [f"{head}: **impossible** — {exc}"]
+    return [f"{head}: A = {held.A:.3g} s (experiment: {e['A']}), σ = {held.sigma:.2g}; likelihood ratio "
+            f"against the free fit p = {held.p_value:.2g} (small: the runs do not have the bench's shape "
+            "at any time scale)"]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sweep", required=True, nargs="+",
@@ -337,6 +354,7 @@ def main(argv=None) -> int:
               "Censored maximum likelihood (`twin.fits.fit_melting_time`: log-normal scatter, a run that "
               "ended before melting counts as τ > its duration), 95 % profile-likelihood intervals:", ""]
     lines += fit_lines(fits[None], errs[None], "τ_m", EXPERIMENT)
+    lines += bench_shape_line(fits[None])
     for k in range(1, 7):
         ref = EXPERIMENT_NC.get(k)
         lines += fit_lines(fits[k], errs[k], f"τ_{{N_c={k}}}",

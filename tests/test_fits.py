@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from twin.fits import FitError, fit_jmak, fit_melting_time, simulate_melting_times
+from twin.fits import FitError, fit_jmak, fit_melting_time, fit_time_scale, simulate_melting_times
 
 TRUE = {"A": 2.5, "gamma_c": 3.225, "nu": 1.8}
 LEVELS = np.array([3.20, 3.26, 3.28, 3.30, 3.33, 3.36, 3.40, 3.45, 3.50])
@@ -174,3 +174,38 @@ def test_jmak_refuses_series_it_cannot_fit():
         fit_jmak([], [])
     with pytest.raises(FitError, match="equal length"):
         fit_jmak(t, np.ones(3))
+
+
+# ------------------------------------------------------- a held shape, A free ----------------------------
+
+TWIN_LEVELS = np.array([3.3, 3.45, 3.6, 3.9, 4.2])
+
+
+def test_time_scale_fit_at_the_true_shape_recovers_A_and_is_rarely_rejected():
+    p_values = []
+    for seed in range(20):
+        g, tau, cens = runs(100 + seed, reps=4, levels=TWIN_LEVELS)
+        held = fit_time_scale(fit_melting_time(g, tau, cens, compute_ci=()), TRUE["gamma_c"], TRUE["nu"])
+        assert (held.gamma_c, held.nu) == (TRUE["gamma_c"], TRUE["nu"])
+        assert abs(math.log(held.A / TRUE["A"])) < 0.4
+        p_values.append(held.p_value)
+    # under the null the p-value is uniform (asymptotically): about 1 in 20 below 0.05
+    assert sum(p < 0.05 for p in p_values) <= 4
+    assert np.median(p_values) > 0.2
+
+
+def test_time_scale_fit_rejects_a_shape_the_runs_do_not_have():
+    # a gentler divergence from a lower threshold, like the twin's (docs/calibration.md)
+    g, tau, cens = runs(3, reps=4, levels=TWIN_LEVELS, A=10.0, gamma_c=2.85, nu=3.8)
+    fit = fit_melting_time(g, tau, cens, compute_ci=())
+    held = fit_time_scale(fit, TRUE["gamma_c"], TRUE["nu"])
+    assert held.p_value < 0.01
+    assert held.log_likelihood < fit.log_likelihood
+    assert fit_time_scale(fit, 2.85, 3.8).p_value > 0.05
+
+
+def test_time_scale_fit_refuses_a_threshold_above_a_melted_run():
+    g, tau, cens = runs(5, reps=3, levels=TWIN_LEVELS)
+    fit = fit_melting_time(g, tau, cens, compute_ci=())
+    with pytest.raises(FitError, match=r"Γ_f = 3.3, at or below the held Γ_c = 3.35"):
+        fit_time_scale(fit, 3.35, 1.8)

@@ -6,6 +6,7 @@ Usage::
     fit.gamma_c, fit.nu, fit.A, fit.ci["nu"], fit.alternative.aic
     tau, lo, hi = fit.curve(np.linspace(3.25, 3.6, 100))
     pooled = fit_common_threshold(gamma_f, tau_s, censored, group)   # shared Γ_c, ν; A per group
+    bench = fit_time_scale(fit, gamma_c=3.225, nu=1.8)   # that shape, A free: bench.A, bench.p_value
     jmak = fit_jmak(t_s, phi_s, gamma_free=False)        # k (1/s), t0 (s), gamma
 
 **Melting time.** τ = A (Γ_f − Γ_c)^(−ν) is the *median* melting time at Γ_f; runs scatter around
@@ -44,10 +45,12 @@ __all__ = [
     "FitError",
     "JMAKFit",
     "CommonThresholdFit",
+    "FixedShapeFit",
     "MeltingTimeFit",
     "fit_common_threshold",
     "fit_jmak",
     "fit_melting_time",
+    "fit_time_scale",
     "simulate_melting_times",
 ]
 
@@ -550,6 +553,45 @@ def fit_melting_time(
         gamma_c_range=(float(gamma_c_min), g_top),
         _cov=cov,
     )
+
+
+@dataclass
+class FixedShapeFit:
+    """τ = A (Γ_f − Γ_c)^(−ν) with Γ_c and ν held (e.g. at the bench's) and only A (s) and σ fitted.
+
+    p_value  likelihood-ratio test of the held (Γ_c, ν) against the free fit (χ², 2 degrees of freedom):
+             small means the runs' τ_m(Γ_f) does not have that shape at any time scale
+    """
+
+    gamma_c: float
+    nu: float
+    A: float
+    sigma: float
+    log_likelihood: float
+    p_value: float
+
+
+def fit_time_scale(fit: MeltingTimeFit, gamma_c: float, nu: float) -> FixedShapeFit:
+    """Refit ``fit``'s runs with Γ_c and ν held at the given values; see :class:`FixedShapeFit`.
+
+    Raises FitError when a run melted at a Γ_f ≤ gamma_c (the held law gives it an infinite time).
+    """
+    g, cens = fit.gamma_f, fit.censored
+    below = g[~cens & (g <= gamma_c)]
+    if below.size:
+        raise FitError(f"runs melted at Γ_f = {', '.join(f'{v:g}' for v in np.unique(below))}, at or below "
+                       f"the held Γ_c = {gamma_c:g}: that law cannot describe them at any A")
+    if not nu > 0:
+        raise FitError(f"nu={nu!r}: the held exponent must be > 0")
+    y = np.log(fit.tau_s)
+    prob = _Problem(_PowerLaw, g, y, cens, [(gamma_c, gamma_c), (nu, nu), (-60.0, 60.0)])
+    melted = ~cens
+    resid = y[melted] + nu * np.log(g[melted] - gamma_c)
+    start = np.array([gamma_c, nu, resid.mean(), math.log(max(resid.std(), 0.05))])
+    nll, p = prob.minimise(start, fixed={0: gamma_c, 1: nu})
+    stat = max(2.0 * (nll + fit.log_likelihood), 0.0)
+    return FixedShapeFit(gamma_c=float(gamma_c), nu=float(nu), A=math.exp(p[2]), sigma=math.exp(p[3]),
+                         log_likelihood=-nll, p_value=float(stats.chi2.sf(stat, 2)))
 
 
 class _GroupedPowerLaw:

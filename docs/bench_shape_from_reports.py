@@ -1,0 +1,56 @@
+"""The bench-shape test (twin.fits.fit_time_scale: Γ_c = 3.225 and ν = 1.8 held, A free) on the run
+tables of generated melting reports — for sweeps whose store is gone (each report lists its runs).
+
+    .venv/bin/python docs/bench_shape_from_reports.py docs/melting_e096_m016.md docs/melting_m016.md
+
+Prints, per report, the free fit and the held one as a Markdown table row.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from melting_report import EXPERIMENT  # noqa: E402  (puts the repo on sys.path)
+
+from twin.fits import FitError, fit_melting_time, fit_time_scale  # noqa: E402
+
+# | run | Γ_f | real. | seed | lattice | preset | duration | status | τ_m (or "> bound (censored)") | …
+ROW = re.compile(r"^\| \d+ \| ([\d.]+) \| \d+ \| \d+ \| \d+ \| \w+ \| [^|]+ \| completed \| (> )?([\d.]+)")
+
+
+def report_runs(path: Path):
+    """(Γ_f, τ_m or its lower bound in s, censored) of the completed runs in a report's run table."""
+    rows = [m for m in map(ROW.match, path.read_text().splitlines()) if m]
+    if not rows:
+        raise ValueError(f"{path}: no completed runs in a melting_report.py run table")
+    return (np.array([float(m[1]) for m in rows]), np.array([float(m[3]) for m in rows]),
+            np.array([m[2] is not None for m in rows]))
+
+
+def main(paths: list[str]) -> int:
+    if not paths:
+        print(__doc__)
+        return 2
+    print("| report | runs (censored) | free fit: Γ_c, ν, A | bench's Γ_c, ν held: A, σ | p |")
+    print("|---|---|---|---|---|")
+    for p in paths:
+        g, tau, cens = report_runs(Path(p))
+        try:
+            fit = fit_melting_time(g, tau, cens, compute_ci=())
+            held = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"])
+        except FitError as exc:
+            print(f"| {p} | {g.size} ({cens.sum()}) | no fit: {exc} | | |")
+            continue
+        print(f"| {p} | {g.size} ({cens.sum()}) | {fit.gamma_c:.3g}, {fit.nu:.2g}, {fit.A:.3g} s | "
+              f"{held.A:.3g} s, {held.sigma:.2g} | {held.p_value:.2g} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
