@@ -559,8 +559,9 @@ def fit_melting_time(
 class FixedShapeFit:
     """τ = A (Γ_f − Γ_c)^(−ν) with Γ_c and ν held (e.g. at the bench's) and only A (s) and σ fitted.
 
-    p_value  likelihood-ratio test of the held (Γ_c, ν) against the free fit (χ², 2 degrees of freedom):
-             small means the runs' τ_m(Γ_f) does not have that shape at any time scale
+    p_value  likelihood-ratio test of the held (Γ_c, ν) against the free fit (asymptotic χ², 2 degrees
+             of freedom; approximate with few runs or Γ_c near its bound): small means the runs'
+             τ_m(Γ_f) does not have that shape at any time scale
     """
 
     gamma_c: float
