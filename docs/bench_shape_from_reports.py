@@ -21,34 +21,39 @@ from melting_report import EXPERIMENT  # noqa: E402  (puts the repo on sys.path)
 from twin.fits import FitError, fit_melting_time, fit_time_scale  # noqa: E402
 
 # | run | Γ_f | real. | seed | lattice | preset | duration | status | τ_m (or "> bound (censored)") | …
-ROW = re.compile(r"^\| \d+ \| ([\d.]+) \| \d+ \| \d+ \| \d+ \| \w+ \| [^|]+ \| completed \| (> )?([\d.]+)")
+ROW = re.compile(r"^\| \d+ \| ([\d.]+) \| \d+ \| \d+ \| \d+ \| \w+ \| ([\d.]+)[^|]* \| completed \| "
+                 r"(> )?([\d.]+)")
+N_BOOTSTRAP = 99
 
 
 def report_runs(path: Path):
-    """(Γ_f, τ_m or its lower bound in s, censored) of the completed runs in a report's run table."""
+    """(Γ_f, τ_m or its lower bound in s, censored, the longest run duration in s) of the completed
+    runs in a report's run table."""
     rows = [m for m in map(ROW.match, path.read_text().splitlines()) if m]
     if not rows:
         raise ValueError(f"{path}: no completed runs in a melting_report.py run table")
-    return (np.array([float(m[1]) for m in rows]), np.array([float(m[3]) for m in rows]),
-            np.array([m[2] is not None for m in rows]))
+    return (np.array([float(m[1]) for m in rows]), np.array([float(m[4]) for m in rows]),
+            np.array([m[3] is not None for m in rows]), max(float(m[2]) for m in rows))
 
 
 def main(paths: list[str]) -> int:
     if not paths:
         print(__doc__)
         return 2
-    print("| report | runs (censored) | free fit: Γ_c, ν, A | bench's Γ_c, ν held: A, σ | p |")
-    print("|---|---|---|---|---|")
+    print("| report | runs (censored) | free fit: Γ_c, ν, A | bench's Γ_c, ν held: A, σ | "
+          f"p, asymptotic χ² | p, bootstrap of {N_BOOTSTRAP} |")
+    print("|---|---|---|---|---|---|")
     for p in paths:
-        g, tau, cens = report_runs(Path(p))
+        g, tau, cens, t_max_s = report_runs(Path(p))
         try:
             fit = fit_melting_time(g, tau, cens, compute_ci=())
-            held = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"])
+            held = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,
+                                  t_max_s=t_max_s)
         except FitError as exc:
-            print(f"| {p} | {g.size} ({cens.sum()}) | no fit: {exc} | | |")
+            print(f"| {p} | {g.size} ({cens.sum()}) | no fit: {exc} | | | |")
             continue
         print(f"| {p} | {g.size} ({cens.sum()}) | {fit.gamma_c:.3g}, {fit.nu:.2g}, {fit.A:.3g} s | "
-              f"{held.A:.3g} s, {held.sigma:.2g} | {held.p_value:.2g} |")
+              f"{held.A:.3g} s, {held.sigma:.2g} | {held.p_value:.2g} | {held.p_bootstrap:.2g} |")
     return 0
 
 

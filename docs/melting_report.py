@@ -218,8 +218,9 @@ def fit_lines(fit, err, what, ref=None) -> list[str]:
     return [line]
 
 
-def bench_shape_line(fit) -> list[str]:
-    """τ_m with the bench's Γ_c and ν held and only A fitted: is the twin's curve the bench's, rescaled?"""
+def bench_shape_line(fit, t_max_s: float, n_bootstrap: int = 199) -> list[str]:
+    """τ_m with the bench's Γ_c and ν held and only A fitted: is the twin's curve the bench's, rescaled?
+    t_max_s: the runs' duration, where the bootstrap's synthetic runs are censored."""
     from twin.fits import FitError, fit_time_scale
 
     if fit is None:
@@ -227,12 +228,14 @@ def bench_shape_line(fit) -> list[str]:
     e = EXPERIMENT
     head = f"- τ_m with the bench's Γ_c = {e['gamma_c']} and ν = {e['nu']} held, A free"
     try:
-        held = fit_time_scale(fit, e["gamma_c"], e["nu"])
+        held = fit_time_scale(fit, e["gamma_c"], e["nu"], n_bootstrap=n_bootstrap, t_max_s=t_max_s)
     except FitError as exc:
         return [f"{head}: **impossible** — {exc}"]
+    boot = ("" if held.p_bootstrap is None else
+            f", {held.p_bootstrap:.2g} by a parametric bootstrap of {held.n_bootstrap} data sets")
     return [f"{head}: A = {held.A:.3g} s (experiment: {e['A']}), σ = {held.sigma:.2g}; likelihood ratio "
-            f"against the free fit p = {held.p_value:.2g} (small: the runs do not have the bench's shape "
-            "at any time scale)"]
+            f"against the free fit p = {held.p_value:.2g} (asymptotic χ²){boot} (small: the runs do not "
+            "have the bench's shape at any time scale)"]
 
 
 def main(argv=None) -> int:
@@ -354,7 +357,7 @@ def main(argv=None) -> int:
               "Censored maximum likelihood (`twin.fits.fit_melting_time`: log-normal scatter, a run that "
               "ended before melting counts as τ > its duration), 95 % profile-likelihood intervals:", ""]
     lines += fit_lines(fits[None], errs[None], "τ_m", EXPERIMENT)
-    lines += bench_shape_line(fits[None])
+    lines += bench_shape_line(fits[None], max((r["duration"] for r in done), default=float("inf")))
     for k in range(1, 7):
         ref = EXPERIMENT_NC.get(k)
         lines += fit_lines(fits[k], errs[k], f"τ_{{N_c={k}}}",

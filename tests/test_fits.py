@@ -209,3 +209,15 @@ def test_time_scale_fit_refuses_a_threshold_above_a_melted_run():
     fit = fit_melting_time(g, tau, cens, compute_ci=())
     with pytest.raises(FitError, match=r"Γ_f = 3.3, at or below the held Γ_c = 3.35"):
         fit_time_scale(fit, 3.35, 1.8)
+
+
+def test_bootstrap_p_rejects_a_wrong_shape_and_keeps_the_true_one():
+    wrong = fit_melting_time(*runs(3, reps=4, levels=TWIN_LEVELS, A=10.0, gamma_c=2.85, nu=3.8),
+                             compute_ci=())
+    held = fit_time_scale(wrong, TRUE["gamma_c"], TRUE["nu"], n_bootstrap=29, t_max_s=220.0)
+    assert held.n_bootstrap >= 25
+    assert held.p_bootstrap < 0.05  # no bootstrap data set from the held law looks as unlike it
+    right = fit_melting_time(*runs(11, reps=2, levels=TWIN_LEVELS), compute_ci=())
+    held = fit_time_scale(right, TRUE["gamma_c"], TRUE["nu"], n_bootstrap=29, t_max_s=220.0)
+    assert held.p_bootstrap > 0.05
+    assert held.p_bootstrap >= held.p_value  # with 10 runs the asymptotic χ² rejects too often

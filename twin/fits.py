@@ -559,9 +559,13 @@ def fit_melting_time(
 class FixedShapeFit:
     """τ = A (Γ_f − Γ_c)^(−ν) with Γ_c and ν held (e.g. at the bench's) and only A (s) and σ fitted.
 
-    p_value  likelihood-ratio test of the held (Γ_c, ν) against the free fit (asymptotic χ², 2 degrees
-             of freedom; approximate with few runs or Γ_c near its bound): small means the runs'
-             τ_m(Γ_f) does not have that shape at any time scale
+    p_value      likelihood-ratio test of the held (Γ_c, ν) against the free fit, asymptotic χ² with 2
+                 degrees of freedom: small means the runs' τ_m(Γ_f) does not have that shape at any time
+                 scale. With few runs it rejects too often (10 runs: p < 0.012 in 6 % of data drawn
+                 from the held law, docs/calibration.md "Session 14"); use p_bootstrap there
+    p_bootstrap  the same test calibrated by a parametric bootstrap (runs drawn from the held law with
+                 the fitted A and σ, censored at t_max_s), or None when not asked for
+    n_bootstrap  bootstrap data sets that could be fitted (those with too few melted runs are left out)
     """
 
     gamma_c: float
@@ -570,29 +574,58 @@ class FixedShapeFit:
     sigma: float
     log_likelihood: float
     p_value: float
+    p_bootstrap: float | None = None
+    n_bootstrap: int = 0
 
 
-def fit_time_scale(fit: MeltingTimeFit, gamma_c: float, nu: float) -> FixedShapeFit:
-    """Refit ``fit``'s runs with Γ_c and ν held at the given values; see :class:`FixedShapeFit`.
-
-    Raises FitError when a run melted at a Γ_f ≤ gamma_c (the held law gives it an infinite time).
-    """
-    g, cens = fit.gamma_f, fit.censored
+def _held_shape(g, tau, cens, gamma_c, nu):
+    """(NLL, ln A, ln σ) of the runs with Γ_c and ν held; FitError if a run melted at Γ_f ≤ Γ_c."""
     below = g[~cens & (g <= gamma_c)]
     if below.size:
         raise FitError(f"runs melted at Γ_f = {', '.join(f'{v:g}' for v in np.unique(below))}, at or below "
                        f"the held Γ_c = {gamma_c:g}: that law cannot describe them at any A")
-    if not nu > 0:
-        raise FitError(f"nu={nu!r}: the held exponent must be > 0")
-    y = np.log(fit.tau_s)
+    y = np.log(tau)
     prob = _Problem(_PowerLaw, g, y, cens, [(gamma_c, gamma_c), (nu, nu), (-60.0, 60.0)])
-    melted = ~cens
-    resid = y[melted] + nu * np.log(g[melted] - gamma_c)
+    resid = y[~cens] + nu * np.log(g[~cens] - gamma_c)
     start = np.array([gamma_c, nu, resid.mean(), math.log(max(resid.std(), 0.05))])
     nll, p = prob.minimise(start, fixed={0: gamma_c, 1: nu})
+    return nll, p[2], p[3]
+
+
+def fit_time_scale(fit: MeltingTimeFit, gamma_c: float, nu: float, *, n_bootstrap: int = 0,
+                   t_max_s: float | None = None, seed: int = 0) -> FixedShapeFit:
+    """Refit ``fit``'s runs with Γ_c and ν held at the given values; see :class:`FixedShapeFit`.
+
+    n_bootstrap  bootstrap data sets for ``p_bootstrap`` (0: none; each costs one free fit, ~0.3 s)
+    t_max_s      the runs' duration, s, where the bootstrap censors (default: the largest censored
+                 bound of the runs; no censoring if none is censored)
+
+    Raises FitError when a run melted at a Γ_f ≤ gamma_c (the held law gives it an infinite time).
+    """
+    if not nu > 0:
+        raise FitError(f"nu={nu!r}: the held exponent must be > 0")
+    g, tau, cens = fit.gamma_f, fit.tau_s, fit.censored
+    nll, ln_a, ln_s = _held_shape(g, tau, cens, gamma_c, nu)
     stat = max(2.0 * (nll + fit.log_likelihood), 0.0)
-    return FixedShapeFit(gamma_c=float(gamma_c), nu=float(nu), A=math.exp(p[2]), sigma=math.exp(p[3]),
+    held = FixedShapeFit(gamma_c=float(gamma_c), nu=float(nu), A=math.exp(ln_a), sigma=math.exp(ln_s),
                          log_likelihood=-nll, p_value=float(stats.chi2.sf(stat, 2)))
+    if n_bootstrap > 0:
+        if t_max_s is None:
+            t_max_s = float(tau[cens].max()) if cens.any() else math.inf
+        rng = np.random.default_rng(seed)
+        stats_b = []
+        for _ in range(n_bootstrap):
+            gb, taub, censb = simulate_melting_times(rng, g, held.A, gamma_c, nu, held.sigma, t_max_s)
+            try:
+                free_b = fit_melting_time(gb, taub, censb, compute_ci=())
+                nll_b = _held_shape(gb, taub, censb, gamma_c, nu)[0]
+            except FitError:
+                continue
+            stats_b.append(2.0 * (nll_b + free_b.log_likelihood))
+        held.n_bootstrap = len(stats_b)
+        if stats_b:
+            held.p_bootstrap = (1 + sum(b >= stat for b in stats_b)) / (1 + len(stats_b))
+    return held
 
 
 class _GroupedPowerLaw:
