@@ -561,8 +561,8 @@ class FixedShapeFit:
 
     p_value      likelihood-ratio test of the held (Γ_c, ν) against the free fit, asymptotic χ² with 2
                  degrees of freedom: small means the runs' τ_m(Γ_f) does not have that shape at any time
-                 scale. With few runs it rejects too often (10 runs: p < 0.012 in 6 % of data drawn
-                 from the held law, docs/calibration.md "Session 14"); use p_bootstrap there
+                 scale. With few runs it is too small (the 10 runs of docs/melting_kt0004_e098_m016.md:
+                 0.012 against a bootstrap p of 0.05); use p_bootstrap there
     p_bootstrap  the same test calibrated by a parametric bootstrap (runs drawn from the held law with
                  the fitted A and σ, censored at t_max_s), or None when not asked for
     n_bootstrap  bootstrap data sets that could be fitted (those with too few melted runs are left out)
