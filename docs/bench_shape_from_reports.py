@@ -16,7 +16,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from melting_report import EXPERIMENT  # noqa: E402  (puts the repo on sys.path)
+from melting_report import EXPERIMENT, fmt_p_bootstrap  # noqa: E402  (puts the repo on sys.path)
 
 from twin.fits import FitError, fit_melting_time, fit_time_scale  # noqa: E402
 
@@ -53,7 +53,7 @@ def main(paths: list[str]) -> int:
             print(f"| {p} | {g.size} ({cens.sum()}) | no fit: {exc} | | | |")
             continue
         print(f"| {p} | {g.size} ({cens.sum()}) | {fit.gamma_c:.3g}, {fit.nu:.2g}, {fit.A:.3g} s | "
-              f"{held.A:.3g} s, {held.sigma:.2g} | {held.p_value:.2g} | {held.p_bootstrap:.2g} |")
+              f"{held.A:.3g} s, {held.sigma:.2g} | {held.p_value:.2g} | {fmt_p_bootstrap(held)} |")
     return 0
 
 

@@ -218,6 +218,12 @@ def fit_lines(fit, err, what, ref=None) -> list[str]:
     return [line]
 
 
+def fmt_p_bootstrap(held) -> str:
+    """A bootstrap p; "≤ 1/(n+1)" where no bootstrap set was as far from the held law as the runs."""
+    floor = 1 / (1 + held.n_bootstrap)
+    return f"≤ {floor:.2g}" if held.p_bootstrap <= floor * (1 + 1e-9) else f"{held.p_bootstrap:.2g}"
+
+
 def bench_shape_line(fit, t_max_s: float, n_bootstrap: int = 199) -> list[str]:
     """τ_m with the bench's Γ_c and ν held and only A fitted: is the twin's curve the bench's, rescaled?
     t_max_s: the runs' duration, where the bootstrap's synthetic runs are censored."""
@@ -232,7 +238,7 @@ def bench_shape_line(fit, t_max_s: float, n_bootstrap: int = 199) -> list[str]:
     except FitError as exc:
         return [f"{head}: **impossible** — {exc}"]
     boot = ("" if held.p_bootstrap is None else
-            f", {held.p_bootstrap:.2g} by a parametric bootstrap of {held.n_bootstrap} data sets")
+            f", {fmt_p_bootstrap(held)} by a parametric bootstrap of {held.n_bootstrap} data sets")
     return [f"{head}: A = {held.A:.3g} s (experiment: {e['A']}), σ = {held.sigma:.2g}; likelihood ratio "
             f"against the free fit p = {held.p_value:.2g} (asymptotic χ²){boot} (small: the runs do not "
             "have the bench's shape at any time scale)"]
