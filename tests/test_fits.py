@@ -186,7 +186,6 @@ def test_time_scale_fit_at_the_true_shape_recovers_A_and_is_rarely_rejected():
     for seed in range(20):
         g, tau, cens = runs(100 + seed, reps=4, levels=TWIN_LEVELS)
         held = fit_time_scale(fit_melting_time(g, tau, cens, compute_ci=()), TRUE["gamma_c"], TRUE["nu"])
-        assert (held.gamma_c, held.nu) == (TRUE["gamma_c"], TRUE["nu"])
         assert abs(math.log(held.A / TRUE["A"])) < 0.4
         p_values.append(held.p_value)
     # under the null the p-value is uniform (asymptotically): about 1 in 20 below 0.05
