@@ -6,6 +6,7 @@ Usage::
     fit.gamma_c, fit.nu, fit.A, fit.ci["nu"], fit.alternative.aic
     tau, lo, hi = fit.curve(np.linspace(3.25, 3.6, 100))
     pooled = fit_common_threshold(gamma_f, tau_s, censored, group)   # shared Γ_c, ν; A per group
+    shift = fit_threshold_shift(gamma_f, tau_s, censored, group)  # Γ_c moved, ν shared
     bench = fit_time_scale(fit, gamma_c=3.225, nu=1.8)   # that shape, A free: bench.A, bench.p_value
     jmak = fit_jmak(t_s, phi_s, gamma_free=False)        # k (1/s), t0 (s), gamma
 
@@ -47,9 +48,11 @@ __all__ = [
     "CommonThresholdFit",
     "FixedShapeFit",
     "MeltingTimeFit",
+    "ThresholdShiftFit",
     "fit_common_threshold",
     "fit_jmak",
     "fit_melting_time",
+    "fit_threshold_shift",
     "fit_time_scale",
     "simulate_melting_times",
 ]
@@ -737,6 +740,141 @@ def fit_common_threshold(gamma_f, tau_s, censored, group, *, gamma_c_min: float 
         ci=ci, ci_level=ci_level, log_likelihood=-nll_min, separate_log_likelihood=separate,
         lr_p_value=lr_p, n_runs={n: int(np.sum(codes == k)) for k, n in enumerate(names)},
         gamma_c_range=(float(gamma_c_min), g_top),
+    )
+
+
+class _ShiftedPowerLaw:
+    """μ = ln A_k − ν ln(Γ − Γ_c − δ k) for a run of group k ∈ {0, 1}, δ held; parameters
+    (Γ_c of group 0, ν, ln A_0, ln A_1)."""
+
+    def __init__(self, codes: np.ndarray, shift: float):
+        self.codes, self.shift = codes, shift
+        self.onehot = np.eye(2)[codes]
+
+    def mu(self, p, g):
+        mu, jac, active = _PowerLaw.mu((p[0] + self.shift * self.codes, p[1], 0.0), g)
+        return mu + self.onehot @ p[2:4], np.column_stack([jac[:, :2], self.onehot]), active
+
+
+@dataclass
+class ThresholdShiftFit:
+    """τ = A_k (Γ_f − Γ_c,k)^(−ν) over a base sweep and a changed one (halved friction, say) that share
+    the exponent ν and the scatter σ, each with its own threshold and time scale A_k (s).
+
+    gamma_c, A       {group: value}
+    shift            Γ_c,changed − Γ_c,base, maximum likelihood
+    shift_ci         (lo, hi) profile-likelihood interval of the shift at ``ci_level``; None on a side
+                     that stays open within the range the runs allow
+    p_no_shift       likelihood ratio of shift = 0 (χ²₁): small means the thresholds differ
+    p_same_nu        likelihood ratio of the shared ν and σ against each group's own
+                     :func:`fit_melting_time` (χ²₂): small means the exponents (or scatters) differ;
+                     None where a group cannot be fitted alone. Both are asymptotic: with ten runs a
+                     group they reject too often (see :class:`CommonThresholdFit`)
+    """
+
+    groups: tuple
+    gamma_c: dict
+    A: dict
+    nu: float
+    sigma: float
+    shift: float
+    shift_ci: tuple
+    ci_level: float
+    p_no_shift: float
+    p_same_nu: float | None
+    log_likelihood: float
+    n_runs: dict
+
+
+def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float = 1.0,
+                        ci_level: float = 0.95) -> ThresholdShiftFit:
+    """How far a changed parameter moves Γ_c, with ν held common (the study: halving the cube–cube
+    friction shifts Γ_c down and leaves ν unchanged). Arguments as :func:`fit_common_threshold`;
+    ``group`` must hold exactly two labels, the first one met being the base.
+
+    The shift δ is profiled: at each δ the rest is fitted with Γ_c,base searched on a grid (the
+    likelihood has several valleys in Γ_c). Raises FitError when a group has no melted run or the
+    runs melted at fewer than 3 distinct Γ_f.
+    """
+    g, tau, cens = _runs(gamma_f, tau_s, censored)
+    labels = list(np.asarray(group, dtype=object))
+    if len(labels) != g.size:
+        raise FitError(f"group has {len(labels)} entries for {g.size} runs: give one label per run")
+    names = tuple(dict.fromkeys(labels))
+    if len(names) != 2:
+        raise FitError(f"{len(names)} groups ({', '.join(map(repr, names))}): give exactly two, the base "
+                       "and the changed sweep")
+    _check_ci_level(ci_level)
+    codes = np.array([names.index(v) for v in labels])
+    melted = ~cens
+    tops = []
+    for k, name in enumerate(names):
+        levels = np.unique(g[melted & (codes == k)])
+        if levels.size == 0:
+            raise FitError(f"group {name!r} has no melted run, so nothing fixes its Γ_c and A: run it "
+                           "longer or at larger Γ_f")
+        tops.append(_gamma_c_top(g[codes == k], melted[codes == k], gamma_c_min))
+    if np.unique(g[melted]).size < 3:
+        raise FitError("runs melted at fewer than 3 distinct Γ_f: Γ_c and ν need 3 or more")
+    y = np.log(tau)
+    eps = 1e-6 * (max(tops) - gamma_c_min)
+    shift_lo, shift_hi = gamma_c_min - tops[0] + eps, tops[1] - gamma_c_min - eps
+
+    def profile(shift):
+        """(NLL minimum with the shift held, parameters (Γ_c,base, ν, ln A_0, ln A_1, ln σ))."""
+        lo, hi = max(gamma_c_min, gamma_c_min - shift), min(tops[0], tops[1] - shift) - eps
+        prob = _Problem(_ShiftedPowerLaw(codes, shift), g, y, cens, [(lo, hi), (1e-3, 50.0), (-60.0, 60.0),
+                                                                     (-60.0, 60.0)])
+
+        def start_at(gc):
+            x = np.log(g[melted] - gc - shift * codes[melted])
+            _, b, s = _ols_start(x, y[melted])
+            nu = max(-b, 1e-2)
+            ln_a = [float(np.mean((y[melted] + nu * x)[codes[melted] == k])) for k in (0, 1)]
+            return np.array([gc, nu, *ln_a, math.log(s)])
+
+        return _fit_from_gamma_c_grid(prob, hi, hi - lo, start_at)
+
+    # the range's ends leave Γ_c,base no room, so the grid stops short of them
+    grid = np.linspace(shift_lo, shift_hi, 27)[1:-1]
+    values = [profile(s)[0] for s in grid]
+    i = int(np.argmin(values))
+    res = optimize.minimize_scalar(lambda s: profile(s)[0], bounds=(grid[max(i - 1, 0)],
+                                   grid[min(i + 1, grid.size - 1)]), method="bounded",
+                                   options={"xatol": 1e-5})
+    shift = float(res.x) if res.fun < values[i] else float(grid[i])
+    nll_min, p = profile(shift)
+    crit = float(stats.chi2.ppf(ci_level, 1))
+
+    def excess(s):
+        return profile(s)[0] - nll_min - crit / 2
+
+    ci = []
+    for outward in (grid[grid < shift][::-1], grid[grid > shift]):
+        inner, end = shift, None
+        for s in outward:
+            if excess(s) > 0:
+                end = float(optimize.brentq(excess, min(inner, s), max(inner, s), xtol=1e-6))
+                break
+            inner = s
+        ci.append(end)
+    p_no_shift = float(stats.chi2.sf(max(2 * (profile(0.0)[0] - nll_min), 0.0), 1))
+    separate = 0.0
+    for k in (0, 1):
+        sel = codes == k
+        try:
+            separate += fit_melting_time(g[sel], tau[sel], cens[sel], gamma_c_min=gamma_c_min,
+                                         compute_ci=()).log_likelihood
+        except FitError:
+            separate = None
+            break
+    p_same_nu = None if separate is None else float(stats.chi2.sf(max(2 * (separate + nll_min), 0.0), 2))
+    gc0 = float(p[0])
+    return ThresholdShiftFit(
+        groups=names, gamma_c={names[0]: gc0, names[1]: gc0 + shift},
+        A={n: math.exp(p[2 + k]) for k, n in enumerate(names)}, nu=float(p[1]), sigma=math.exp(p[4]),
+        shift=shift, shift_ci=tuple(ci), ci_level=ci_level, p_no_shift=p_no_shift, p_same_nu=p_same_nu,
+        log_likelihood=-nll_min, n_runs={n: int(np.sum(codes == k)) for k, n in enumerate(names)},
     )
 
 

@@ -1,0 +1,58 @@
+"""A base and a changed sweep fitted with one exponent ν and a Γ_c each: how far the change moves Γ_c."""
+
+import numpy as np
+import pytest
+
+from twin.fits import FitError, fit_threshold_shift, simulate_melting_times
+
+LEVELS = np.repeat([3.3, 3.45, 3.6, 3.9, 4.2], 3)
+
+
+def two_sweeps(seed, base, changed, sigma=0.25, t_max=220.0):
+    """Runs drawn from (A, Γ_c, ν) for the base and the changed sweep; returns (Γ_f, τ, censored, group)."""
+    rng = np.random.default_rng(seed)
+    out = [[], [], [], []]
+    for name, (A, gc, nu) in (("base", base), ("halved μ", changed)):
+        g, tau, cens = simulate_melting_times(rng, LEVELS, A, gc, nu, sigma, t_max)
+        for column, v in zip(out, (g, tau, cens, [name] * g.size), strict=True):
+            column.extend(v)
+    return tuple(np.asarray(c) for c in out)
+
+
+def test_a_threshold_moved_down_is_measured_with_nu_shared():
+    fit = fit_threshold_shift(*two_sweeps(1, (2.5, 3.2, 1.8), (2.5, 3.0, 1.8)))
+    lo, hi = fit.shift_ci
+    assert lo < -0.2 < hi < 0
+    assert fit.gamma_c["halved μ"] == pytest.approx(fit.gamma_c["base"] + fit.shift)
+    assert fit.p_no_shift < 0.01
+    assert fit.p_same_nu > 0.01
+    assert fit.nu == pytest.approx(1.8, rel=0.3)
+    assert fit.A["base"] == pytest.approx(2.5, rel=0.5)
+
+
+def test_an_unchanged_threshold_gives_an_interval_around_zero():
+    fit = fit_threshold_shift(*two_sweeps(2, (2.5, 3.2, 1.8), (4.0, 3.2, 1.8)))
+    assert fit.shift_ci[0] < 0 < fit.shift_ci[1]
+    assert fit.p_no_shift > 0.05
+    assert fit.A["halved μ"] > fit.A["base"]
+
+
+def test_different_exponents_fail_the_shared_nu_test():
+    fit = fit_threshold_shift(*two_sweeps(3, (2.5, 3.2, 1.8), (0.3, 2.6, 4.5)))
+    assert fit.p_same_nu < 1e-3
+
+
+@pytest.mark.parametrize(
+    ("group", "match"),
+    [
+        (["a"] * 6 + ["b"] * 5 + ["c"], r"3 groups \('a', 'b', 'c'\): give exactly two"),
+        (["a"] * 10 + ["b"] * 2, "group 'b' has no melted run"),
+        (["a"] * 11, "11 entries for 12 runs"),
+    ],
+)
+def test_bad_groups_are_refused_with_a_reason(group, match):
+    g = np.repeat([3.3, 3.45, 3.6, 3.9, 4.2, 4.5], 2)
+    tau = np.array([220.0, 220.0, 50, 60, 20, 22, 6, 7, 3, 3.5, 220.0, 220.0])
+    cens = np.array([True, True] + [False] * 8 + [True, True])
+    with pytest.raises(FitError, match=match):
+        fit_threshold_shift(g, tau, cens, group)
