@@ -1,0 +1,57 @@
+"""How far a changed parameter (halved cube–cube friction) moves the twin's Γ_c, with ν shared
+(twin.fits.fit_threshold_shift), from the run tables of two generated melting reports — the base
+sweep's and the changed one's — so that it works after a sweep's store is gone.
+
+    .venv/bin/python docs/threshold_shift_from_reports.py docs/melting_kt0004_e098_m016.md \
+        docs/melting_kt0004_e098_m016_mu0235.md
+
+Prints each report's own fit and the shared-ν fit as Markdown, for docs/calibration.md.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_shape_from_reports import report_runs  # noqa: E402  (puts the repo on sys.path)
+from melting_report import fmt_ci  # noqa: E402
+
+from twin.fits import FitError, fit_melting_time, fit_threshold_shift  # noqa: E402
+
+
+def main(paths: list[str]) -> int:
+    if len(paths) != 2:
+        print(__doc__)
+        return 2
+    runs = [report_runs(Path(p))[:3] for p in paths]
+    for p, (g, tau, cens) in zip(paths, runs, strict=True):
+        try:
+            f = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu"))
+        except FitError as exc:
+            print(f"- `{p}` ({g.size} runs): no fit: {exc}")
+            continue
+        print(f"- `{p}` ({g.size} runs, {cens.sum()} censored), alone: Γ_c = {f.gamma_c:.3g} "
+              f"{fmt_ci(f.ci['gamma_c'])}, ν = {f.nu:.2g} {fmt_ci(f.ci['nu'], 2)}, A = {f.A:.3g} s")
+    g, tau, cens = (np.concatenate(c) for c in zip(*runs, strict=True))
+    group = np.repeat(paths, [r[0].size for r in runs])
+    try:
+        s = fit_threshold_shift(g, tau, cens, group)
+    except FitError as exc:
+        print(f"- shared ν: no fit: {exc}")
+        return 1
+    base, changed = s.groups
+    same_nu = "—" if s.p_same_nu is None else f"{s.p_same_nu:.2g}"
+    print(f"- ν and σ shared: ν = {s.nu:.2g}, σ = {s.sigma:.2g}; Γ_c {s.gamma_c[base]:.3g} (base) → "
+          f"{s.gamma_c[changed]:.3g}, shift {s.shift:+.3g} {fmt_ci(s.shift_ci)} "
+          f"({s.ci_level:.0%} profile interval); A {s.A[base]:.3g} s → {s.A[changed]:.3g} s; likelihood "
+          f"ratio p of no shift {s.p_no_shift:.2g}, of a shared ν and σ against the two own fits "
+          f"{same_nu} (both asymptotic χ²)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
