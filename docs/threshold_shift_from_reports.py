@@ -1,9 +1,11 @@
 """How far a changed parameter (halved cube–cube friction) moves the twin's Γ_c, with ν shared
-(twin.fits.fit_threshold_shift), from the run tables of two generated melting reports — the base
-sweep's and the changed one's — so that it works after a sweep's store is gone.
+(twin.fits.fit_threshold_shift), from the run tables of generated melting reports, so that it works
+after a sweep's store is gone. Either two reports, the base sweep's and the changed one's (their run
+tables), or one report with a halved-friction section (its run-by-run table, both μ_m):
 
     .venv/bin/python docs/threshold_shift_from_reports.py docs/melting_kt0004_e098_m016.md \
         docs/melting_kt0004_e098_m016_mu0235.md
+    .venv/bin/python docs/threshold_shift_from_reports.py docs/melting_e093.md
 
 Prints each report's own fit and the shared-ν fit as Markdown, for docs/calibration.md.
 """
@@ -22,19 +24,44 @@ from melting_report import fmt_ci  # noqa: E402
 
 from twin.fits import FitError, fit_melting_time, fit_threshold_shift  # noqa: E402
 
+FRICTION_HEADER = "| Γ_f | μ_m | run | real. |"
+
+
+def friction_table_runs(path: Path) -> dict:
+    """{μ_m: (Γ_f, τ_m or its lower bound in s, censored)} from a report's halved-friction table
+    (| Γ_f | μ_m | run | real. | [seed |] τ_{N_c=1} | τ_{N_c=6} | N_c at end | τ_m |)."""
+    lines = path.read_text().splitlines()
+    try:
+        start = next(i for i, line in enumerate(lines) if line.startswith(FRICTION_HEADER)) + 2
+    except StopIteration:
+        raise ValueError(f"{path}: no halved-friction run table ({FRICTION_HEADER} …)") from None
+    out = {}
+    for line in lines[start:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        tau = cells[-1]
+        out.setdefault(f"μ_m {cells[1]}", []).append((float(cells[0]), float(tau.lstrip("> ")),
+                                                      tau.startswith(">")))
+    return {k: tuple(np.array(c) for c in zip(*v, strict=True)) for k, v in out.items()}
+
 
 def main(paths: list[str]) -> int:
-    if len(paths) != 2:
+    if len(paths) == 2:
+        runs = dict(zip(paths, (report_runs(Path(p))[:3] for p in paths), strict=True))
+    elif len(paths) == 1:
+        runs = friction_table_runs(Path(paths[0]))
+    else:
         print(__doc__)
         return 2
-    runs = [report_runs(Path(p))[:3] for p in paths]
+    paths, runs = list(runs), list(runs.values())
     for p, (g, tau, cens) in zip(paths, runs, strict=True):
         try:
             f = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu"))
         except FitError as exc:
-            print(f"- `{p}` ({g.size} runs): no fit: {exc}")
+            print(f"- {p} ({g.size} runs): no fit: {exc}")
             continue
-        print(f"- `{p}` ({g.size} runs, {cens.sum()} censored), alone: Γ_c = {f.gamma_c:.3g} "
+        print(f"- {p} ({g.size} runs, {cens.sum()} censored), alone: Γ_c = {f.gamma_c:.3g} "
               f"{fmt_ci(f.ci['gamma_c'])}, ν = {f.nu:.2g} {fmt_ci(f.ci['nu'], 2)}, A = {f.A:.3g} s")
     g, tau, cens = (np.concatenate(c) for c in zip(*runs, strict=True))
     group = np.repeat(paths, [r[0].size for r in runs])
