@@ -1,6 +1,24 @@
-"""Shared test set-up: numba's on-disk cache in the repo's ignored .cache/ so runs do not recompile."""
+"""Shared test set-up: numba's on-disk cache in the repo's ignored .cache/ so runs do not recompile,
+and a loader for the report scripts in docs/."""
 
+import importlib.util
 import os
 from pathlib import Path
 
+import pytest
+
 os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".cache" / "numba"))
+
+
+@pytest.fixture(scope="session")
+def docs_script():
+    """Loads docs/<name>.py, a script of the reports (not a package module)."""
+
+    def load(name: str):
+        path = Path(__file__).resolve().parents[1] / "docs" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

@@ -176,26 +176,14 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
                       if e.kind == "cube_escaped"]
 
 
-def _docs_script(name: str):
-    """docs/<name>.py, a script (not a package module) of the reports."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "docs" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path):
+def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path, docs_script):
     import re
 
     from server.sweep import plan_sweep
 
     store, folder = world
     spec, outcome = ci_sweep
-    report = _docs_script("melting_report")
+    report = docs_script("melting_report")
     url = f"sqlite:///{folder / 'shakelab.db'}"
     out, figures = tmp_path / "melting.md", tmp_path / "figures"
     assert report.main(["--sweep", spec.sweep_name, "--database-url", url, "--out", str(out),
@@ -215,10 +203,10 @@ def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path
                      "--out", str(tmp_path / "refused.md"), "--figures", str(figures)])
 
 
-def test_sweep_frames_replays_a_run_as_the_worker_stored_it(ci_sweep, world):
+def test_sweep_frames_replays_a_run_as_the_worker_stored_it(ci_sweep, world, docs_script):
     store, folder = world
     spec, outcome = ci_sweep
-    replay = _docs_script("sweep_frames").replay
+    replay = docs_script("sweep_frames").replay
     for run_id in outcome.finished:
         got = replay(run_files(folder, spec.sweep_name, run_id)[0])
         t, phi = _series(store, run_id, "phi_s")
@@ -228,10 +216,10 @@ def test_sweep_frames_replays_a_run_as_the_worker_stored_it(ci_sweep, world):
         assert got["first_s"] == escapes[:6]
 
 
-def test_escape_sites_rings_count_the_lattice_from_its_walls():
+def test_escape_sites_rings_count_the_lattice_from_its_walls(docs_script):
     from collections import Counter
 
-    module = _docs_script("escape_sites")
+    module = docs_script("escape_sites")
     n = 16
     rings = Counter(module.ring(c, n) for c in range(n * n))
     assert rings == {k: 4 * (n - 2 * k - 1) for k in range(n // 2)}, "ring k holds 4 (N − 2k − 1) sites"
