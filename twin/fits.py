@@ -768,8 +768,10 @@ class ThresholdShiftFit:
     p_no_shift       likelihood ratio of shift = 0 (χ²₁): small means the thresholds differ
     p_same_nu        likelihood ratio of the shared ν and σ against each group's own
                      :func:`fit_melting_time` (χ²₂): small means the exponents (or scatters) differ;
-                     None where a group cannot be fitted alone. Both are asymptotic: with ten runs a
-                     group they reject too often (see :class:`CommonThresholdFit`)
+                     None where a group cannot be fitted alone. Both are asymptotic and reject too
+                     often with ten runs a group: docs/threshold_shift_size.py, 40 data sets from one
+                     law, 5 Γ_f × 2 runs a sweep, gives p of no shift < 0.05 in 10 % (the interval
+                     misses 0 as often) and p of a shared ν < 0.05 in 20 %, < 0.01 in 8 %
     """
 
     groups: tuple
