@@ -811,8 +811,7 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
     melted = ~cens
     tops = []
     for k, name in enumerate(names):
-        levels = np.unique(g[melted & (codes == k)])
-        if levels.size == 0:
+        if not np.any(melted & (codes == k)):
             raise FitError(f"group {name!r} has no melted run, so nothing fixes its Γ_c and A: run it "
                            "longer or at larger Γ_f")
         tops.append(_gamma_c_top(g[codes == k], melted[codes == k], gamma_c_min))
@@ -839,7 +838,7 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
 
     # the range's ends leave Γ_c,base no room, so the grid stops short of them
     grid = np.linspace(shift_lo, shift_hi, 27)[1:-1]
-    values = [profile(s)[0] for s in grid]
+    values = np.array([profile(s)[0] for s in grid])
     i = int(np.argmin(values))
     res = optimize.minimize_scalar(lambda s: profile(s)[0], bounds=(grid[max(i - 1, 0)],
                                    grid[min(i + 1, grid.size - 1)]), method="bounded",
@@ -852,13 +851,13 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
         return profile(s)[0] - nll_min - crit / 2
 
     ci = []
-    for outward in (grid[grid < shift][::-1], grid[grid > shift]):
+    for outward in (np.flatnonzero(grid < shift)[::-1], np.flatnonzero(grid > shift)):
         inner, end = shift, None
-        for s in outward:
-            if excess(s) > 0:
-                end = float(optimize.brentq(excess, min(inner, s), max(inner, s), xtol=1e-6))
+        for j in outward:  # the grid's profile values are known: only the bracketing step is refined
+            if values[j] - nll_min - crit / 2 > 0:
+                end = float(optimize.brentq(excess, *sorted((inner, grid[j])), xtol=1e-6))
                 break
-            inner = s
+            inner = grid[j]
         ci.append(end)
     p_no_shift = float(stats.chi2.sf(max(2 * (profile(0.0)[0] - nll_min), 0.0), 1))
     separate = 0.0
