@@ -218,7 +218,7 @@ def test_twin_run_from_the_form_streams_live_completes_and_is_tabled_and_fitted(
     assert "Γ commanded (protocol)" in names
 
     # After the end (and one dropped connection) the page holds exactly the stored series: no gap, no repeat.
-    page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'ended'")
+    page.wait_for_function("document.querySelector('[data-role=\"live\"]')?.textContent === 'ended'")
     page.wait_for_timeout(600)  # one redraw period
     for name in ("gamma", "phi_s", "n_c"):
         stored = _api(service, "GET", f"/api/runs/{run_id}/series/{name}").json()
@@ -304,18 +304,18 @@ def test_bench_run_from_the_form_streams_gamma_and_takes_by_eye_marks(service, p
     page.wait_for_url("**/web/run.html?id=*")
     run_id = int(page.url.rsplit("=", 1)[1])
     page.wait_for_selector('[data-status="running"]', timeout=30_000)
-    page.wait_for_function("+document.querySelector('[data-plot=\"gamma\"]').dataset.points > 0")
+    page.wait_for_function("+(document.querySelector('[data-plot=\"gamma\"]')?.dataset.points || 0) > 0")
     page.click('[data-role="mark-escaped"]')  # while the bench runs: the current time of the run
-    page.wait_for_function("document.querySelector('[data-role=\"marks-state\"]').textContent"
+    page.wait_for_function("document.querySelector('[data-role=\"marks-state\"]')?.textContent"
                            ".startsWith('cube_escaped marked')")
     page.fill('[data-role="note-text"]', "cube 17 hopped onto its neighbour")
     page.click('[data-role="mark-note"]')
-    page.wait_for_function("document.querySelector('[data-role=\"marks-state\"]').textContent.startsWith('note')")
+    page.wait_for_function("document.querySelector('[data-role=\"marks-state\"]')?.textContent.startsWith('note')")
     seen = _watch(page, drop_when="gamma")
     assert seen[-1]["status"] == "completed", seen[-5:]
     live = [s for s in seen if s["status"] == "running"]
     assert len({s["gamma"] for s in live if s["gamma"] > 0}) >= 2, f"Γ did not arrive live: {live[-5:]}"
-    page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'ended'")
+    page.wait_for_function("document.querySelector('[data-role=\"live\"]')?.textContent === 'ended'")
     page.wait_for_timeout(600)
     stored = _api(service, "GET", f"/api/runs/{run_id}/series/gamma").json()
     assert page.evaluate("window.shakelabViews[0].series.gamma.t") == pytest.approx(stored["t"])
@@ -472,12 +472,12 @@ def test_page_reconnects_after_the_service_restarts_and_misses_nothing(tmp_path,
         assert reply.status_code == 201, reply.text
         run_id = reply.json()["id"]
         page.goto(f"{base}/web/run.html?id={run_id}")
-        page.wait_for_function("+document.querySelector('[data-plot=\"phi_s\"]').dataset.points > 0",
+        page.wait_for_function("+(document.querySelector('[data-plot=\"phi_s\"]')?.dataset.points || 0) > 0",
                                timeout=COLD_START_S * 1000)
     # the service is gone (its active run is marked interrupted on the way down)
-    page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'reconnecting'")
+    page.wait_for_function("document.querySelector('[data-role=\"live\"]')?.textContent === 'reconnecting'")
     with _running_service(tmp_path, port) as base:
-        page.wait_for_function("document.querySelector('[data-role=\"live\"]').textContent === 'ended'",
+        page.wait_for_function("document.querySelector('[data-role=\"live\"]')?.textContent === 'ended'",
                                timeout=30_000)
         run = httpx.get(f"{base}/api/runs/{run_id}", timeout=10).json()
         assert run["status"] == "interrupted"  # marked on the way down (or at the next start)
@@ -489,7 +489,8 @@ def test_page_reconnects_after_the_service_restarts_and_misses_nothing(tmp_path,
         last_k = httpx.get(f"{base}/api/runs/{run_id}/frames", timeout=10).json()["items"][-1]["k"]
         try:
             page.wait_for_function(
-                f"document.querySelector('[data-role=\"top\"]').dataset.frame === '{last_k}'", timeout=10_000)
+                f"document.querySelector('[data-role=\"top\"]')?.dataset.frame === '{last_k}'",
+                timeout=10_000)
         except PlaywrightTimeout:
             shown = page.evaluate("""() => ['top', 'top-t', 'top-legend'].map((r) => {
                 const e = document.querySelector(`[data-role="${r}"]`);
