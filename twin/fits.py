@@ -631,6 +631,28 @@ def fit_time_scale(fit: MeltingTimeFit, gamma_c: float, nu: float, *, n_bootstra
     return held
 
 
+def _groups(group, n_runs: int):
+    """(group names in the order first met, each run's index into them); FitError unless one label a run."""
+    labels = list(np.asarray(group, dtype=object))
+    if len(labels) != n_runs:
+        raise FitError(f"group has {len(labels)} entries for {n_runs} runs: give one label per run")
+    names = tuple(dict.fromkeys(labels))
+    return names, np.array([names.index(v) for v in labels])
+
+
+def _separate_log_likelihood(g, tau, cens, codes, n_groups: int, gamma_c_min: float) -> float | None:
+    """Sum of the groups' own :func:`fit_melting_time` log-likelihoods; None where one cannot be fitted."""
+    total = 0.0
+    for k in range(n_groups):
+        sel = codes == k
+        try:
+            total += fit_melting_time(g[sel], tau[sel], cens[sel], gamma_c_min=gamma_c_min,
+                                      compute_ci=()).log_likelihood
+        except FitError:
+            return None
+    return total
+
+
 class _GroupedPowerLaw:
     """μ = ln A_k − ν ln(Γ − Γ_c) for a run of group k; parameters (Γ_c, ν, ln A_1 … ln A_K)."""
 
@@ -684,13 +706,9 @@ def fit_common_threshold(gamma_f, tau_s, censored, group, *, gamma_c_min: float 
     :func:`fit_melting_time`, plus ``group`` (n,): any hashable label per run.
     """
     g, tau, cens = _runs(gamma_f, tau_s, censored)
-    labels = list(np.asarray(group, dtype=object))
-    if len(labels) != g.size:
-        raise FitError(f"group has {len(labels)} entries for {g.size} runs: give one label per run")
-    names = list(dict.fromkeys(labels))
+    names, codes = _groups(group, g.size)
     if len(names) < 2:
         raise FitError(f"only one group ({names[0]!r}): use fit_melting_time, or give two or more groups")
-    codes = np.array([names.index(v) for v in labels])
     melted = ~cens
     empty = [n for k, n in enumerate(names) if not np.any(melted & (codes == k))]
     if empty:
@@ -721,15 +739,7 @@ def fit_common_threshold(gamma_f, tau_s, censored, group, *, gamma_c_min: float 
         lo_b, hi_b = prob.bounds[i]
         ci[name] = _profile_interval(prob, p_hat, nll_min, i, 0.05 * (hi_b - lo_b) if i == 0 else 0.3,
                                      crit, lo_b, hi_b, None if i == 0 else profile_grid)
-    separate = 0.0
-    for k in range(K):
-        sel = codes == k
-        try:
-            separate += fit_melting_time(g[sel], tau[sel], cens[sel], gamma_c_min=gamma_c_min,
-                                         compute_ci=()).log_likelihood
-        except FitError:
-            separate = None
-            break
+    separate = _separate_log_likelihood(g, tau, cens, codes, K, gamma_c_min)
     lr_p = None
     if separate is not None:
         stat = max(2 * (separate + nll_min), 0.0)
@@ -799,15 +809,11 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
     runs melted at fewer than 3 distinct Γ_f.
     """
     g, tau, cens = _runs(gamma_f, tau_s, censored)
-    labels = list(np.asarray(group, dtype=object))
-    if len(labels) != g.size:
-        raise FitError(f"group has {len(labels)} entries for {g.size} runs: give one label per run")
-    names = tuple(dict.fromkeys(labels))
+    names, codes = _groups(group, g.size)
     if len(names) != 2:
         raise FitError(f"{len(names)} groups ({', '.join(map(repr, names))}): give exactly two, the base "
                        "and the changed sweep")
     _check_ci_level(ci_level)
-    codes = np.array([names.index(v) for v in labels])
     melted = ~cens
     tops = []
     for k, name in enumerate(names):
@@ -860,15 +866,7 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
             inner = grid[j]
         ci.append(end)
     p_no_shift = float(stats.chi2.sf(max(2 * (profile(0.0)[0] - nll_min), 0.0), 1))
-    separate = 0.0
-    for k in (0, 1):
-        sel = codes == k
-        try:
-            separate += fit_melting_time(g[sel], tau[sel], cens[sel], gamma_c_min=gamma_c_min,
-                                         compute_ci=()).log_likelihood
-        except FitError:
-            separate = None
-            break
+    separate = _separate_log_likelihood(g, tau, cens, codes, 2, gamma_c_min)
     p_same_nu = None if separate is None else float(stats.chi2.sf(max(2 * (separate + nll_min), 0.0), 2))
     gc0 = float(p[0])
     return ThresholdShiftFit(
