@@ -48,26 +48,54 @@ def load(store, name: str) -> tuple[dict, list[dict]]:
                     "duration": run.duration, "tau_m": run.tau_m_s, "censored": bool(run.tau_m_censored),
                     "tau_lower": run.tau_m_lower_s, "escapes": esc, "t": phi.t, "phi": phi.v,
                     "rdf": store.read_rdf(run.id), "wall_s": wall, "covered_s": covered,
-                    "rtf": (run.progress or {}).get("rtf")})
+                    "rtf": (run.progress or {}).get("rtf"), "counts": run.status == "completed"})
     return spec, out
 
 
-def melting_points(runs: list[dict], n_c: int | None):
-    """(Γ_f, τ, censored) over finished runs: τ_m, or the time of the n_c-th escape."""
-    g, tau, cens = [], [], []
+def melting_points(runs: list[dict], n_c: int | None, *, horizons: bool = False):
+    """(Γ_f, τ, censored) over the runs that count (``counts``): τ_m, or the time of the n_c-th escape;
+    with ``horizons``, also the time up to which each run was watched (its duration, or where it stopped)."""
+    g, tau, cens, seen = [], [], [], []
     for r in runs:
-        if r["status"] != "completed":
+        if not r["counts"]:
             continue
         if n_c is None:
             if r["tau_m"] is not None:
                 g.append(r["gamma_f"]), tau.append(r["tau_m"]), cens.append(False)
             elif r["tau_lower"] is not None:
                 g.append(r["gamma_f"]), tau.append(r["tau_lower"]), cens.append(True)
+            else:
+                continue
         elif len(r["escapes"]) >= n_c:
             g.append(r["gamma_f"]), tau.append(r["escapes"][n_c - 1]), cens.append(False)
         else:
             g.append(r["gamma_f"]), tau.append(r["covered_s"] or r["duration"]), cens.append(True)
-    return np.array(g), np.array(tau), np.array(cens, dtype=bool)
+        seen.append(r["covered_s"] if r["status"] != "completed" else r["duration"])
+    pts = np.array(g), np.array(tau), np.array(cens, dtype=bool)
+    return (*pts, np.array(seen)) if horizons else pts
+
+
+def count_stopped(runs: list[dict]) -> int:
+    """Let the runs stopped before their end (status ``interrupted``) count as censored where they
+    stopped: τ_m > the last Φ_s sample, or ≥ the start of a liquid stretch the stop cut short — the
+    rule twin.observables.MeltingDetector gives a run that ends early. Sound because a stop (to free
+    a core, or at a session's end) does not depend on how the run would have gone on. Returns how
+    many runs it added."""
+    from twin.observables import MeltingDetector
+
+    added = 0
+    for r in runs:
+        if r["status"] != "interrupted" or len(r["t"]) == 0:
+            continue
+        det = MeltingDetector()
+        for t, phi in zip(r["t"], r["phi"], strict=True):
+            det.update(float(t), float(phi))
+        end = float(r["t"][-1])
+        res = det.result(end)
+        r.update(counts=True, tau_m=res.value_s, tau_lower=res.lower_bound_s, censored=res.censored,
+                 covered_s=end, escapes=[t for t in r["escapes"] if t <= end])
+        added += 1
+    return added
 
 
 def try_fit(g, tau, cens):
@@ -224,9 +252,9 @@ def fmt_p_bootstrap(held) -> str:
     return f"≤ {floor:.2g}" if held.p_bootstrap <= floor * (1 + 1e-9) else f"{held.p_bootstrap:.2g}"
 
 
-def bench_shape_line(fit, t_max_s: float, n_bootstrap: int = 199) -> list[str]:
+def bench_shape_line(fit, t_max_s, n_bootstrap: int = 199) -> list[str]:
     """τ_m with the bench's Γ_c and ν held and only A fitted: is the twin's curve the bench's, rescaled?
-    t_max_s: the runs' duration, where the bootstrap's synthetic runs are censored."""
+    t_max_s: (n,) where each fitted run stopped being watched, s — where the bootstrap censors it."""
     from twin.fits import FitError, fit_time_scale
 
     if fit is None:
@@ -254,6 +282,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "docs" / "melting.md"))
     ap.add_argument("--figures", default=str(ROOT / "docs" / "figures"))
     ap.add_argument("--command", default=None, help="the command line to print as how to reproduce")
+    ap.add_argument("--count-stopped", action="store_true",
+                    help="fit the runs stopped before their end too, censored where they stopped")
     args = ap.parse_args(argv)
 
     import matplotlib
@@ -280,6 +310,7 @@ def main(argv=None) -> int:
                              f"{', '.join(differ)}; one curve needs sweeps that differ only in Γ_f and "
                              "duration")
     runs = [r for _, rs in loaded for r in rs]
+    n_stopped = count_stopped(runs) if args.count_stopped else 0
     names = ", ".join(args.sweep)
     durations = " / ".join(f"{d:g}" for d in sorted({s["duration_s"] for s, _ in loaded}))
     figs = Path(args.figures)
@@ -361,9 +392,11 @@ def main(argv=None) -> int:
     plot_tau(plt, figs / "melting_tau.png", runs, fits, title)
     lines += ["", "## τ_m(Γ_f) and τ_{N_c}(Γ_f)", "", f"![τ_m and τ_Nc]({link}/melting_tau.png)", "",
               "Censored maximum likelihood (`twin.fits.fit_melting_time`: log-normal scatter, a run that "
-              "ended before melting counts as τ > its duration), 95 % profile-likelihood intervals:", ""]
+              "ended before melting counts as τ > its duration), 95 % profile-likelihood intervals"
+              + (f"; the {n_stopped} run(s) stopped before the end count as censored where they stopped "
+                 "(`--count-stopped`)" if n_stopped else "") + ":", ""]
     lines += fit_lines(fits[None], errs[None], "τ_m", EXPERIMENT)
-    lines += bench_shape_line(fits[None], max((r["duration"] for r in done), default=float("inf")))
+    lines += bench_shape_line(fits[None], melting_points(runs, None, horizons=True)[3])
     for k in range(1, 7):
         ref = EXPERIMENT_NC.get(k)
         lines += fit_lines(fits[k], errs[k], f"τ_{{N_c={k}}}",

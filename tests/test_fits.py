@@ -220,3 +220,15 @@ def test_bootstrap_p_rejects_a_wrong_shape_and_keeps_the_true_one():
     held = fit_time_scale(right, TRUE["gamma_c"], TRUE["nu"], n_bootstrap=29, t_max_s=220.0)
     assert held.p_bootstrap > 0.05
     assert held.p_bootstrap >= held.p_value  # with 10 runs the asymptotic χ² rejects too often
+
+
+def test_synthetic_runs_are_censored_each_at_its_own_horizon():
+    # a run stopped early (at 50 s) is censored there, a full one (220 s) only at its duration
+    g = np.full(400, 3.3)  # the law's median there is 2.5 × 0.075^-1.8 ≈ 265 s
+    horizon = np.where(np.arange(g.size) % 2 == 0, 50.0, 220.0)
+    _, tau, cens = simulate_melting_times(np.random.default_rng(1), g, 2.5, 3.225, 1.8, 0.8, horizon)
+    assert np.all(tau <= horizon) and np.all(tau[cens] == horizon[cens])
+    early, full = cens[horizon == 50.0].mean(), cens[horizon == 220.0].mean()
+    assert 0.9 < early and 0.4 < full < 0.7, (early, full)
+    with pytest.raises(ValueError):
+        simulate_melting_times(np.random.default_rng(1), g, 2.5, 3.225, 1.8, 0.8, horizon[:3])

@@ -225,3 +225,29 @@ def test_escape_sites_rings_count_the_lattice_from_its_walls(docs_script):
     assert rings == {k: 4 * (n - 2 * k - 1) for k in range(n // 2)}, "ring k holds 4 (N − 2k − 1) sites"
     assert module.ring(0, n) == module.ring(n - 1, n) == module.ring(n * n - 1, n) == 0
     assert module.ring(n + 1, n) == 1 and module.ring(7 * n + 7, n) == 7
+
+
+def test_the_report_counts_a_stopped_run_as_censored_where_it_stopped(docs_script):
+    report = docs_script("melting_report")
+
+    def run(status, phi, escapes=(), tau_m=None):
+        t = np.arange(len(phi)) * 0.5
+        return {"status": status, "gamma_f": 3.3, "t": t, "phi": np.array(phi, dtype=float),
+                "duration": 220.0,
+                "tau_m": tau_m, "tau_lower": None if tau_m else 220.0, "censored": tau_m is None,
+                "escapes": list(escapes), "covered_s": 220.0, "counts": status == "completed"}
+
+    solid = run("interrupted", [0.95] * 21, escapes=(3.0, 9.0, 12.0))  # stopped at 10 s
+    cut_short = run("interrupted", [0.9] * 10 + [0.1] * 3)  # liquid from 5 s, the 2 s hold unfinished
+    melted = run("completed", [0.9] * 4 + [0.1] * 6, tau_m=2.0)
+    failed = run("failed", [0.9] * 4)
+    runs = [solid, cut_short, melted, failed]
+    g, tau, cens = report.melting_points(runs, None)
+    assert tau.tolist() == [2.0] and cens.tolist() == [False], "by default only completed runs count"
+    assert report.count_stopped(runs) == 2
+    g, tau, cens, seen = report.melting_points(runs, None, horizons=True)
+    assert tau.tolist() == [10.0, 5.0, 2.0] and cens.tolist() == [True, True, False]
+    assert seen.tolist() == [10.0, 6.0, 220.0]
+    # N_c: escapes up to the stop count, later ones (stored past the stop) do not
+    _, tau1, cens1 = report.melting_points(runs, 2)
+    assert tau1.tolist() == [9.0, 6.0, 220.0] and cens1.tolist() == [False, True, True]

@@ -596,12 +596,13 @@ def _held_shape(g, tau, cens, gamma_c, nu):
 
 
 def fit_time_scale(fit: MeltingTimeFit, gamma_c: float, nu: float, *, n_bootstrap: int = 0,
-                   t_max_s: float | None = None, seed: int = 0) -> FixedShapeFit:
+                   t_max_s=None, seed: int = 0) -> FixedShapeFit:
     """Refit ``fit``'s runs with Γ_c and ν held at the given values; see :class:`FixedShapeFit`.
 
     n_bootstrap  bootstrap data sets for ``p_bootstrap`` (0: none; each costs one free fit, ~0.3 s)
-    t_max_s      the runs' duration, s, where the bootstrap censors (default: the largest censored
-                 bound of the runs; no censoring if none is censored)
+    t_max_s      the runs' duration, s, where the bootstrap censors: one for all, or (n,) one per run
+                 of ``fit`` (a run stopped early censors sooner); default: the largest censored
+                 bound of the runs, no censoring if none is censored
 
     Raises FitError when a run melted at a Γ_f ≤ gamma_c (the held law gives it an infinite time).
     """
@@ -881,15 +882,17 @@ def simulate_melting_times(rng, gamma_f, A, gamma_c, nu, sigma, t_max_s):
     """Synthetic runs from the model of :func:`fit_melting_time`, for tests and worked examples.
 
     rng       numpy Generator; gamma_f (n,) Γ_f of each run; A (s), gamma_c, nu the law;
-    sigma     log-normal scatter; t_max_s run duration, s: runs not melted by then are censored
-    Returns (gamma_f, tau_s, censored): tau_s is the melting time, or t_max_s where censored.
+    sigma     log-normal scatter; t_max_s run duration, s (one for all, or (n,) one per run): runs not
+              melted by then are censored
+    Returns (gamma_f, tau_s, censored): tau_s is the melting time, or the run's t_max_s where censored.
     """
     g = np.asarray(gamma_f, dtype=float)
+    t_max = np.broadcast_to(np.asarray(t_max_s, dtype=float), g.shape)
     with np.errstate(divide="ignore", invalid="ignore"):
         median = np.where(g > gamma_c, A * np.abs(g - gamma_c) ** (-nu), np.inf)
     tau = median * np.exp(sigma * rng.standard_normal(g.size))
-    censored = tau > t_max_s
-    return g, np.where(censored, float(t_max_s), tau), censored
+    censored = tau > t_max
+    return g, np.where(censored, t_max, tau), censored
 
 
 # ------------------------------------------------------------ JMAK ------------------------------------
