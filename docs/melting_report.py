@@ -45,7 +45,7 @@ def load(store, name: str) -> tuple[dict, list[dict]]:
         covered = (run.progress or {}).get("t_s")
         out.append({"id": run.id, "gamma_f": run.gamma_f, "realization": detail["realization"],
                     "seed": run.seed, "status": run.status, "lattice": run.lattice, "preset": run.preset,
-                    "duration": run.duration, "tau_m": run.tau_m_s, "censored": bool(run.tau_m_censored),
+                    "duration": run.duration, "tau_m": run.tau_m_s,
                     "tau_lower": run.tau_m_lower_s, "escapes": esc, "t": phi.t, "phi": phi.v,
                     "rdf": store.read_rdf(run.id), "wall_s": wall, "covered_s": covered,
                     "rtf": (run.progress or {}).get("rtf"), "counts": run.status == "completed"})
@@ -92,8 +92,8 @@ def count_stopped(runs: list[dict]) -> int:
             det.update(float(t), float(phi))
         end = float(r["t"][-1])
         res = det.result(end)
-        r.update(counts=True, tau_m=res.value_s, tau_lower=res.lower_bound_s, censored=res.censored,
-                 covered_s=end, escapes=[t for t in r["escapes"] if t <= end])
+        r.update(counts=True, tau_m=res.value_s, tau_lower=res.lower_bound_s, covered_s=end,
+                 escapes=[t for t in r["escapes"] if t <= end])
         added += 1
     return added
 

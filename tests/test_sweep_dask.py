@@ -234,7 +234,7 @@ def test_the_report_counts_a_stopped_run_as_censored_where_it_stopped(docs_scrip
         t = np.arange(len(phi)) * 0.5
         return {"status": status, "gamma_f": 3.3, "t": t, "phi": np.array(phi, dtype=float),
                 "duration": 220.0,
-                "tau_m": tau_m, "tau_lower": None if tau_m else 220.0, "censored": tau_m is None,
+                "tau_m": tau_m, "tau_lower": None if tau_m else 220.0,
                 "escapes": list(escapes), "covered_s": 220.0, "counts": status == "completed"}
 
     solid = run("interrupted", [0.95] * 21, escapes=(3.0, 9.0, 12.0))  # stopped at 10 s
