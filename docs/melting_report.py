@@ -79,13 +79,14 @@ def count_stopped(runs: list[dict]) -> int:
     """Let the runs stopped before their end (status ``interrupted``) count as censored where they
     stopped: τ_m > the last Φ_s sample, or ≥ the start of a liquid stretch the stop cut short — the
     rule twin.observables.MeltingDetector gives a run that ends early. Sound because a stop (to free
-    a core, or at a session's end) does not depend on how the run would have gone on. Returns how
-    many runs it added."""
+    a core, or at a session's end) does not depend on how the run would have gone on. A run stopped
+    at t = 0 s (before its first step) was watched for no time and bounds nothing; it stays out.
+    Returns how many runs it added."""
     from twin.observables import MeltingDetector
 
     added = 0
     for r in runs:
-        if r["status"] != "interrupted" or len(r["t"]) == 0:
+        if r["status"] != "interrupted" or len(r["t"]) == 0 or r["t"][-1] <= 0.0:
             continue
         det = MeltingDetector()
         for t, phi in zip(r["t"], r["phi"], strict=True):

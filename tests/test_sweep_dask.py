@@ -241,7 +241,8 @@ def test_the_report_counts_a_stopped_run_as_censored_where_it_stopped(docs_scrip
     cut_short = run("interrupted", [0.9] * 10 + [0.1] * 3)  # liquid from 5 s, the 2 s hold unfinished
     melted = run("completed", [0.9] * 4 + [0.1] * 6, tau_m=2.0)
     failed = run("failed", [0.9] * 4)
-    runs = [solid, cut_short, melted, failed]
+    never_ran = run("interrupted", [1.0])  # stopped at t = 0 s: watched for no time, so no bound
+    runs = [solid, cut_short, melted, failed, never_ran]
     g, tau, cens = report.melting_points(runs, None)
     assert tau.tolist() == [2.0] and cens.tolist() == [False], "by default only completed runs count"
     assert report.count_stopped(runs) == 2
