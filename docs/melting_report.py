@@ -28,7 +28,7 @@ EXPERIMENT_NC = {1: {"a": 1.4, "gamma": 3.245, "nu": 1.35}, 6: {"a": 1.8, "gamma
 
 def load(store, name: str) -> tuple[dict, list[dict]]:
     """The sweep's spec and one dict per run with everything the report uses."""
-    from server.sweep import sweep_runs
+    from server.sweep import RESUMED_NOTE, sweep_runs
 
     runs = sweep_runs(store, name)
     if not runs:
@@ -37,17 +37,21 @@ def load(store, name: str) -> tuple[dict, list[dict]]:
     out = []
     for run, detail in runs:
         phi = store.read_series(run.id, "phi_s")
-        esc = sorted(e.t_s for e in store.read_events(run.id)
-                     if e.kind == "cube_escaped" and e.t_s is not None)
+        events = store.read_events(run.id)
+        esc = sorted(e.t_s for e in events if e.kind == "cube_escaped" and e.t_s is not None)
         wall = None
         if run.started_at is not None and run.ended_at is not None:
             wall = (run.ended_at - run.started_at).total_seconds()
         covered = (run.progress or {}).get("t_s")
+        # a run resumed from its checkpoint records only its last part's start and end
+        resumed = [float(e.detail["text"].removeprefix(RESUMED_NOTE).split()[0]) for e in events
+                   if e.kind == "note" and (e.detail or {}).get("text", "").startswith(RESUMED_NOTE)]
         out.append({"id": run.id, "gamma_f": run.gamma_f, "realization": detail["realization"],
                     "seed": run.seed, "status": run.status, "lattice": run.lattice, "preset": run.preset,
                     "duration": run.duration, "tau_m": run.tau_m_s,
                     "tau_lower": run.tau_m_lower_s, "escapes": esc, "t": phi.t, "phi": phi.v,
                     "rdf": store.read_rdf(run.id), "wall_s": wall, "covered_s": covered,
+                    "resumed_from_s": resumed[-1] if resumed else None,
                     "rtf": (run.progress or {}).get("rtf"), "counts": run.status == "completed"})
     return spec, out
 
@@ -361,6 +365,8 @@ def main(argv=None) -> int:
         tau = ("—" if r["status"] != "completed" else
                f"{r['tau_m']:.2f}" if r["tau_m"] is not None else f"> {r['tau_lower']:.2f} (censored)")
         wall = "—" if r["wall_s"] is None else f"{r['wall_s']:.0f}"
+        if r["wall_s"] is not None and r["resumed_from_s"] is not None:
+            wall += f" (from t = {r['resumed_from_s']:.1f} s)"
         rtf = "—" if r["rtf"] is None else f"{r['rtf']:.3f}"
         span = f"{r['duration']:g}"
         if r["status"] == "completed" and r["covered_s"] and r["covered_s"] < r["duration"] - 0.1:
@@ -375,7 +381,7 @@ def main(argv=None) -> int:
                 n_c = "—"  # nothing stored (a run stopped before its data was stored as it went)
         lines.append(f"| {r['id']} | {r['gamma_f']:g} | {r['realization']} | {r['seed']} | {r['lattice']} | "
                      f"{r['preset']} | {span} | {status} | {tau} | {n_c} | {wall} | {rtf} |")
-    walls = [r["wall_s"] for r in done if r["wall_s"]]
+    walls = [r["wall_s"] for r in done if r["wall_s"] and r["resumed_from_s"] is None]
     rtfs = [r["rtf"] for r in done if r["rtf"]]
     if walls:
         lines += ["", f"Time per run: median {np.median(walls):.0f} s of wall time for "

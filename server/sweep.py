@@ -86,6 +86,7 @@ STOP_POLL_S = 0.25
 """How often a task asks the scheduler whether the sweep was stopped, s of wall time."""
 
 SKIPPED_STATUSES = ("completed", "failed")
+RESUMED_NOTE = "resumed from its checkpoint at t = "  # a resumed run's note; then the time in s
 
 STOP_WAIT_S = 60.0
 """How long a stopped sweep waits for its tasks to checkpoint and return, s."""
@@ -566,8 +567,8 @@ def store_result(store: Store, result: dict, stored: dict[str, int] | None = Non
                       error=f"the sweep was stopped{where}; start it again to resume from the checkpoint")
         return "interrupted"
     if result.get("resumed_from_s") is not None:
-        store.add_event(run_id, None, "note", {"text": f"resumed from its checkpoint at t = "
-                                                       f"{result['resumed_from_s']:.4f} s"}, "sweep")
+        store.add_event(run_id, None, "note", {"text": f"{RESUMED_NOTE}{result['resumed_from_s']:.4f} s"},
+                        "sweep")
     n_escaped = sum(kind == "cube_escaped" for _, kind, _ in parts.get("events", []))
     values = {"status": status, "error": result["error"], "ended_at": utcnow(), "n_escaped": n_escaped,
               "frames_path": result["frames_path"]}

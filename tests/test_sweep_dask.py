@@ -98,7 +98,7 @@ def test_second_start_skips_completed_runs(ci_sweep, client, world):
     assert {r: store.count_samples(r, "phi_s") for r in first.finished} == counts
 
 
-def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
+def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
     store, folder = world
     # long enough that the stop (seen by the task within ~0.3 s of wall time) lands mid-run: the 6 × 6
     # twin now runs near real time on one core, so 1 s of it could end before the stop
@@ -148,6 +148,10 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world):
     assert second.resumed == [run_id] and second.finished == {run_id: "completed"}
     notes = [e.detail["text"] for e in store.read_events(run_id) if e.kind == "note"]
     assert notes == [f"resumed from its checkpoint at t = {reached:.4f} s"]
+    # the report reads it back: a resumed run's wall time is that of its last part only
+    report = docs_script("melting_report")
+    assert report.load(store, "stop-and-resume")[1][0]["resumed_from_s"] == pytest.approx(reached, abs=1e-4)
+    assert report.load(store, "uninterrupted")[1][0]["resumed_from_s"] is None
     # the stored run is the trajectory in its frame file, every frame once: replayed up to the
     # checkpoint, computed live after it
     frames = FrameFile(frames_path)
