@@ -384,8 +384,11 @@ def main(argv=None) -> int:
     walls = [r["wall_s"] for r in done if r["wall_s"] and r["resumed_from_s"] is None]
     rtfs = [r["rtf"] for r in done if r["rtf"]]
     if walls:
+        simulated = f"{durations} s simulated"
+        if any(r["covered_s"] and r["covered_s"] < r["duration"] - 0.1 for r in done):
+            simulated = f"up to {simulated}, ended once melted"  # a --stop-when-melted sweep
         lines += ["", f"Time per run: median {np.median(walls):.0f} s of wall time for "
-                      f"{durations} s simulated (real-time factor median "
+                      f"{simulated} (real-time factor median "
                       f"{np.median(rtfs):.3f} per worker, one numba thread, on the 2 shared cores of the "
                       "development machine while other work ran)."
                   + (f" A 30 × 30 run does about {900 / spec['lattice'] ** 2:.2g}× the work per "
