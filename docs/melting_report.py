@@ -79,6 +79,12 @@ def melting_points(runs: list[dict], n_c: int | None, *, horizons: bool = False)
     return (*pts, np.array(seen)) if horizons else pts
 
 
+def ended_once_melted(run: dict) -> bool:
+    """A completed run that ended before its duration: a ``--stop-when-melted`` sweep's."""
+    covered = run["covered_s"]
+    return run["status"] == "completed" and bool(covered) and covered < run["duration"] - 0.1
+
+
 def count_stopped(runs: list[dict]) -> int:
     """Let the runs stopped before their end (status ``interrupted``) count as censored where they
     stopped: τ_m > the last Φ_s sample, or ≥ the start of a liquid stretch the stop cut short — the
@@ -369,7 +375,7 @@ def main(argv=None) -> int:
             wall += f" (from t = {r['resumed_from_s']:.1f} s)"
         rtf = "—" if r["rtf"] is None else f"{r['rtf']:.3f}"
         span = f"{r['duration']:g}"
-        if r["status"] == "completed" and r["covered_s"] and r["covered_s"] < r["duration"] - 0.1:
+        if ended_once_melted(r):
             span += f" (ended at {r['covered_s']:.1f}, melted)"  # a --stop-when-melted sweep
         status, n_c = r["status"], len(r["escapes"])
         if status != "completed":
@@ -385,8 +391,8 @@ def main(argv=None) -> int:
     rtfs = [r["rtf"] for r in done if r["rtf"]]
     if walls:
         simulated = f"{durations} s simulated"
-        if any(r["covered_s"] and r["covered_s"] < r["duration"] - 0.1 for r in done):
-            simulated = f"up to {simulated}, ended once melted"  # a --stop-when-melted sweep
+        if any(ended_once_melted(r) for r in done):
+            simulated = f"up to {simulated}, ended once melted"
         lines += ["", f"Time per run: median {np.median(walls):.0f} s of wall time for "
                       f"{simulated} (real-time factor median "
                       f"{np.median(rtfs):.3f} per worker, one numba thread, on the 2 shared cores of the "
