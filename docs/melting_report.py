@@ -376,7 +376,7 @@ def main(argv=None) -> int:
         rtf = "—" if r["rtf"] is None else f"{r['rtf']:.3f}"
         span = f"{r['duration']:g}"
         if ended_once_melted(r):
-            span += f" (ended at {r['covered_s']:.1f}, melted)"  # a --stop-when-melted sweep
+            span += f" (ended at {r['covered_s']:.1f}, melted)"
         status, n_c = r["status"], len(r["escapes"])
         if status != "completed":
             status = (f"{status} at {r['covered_s']:.1f} s" if r["covered_s"] else
