@@ -3,7 +3,8 @@ tables of generated melting reports — for sweeps whose store is gone (each rep
 
     .venv/bin/python docs/bench_shape_from_reports.py docs/melting_e096_m016.md docs/melting_m016.md
 
-Prints, per report, the free fit and the held one as a Markdown table row.
+Prints, per report, the free fit (95 % profile intervals) and the held one as a Markdown table row.
+Reports joined by "+" (a.md+b.md) are pooled into one fit: one sweep whose runs sit in two stores.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from melting_report import EXPERIMENT, fmt_p_bootstrap  # noqa: E402  (puts the repo on sys.path)
+from melting_report import EXPERIMENT, fmt_ci, fmt_p_bootstrap  # noqa: E402  (puts the repo on sys.path)
 
 from twin.fits import FitError, fit_melting_time, fit_time_scale  # noqa: E402
 
@@ -36,6 +37,13 @@ def report_runs(path: Path):
             np.array([m[3] is not None for m in rows]), max(float(m[2]) for m in rows))
 
 
+def pooled_runs(arg: str):
+    """report_runs of the reports in ``arg`` ("a.md" or "a.md+b.md"), concatenated."""
+    parts = [report_runs(Path(p)) for p in arg.split("+")]
+    g, tau, cens = (np.concatenate(c) for c in zip(*(r[:3] for r in parts), strict=True))
+    return g, tau, cens, max(r[3] for r in parts)
+
+
 def main(paths: list[str]) -> int:
     if not paths:
         print(__doc__)
@@ -44,15 +52,16 @@ def main(paths: list[str]) -> int:
           f"p, asymptotic χ² | p, bootstrap of {N_BOOTSTRAP} |")
     print("|---|---|---|---|---|---|")
     for p in paths:
-        g, tau, cens, t_max_s = report_runs(Path(p))
+        g, tau, cens, t_max_s = pooled_runs(p)
         try:
-            fit = fit_melting_time(g, tau, cens, compute_ci=())
+            fit = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu", "A"))
             held = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,
                                   t_max_s=t_max_s)
         except FitError as exc:
             print(f"| {p} | {g.size} ({cens.sum()}) | no fit: {exc} | | | |")
             continue
-        print(f"| {p} | {g.size} ({cens.sum()}) | {fit.gamma_c:.3g}, {fit.nu:.2g}, {fit.A:.3g} s | "
+        print(f"| {p} | {g.size} ({cens.sum()}) | {fit.gamma_c:.3g} {fmt_ci(fit.ci['gamma_c'])}, "
+              f"{fit.nu:.2g} {fmt_ci(fit.ci['nu'], 2)}, {fit.A:.3g} s {fmt_ci(fit.ci['A'])} | "
               f"{held.A:.3g} s, {held.sigma:.2g} | {held.p_value:.2g} | {fmt_p_bootstrap(held)} |")
     return 0
 
