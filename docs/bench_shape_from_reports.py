@@ -22,14 +22,16 @@ from melting_report import EXPERIMENT, fmt_ci, fmt_p_bootstrap  # noqa: E402  (p
 from twin.fits import FitError, fit_melting_time, fit_time_scale  # noqa: E402
 
 # | run | Γ_f | real. | seed | lattice | preset | duration | status | τ_m (or "> bound (censored)") | …
-ROW = re.compile(r"^\| \d+ \| ([\d.]+) \| \d+ \| \d+ \| \d+ \| \w+ \| ([\d.]+)[^|]* \| completed \| "
-                 r"(> )?([\d.]+)")
+# A run stopped before its end shows "interrupted at t s" and, where the report counted it
+# (--count-stopped), its bound.
+ROW = re.compile(r"^\| \d+ \| ([\d.]+) \| \d+ \| \d+ \| \d+ \| \w+ \| ([\d.]+)[^|]* \| "
+                 r"(?:completed|interrupted at [\d.]+ s) \| (> )?([\d.]+)")
 N_BOOTSTRAP = 99
 
 
 def report_runs(path: Path):
-    """(Γ_f, τ_m or its lower bound in s, censored, the longest run duration in s) of the completed
-    runs in a report's run table."""
+    """(Γ_f, τ_m or its lower bound in s, censored, the longest run duration in s) of the runs in a
+    report's run table that count: the completed ones and those stopped and counted as censored."""
     rows = [m for m in map(ROW.match, path.read_text().splitlines()) if m]
     if not rows:
         raise ValueError(f"{path}: no completed runs in a melting_report.py run table")
