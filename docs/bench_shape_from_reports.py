@@ -34,7 +34,7 @@ def report_runs(path: Path):
     report's run table that count: the completed ones and those stopped and counted as censored."""
     rows = [m for m in map(ROW.match, path.read_text().splitlines()) if m]
     if not rows:
-        raise ValueError(f"{path}: no completed runs in a melting_report.py run table")
+        raise ValueError(f"{path}: no completed (or counted stopped) runs in a melting_report.py run table")
     return (np.array([float(m[1]) for m in rows]), np.array([float(m[4]) for m in rows]),
             np.array([m[3] is not None for m in rows]), max(float(m[2]) for m in rows))
 
