@@ -1,7 +1,8 @@
 """How far a changed parameter (halved cube–cube friction) moves the twin's Γ_c, with ν shared
 (twin.fits.fit_threshold_shift), from the run tables of generated melting reports, so that it works
 after a sweep's store is gone. Either two reports, the base sweep's and the changed one's (their run
-tables), or one report with a halved-friction section (its run-by-run table, both μ_m):
+tables; reports joined by "+" are pooled, as in bench_shape_from_reports.py), or one report with a
+halved-friction section (its run-by-run table, both μ_m):
 
     .venv/bin/python docs/threshold_shift_from_reports.py docs/melting_kt0004_e098_m016.md \
         docs/melting_kt0004_e098_m016_mu0235.md
@@ -19,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_shape_from_reports import report_runs  # noqa: E402  (puts the repo on sys.path)
+from bench_shape_from_reports import pooled_runs  # noqa: E402  (puts the repo on sys.path)
 from melting_report import fmt_ci  # noqa: E402
 
 from twin.fits import FitError, fit_melting_time, fit_threshold_shift  # noqa: E402
@@ -48,7 +49,7 @@ def friction_table_runs(path: Path) -> dict:
 
 def main(paths: list[str]) -> int:
     if len(paths) == 2:
-        runs = dict(zip(paths, (report_runs(Path(p))[:3] for p in paths), strict=True))
+        runs = dict(zip(paths, (pooled_runs(p)[:3] for p in paths), strict=True))
     elif len(paths) == 1:
         runs = friction_table_runs(Path(paths[0]))
     else:
