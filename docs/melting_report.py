@@ -306,6 +306,7 @@ def main(argv=None) -> int:
     from server.schemas import MARGIN_DEFAULT
     from server.settings import load_settings
     from server.store import Store
+    from twin.presets import get as get_preset
     from twin.scene import Materials
     from twin.stability import step_bound
 
@@ -329,7 +330,10 @@ def main(argv=None) -> int:
     link = Path(os.path.relpath(figs.resolve(), Path(args.out).resolve().parent)).as_posix()
     figs.mkdir(parents=True, exist_ok=True)
     mat = Materials(**spec["materials"])
-    bound = step_bound(mat)
+    settings = get_preset(spec["preset"]).settings
+    run_mat = settings.materials(mat)  # what the runs' contacts were: the preset may scale k_n
+    bound = step_bound(run_mat)
+    dt = settings.dt_for(run_mat)
     margin = spec.get("margin", MARGIN_DEFAULT)  # sweeps at the study's λ do not store it
     fill = (spec["lattice"] / (spec["lattice"] + margin)) ** 2
     title = (f"twin sweep {names}: {spec['lattice']}×{spec['lattice']} {spec['model']}, preset "
@@ -350,10 +354,12 @@ def main(argv=None) -> int:
         "",
         f"- Lattice **{spec['lattice']} × {spec['lattice']}** ({spec['lattice'] ** 2} cubes; the "
         f"study: 30 × 30) in a box λ = {margin:g} d wider ({fill:.1%} of its floor filled; the study: "
-        f"98 %), model `{spec['model']}`, preset `{spec['preset']}` (twin.presets' "
-        f"`standard` is the engine's own defaults: time step dt = {bound.dt_recommended:.3g} s, the "
-        f"recommended step of twin.stability; "
-        f"stability bound {bound.dt_bound:.3g} s).",
+        f"98 %), model `{spec['model']}`, preset `{spec['preset']}` (twin.presets: time step dt = "
+        f"{dt:.3g} s, "
+        + ("the recommended step of twin.stability" if settings.dt_fraction is None else
+           f"{settings.dt_fraction:g} of the stability bound")
+        + (f", k_n × {settings.k_scale:g}" if settings.k_scale != 1.0 else "")
+        + f"; stability bound {bound.dt_bound:.3g} s).",
         f"- Every run: Γ_f held for **{durations} s** of simulated time from the quench "
         f"(prep_s = {spec['prep_s']:g}: the run starts at Γ_f from the study's lattice, as its simulations), "
         f"f = {spec['f_hz']:g} Hz, frames at 30 /s. The study ran up to 220 s.",
