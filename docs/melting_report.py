@@ -374,7 +374,7 @@ def main(argv=None) -> int:
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in sorted(runs, key=lambda r: (r["gamma_f"], r["realization"])):
-        tau = ("—" if r["status"] != "completed" and not r.get("counts") else
+        tau = ("—" if not r["counts"] else
                f"{r['tau_m']:.2f}" if r["tau_m"] is not None else f"> {r['tau_lower']:.2f} (censored)")
         wall = "—" if r["wall_s"] is None else f"{r['wall_s']:.0f}"
         if r["wall_s"] is not None and r["resumed_from_s"] is not None:
