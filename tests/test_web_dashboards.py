@@ -34,10 +34,11 @@ TOKEN = "browser-test-token"
 # compiles them beforehand (warm_twin_kernels); the waits for a twin still allow a cold worker, whose
 # kernels may differ from the warmed ones.
 COLD_START_S = 420
-# A twin quench small enough for the test budget, long enough (seconds of wall time) to watch it live.
-# (2 × 2 cubes for 10 s, 300 frames: a few seconds of wall time even when the machine is quiet, so
-# that the store's batched writes, every 0.5 s, reach the page in several steps)
-LIVE_RUN = {"gamma_f": "3.6", "duration": "10", "lattice": "2"}
+# A twin quench small enough for the test budget, long enough (seconds of wall time) to watch it live:
+# 2 × 2 cubes for 60 s, 20-40 s of wall time at the real-time factors seen (1.5-3), so that the store's
+# batched writes, every 0.5 s, reach the page in many steps. 10 s of it once ran out between two polls
+# of a fresh-clone CI (the page showed no Φ_s point while running, then the completed run).
+LIVE_RUN = {"gamma_f": "3.6", "duration": "60", "lattice": "2"}
 # Long enough to be still running when the test's second abort click comes, however fast the twin: the
 # 2 × 2 twin runs at a real-time factor near 3 (120 s of it once ended in 45 s, before the click)
 LONG_RUN = {"kind": "twin", "gamma_f": 3.6, "duration": 1800.0, "lattice": 2}
