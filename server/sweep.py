@@ -26,6 +26,15 @@ those of the whole trajectory in the run's frame file, every frame once — and,
 continues the identical trajectory, those of an uninterrupted run of the same seed
 (tests/test_sweep_dask.py checks both). What the run stored before its stop is deleted first.
 
+**Carrying a sweep.** A long run's frame file grows by ~1.4 MB per simulated second at 30 × 30, its
+checkpoint stays ~0.2 MB. To continue a stopped sweep on another machine (or in a later session), copy
+the data folder's ``shakelab.db`` and ``sweeps/<name>/*.checkpoint`` without the frame files: every
+checkpoint also holds the escape tracker's and the melting detector's state, so the run continues from
+it (:func:`server.twin_worker.resume_point`, mode ``state``), keeping what it had stored up to the
+checkpoint's last frame (anything later, from a task killed outright, is trimmed first) and writing no
+frames after it. A checkpoint written before the observers' state was saved with it cannot continue
+without its frame file: its run is marked ``failed`` with a message, keeping its data.
+
 **Tasks.** A task runs :func:`server.twin_worker.run_twin` (the same code as a service twin run) with
 numba limited to ``threads`` threads (default 1: one worker per core, one thread each). Frame files and
 checkpoints live under ``<data dir>/sweeps/<name>/``; a remote cluster (``--scheduler``) needs that
@@ -53,7 +62,7 @@ from collections import defaultdict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from sqlalchemy import delete, select
+from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session
 
 from drivers.protocol import QuenchProtocol
@@ -68,8 +77,9 @@ from server.schemas import (
     MARGIN_MAX,
     TWIN_GAMMA_MAX,
 )
-from server.store import Store
+from server.store import Store, pack, unpack
 from server.tables import Event, FrameRef, RdfSnapshot, Run, SeriesChunk
+from server.twin_worker import resume_point
 
 log = logging.getLogger("shakelab.sweep")
 
@@ -87,6 +97,8 @@ STOP_POLL_S = 0.25
 
 SKIPPED_STATUSES = ("completed", "failed")
 RESUMED_NOTE = "resumed from its checkpoint at t = "  # a resumed run's note; then the time in s
+RESUMED_FROM_STATE = (", without its frame file: the observers' state came from the checkpoint, "
+                      "and no frames were written after it")
 
 STOP_WAIT_S = 60.0
 """How long a stopped sweep waits for its tasks to checkpoint and return, s."""
@@ -370,6 +382,40 @@ def _diff(old: dict | None, new: dict) -> str:
                      if old.get(k) != new.get(k))
 
 
+def trim_run_data(store: Store, run_id: int, t_s: float | None, frames: int) -> None:
+    """Delete what a run recorded after the last frame its checkpoint had observed (at ``t_s``, s; its
+    ``frames`` frames), for a run that resumes from its observers' state and keeps what it stored
+    before: a task killed outright may have stored up to a checkpoint interval more, which the resumed
+    run computes and sends again. Events without a time (membership, preset, notes) stay."""
+    cut = -math.inf if t_s is None else float(t_s)
+    store.flush()
+    with Session(store.engine) as s, s.begin():
+        s.execute(delete(SeriesChunk).where(SeriesChunk.run_id == run_id, SeriesChunk.t_first > cut))
+        for chunk in s.scalars(select(SeriesChunk).where(SeriesChunk.run_id == run_id,
+                                                         SeriesChunk.t_last > cut)):
+            t = unpack(chunk.t)
+            keep = t <= cut
+            chunk.t, chunk.v = pack(t[keep]), pack(unpack(chunk.v)[keep])
+            if chunk.sigma is not None:
+                chunk.sigma = pack(unpack(chunk.sigma)[keep])
+            chunk.n, chunk.t_last = int(keep.sum()), float(t[keep][-1])
+        s.execute(delete(Event).where(Event.run_id == run_id, Event.t_s > cut))
+        # a melting confirmed after the cut is confirmed again by the resumed detector
+        for ev in s.scalars(select(Event).where(Event.run_id == run_id, Event.kind == "melted")):
+            if (ev.detail or {}).get("confirmed_at_s", -math.inf) > cut:
+                s.delete(ev)
+        s.execute(delete(RdfSnapshot).where(RdfSnapshot.run_id == run_id, RdfSnapshot.t_s > cut))
+        s.execute(delete(FrameRef).where(FrameRef.run_id == run_id, FrameRef.k >= frames))
+
+
+def stored_escapes(store: Store, run_id: int) -> int:
+    """Escape events the store holds for a run."""
+    store.flush()
+    with Session(store.engine) as s:
+        return int(s.scalar(select(func.count()).select_from(Event).where(
+            Event.run_id == run_id, Event.kind == "cube_escaped")))
+
+
 def clear_run_data(store: Store, run_id: int) -> None:
     """Delete what a run recorded (series, events other than its ``sweep`` membership, g(r), frame
     references), so that a rerun or a resumed run is stored exactly once."""
@@ -507,12 +553,14 @@ def run_point(spec: dict, stop_event: str | None = None) -> dict:
         pass  # not inside a Dask worker
     out = _Collector(spec, publish)
     resumed_from = checkpoint_time(Path(spec["checkpoint_path"])) if spec.get("resume") else None
+    point = resume_point(spec["checkpoint_path"], spec["frames_path"]) if resumed_from is not None else None
     if publish is not None:
         publish({"run_id": spec["run_id"], "sweep": spec["sweep"], "t_s": None, "t_end_s": spec["t_end_s"],
                  "started": True})
     run_twin(spec, out, _StopFlag(stop_event))
     result = out.result()
     result["resumed_from_s"] = resumed_from
+    result["resumed_mode"] = point.mode if point is not None else None
     return result
 
 
@@ -567,10 +615,11 @@ def store_result(store: Store, result: dict, stored: dict[str, int] | None = Non
                       error=f"the sweep was stopped{where}; start it again to resume from the checkpoint")
         return "interrupted"
     if result.get("resumed_from_s") is not None:
-        store.add_event(run_id, None, "note", {"text": f"{RESUMED_NOTE}{result['resumed_from_s']:.4f} s"},
-                        "sweep")
-    n_escaped = sum(kind == "cube_escaped" for _, kind, _ in parts.get("events", []))
-    values = {"status": status, "error": result["error"], "ended_at": utcnow(), "n_escaped": n_escaped,
+        how = RESUMED_FROM_STATE if result.get("resumed_mode") == "state" else ""
+        store.add_event(run_id, None, "note",
+                        {"text": f"{RESUMED_NOTE}{result['resumed_from_s']:.4f} s{how}"}, "sweep")
+    values = {"status": status, "error": result["error"], "ended_at": utcnow(),
+              "n_escaped": stored_escapes(store, run_id),
               "frames_path": result["frames_path"]}
     if progress is not None:
         values["progress"] = progress
@@ -677,13 +726,22 @@ def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool
             outcome.busy.append(run.run_id)
             continue
         locks.append(lock)
-        clear_run_data(store, run.run_id)
-        _, checkpoint = run_files(data_dir, name, run.run_id)
+        frames, checkpoint = run_files(data_dir, name, run.run_id)
+        try:
+            point = resume_point(checkpoint, frames)
+        except (RuntimeError, ValueError) as exc:  # nothing to continue from: the run keeps its data
+            store.set_run(run.run_id, status="failed", error=f"cannot resume: {exc}", ended_at=utcnow())
+            outcome.finished[run.run_id] = "failed"
+            continue
+        if point is not None and point.mode == "state":
+            trim_run_data(store, run.run_id, point.t_frame_s, point.frames)
+        else:
+            clear_run_data(store, run.run_id)
         start_t = checkpoint_time(checkpoint)
         if start_t is not None:
             outcome.resumed.append(run.run_id)
         store.set_run(run.run_id, status="queued", error=None, ended_at=None, tau_m_s=None,
-                      tau_m_censored=False, tau_m_lower_s=None, n_escaped=0)
+                      tau_m_censored=False, tau_m_lower_s=None, n_escaped=stored_escapes(store, run.run_id))
         todo.append((run, start_t or 0.0))
     try:
         if todo:
@@ -723,7 +781,7 @@ def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on
     reached = {run.run_id: t for run, t in todo}
     # part → items stored so far, of each run whose data still comes in (dropped when its result does)
     streamed: dict[int, dict[str, int]] = {run.run_id: {} for run, _ in todo}
-    escaped = dict.fromkeys(streamed, 0)
+    escaped = {run_id: stored_escapes(store, run_id) for run_id in streamed}  # kept by a resume from state
     specs = [task_spec(spec, run, data_dir) for run, _ in todo]
     frames_path = {s["run_id"]: s["frames_path"] for s in specs}
     started: set[int] = set()

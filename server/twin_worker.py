@@ -19,6 +19,9 @@ from __future__ import annotations
 
 import os
 import traceback
+from dataclasses import dataclass
+
+import numpy as np
 
 
 def run_twin(spec: dict, out, stop) -> None:
@@ -27,14 +30,16 @@ def run_twin(spec: dict, out, stop) -> None:
     Optional keys: ``materials`` (overrides of :class:`twin.scene.Materials` fields),
     ``stop_when_melted`` (end the run, ``completed``, once τ_m is confirmed), ``margin`` (λ / d, the
     box's slack; default the study's 0.3), ``resume``
-    (continue from ``checkpoint_path`` when that file exists; used by :mod:`server.sweep`) and ``needs``
+    (continue from ``checkpoint_path`` when that file exists, see :func:`resume_point`; used by
+    :mod:`server.sweep`) and ``needs``
     (observable → tolerance: twin.selector picks the preset and lattice, recorded as a
     ``model_selected`` event; a plate-only request runs no particle engine and sends the ``gamma``
     series)."""
     parent = os.getppid()
     if spec.get("numba_cache_dir"):
         os.environ.setdefault("NUMBA_CACHE_DIR", spec["numba_cache_dir"])
-    state = {"k": 0, "obs": None, "tracker": None, "det": None, "t_last": None, "melted": False}
+    state = {"k": 0, "obs": None, "tracker": None, "det": None, "t_last": None, "melted": False,
+             "frames": True}
     until_melted = bool(spec.get("stop_when_melted"))
 
     def stopped() -> bool:
@@ -84,7 +89,8 @@ def run_twin(spec: dict, out, stop) -> None:
             out.put(("event", float(tau), "melted", {"tau_m_s": float(tau), "confirmed_at_s": t}))
         if k % rdf_every == 0:
             out.put(("rdf", t, res.rdf_r.tolist(), res.rdf_g.tolist()))
-        out.put(("frame", k, t))
+        if state["frames"]:
+            out.put(("frame", k, t))
         state["t_last"] = t
 
     def on_progress(t_s, t_end_s, rtf) -> None:
@@ -92,8 +98,11 @@ def run_twin(spec: dict, out, stop) -> None:
 
     try:
         checkpoint = spec.get("checkpoint_path")
-        if spec.get("resume") and checkpoint and os.path.exists(checkpoint):
-            sim = _resumed(Simulation, spec, checkpoint, on_frame)
+        point = None
+        if spec.get("resume") and checkpoint:
+            point = resume_point(checkpoint, spec.get("frames_path"))
+        if point is not None:
+            sim = _resumed(Simulation, spec, point, on_frame, state)
         else:
             scene = Scene(lattice=(spec["lattice"], spec["lattice"]), model=spec["model"],
                           margin=spec.get("margin", Scene.margin), **_materials(spec))
@@ -101,7 +110,7 @@ def run_twin(spec: dict, out, stop) -> None:
             sim = Simulation(applied.scene, protocol, seed=spec["seed"], dt=applied.dt,
                              frame_interval_s=spec["frame_interval_s"],
                              on_frame=on_frame, frames_path=spec["frames_path"], checkpoint_path=checkpoint,
-                             threads=spec.get("threads"))
+                             threads=spec.get("threads"), checkpoint_extra=lambda: observer_arrays(state))
         sim.run(should_stop=should_stop, on_progress=on_progress)
     except NumericalInstability as exc:
         out.put(("done", "failed", f"numerical instability: {exc}", _tau(state, protocol)))
@@ -126,8 +135,6 @@ def _selected(spec: dict, out) -> dict | None:
 
 
 def _plate_only(protocol, out) -> None:
-    import numpy as np
-
     from twin.plate_only import plate_run
 
     run = plate_run(protocol)
@@ -157,30 +164,85 @@ def _materials(spec: dict) -> dict:
     return {"materials": Materials(**spec["materials"])}
 
 
-def _resumed(simulation, spec: dict, checkpoint: str, on_frame):
-    """The run continued from its checkpoint. The frames the checkpoint had written are read back from
-    the frame file and fed to ``on_frame`` first, so the observables (escape tracker, melting detector)
-    and the messages restart exactly where an uninterrupted run would be."""
+@dataclass(frozen=True)
+class ResumePoint:
+    """Where and how a run continues from its checkpoint.
+
+    mode      "replay": the frame file holds the frames the checkpoint had written, and they are fed
+              to the observers again; "state": it does not (the run's folder was carried to another
+              machine without its frame file), and the observers' state saved with the checkpoint is
+              restored instead — the run goes on without writing frames
+    frames    frames the checkpoint had written
+    t_frame_s time of the last of them, s (None before any frame was observed)
+    """
+
+    mode: str
+    frames: int
+    t_frame_s: float | None
+
+
+def resume_point(checkpoint: str | os.PathLike, frames_path: str | os.PathLike | None) -> ResumePoint | None:
+    """How the run of ``checkpoint`` continues (None when there is no checkpoint); raises RuntimeError
+    when it cannot: no frame file to replay and no observers' state in the checkpoint."""
     from twin.frames import FrameFile, load_checkpoint
 
+    if not os.path.exists(checkpoint):
+        return None
     _, arrays = load_checkpoint(checkpoint)
     written = int(arrays["frames_written"][0])
-    frames = FrameFile(spec["frames_path"])
-    if len(frames) < written:
-        raise RuntimeError(f"{spec['frames_path']}: {len(frames)} frames, the checkpoint needs {written}")
-    for k, frame in enumerate(frames):
-        if k >= written:
-            break
-        on_frame(frame)
-    return simulation.resume(checkpoint, on_frame=on_frame, frames_path=spec["frames_path"],
-                             threads=spec.get("threads"))
+    t_frame = float(arrays["tracker_t_last"][0]) if "tracker_t_last" in arrays else None
+    have = len(FrameFile(frames_path)) if frames_path and os.path.exists(frames_path) else 0
+    if have >= written:
+        return ResumePoint("replay", written, t_frame)
+    if "observed_frames" in arrays and int(arrays["observed_frames"][0]) == written:
+        return ResumePoint("state", written, t_frame)
+    raise RuntimeError(f"{checkpoint}: the frame file {frames_path} holds {have} of the {written} frames "
+                       "the checkpoint had written, and the checkpoint carries no observers' state to "
+                       "continue without them; delete the checkpoint to run from the start")
+
+
+def observer_arrays(state: dict) -> dict:
+    """The escape tracker's and melting detector's state, saved with each checkpoint (keys prefixed
+    ``tracker_`` and ``melting_``; ``observed_frames``: how many frames they have read)."""
+    if state["tracker"] is None:
+        return {}
+    arrays = {f"tracker_{k}": v for k, v in state["tracker"].state().items()}
+    arrays.update({f"melting_{k}": v for k, v in state["det"].state().items()})
+    arrays["observed_frames"] = np.array([state["k"]])
+    return arrays
+
+
+def _resumed(simulation, spec: dict, point: ResumePoint, on_frame, state: dict):
+    """The run continued from its checkpoint. Replayed: the frames the checkpoint had written are read
+    back from the frame file and fed to ``on_frame`` first, so the observables (escape tracker,
+    melting detector) and the messages restart exactly where an uninterrupted run would be. From
+    state: the observers are restored from the checkpoint, the messages go on from there, and no
+    frames are written (the frame file's first part is not here to continue)."""
+    from twin.frames import FrameFile, load_checkpoint
+
+    checkpoint = spec["checkpoint_path"]
+    extra = lambda: observer_arrays(state)  # noqa: E731 - read at each checkpoint
+    if point.mode == "replay":
+        for k, frame in enumerate(FrameFile(spec["frames_path"])):
+            if k >= point.frames:
+                break
+            on_frame(frame)
+        return simulation.resume(checkpoint, on_frame=on_frame, frames_path=spec["frames_path"],
+                                 threads=spec.get("threads"), checkpoint_extra=extra)
+    _, arrays = load_checkpoint(checkpoint)
+    sim = simulation.resume(checkpoint, on_frame=on_frame, frames_path=None, threads=spec.get("threads"),
+                            checkpoint_extra=extra)
+    obs, tracker, det = frame_observers(sim.frame())
+    tracker.restore({k.removeprefix("tracker_"): v for k, v in arrays.items() if k.startswith("tracker_")})
+    det.restore({k.removeprefix("melting_"): v for k, v in arrays.items() if k.startswith("melting_")})
+    state.update(obs=obs, tracker=tracker, det=det, k=point.frames, t_last=point.t_frame_s,
+                 melted=det.value_s is not None, frames=False)
+    return sim
 
 
 def floor_gamma(plate, protocol, t: float, points: int = 64) -> float:
     """Γ of the twin's floor, (max a − min a) / 2g over the plate period that ends at t (s): what an
     ideal accelerometer on the twin's container would report, switch transients included."""
-    import numpy as np
-
     from drivers.protocol import G
 
     period = 1.0 / protocol.segment_at(t).f_hz

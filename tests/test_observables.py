@@ -242,6 +242,47 @@ def test_a_cube_that_falls_back_and_leaves_again_counts_once_but_each_cube_count
     assert tracker.n_out == 2  # cube 3 at 0.9 d is still above the return height
 
 
+def test_tracker_and_detector_restored_from_their_state_go_on_as_if_never_stopped():
+    """What a twin checkpoint carries so that a run resumes without its frame file."""
+    xy = lattice_xy()
+    xy[[3, 5]] += 0.5 * D
+    heights = {0.0: {}, 1.0: {3: 1.5}, 2.0: {3: 0.9}, 3.0: {3: 0.5, 5: 1.3}, 4.0: {3: 1.5, 5: 0.9}}
+    frames = []
+    for t, lifted in heights.items():
+        z = np.full(900, 0.5 * D)
+        for i, h in lifted.items():
+            z[i] = h * D
+        frames.append(make_frame(xy, np.zeros(900), z=z, t=t))
+    whole, first = EscapeTracker(side=D), EscapeTracker(side=D)
+    assert EscapeTracker(side=D).state()["out_mask"].size == 0  # nothing seen yet is a state too
+    for fr in frames:
+        whole.update(fr)
+    for fr in frames[:2]:  # cube 3 escaped and is still out of the layer (0.9 d, above the return)
+        first.update(fr)
+    later = EscapeTracker(side=D)
+    later.restore(first.state())
+    assert later.n_out == 1 and later.n_c == 1
+    for fr in frames[2:]:
+        later.update(fr)
+    assert [(e.cube, e.t_s) for e in later.events] == [(e.cube, e.t_s) for e in whole.events] == [
+        (3, 1.0), (5, 3.0)], "cube 3 leaving again at 4 s is not a second escape"
+    np.testing.assert_array_equal(later.out_mask, whole.out_mask)
+    with pytest.raises(ObservableError, match="not after"):
+        later.update(frames[-1])
+
+    t = np.arange(0, 10, 0.1)
+    phi = np.where(t < 5, 0.9, 0.1)
+    whole_det, _ = run_detector(t, phi)
+    split = int(np.searchsorted(t, 6.0))  # mid-hold: a candidate at 5 s, not confirmed yet
+    half, _ = run_detector(t[:split], phi[:split])
+    assert half.value_s is None
+    resumed = MeltingDetector()
+    resumed.restore(half.state())
+    confirmed = [v for ti, p in zip(t[split:], phi[split:], strict=True)
+                 if (v := resumed.update(ti, p)) is not None]
+    assert confirmed == [whole_det.value_s] == [pytest.approx(5.0)]
+
+
 def test_tracker_rejects_bad_frames():
     tracker = EscapeTracker(side=D)
     xy = lattice_xy()

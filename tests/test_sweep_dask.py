@@ -25,7 +25,7 @@ from server.sweep import (
     sweep_runs,
 )
 from server.twin_worker import rdf_range
-from twin.frames import FrameFile
+from twin.frames import FrameFile, load_checkpoint, save_checkpoint
 from twin.observables import EscapeTracker, LayerObservables
 
 pytestmark = pytest.mark.slow
@@ -98,18 +98,27 @@ def test_second_start_skips_completed_runs(ci_sweep, client, world):
     assert {r: store.count_samples(r, "phi_s") for r in first.finished} == counts
 
 
-def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
-    store, folder = world
-    # long enough that the stop (seen by the task within ~0.3 s of wall time) lands mid-run: the 6 × 6
-    # twin now runs near real time on one core, so 1 s of it could end before the stop
-    long_s = 3.0
-    reference = SweepSpec(gamma_f=(CI["gamma_f"][0],), realizations=1, lattice=6, duration_s=long_s,
-                          name="uninterrupted")
-    assert list(run_sweep(store, reference, folder, client, progress=False).finished.values()) == [
-        "completed"]
-    # same parameters, another name: the same seed
-    resumable = SweepSpec(gamma_f=(CI["gamma_f"][0],), realizations=1, lattice=6, duration_s=long_s,
-                          name="stop-and-resume")
+# long enough that the stop (seen by the task within ~0.3 s of wall time) lands mid-run: the 6 × 6
+# twin now runs near real time on one core, so 1 s of it could end before the stop
+LONG_S = 3.0
+
+
+def _long(name):
+    return SweepSpec(gamma_f=(CI["gamma_f"][0],), realizations=1, lattice=6, duration_s=LONG_S, name=name)
+
+
+def _uninterrupted(store, folder, client):
+    """The reference run (computed once, skipped by later starts)."""
+    reference = _long("uninterrupted")
+    run_sweep(store, reference, folder, client, progress=False)
+    (run, _), = sweep_runs(store, "uninterrupted")
+    assert run.status == "completed", run.error
+    return run
+
+
+def _stopped_mid_run(store, folder, client, resumable):
+    """Start ``resumable``, wait until its running run has stored Φ_s samples, stop the sweep; returns
+    (run id, the Φ_s stored while it ran)."""
     control = SweepControl()
     box = {}
 
@@ -121,7 +130,7 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
     run_id = live = None
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and live is None:
-        runs = sweep_runs(store, "stop-and-resume")
+        runs = sweep_runs(store, resumable.sweep_name)
         if runs:
             run_id = runs[0][0].id
             run = store.get_run(run_id)
@@ -136,9 +145,17 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
     assert box["outcome"].finished == {run_id: "interrupted"}
     run = store.get_run(run_id)
     assert run.status == "interrupted" and "resume" in run.error
+    return run_id, live
+
+
+def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
+    store, folder = world
+    ref = _uninterrupted(store, folder, client)
+    resumable = _long("stop-and-resume")  # same parameters, another name: the same seed
+    run_id, live = _stopped_mid_run(store, folder, client, resumable)
     frames_path, checkpoint = run_files(folder, "stop-and-resume", run_id)
     reached = checkpoint_time(checkpoint)
-    assert reached is not None and 0.0 < reached < long_s, reached
+    assert reached is not None and 0.0 < reached < LONG_S, reached
     # the stopped run keeps what it reached, each frame once, in order
     t_stopped = store.read_series(run_id, "phi_s").t
     np.testing.assert_array_equal(t_stopped, FrameFile(frames_path).times())
@@ -155,7 +172,7 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
     # the stored run is the trajectory in its frame file, every frame once: replayed up to the
     # checkpoint, computed live after it
     frames = FrameFile(frames_path)
-    n = int(round(long_s * 30)) + 1
+    n = int(round(LONG_S * 30)) + 1
     assert len(frames) == n
     obs = LayerObservables(side=frames.side, box=frames.box, r_max=rdf_range(frames.side, frames.box))
     tracker = EscapeTracker(side=frames.side)
@@ -172,12 +189,61 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
     assert escapes == stored
     assert [f.k for f in store.read_frames(run_id)] == list(range(n))
     # and the engine continues the identical trajectory, so the run equals the uninterrupted one
-    ref = sweep_runs(store, "uninterrupted")[0][0]
     assert ref.seed == store.get_run(run_id).seed
     for name in ("phi_s", "n_c"):
         np.testing.assert_array_equal(_series(store, run_id, name)[1], _series(store, ref.id, name)[1])
     assert stored == [(e.t_s, e.detail["cube"]) for e in store.read_events(ref.id)
                       if e.kind == "cube_escaped"]
+
+
+def test_a_sweep_carried_without_its_frame_files_resumes_from_the_checkpoints_state(client, world):
+    """A stopped sweep's data folder carried to another machine without its frame files (a long 30 × 30
+    run's is ~30 times its checkpoint): the next start restores the observers from the checkpoint and
+    keeps what was stored, and the run ends equal to an uninterrupted one — except for what the test
+    slipped into the checkpoint's observer state (no cube escapes and nothing melts in 3 s of this
+    small scene, so that is how the test sees the state restored)."""
+    store, folder = world
+    ref = _uninterrupted(store, folder, client)
+    carried = _long("carried")
+    run_id, _ = _stopped_mid_run(store, folder, client, carried)
+    frames_path, checkpoint = run_files(folder, "carried", run_id)
+    reached = checkpoint_time(checkpoint)
+    observed = len(FrameFile(frames_path))
+    stored = store.read_series(run_id, "phi_s").t
+    meta, arrays = load_checkpoint(checkpoint)
+    assert stored.size == observed == arrays["observed_frames"][0] == arrays["frames_written"][0]
+    assert arrays["tracker_t_last"][0] == stored[-1] == arrays["melting_t_last"][0]
+    assert arrays["tracker_escape_cube"].size == 0 and np.isnan(arrays["melting_value"][0])
+    # cube 0 escaped at the last observed frame, and the layer melted at 0.1 s
+    arrays["tracker_escape_cube"], arrays["tracker_escape_t"] = np.array([0]), stored[-1:]
+    arrays["tracker_ever"][0] = True
+    arrays["melting_value"] = np.array([0.1])
+    save_checkpoint(checkpoint, meta, arrays)
+    frames_path.unlink()
+    # a task killed outright leaves data past its last checkpoint: the resume trims it
+    store.append_samples(run_id, "phi_s", [reached + 0.5], [0.5])
+    store.add_event(run_id, reached + 0.5, "cube_escaped", {"cube": 0, "n_c": 99}, "twin")
+    second = run_sweep(store, carried, folder, client, progress=False)
+    assert second.resumed == [run_id] and second.finished == {run_id: "completed"}
+    run = store.get_run(run_id)
+    notes = [e.detail["text"] for e in store.read_events(run_id) if e.kind == "note"]
+    assert len(notes) == 1 and notes[0].startswith(f"resumed from its checkpoint at t = {reached:.4f} s, "
+                                                   "without its frame file")
+    for name in ("phi_s", "n_c", "gamma"):
+        t, v = _series(store, run_id, name)
+        t_ref, v_ref = _series(store, ref.id, name)
+        np.testing.assert_array_equal(t, t_ref)
+        np.testing.assert_array_equal(v, v_ref + (name == "n_c") * (t > stored[-1]))
+
+    def escapes(r):
+        return [(e.t_s, e.detail["cube"]) for e in store.read_events(r) if e.kind == "cube_escaped"]
+
+    assert escapes(run_id) == escapes(ref.id)
+    assert run.n_escaped == ref.n_escaped == len(escapes(ref.id))  # the slipped-in escape has no event
+    assert ref.tau_m_censored and (run.tau_m_s, run.tau_m_censored) == (0.1, False)
+    assert [g.t_s for g in store.read_rdf(run_id)] == [g.t_s for g in store.read_rdf(ref.id)]
+    assert [f.k for f in store.read_frames(run_id)] == list(range(observed)), "no frames after it"
+    assert not frames_path.exists()
 
 
 def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path, docs_script):

@@ -17,11 +17,14 @@ from server.sweep import (
     clear_run_data,
     parse_gamma_f,
     plan_sweep,
+    run_files,
+    run_sweep,
     store_parts,
     store_result,
     stored_spec,
     sweep_runs,
     sweep_summary,
+    trim_run_data,
 )
 
 
@@ -148,6 +151,43 @@ def test_store_result_then_clear_keeps_only_the_membership(store):
     clear_run_data(store, run_id)
     assert store.count_samples(run_id, "phi_s") == 0 and store.read_frames(run_id) == []
     assert [e.kind for e in store.read_events(run_id)] == ["sweep"]
+
+
+def test_trim_keeps_what_a_checkpoint_had_observed_and_the_untimed_events(store):
+    """A run resumed from its checkpoint's state keeps its data up to the checkpoint's last frame; what
+    a task killed outright stored after it goes (the resumed run sends it again)."""
+    spec = SweepSpec(gamma_f=(3.5,), realizations=1, lattice=6, duration_s=0.13)
+    run_id = plan_sweep(store, spec)[0].run_id
+    assert store_result(store, _result(run_id)) == "completed"  # frames at k/30 s, k = 0 … 4
+    store.append_samples(run_id, "gamma", np.arange(5) / 30.0, np.linspace(3.5, 3.6, 5))  # one chunk
+    store.add_event(run_id, 0.05, "melted", {"tau_m_s": 0.05, "confirmed_at_s": 0.12}, "twin")
+    store.add_event(run_id, None, "preset", {"preset": "standard"}, "twin")
+    trim_run_data(store, run_id, 2 / 30.0, 3)
+    np.testing.assert_array_equal(store.read_series(run_id, "phi_s").t, np.arange(3) / 30.0)
+    gamma = store.read_series(run_id, "gamma")
+    np.testing.assert_array_equal(gamma.t, np.arange(3) / 30.0)
+    np.testing.assert_array_equal(gamma.v, np.linspace(3.5, 3.6, 5)[:3])
+    assert [f.k for f in store.read_frames(run_id)] == [0, 1, 2]
+    # the escape at 0.07 s and the melting confirmed at 0.12 s come again from the resumed run
+    assert [(e.kind, e.t_s) for e in store.read_events(run_id)] == [("sweep", None), ("preset", None)]
+    assert [r.t_s for r in store.read_rdf(run_id)] == [0.0]
+
+
+def test_a_checkpoint_that_cannot_be_continued_fails_its_run_and_keeps_its_data(store, tmp_path):
+    """A checkpoint from before the observers' state was saved with it, whose frame file is gone."""
+    from twin.frames import save_checkpoint
+
+    spec = SweepSpec(gamma_f=(3.5,), realizations=1, lattice=6, duration_s=0.13)
+    run_id = plan_sweep(store, spec)[0].run_id
+    store_result(store, _result(run_id, status="aborted"))
+    _, checkpoint = run_files(tmp_path, spec.sweep_name, run_id)
+    save_checkpoint(checkpoint, {}, {"frames_written": np.array([5]), "step": np.array([100])})
+    outcome = run_sweep(store, spec, tmp_path, client=None, progress=False)  # nothing to hand out
+    assert outcome.finished == {run_id: "failed"} and outcome.resumed == []
+    run = store.get_run(run_id)
+    assert run.status == "failed"
+    assert "holds 0 of the 5 frames" in run.error and "delete the checkpoint" in run.error
+    assert store.count_samples(run_id, "phi_s") == 5
 
 
 def test_data_streamed_while_running_is_stored_once_with_the_result(store):

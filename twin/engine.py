@@ -67,6 +67,11 @@ class RunSummary:
     wall_s: float
 
 
+CHECKPOINT_ARRAYS = ("pos", "vel", "quat", "omg", "frc", "trq", "whist", "wov", "ref", "pairs", "vhist",
+                     "ekey", "ehist", "pact", "pov", "ov_past")
+"""The engine's state arrays in a checkpoint (with ``step`` and ``frames_written``)."""
+
+
 class Simulation:
     """A twin run: ``scene`` under ``protocol`` (drivers.protocol.QuenchProtocol), from ``seed``.
 
@@ -76,6 +81,9 @@ class Simulation:
     on_frame           callback(Frame) for every frame (the first at the protocol's start)
     frames_path        frame file to write (twin.frames), or None
     checkpoint_path    checkpoint file, written every ``checkpoint_interval_s`` and at the end
+    checkpoint_extra   callable() → {name: array} saved with every checkpoint (the state of whatever
+                       reads the frames, so that it resumes with the engine; names must not be the
+                       engine's own)
     initial            a CubeState to start from instead of the study's lattice
     threads            numba threads (None: numba's default, all cores)
     """
@@ -85,7 +93,9 @@ class Simulation:
                  frames_path: str | os.PathLike | None = None,
                  checkpoint_path: str | os.PathLike | None = None,
                  checkpoint_interval_s: float = 1.0, initial: CubeState | None = None,
-                 force_dt: bool = False, threads: int | None = None, _resume: dict | None = None):
+                 force_dt: bool = False, threads: int | None = None,
+                 checkpoint_extra: Callable[[], dict[str, np.ndarray]] | None = None,
+                 _resume: dict | None = None):
         if not isinstance(scene, Scene):
             raise TypeError(f"scene: need a twin.scene.Scene, got {type(scene).__name__}")
         if not isinstance(protocol, QuenchProtocol):
@@ -117,6 +127,7 @@ class Simulation:
         self.frames_path = frames_path
         self.checkpoint_path = checkpoint_path
         self.checkpoint_interval_s = checkpoint_interval_s
+        self.checkpoint_extra = checkpoint_extra
         self.steps_per_frame = max(1, int(round(frame_interval_s / self.dt)))
         self.frame_interval_s = self.steps_per_frame * self.dt
         self.t_origin = protocol.t_start
@@ -150,8 +161,7 @@ class Simulation:
             self._new_pairs(carry=False)
         else:
             a = _resume
-            for name in ("pos", "vel", "quat", "omg", "frc", "trq", "whist", "wov", "ref", "pairs",
-                         "vhist", "ekey", "ehist", "pact", "pov", "ov_past"):
+            for name in CHECKPOINT_ARRAYS:
                 setattr(self, name, np.ascontiguousarray(a[name]))
             # which wall slots touch: those with a history (clearing a zero history changes nothing)
             slots = (self.whist != 0.0).any(axis=2).astype(np.int64)
@@ -390,18 +400,23 @@ class Simulation:
         meta = {"scene": self.scene.to_dict(), "protocol": self.protocol.to_dict(), "seed": self.seed,
                 "dt": self.dt, "frame_interval_s": self.frame_interval_s,
                 "checkpoint_interval_s": self.checkpoint_interval_s}
-        arrays = {name: getattr(self, name) for name in (
-            "pos", "vel", "quat", "omg", "frc", "trq", "whist", "wov", "ref", "pairs", "vhist", "ekey",
-            "ehist", "pact", "pov", "ov_past")}
+        arrays = {name: getattr(self, name) for name in CHECKPOINT_ARRAYS}
         arrays["step"] = np.array([self.step])
         arrays["frames_written"] = np.array([self.frames_written])
+        if self.checkpoint_extra is not None:
+            extra = self.checkpoint_extra()
+            clash = sorted(set(extra) & set(arrays))
+            if clash:
+                raise ValueError(f"checkpoint_extra: {clash} are the engine's own checkpoint arrays")
+            arrays.update(extra)
         save_checkpoint(path, meta, arrays)
 
     @classmethod
     def resume(cls, checkpoint_path: str | os.PathLike, on_frame: Callable[[Frame], None] | None = None,
                frames_path: str | os.PathLike | None = None,
                new_checkpoint_path: str | os.PathLike | None = None, threads: int | None = None,
-               protocol: QuenchProtocol | None = None) -> Simulation:
+               protocol: QuenchProtocol | None = None,
+               checkpoint_extra: Callable[[], dict[str, np.ndarray]] | None = None) -> Simulation:
         """Continue a run from its checkpoint. The frame file (if given) is cut back to the frames the
         checkpoint had written and continued; checkpoints go on to ``new_checkpoint_path`` (default:
         the same file)."""
@@ -413,4 +428,4 @@ class Simulation:
                    on_frame=on_frame, frames_path=frames_path,
                    checkpoint_path=new_checkpoint_path or checkpoint_path,
                    checkpoint_interval_s=meta["checkpoint_interval_s"], force_dt=True, threads=threads,
-                   _resume=arrays)
+                   checkpoint_extra=checkpoint_extra, _resume=arrays)

@@ -439,6 +439,25 @@ class EscapeTracker:
         self.events.extend(new)
         return new
 
+    def state(self) -> dict[str, np.ndarray]:
+        """What the tracker has seen, as arrays (saved with a twin checkpoint; see :meth:`restore`)."""
+        n = 0 if self.out_mask is None else self.out_mask.shape[0]
+        return {"out_mask": np.zeros(n, bool) if self.out_mask is None else self.out_mask.copy(),
+                "ever": np.zeros(n, bool) if self._ever is None else self._ever.copy(),
+                "t_last": np.array([self._t_last]),
+                "escape_cube": np.array([e.cube for e in self.events], dtype=np.int64),
+                "escape_t": np.array([e.t_s for e in self.events], dtype=float)}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Continue from :meth:`state` of a tracker with the same thresholds, as if it had read the
+        same frames."""
+        seen = state["out_mask"].shape[0] > 0
+        self.out_mask = np.asarray(state["out_mask"], bool).copy() if seen else None
+        self._ever = np.asarray(state["ever"], bool).copy() if seen else None
+        self._t_last = float(state["t_last"][0])
+        self.events = [EscapeEvent(int(c), float(t))
+                       for c, t in zip(state["escape_cube"], state["escape_t"], strict=True)]
+
 
 # ---------------------------------------------------------------- τ_m ---------------------------------
 
@@ -517,6 +536,20 @@ class MeltingDetector:
             self._value = self._candidate
             return self._value
         return None
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The detector's progress, as arrays (NaN for "none"; see :meth:`restore`)."""
+        nan = math.nan
+        return {"candidate": np.array([nan if self._candidate is None else self._candidate]),
+                "value": np.array([nan if self._value is None else self._value]),
+                "t_last": np.array([self._t_last])}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Continue from :meth:`state` of a detector with the same thresholds."""
+        candidate, value = float(state["candidate"][0]), float(state["value"][0])
+        self._candidate = None if math.isnan(candidate) else candidate
+        self._value = None if math.isnan(value) else value
+        self._t_last = float(state["t_last"][0])
 
     def result(self, t_end_s: float) -> MeltingTime:
         """τ_m of the run, or a censored lower bound if it ended (at ``t_end_s``, s) before melting."""
