@@ -32,8 +32,9 @@ the data folder's ``shakelab.db`` and ``sweeps/<name>/*.checkpoint`` without the
 checkpoint also holds the escape tracker's and the melting detector's state, so the run continues from
 it (:func:`server.twin_worker.resume_point`, mode ``state``), keeping what it had stored up to the
 checkpoint's last frame (anything later, from a task killed outright, is trimmed first) and writing no
-frames after it. A checkpoint written before the observers' state was saved with it cannot continue
-without its frame file: its run is marked ``failed`` with a message, keeping its data.
+frames after it. :func:`carry_sweep` (``shakelab sweep --carry NAME --to DIR``) makes that copy. A
+checkpoint written before the observers' state was saved with it cannot continue without its frame
+file: its run is marked ``failed`` with a message, keeping its data.
 
 **Tasks.** A task runs :func:`server.twin_worker.run_twin` (the same code as a service twin run) with
 numba limited to ``threads`` threads (default 1: one worker per core, one thread each). Frame files and
@@ -888,6 +889,57 @@ def stop_unfinished(store: Store, run_ids, reason: str) -> None:
         run = store.get_run(run_id)
         if run is not None and run.status in ("queued", "running"):
             store.set_run(run_id, status="interrupted", ended_at=utcnow(), error=reason)
+
+
+def carry_sweep(store: Store, name: str, data_dir, to) -> dict:
+    """Copy what sweep ``name`` needs to continue elsewhere into the new data folder ``to``: the store
+    (a consistent copy of the SQLite database, every sweep in it) and the checkpoints of its runs that
+    are not done, without frame files (see "Carrying a sweep" above). Refuses while one of its runs
+    is running. Returns {"database": path, "checkpoints": [paths], "bytes": total size}."""
+    import shutil
+    import sqlite3
+
+    runs = sweep_runs(store, name)
+    if not runs:
+        known = sweep_names(store)
+        raise SweepError(f"no sweep named {name!r}; known: {', '.join(known) if known else 'none'}")
+    url = store.engine.url
+    if url.get_backend_name() != "sqlite" or url.database in (None, "", ":memory:"):
+        raise SweepError(f"the store is {url.render_as_string(hide_password=True)}: carrying copies a "
+                         "SQLite file; copy that database with its own tools, and the checkpoints under "
+                         f"{Path(data_dir) / 'sweeps' / name}")
+    to = Path(to)
+    if to.exists() and any(to.iterdir()):
+        raise SweepError(f"{to}: not empty; carry into a new folder")
+    pending = [r for r, _ in runs if r.status not in SKIPPED_STATUSES]
+    locks = []
+    try:
+        for run in pending:
+            fd = _claim(data_dir, name, run.id)
+            if fd is None:
+                raise SweepError(f"run {run.id} of {name!r} is running; stop the sweep first (SIGTERM), so "
+                                 "that its checkpoint and its stored data agree")
+            locks.append(fd)
+        store.flush()
+        folder = to / "sweeps" / name
+        folder.mkdir(parents=True)
+        database = to / "shakelab.db"
+        src, dst = sqlite3.connect(url.database), sqlite3.connect(database)
+        try:
+            src.backup(dst)
+        finally:
+            src.close()
+            dst.close()
+        copied = []
+        for run in pending:
+            _, checkpoint = run_files(data_dir, name, run.id)
+            if checkpoint.exists():
+                copied.append(Path(shutil.copy2(checkpoint, folder / checkpoint.name)))
+    finally:
+        for fd in locks:
+            os.close(fd)
+    return {"database": database, "checkpoints": copied,
+            "bytes": database.stat().st_size + sum(c.stat().st_size for c in copied)}
 
 
 def checkpoint_time(path: Path) -> float | None:

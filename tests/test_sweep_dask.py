@@ -3,7 +3,8 @@
 start skips them all; a running run's data is in the store while it runs; a sweep stopped mid-run
 leaves its run interrupted with what it reached and a checkpoint, and the next start resumes it: the
 stored series and escapes are those of the frame file's trajectory, every frame once (replayed before
-the checkpoint, computed live after it), and equal to those of an uninterrupted run of the same seed.
+the checkpoint, computed live after it), and equal to those of an uninterrupted run of the same seed;
+carried to another data folder without its frame file, it resumes from the checkpoint's observer state.
 docs/melting_report.py turns the stored sweep into its report."""
 
 import threading
@@ -17,6 +18,7 @@ from server.store import Store
 from server.sweep import (
     SweepControl,
     SweepSpec,
+    carry_sweep,
     checkpoint_time,
     close_client,
     run_files,
@@ -196,12 +198,13 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
                       if e.kind == "cube_escaped"]
 
 
-def test_a_sweep_carried_without_its_frame_files_resumes_from_the_checkpoints_state(client, world):
-    """A stopped sweep's data folder carried to another machine without its frame files (a long 30 × 30
-    run's is ~30 times its checkpoint): the next start restores the observers from the checkpoint and
-    keeps what was stored, and the run ends equal to an uninterrupted one — except for what the test
-    slipped into the checkpoint's observer state (no cube escapes and nothing melts in 3 s of this
-    small scene, so that is how the test sees the state restored)."""
+def test_a_sweep_carried_without_its_frame_files_resumes_from_the_checkpoints_state(client, world, tmp_path):
+    """A stopped sweep carried to another data folder (another machine, a later session) without its
+    frame files (a long 30 × 30 run's is ~30 times its checkpoint) by ``carry_sweep``: the next start
+    there restores the observers from the checkpoint and keeps what was stored, and the run ends equal
+    to an uninterrupted one — except for what the test slipped into the checkpoint's observer state (no
+    cube escapes and nothing melts in 3 s of this small scene, so that is how the test sees the state
+    restored)."""
     store, folder = world
     ref = _uninterrupted(store, folder, client)
     carried = _long("carried")
@@ -219,31 +222,39 @@ def test_a_sweep_carried_without_its_frame_files_resumes_from_the_checkpoints_st
     arrays["tracker_ever"][0] = True
     arrays["melting_value"] = np.array([0.1])
     save_checkpoint(checkpoint, meta, arrays)
-    frames_path.unlink()
     # a task killed outright leaves data past its last checkpoint: the resume trims it
     store.append_samples(run_id, "phi_s", [reached + 0.5], [0.5])
     store.add_event(run_id, reached + 0.5, "cube_escaped", {"cube": 0, "n_c": 99}, "twin")
-    second = run_sweep(store, carried, folder, client, progress=False)
-    assert second.resumed == [run_id] and second.finished == {run_id: "completed"}
-    run = store.get_run(run_id)
-    notes = [e.detail["text"] for e in store.read_events(run_id) if e.kind == "note"]
-    assert len(notes) == 1 and notes[0].startswith(f"resumed from its checkpoint at t = {reached:.4f} s, "
-                                                   "without its frame file")
-    for name in ("phi_s", "n_c", "gamma"):
-        t, v = _series(store, run_id, name)
-        t_ref, v_ref = _series(store, ref.id, name)
-        np.testing.assert_array_equal(t, t_ref)
-        np.testing.assert_array_equal(v, v_ref + (name == "n_c") * (t > stored[-1]))
+    elsewhere = tmp_path / "elsewhere"
+    carry_sweep(store, "carried", folder, elsewhere)
+    assert not run_files(elsewhere, "carried", run_id)[0].exists()
+    there = Store(make_engine(f"sqlite:///{elsewhere / 'shakelab.db'}"), flush_interval_s=0.05)
+    there.start()
+    try:
+        second = run_sweep(there, carried, elsewhere, client, progress=False)
+        assert second.resumed == [run_id] and second.finished == {run_id: "completed"}
+        run = there.get_run(run_id)
+        notes = [e.detail["text"] for e in there.read_events(run_id) if e.kind == "note"]
+        assert len(notes) == 1 and notes[0].startswith(
+            f"resumed from its checkpoint at t = {reached:.4f} s, without its frame file")
+        for name in ("phi_s", "n_c", "gamma"):
+            t, v = _series(there, run_id, name)
+            t_ref, v_ref = _series(store, ref.id, name)
+            np.testing.assert_array_equal(t, t_ref)
+            np.testing.assert_array_equal(v, v_ref + (name == "n_c") * (t > stored[-1]))
 
-    def escapes(r):
-        return [(e.t_s, e.detail["cube"]) for e in store.read_events(r) if e.kind == "cube_escaped"]
+        def escapes(st, r):
+            return [(e.t_s, e.detail["cube"]) for e in st.read_events(r) if e.kind == "cube_escaped"]
 
-    assert escapes(run_id) == escapes(ref.id)
-    assert run.n_escaped == ref.n_escaped == len(escapes(ref.id))  # the slipped-in escape has no event
-    assert ref.tau_m_censored and (run.tau_m_s, run.tau_m_censored) == (0.1, False)
-    assert [g.t_s for g in store.read_rdf(run_id)] == [g.t_s for g in store.read_rdf(ref.id)]
-    assert [f.k for f in store.read_frames(run_id)] == list(range(observed)), "no frames after it"
-    assert not frames_path.exists()
+        assert escapes(there, run_id) == escapes(store, ref.id)
+        assert run.n_escaped == ref.n_escaped == len(escapes(store, ref.id))  # slipped in: no event
+        assert ref.tau_m_censored and (run.tau_m_s, run.tau_m_censored) == (0.1, False)
+        assert [g.t_s for g in there.read_rdf(run_id)] == [g.t_s for g in store.read_rdf(ref.id)]
+        assert [f.k for f in there.read_frames(run_id)] == list(range(observed)), "no frames after it"
+        assert not run_files(elsewhere, "carried", run_id)[0].exists()
+    finally:
+        there.close()
+    assert store.get_run(run_id).status == "interrupted", "the carried-from store is left as it was"
 
 
 def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path, docs_script):

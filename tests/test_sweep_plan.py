@@ -242,6 +242,55 @@ def test_cli_plans_and_reports_bad_flags(tmp_path, monkeypatch, capsys):
     assert planned["name"] in capsys.readouterr().err  # the known sweeps are listed
 
 
+def test_carry_copies_the_store_and_the_pending_checkpoints_without_frames(tmp_path, monkeypatch, capsys):
+    from server.sweep import _claim
+    from twin.frames import save_checkpoint
+
+    data = tmp_path / "data"
+    monkeypatch.setenv("SHAKELAB_DATA_DIR", str(data))
+    monkeypatch.delenv("SHAKELAB_DATABASE_URL", raising=False)
+    assert main(["sweep", "--gamma-f", "3.5,4.0", "--realizations", "1", "--lattice", "6",
+                 "--duration", "0.13", "--name", "long", "--plan-only"]) == 0
+    done_id, stopped_id = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["run_ids"]
+    engine = make_engine(f"sqlite:///{data / 'shakelab.db'}")
+    store = Store(engine)
+    try:
+        store_result(store, _result(done_id))
+        store_result(store, _result(stopped_id, status="aborted"))
+        store.flush()
+        for run_id in (done_id, stopped_id):
+            frames, checkpoint = run_files(data, "long", run_id)
+            save_checkpoint(checkpoint, {"run": run_id}, {"step": np.array([run_id])})
+            frames.write_bytes(b"frames")
+        lock = _claim(data, "long", stopped_id)  # the sweep still running
+        try:
+            assert main(["sweep", "--carry", "long", "--to", str(tmp_path / "busy")]) == 2
+            assert f"run {stopped_id} of 'long' is running; stop the sweep first" in capsys.readouterr().err
+        finally:
+            os.close(lock)
+        to = tmp_path / "carried"
+        assert main(["sweep", "--carry", "long", "--to", str(to)]) == 0
+        assert "1 checkpoints" in capsys.readouterr().out
+    finally:
+        store.close()
+    assert sorted(p.name for p in (to / "sweeps" / "long").iterdir()) == [f"run-{stopped_id}.checkpoint"]
+    assert (to / "sweeps" / "long" / f"run-{stopped_id}.checkpoint").read_bytes() == run_files(
+        data, "long", stopped_id)[1].read_bytes()
+    copy = Store(make_engine(f"sqlite:///{to / 'shakelab.db'}"))
+    try:
+        assert {r.id: r.status for r, _ in sweep_runs(copy, "long")} == {done_id: "completed",
+                                                                         stopped_id: "interrupted"}
+        assert copy.count_samples(stopped_id, "phi_s") == 5
+    finally:
+        copy.close()
+    assert main(["sweep", "--carry", "long", "--to", str(to)]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert main(["sweep", "--carry", "nope", "--to", str(tmp_path / "x")]) == 2
+    assert "no sweep named 'nope'; known: long" in capsys.readouterr().err
+    assert main(["sweep", "--carry", "long"]) == 2
+    assert "go together" in capsys.readouterr().err
+
+
 def test_a_run_held_by_another_start_is_left_to_it(store, tmp_path):
     from server.sweep import _claim, run_sweep
 

@@ -3,6 +3,7 @@
     shakelab sweep --gamma-f 3.3:4.5:0.15 --realizations 5 --lattice 16 --preset standard --duration 220
     shakelab sweep --resume sweep-1a2b3c4d5e          # continue a stopped sweep
     shakelab sweep --list
+    shakelab sweep --carry sweep-1a2b3c4d5e --to carried/   # to continue it on another machine
 
 By default a LocalCluster with one worker process per core (one thread each) runs the tasks;
 ``--scheduler tcp://host:8786`` uses an existing cluster instead (its workers need this repository
@@ -11,7 +12,9 @@ service's store). Started again with the same parameters — or with ``--resume 
 completed runs and resumes checkpointed ones. SIGTERM stops it: running tasks checkpoint and their
 runs become ``interrupted``, to be resumed next time. Ctrl-C in a terminal also reaches the
 LocalCluster's workers, which die without a last checkpoint: their runs resume from the periodic one
-(at most 1 s of simulated time earlier).
+(at most 1 s of simulated time earlier). ``--carry NAME --to DIR`` copies a stopped sweep's store
+and checkpoints (no frame files, a few MB) into a new data folder; with ``SHAKELAB_DATA_DIR`` set to
+(a copy of) that folder, ``--resume NAME`` continues it there.
 """
 
 from __future__ import annotations
@@ -50,6 +53,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--name", help="the sweep's name (default: derived from its parameters)")
     p.add_argument("--resume", metavar="NAME", help="continue the stored sweep NAME with its parameters")
     p.add_argument("--list", action="store_true", help="list the stored sweeps and their runs' states")
+    p.add_argument("--carry", metavar="NAME", help="copy the stopped sweep NAME's store and checkpoints, "
+                                                     "without frame files, into the new data folder --to")
+    p.add_argument("--to", metavar="DIR", help="with --carry: the data folder to create")
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--scheduler", help="an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--retry-failed", action="store_true", help="rerun failed runs too")
@@ -115,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{name}: lattice {s['spec']['lattice']}, duration {s['spec']['duration_s']} s, "
                       f"preset {s['spec']['preset']}; {counts}")
             return 0
+        if args.carry or args.to:
+            return _carry(store, args, settings.data_dir)
         try:
             if args.resume:
                 spec = stored_spec(store, args.resume)
@@ -164,3 +172,20 @@ def run(args: argparse.Namespace) -> int:
         return 0
     finally:
         store.close()
+
+
+def _carry(store, args, data_dir) -> int:
+    from server.sweep import SweepError, carry_sweep
+
+    if not (args.carry and args.to):
+        print("shakelab sweep: --carry NAME and --to DIR go together", file=sys.stderr)
+        return 2
+    try:
+        done = carry_sweep(store, args.carry, data_dir, args.to)
+    except SweepError as exc:
+        print(f"shakelab sweep: {exc}", file=sys.stderr)
+        return 2
+    print(f"shakelab sweep: carried {args.carry}: the store and {len(done['checkpoints'])} checkpoints "
+          f"({done['bytes'] / 1e6:.1f} MB) in {args.to}; continue with: "
+          f"SHAKELAB_DATA_DIR=<a copy of {args.to}> shakelab sweep --resume {args.carry}")
+    return 0
