@@ -1,12 +1,16 @@
 """How far a changed parameter (halved cube–cube friction) moves the twin's Γ_c, with ν shared
 (twin.fits.fit_threshold_shift), from the run tables of generated melting reports, so that it works
 after a sweep's store is gone. Either two reports, the base sweep's and the changed one's (their run
-tables; reports joined by "+" are pooled, as in bench_shape_from_reports.py), or one report with a
-halved-friction section (its run-by-run table, both μ_m):
+tables; reports joined by "+" are pooled, as in bench_shape_from_reports.py) and optionally further
+reports, helpers that share ν and σ with them but keep their own Γ_c and A (to pin ν when the two
+reach only part of their curves), or one report with a halved-friction section (its run-by-run table,
+both μ_m):
 
     .venv/bin/python docs/threshold_shift_from_reports.py docs/melting_kt0004_e098_m016.md \
         docs/melting_kt0004_e098_m016_mu0235.md
     .venv/bin/python docs/threshold_shift_from_reports.py docs/melting_e093.md
+    .venv/bin/python docs/threshold_shift_from_reports.py docs/melting_kn96k_30x30.md \
+        docs/melting_kn96k_30x30_mu0235.md docs/melting_kt0004_e099_30x30.md   # a helper
 
 Prints each report's own fit and the shared-ν fit as Markdown, for docs/calibration.md.
 """
@@ -48,7 +52,7 @@ def friction_table_runs(path: Path) -> dict:
 
 
 def main(paths: list[str]) -> int:
-    if len(paths) == 2:
+    if len(paths) >= 2:
         runs = dict(zip(paths, (pooled_runs(p)[:3] for p in paths), strict=True))
     elif len(paths) == 1:
         runs = friction_table_runs(Path(paths[0]))
@@ -71,13 +75,15 @@ def main(paths: list[str]) -> int:
     except FitError as exc:
         print(f"- shared ν: no fit: {exc}")
         return 1
-    base, changed = s.groups
+    base, changed, *helpers = s.groups
     same_nu = "—" if s.p_same_nu is None else f"{s.p_same_nu:.2g}"
     print(f"- ν and σ shared: ν = {s.nu:.2g}, σ = {s.sigma:.2g}; Γ_c {s.gamma_c[base]:.3g} (base) → "
           f"{s.gamma_c[changed]:.3g}, shift {s.shift:+.3g} {fmt_ci(s.shift_ci)} "
           f"({s.ci_level:.0%} profile interval); A {s.A[base]:.3g} s → {s.A[changed]:.3g} s; likelihood "
-          f"ratio p of no shift {s.p_no_shift:.2g}, of a shared ν and σ against the two own fits "
-          f"{same_nu} (both asymptotic χ²)")
+          f"ratio p of no shift {s.p_no_shift:.2g}, of a shared ν and σ against the {len(s.groups)} own "
+          f"fits {same_nu} (both asymptotic χ²)")
+    for h in helpers:
+        print(f"- helper {h}: Γ_c {s.gamma_c[h]:.3g}, A {s.A[h]:.3g} s (ν and σ shared)")
     return 0
 
 

@@ -42,10 +42,27 @@ def test_different_exponents_fail_the_shared_nu_test():
     assert fit.p_same_nu < 1e-3
 
 
+def test_a_helper_sweep_shares_nu_and_keeps_its_own_threshold():
+    """A third sweep (another twin setting, say) with its own Γ_c and A and the same ν: the shift
+    between the first two is still measured, and the helper's threshold is its own."""
+    g, tau, cens, group = two_sweeps(1, (2.5, 3.2, 1.8), (2.5, 3.0, 1.8))
+    gh, tau_h, cens_h = simulate_melting_times(np.random.default_rng(101), LEVELS, 6.0, 2.6, 1.8, 0.25, 220.0)
+    fit = fit_threshold_shift(np.concatenate([g, gh]), np.concatenate([tau, tau_h]),
+                              np.concatenate([cens, cens_h]), np.concatenate([group, ["helper"] * gh.size]))
+    assert fit.groups == ("base", "halved μ", "helper") and fit.n_runs["helper"] == LEVELS.size
+    lo, hi = fit.shift_ci
+    assert lo < -0.2 < hi < 0 and fit.p_no_shift < 0.01
+    assert fit.gamma_c["halved μ"] == pytest.approx(fit.gamma_c["base"] + fit.shift)
+    assert fit.gamma_c["helper"] == pytest.approx(2.6, abs=0.15)
+    assert fit.A["helper"] > 2 * fit.A["base"]
+    assert fit.nu == pytest.approx(1.8, rel=0.2) and fit.p_same_nu > 0.01
+
+
 @pytest.mark.parametrize(
     ("group", "match"),
     [
-        (["a"] * 6 + ["b"] * 5 + ["c"], r"3 groups \('a', 'b', 'c'\): give exactly two"),
+        (["a"] * 12, r"1 group \('a'\): give two or more"),
+        (["a"] * 6 + ["b"] * 5 + ["c"], "group 'c' has no melted run"),
         (["a"] * 10 + ["b"] * 2, "group 'b' has no melted run"),
         (["a"] * 11, "11 entries for 12 runs"),
     ],

@@ -755,34 +755,46 @@ def fit_common_threshold(gamma_f, tau_s, censored, group, *, gamma_c_min: float 
 
 
 class _ShiftedPowerLaw:
-    """μ = ln A_k − ν ln(Γ − Γ_c − δ k) for a run of group k ∈ {0, 1}, δ held; parameters
-    (Γ_c of group 0, ν, ln A_0, ln A_1)."""
+    """μ = ln A_k − ν ln(Γ − Γ_c,k) for a run of group k, with Γ_c,1 = Γ_c,0 + δ (δ held) and every
+    further group its own Γ_c,k; parameters (Γ_c,0, Γ_c,2 … Γ_c,K−1, ν, ln A_0 … ln A_K−1)."""
 
-    def __init__(self, codes: np.ndarray, shift: float):
-        self.codes, self.shift = codes, shift
-        self.onehot = np.eye(2)[codes]
+    def __init__(self, codes: np.ndarray, n_groups: int, shift: float):
+        self.codes, self.shift, self.K = codes, shift, n_groups
+        # the Γ_c parameter of each group: group 1 reads group 0's (shifted)
+        self.gc_param = np.array([0, 0] + list(range(1, n_groups - 1)))[codes]
+        self.n_gc = n_groups - 1
+        self.onehot = np.eye(n_groups)[codes]
+        self.gc_onehot = np.eye(self.n_gc)[self.gc_param]
 
     def mu(self, p, g):
-        mu, jac, active = _PowerLaw.mu((p[0] + self.shift * self.codes, p[1], 0.0), g)
-        return mu + self.onehot @ p[2:4], np.column_stack([jac[:, :2], self.onehot]), active
+        gc = p[:self.n_gc][self.gc_param] + self.shift * (self.codes == 1)
+        nu = p[self.n_gc]
+        active = g > gc
+        dist = np.where(active, g - gc, 1.0)
+        x = np.log(dist)
+        mu = self.onehot @ p[self.n_gc + 1:] - nu * x
+        d_gc = np.where(active, nu / dist, 0.0)[:, None] * self.gc_onehot
+        return mu, np.column_stack([d_gc, -x, self.onehot]), active
 
 
 @dataclass
 class ThresholdShiftFit:
-    """τ = A_k (Γ_f − Γ_c,k)^(−ν) over a base sweep and a changed one (halved friction, say) that share
-    the exponent ν and the scatter σ, each with its own threshold and time scale A_k (s).
+    """τ = A_k (Γ_f − Γ_c,k)^(−ν) over a base sweep and a changed one (halved friction, say) — and any
+    further sweeps that only help pin ν — that share the exponent ν and the scatter σ, each with its
+    own threshold and time scale A_k (s).
 
+    groups           the base, the changed sweep, then the helpers
     gamma_c, A       {group: value}
     shift            Γ_c,changed − Γ_c,base, maximum likelihood
     shift_ci         (lo, hi) profile-likelihood interval of the shift at ``ci_level``; None on a side
                      that stays open within the range the runs allow
     p_no_shift       likelihood ratio of shift = 0 (χ²₁): small means the thresholds differ
     p_same_nu        likelihood ratio of the shared ν and σ against each group's own
-                     :func:`fit_melting_time` (χ²₂): small means the exponents (or scatters) differ;
-                     None where a group cannot be fitted alone. Both are asymptotic and reject too
-                     often with ten runs a group: docs/threshold_shift_size.py, 40 data sets from one
-                     law, 5 Γ_f × 2 runs a sweep, gives p of no shift < 0.05 in 10 % (the interval
-                     misses 0 as often) and p of a shared ν < 0.05 in 20 %, < 0.01 in 8 %
+                     :func:`fit_melting_time` (χ² with 2 (K − 1) degrees of freedom): small means the
+                     exponents (or scatters) differ; None where a group cannot be fitted alone. Both are
+                     asymptotic and reject too often with ten runs a group: docs/threshold_shift_size.py,
+                     40 data sets from one law, 5 Γ_f × 2 runs a sweep, gives p of no shift < 0.05 in
+                     10 % (the interval misses 0 as often) and p of a shared ν < 0.05 in 20 %, < 0.01 in 8 %
     """
 
     groups: tuple
@@ -803,18 +815,20 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
                         ci_level: float = 0.95) -> ThresholdShiftFit:
     """How far a changed parameter moves Γ_c, with ν held common (the study: halving the cube–cube
     friction shifts Γ_c down and leaves ν unchanged). Arguments as :func:`fit_common_threshold`;
-    ``group`` must hold exactly two labels, the first one met being the base.
+    in ``group`` the first label met is the base, the second the changed sweep; further labels are
+    helpers: sweeps with their own Γ_c and A that share ν and σ, so that they pin ν (the base twin's
+    curve, when the shift is measured between two sweeps that each reach only part of theirs).
 
     The shift δ is profiled: at each δ the rest is fitted with Γ_c,base searched on a grid (the
-    likelihood has several valleys in Γ_c). Raises FitError when a group has no melted run or the
-    runs melted at fewer than 3 distinct Γ_f.
+    likelihood has several valleys in Γ_c), each helper's Γ_c started from its own fit. Raises
+    FitError when a group has no melted run or the runs melted at fewer than 3 distinct Γ_f.
     """
     g, tau, cens = _runs(gamma_f, tau_s, censored)
     names, codes = _groups(group, g.size)
-    if len(names) != 2:
-        raise FitError(f"{len(names)} groups ({', '.join(map(repr, names))}): give exactly two, the base "
-                       "and the changed sweep")
+    if len(names) < 2:
+        raise FitError(f"1 group ({names[0]!r}): give two or more, the base and the changed sweep first")
     _check_ci_level(ci_level)
+    K = len(names)
     melted = ~cens
     tops = []
     for k, name in enumerate(names):
@@ -824,22 +838,34 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
         tops.append(_gamma_c_top(g[codes == k], melted[codes == k], gamma_c_min))
     if np.unique(g[melted]).size < 3:
         raise FitError("runs melted at fewer than 3 distinct Γ_f: Γ_c and ν need 3 or more")
+    helpers = range(2, K)
+    helper_start = []
+    for k in helpers:  # where each helper's threshold lies, from the helper alone
+        sel = codes == k
+        try:
+            helper_start.append(fit_melting_time(g[sel], tau[sel], cens[sel], gamma_c_min=gamma_c_min,
+                                                 compute_ci=()).gamma_c)
+        except FitError:  # too few Γ_f of its own: start it where the base's fit would
+            helper_start.append(0.5 * (gamma_c_min + tops[k]))
     y = np.log(tau)
     eps = 1e-6 * (max(tops) - gamma_c_min)
     shift_lo, shift_hi = gamma_c_min - tops[0] + eps, tops[1] - gamma_c_min - eps
 
     def profile(shift):
-        """(NLL minimum with the shift held, parameters (Γ_c,base, ν, ln A_0, ln A_1, ln σ))."""
+        """(NLL minimum with the shift held, parameters (Γ_c,base, Γ_c of the helpers, ν, ln A_k, ln σ))."""
         lo, hi = max(gamma_c_min, gamma_c_min - shift), min(tops[0], tops[1] - shift) - eps
-        prob = _Problem(_ShiftedPowerLaw(codes, shift), g, y, cens, [(lo, hi), (1e-3, 50.0), (-60.0, 60.0),
-                                                                     (-60.0, 60.0)])
+        law = _ShiftedPowerLaw(codes, K, shift)
+        prob = _Problem(law, g, y, cens, [(lo, hi)] + [(gamma_c_min, tops[k] - eps) for k in helpers]
+                        + [(1e-3, 50.0)] + [(-60.0, 60.0)] * K)
 
         def start_at(gc):
-            x = np.log(g[melted] - gc - shift * codes[melted])
+            gcs = np.array([gc, *helper_start])
+            run_gc = gcs[law.gc_param] + shift * (codes == 1)
+            x = np.log(np.maximum(g[melted] - run_gc[melted], 1e-9))
             _, b, s = _ols_start(x, y[melted])
             nu = max(-b, 1e-2)
-            ln_a = [float(np.mean((y[melted] + nu * x)[codes[melted] == k])) for k in (0, 1)]
-            return np.array([gc, nu, *ln_a, math.log(s)])
+            ln_a = [float(np.mean((y[melted] + nu * x)[codes[melted] == k])) for k in range(K)]
+            return np.array([*gcs, nu, *ln_a, math.log(s)])
 
         return _fit_from_gamma_c_grid(prob, hi, hi - lo, start_at)
 
@@ -867,14 +893,17 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
             inner = grid[j]
         ci.append(end)
     p_no_shift = float(stats.chi2.sf(max(2 * (profile(0.0)[0] - nll_min), 0.0), 1))
-    separate = _separate_log_likelihood(g, tau, cens, codes, 2, gamma_c_min)
-    p_same_nu = None if separate is None else float(stats.chi2.sf(max(2 * (separate + nll_min), 0.0), 2))
-    gc0 = float(p[0])
+    separate = _separate_log_likelihood(g, tau, cens, codes, K, gamma_c_min)
+    p_same_nu = (None if separate is None
+                 else float(stats.chi2.sf(max(2 * (separate + nll_min), 0.0), 2 * (K - 1))))
+    n_gc = K - 1
+    gcs = [float(p[0]), float(p[0]) + shift, *map(float, p[1:n_gc])]
     return ThresholdShiftFit(
-        groups=names, gamma_c={names[0]: gc0, names[1]: gc0 + shift},
-        A={n: math.exp(p[2 + k]) for k, n in enumerate(names)}, nu=float(p[1]), sigma=math.exp(p[4]),
-        shift=shift, shift_ci=tuple(ci), ci_level=ci_level, p_no_shift=p_no_shift, p_same_nu=p_same_nu,
-        log_likelihood=-nll_min, n_runs={n: int(np.sum(codes == k)) for k, n in enumerate(names)},
+        groups=names, gamma_c=dict(zip(names, gcs, strict=True)),
+        A={n: math.exp(p[n_gc + 1 + k]) for k, n in enumerate(names)}, nu=float(p[n_gc]),
+        sigma=math.exp(p[-1]), shift=shift, shift_ci=tuple(ci), ci_level=ci_level, p_no_shift=p_no_shift,
+        p_same_nu=p_same_nu, log_likelihood=-nll_min,
+        n_runs={n: int(np.sum(codes == k)) for k, n in enumerate(names)},
     )
 
 
