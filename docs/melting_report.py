@@ -28,7 +28,7 @@ EXPERIMENT_NC = {1: {"a": 1.4, "gamma": 3.245, "nu": 1.35}, 6: {"a": 1.8, "gamma
 
 def load(store, name: str) -> tuple[dict, list[dict]]:
     """The sweep's spec and one dict per run with everything the report uses."""
-    from server.sweep import RESUMED_NOTE, sweep_runs
+    from server.sweep import RESUMED_NOTE, STOPPED_NOTE, sweep_runs
 
     runs = sweep_runs(store, name)
     if not runs:
@@ -43,15 +43,22 @@ def load(store, name: str) -> tuple[dict, list[dict]]:
         if run.started_at is not None and run.ended_at is not None:
             wall = (run.ended_at - run.started_at).total_seconds()
         covered = (run.progress or {}).get("t_s")
-        # a run resumed from its checkpoint records only its last part's start and end
-        resumed = [float(e.detail["text"].removeprefix(RESUMED_NOTE).split()[0]) for e in events
-                   if e.kind == "note" and (e.detail or {}).get("text", "").startswith(RESUMED_NOTE)]
+        # a run resumed from its checkpoint records its last part's start and end; the parts before
+        # it, where they stopped and after how much wall time, are notes
+        notes = [e.detail["text"] for e in events if e.kind == "note" and (e.detail or {}).get("text")]
+        resumed = [float(n.removeprefix(RESUMED_NOTE).split()[0]) for n in notes
+                   if n.startswith(RESUMED_NOTE)]
+        earlier = [float(n.split(" after ")[1].split()[0]) for n in notes if n.startswith(STOPPED_NOTE)]
+        parts = 1
+        if wall is not None and resumed and len(earlier) >= len(resumed):  # every part's wall is known
+            wall = sum(earlier) + (wall if run.status != "interrupted" else 0.0)
+            parts = len(earlier) + (run.status != "interrupted")
         out.append({"id": run.id, "gamma_f": run.gamma_f, "realization": detail["realization"],
                     "seed": run.seed, "status": run.status, "lattice": run.lattice, "preset": run.preset,
                     "duration": run.duration, "tau_m": run.tau_m_s,
                     "tau_lower": run.tau_m_lower_s, "escapes": esc, "t": phi.t, "phi": phi.v,
                     "rdf": store.read_rdf(run.id), "wall_s": wall, "covered_s": covered,
-                    "resumed_from_s": resumed[-1] if resumed else None,
+                    "resumed_from_s": resumed[-1] if resumed else None, "parts": parts,
                     "rtf": (run.progress or {}).get("rtf"), "counts": run.status == "completed"})
     return spec, out
 
@@ -377,8 +384,10 @@ def main(argv=None) -> int:
         tau = ("—" if not r["counts"] else
                f"{r['tau_m']:.2f}" if r["tau_m"] is not None else f"> {r['tau_lower']:.2f} (censored)")
         wall = "—" if r["wall_s"] is None else f"{r['wall_s']:.0f}"
-        if r["wall_s"] is not None and r["resumed_from_s"] is not None:
-            wall += f" (from t = {r['resumed_from_s']:.1f} s)"
+        if r["wall_s"] is not None and r["parts"] > 1:
+            wall += f" ({r['parts']} parts)"
+        elif r["wall_s"] is not None and r["resumed_from_s"] is not None:
+            wall += f" (from t = {r['resumed_from_s']:.1f} s)"  # the earlier parts' wall is not known
         rtf = "—" if r["rtf"] is None else f"{r['rtf']:.3f}"
         span = f"{r['duration']:g}"
         if ended_once_melted(r):
@@ -393,7 +402,7 @@ def main(argv=None) -> int:
                 n_c = "—"  # nothing stored (a run stopped before its data was stored as it went)
         lines.append(f"| {r['id']} | {r['gamma_f']:g} | {r['realization']} | {r['seed']} | {r['lattice']} | "
                      f"{r['preset']} | {span} | {status} | {tau} | {n_c} | {wall} | {rtf} |")
-    walls = [r["wall_s"] for r in done if r["wall_s"] and r["resumed_from_s"] is None]
+    walls = [r["wall_s"] for r in done if r["wall_s"] and (r["resumed_from_s"] is None or r["parts"] > 1)]
     rtfs = [r["rtf"] for r in done if r["rtf"]]
     if walls:
         simulated = f"{durations} s simulated"

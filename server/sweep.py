@@ -98,6 +98,7 @@ STOP_POLL_S = 0.25
 
 SKIPPED_STATUSES = ("completed", "failed")
 RESUMED_NOTE = "resumed from its checkpoint at t = "  # a resumed run's note; then the time in s
+STOPPED_NOTE = "stopped at t = "  # a part of a run that the sweep stopped; then "T s after W s of wall time"
 RESUMED_FROM_STATE = (", without its frame file: the observers' state came from the checkpoint, "
                       "and no frames were written after it")
 
@@ -417,13 +418,17 @@ def stored_escapes(store: Store, run_id: int) -> int:
             Event.run_id == run_id, Event.kind == "cube_escaped")))
 
 
-def clear_run_data(store: Store, run_id: int) -> None:
+def clear_run_data(store: Store, run_id: int, keep_notes: bool = False) -> None:
     """Delete what a run recorded (series, events other than its ``sweep`` membership, g(r), frame
-    references), so that a rerun or a resumed run is stored exactly once."""
+    references), so that a rerun or a resumed run is stored exactly once. ``keep_notes`` keeps the
+    sweep's notes (where earlier parts of a resumed run stopped and resumed, and their wall times)."""
     store.flush()
+    events = [Event.run_id == run_id, Event.kind != "sweep"]
+    if keep_notes:
+        events.append(~((Event.kind == "note") & (Event.source == "sweep")))
     with Session(store.engine) as s, s.begin():
         s.execute(delete(SeriesChunk).where(SeriesChunk.run_id == run_id))
-        s.execute(delete(Event).where(Event.run_id == run_id, Event.kind != "sweep"))
+        s.execute(delete(Event).where(*events))
         s.execute(delete(RdfSnapshot).where(RdfSnapshot.run_id == run_id))
         s.execute(delete(FrameRef).where(FrameRef.run_id == run_id))
 
@@ -614,6 +619,11 @@ def store_result(store: Store, result: dict, stored: dict[str, int] | None = Non
         where = f" at t = {covered:.3f} s" if covered is not None else ""
         store.set_run(run_id, status="interrupted", ended_at=utcnow(), progress=progress,
                       error=f"the sweep was stopped{where}; start it again to resume from the checkpoint")
+        run = store.get_run(run_id)
+        if covered is not None and run.started_at is not None:  # the part's wall time, for the report
+            wall = (run.ended_at - run.started_at).total_seconds()
+            store.add_event(run_id, None, "note", {"text": f"{STOPPED_NOTE}{covered:.4f} s after {wall:.1f} "
+                                                           "s of wall time"}, "sweep")
         return "interrupted"
     if result.get("resumed_from_s") is not None:
         how = RESUMED_FROM_STATE if result.get("resumed_mode") == "state" else ""
@@ -737,7 +747,7 @@ def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool
         if point is not None and point.mode == "state":
             trim_run_data(store, run.run_id, point.t_frame_s, point.frames)
         else:
-            clear_run_data(store, run.run_id)
+            clear_run_data(store, run.run_id, keep_notes=point is not None)
         start_t = checkpoint_time(checkpoint)
         if start_t is not None:
             outcome.resumed.append(run.run_id)

@@ -7,6 +7,7 @@ the checkpoint, computed live after it), and equal to those of an uninterrupted 
 carried to another data folder without its frame file, it resumes from the checkpoint's observer state.
 docs/melting_report.py turns the stored sweep into its report."""
 
+import re
 import threading
 import time
 
@@ -166,11 +167,16 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
     second = run_sweep(store, resumable, folder, client, progress=False)
     assert second.resumed == [run_id] and second.finished == {run_id: "completed"}
     notes = [e.detail["text"] for e in store.read_events(run_id) if e.kind == "note"]
-    assert notes == [f"resumed from its checkpoint at t = {reached:.4f} s"]
-    # the report reads it back: a resumed run's wall time is that of its last part only
+    assert len(notes) == 2 and notes[1] == f"resumed from its checkpoint at t = {reached:.4f} s"
+    assert re.fullmatch(rf"stopped at t = {reached:.4f} s after [\d.]+ s of wall time", notes[0]), notes[0]
+    # the report reads them back: the run's wall time is that of its two parts
     report = docs_script("melting_report")
-    assert report.load(store, "stop-and-resume")[1][0]["resumed_from_s"] == pytest.approx(reached, abs=1e-4)
-    assert report.load(store, "uninterrupted")[1][0]["resumed_from_s"] is None
+    (resumed,), (whole,) = report.load(store, "stop-and-resume")[1], report.load(store, "uninterrupted")[1]
+    assert resumed["resumed_from_s"] == pytest.approx(reached, abs=1e-4) and resumed["parts"] == 2
+    run = store.get_run(run_id)
+    last_part = (run.ended_at - run.started_at).total_seconds()
+    assert resumed["wall_s"] == pytest.approx(float(notes[0].split(" after ")[1].split()[0]) + last_part)
+    assert whole["resumed_from_s"] is None and whole["parts"] == 1
     # the stored run is the trajectory in its frame file, every frame once: replayed up to the
     # checkpoint, computed live after it
     frames = FrameFile(frames_path)
@@ -235,8 +241,8 @@ def test_a_sweep_carried_without_its_frame_files_resumes_from_the_checkpoints_st
         assert second.resumed == [run_id] and second.finished == {run_id: "completed"}
         run = there.get_run(run_id)
         notes = [e.detail["text"] for e in there.read_events(run_id) if e.kind == "note"]
-        assert len(notes) == 1 and notes[0].startswith(
-            f"resumed from its checkpoint at t = {reached:.4f} s, without its frame file")
+        assert len(notes) == 2 and notes[0].startswith(f"stopped at t = {reached:.4f} s after ")
+        assert notes[1].startswith(f"resumed from its checkpoint at t = {reached:.4f} s, without its frame")
         for name in ("phi_s", "n_c", "gamma"):
             t, v = _series(there, run_id, name)
             t_ref, v_ref = _series(store, ref.id, name)
@@ -258,8 +264,6 @@ def test_a_sweep_carried_without_its_frame_files_resumes_from_the_checkpoints_st
 
 
 def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path, docs_script):
-    import re
-
     from server.sweep import plan_sweep
 
     store, folder = world
