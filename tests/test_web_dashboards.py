@@ -43,8 +43,9 @@ LIVE_RUN = {"gamma_f": "3.6", "duration": "60", "lattice": "2"}
 # 2 × 2 twin runs at a real-time factor near 3 (120 s of it once ended in 45 s, before the click)
 LONG_RUN = {"kind": "twin", "gamma_f": 3.6, "duration": 1800.0, "lattice": 2}
 PAIRED_RUN = {"kind": "paired", "gamma_f": 3.4, "prep_s": 1.5, "duration": 3.0, "lattice": 2}
-# A simulated bench quench of a few seconds (real time): 1 s at Γ₀, then 3 s at Γ_f.
-BENCH_PREP_S, BENCH_DURATION_S = 1.0, 3.0
+# A simulated bench quench of seconds (real time): 1 s at Γ₀, then 10 s at Γ_f — long enough that the
+# marks and the watch start while it runs on a loaded machine (LIVE_RUN's 10 s once ran out unseen).
+BENCH_PREP_S, BENCH_DURATION_S = 1.0, 10.0
 BENCH_RUN = {"gamma_f": "3.4", "prep_s": str(BENCH_PREP_S), "duration": str(BENCH_DURATION_S)}
 
 
