@@ -77,9 +77,10 @@ def main(paths: list[str]) -> int:
         return 1
     base, changed, *helpers = s.groups
     same_nu = "—" if s.p_same_nu is None else f"{s.p_same_nu:.2g}"
-    print(f"- ν and σ shared: ν = {s.nu:.2g}, σ = {s.sigma:.2g}; Γ_c {s.gamma_c[base]:.3g} (base) → "
-          f"{s.gamma_c[changed]:.3g}, shift {s.shift:+.3g} {fmt_ci(s.shift_ci)} "
-          f"({s.ci_level:.0%} profile interval); A {s.A[base]:.3g} s → {s.A[changed]:.3g} s; likelihood "
+    print(f"- ν and σ shared: ν = {s.nu:.2g}, σ = {s.sigma:.2g}; Γ_c {s.gamma_c[base]:.3g} "
+          f"{fmt_ci(s.gamma_c_ci[base])} (base) → {s.gamma_c[changed]:.3g} {fmt_ci(s.gamma_c_ci[changed])}, "
+          f"shift {s.shift:+.3g} {fmt_ci(s.shift_ci)} ({s.ci_level:.0%} profile intervals); "
+          f"A {s.A[base]:.3g} s → {s.A[changed]:.3g} s; likelihood "
           f"ratio p of no shift {s.p_no_shift:.2g}, of a shared ν and σ against the {len(s.groups)} own "
           f"fits {same_nu} (both asymptotic χ²)")
     for h in helpers:

@@ -24,6 +24,9 @@ def test_a_threshold_moved_down_is_measured_with_nu_shared():
     lo, hi = fit.shift_ci
     assert lo < -0.2 < hi < 0
     assert fit.gamma_c["halved μ"] == pytest.approx(fit.gamma_c["base"] + fit.shift)
+    for group, true_gc in (("base", 3.2), ("halved μ", 3.0)):  # each threshold's own interval
+        lo, hi = fit.gamma_c_ci[group]
+        assert lo < fit.gamma_c[group] < hi and lo < true_gc < hi and hi - lo < 0.3, (group, lo, hi)
     assert fit.p_no_shift < 0.01
     assert fit.p_same_nu > 0.01
     assert fit.nu == pytest.approx(1.8, rel=0.3)

@@ -785,6 +785,8 @@ class ThresholdShiftFit:
 
     groups           the base, the changed sweep, then the helpers
     gamma_c, A       {group: value}
+    gamma_c_ci       {base, changed: (lo, hi)} profile-likelihood intervals of each one's own Γ_c
+                     with ν shared (the shift free); None on a side that stays open
     shift            Γ_c,changed − Γ_c,base, maximum likelihood
     shift_ci         (lo, hi) profile-likelihood interval of the shift at ``ci_level``; None on a side
                      that stays open within the range the runs allow
@@ -799,6 +801,7 @@ class ThresholdShiftFit:
 
     groups: tuple
     gamma_c: dict
+    gamma_c_ci: dict
     A: dict
     nu: float
     sigma: float
@@ -851,12 +854,17 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
     eps = 1e-6 * (max(tops) - gamma_c_min)
     shift_lo, shift_hi = gamma_c_min - tops[0] + eps, tops[1] - gamma_c_min - eps
 
-    def profile(shift):
-        """(NLL minimum with the shift held, parameters (Γ_c,base, Γ_c of the helpers, ν, ln A_k, ln σ))."""
+    def problem(shift):
+        """The likelihood with the shift held, and the range Γ_c,base may take then."""
         lo, hi = max(gamma_c_min, gamma_c_min - shift), min(tops[0], tops[1] - shift) - eps
         law = _ShiftedPowerLaw(codes, K, shift)
         prob = _Problem(law, g, y, cens, [(lo, hi)] + [(gamma_c_min, tops[k] - eps) for k in helpers]
                         + [(1e-3, 50.0)] + [(-60.0, 60.0)] * K)
+        return prob, law, lo, hi
+
+    def profile(shift):
+        """(NLL minimum with the shift held, parameters (Γ_c,base, Γ_c of the helpers, ν, ln A_k, ln σ))."""
+        prob, law, lo, hi = problem(shift)
 
         def start_at(gc):
             gcs = np.array([gc, *helper_start])
@@ -892,14 +900,60 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
                 break
             inner = grid[j]
         ci.append(end)
+    def threshold_profile(k, c):
+        """NLL minimum with Γ_c of group k (0 the base, 1 the changed sweep) held at c, the shift free:
+        with both thresholds held the rest is a well-behaved censored regression, started from the
+        best fit; the shift is searched on a grid (its profile may have several valleys) and refined."""
+        if k == 0:  # the changed sweep's Γ_c = c + δ must stay in its range, and the other way round
+            d_lo, d_hi = gamma_c_min - c, tops[1] - c
+        else:
+            d_lo, d_hi = c - tops[0], c - gamma_c_min
+
+        def at(d):
+            prob = problem(d)[0]
+            gc0 = c if k == 0 else c - d
+            start = p.copy()
+            start[0] = gc0
+            return prob.minimise(start, {0: gc0})[0]
+
+        deltas = np.linspace(d_lo, d_hi, 19)[1:-1]
+        vals = [at(d) for d in deltas]
+        j = int(np.argmin(vals))
+        res = optimize.minimize_scalar(at, bounds=(deltas[max(j - 1, 0)], deltas[min(j + 1, len(vals) - 1)]),
+                                       method="bounded", options={"xatol": 1e-5})
+        return min(float(res.fun), vals[j])
+
+    def threshold_ci(k, c_hat):
+        def excess(c):
+            return threshold_profile(k, c) - nll_min - crit / 2
+
+        out = []
+        for direction, bound in ((-1, gamma_c_min), (1, tops[k])):
+            inner, step, end = c_hat, 0.02, None
+            for _ in range(40):
+                c = inner + direction * step
+                last = (c - bound) * direction >= 0
+                if last:
+                    c = bound - direction * eps
+                if excess(c) > 0:
+                    end = float(optimize.brentq(excess, *sorted((inner, c)), xtol=1e-5))
+                    break
+                if last:
+                    break
+                inner, step = c, step * 1.6
+            out.append(end)
+        return tuple(out)
+
+    gc0 = float(p[0])
+    gamma_c_ci = {names[0]: threshold_ci(0, gc0), names[1]: threshold_ci(1, gc0 + shift)}
     p_no_shift = float(stats.chi2.sf(max(2 * (profile(0.0)[0] - nll_min), 0.0), 1))
     separate = _separate_log_likelihood(g, tau, cens, codes, K, gamma_c_min)
     p_same_nu = (None if separate is None
                  else float(stats.chi2.sf(max(2 * (separate + nll_min), 0.0), 2 * (K - 1))))
     n_gc = K - 1
-    gcs = [float(p[0]), float(p[0]) + shift, *map(float, p[1:n_gc])]
+    gcs = [gc0, gc0 + shift, *map(float, p[1:n_gc])]
     return ThresholdShiftFit(
-        groups=names, gamma_c=dict(zip(names, gcs, strict=True)),
+        groups=names, gamma_c=dict(zip(names, gcs, strict=True)), gamma_c_ci=gamma_c_ci,
         A={n: math.exp(p[n_gc + 1 + k]) for k, n in enumerate(names)}, nu=float(p[n_gc]),
         sigma=math.exp(p[-1]), shift=shift, shift_ci=tuple(ci), ci_level=ci_level, p_no_shift=p_no_shift,
         p_same_nu=p_same_nu, log_likelihood=-nll_min,
