@@ -80,9 +80,9 @@ def main(paths: list[str]) -> int:
     print(f"- ν and σ shared: ν = {s.nu:.2g}, σ = {s.sigma:.2g}; Γ_c {s.gamma_c[base]:.3g} "
           f"{fmt_ci(s.gamma_c_ci[base])} (base) → {s.gamma_c[changed]:.3g} {fmt_ci(s.gamma_c_ci[changed])}, "
           f"shift {s.shift:+.3g} {fmt_ci(s.shift_ci)} ({s.ci_level:.0%} profile intervals); "
-          f"A {s.A[base]:.3g} s → {s.A[changed]:.3g} s; likelihood "
-          f"ratio p of no shift {s.p_no_shift:.2g}, of a shared ν and σ against the {len(s.groups)} own "
-          f"fits {same_nu} (both asymptotic χ²)")
+          f"A {s.A[base]:.3g} {fmt_ci(s.A_ci[base])} s → {s.A[changed]:.3g} {fmt_ci(s.A_ci[changed])} s; "
+          f"likelihood ratio p of no shift {s.p_no_shift:.2g}, of a shared ν and σ against the "
+          f"{len(s.groups)} own fits {same_nu} (both asymptotic χ²)")
     for h in helpers:
         print(f"- helper {h}: Γ_c {s.gamma_c[h]:.3g}, A {s.A[h]:.3g} s (ν and σ shared)")
     return 0

@@ -27,6 +27,8 @@ def test_a_threshold_moved_down_is_measured_with_nu_shared():
     for group, true_gc in (("base", 3.2), ("halved μ", 3.0)):  # each threshold's own interval
         lo, hi = fit.gamma_c_ci[group]
         assert lo < fit.gamma_c[group] < hi and lo < true_gc < hi and hi - lo < 0.3, (group, lo, hi)
+        lo, hi = fit.A_ci[group]
+        assert lo < fit.A[group] < hi and lo < 2.5 < hi and hi / lo < 2, (group, lo, hi)
     assert fit.p_no_shift < 0.01
     assert fit.p_same_nu > 0.01
     assert fit.nu == pytest.approx(1.8, rel=0.3)

@@ -777,6 +777,20 @@ class _ShiftedPowerLaw:
         return mu, np.column_stack([d_gc, -x, self.onehot]), active
 
 
+class _FreeShiftPowerLaw:
+    """:class:`_ShiftedPowerLaw` with the shift δ a parameter: (Γ_c,0, δ, Γ_c of the helpers, ν, ln A_k)."""
+
+    def __init__(self, codes: np.ndarray, n_groups: int):
+        self.held = _ShiftedPowerLaw(codes, n_groups, 0.0)
+        self.changed = codes == 1
+
+    def mu(self, p, g):
+        self.held.shift = p[1]
+        mu, jac, active = self.held.mu(np.delete(p, 1), g)
+        # δ moves the changed sweep's threshold as Γ_c,0 does, and only that one
+        return mu, np.column_stack([jac[:, :1], jac[:, 0] * self.changed, jac[:, 1:]]), active
+
+
 @dataclass
 class ThresholdShiftFit:
     """τ = A_k (Γ_f − Γ_c,k)^(−ν) over a base sweep and a changed one (halved friction, say) — and any
@@ -787,6 +801,7 @@ class ThresholdShiftFit:
     gamma_c, A       {group: value}
     gamma_c_ci       {base, changed: (lo, hi)} profile-likelihood intervals of each one's own Γ_c
                      with ν shared (the shift free); None on a side that stays open
+    A_ci             {base, changed: (lo, hi)} the same for their time scales A, s
     shift            Γ_c,changed − Γ_c,base, maximum likelihood
     shift_ci         (lo, hi) profile-likelihood interval of the shift at ``ci_level``; None on a side
                      that stays open within the range the runs allow
@@ -803,6 +818,7 @@ class ThresholdShiftFit:
     gamma_c: dict
     gamma_c_ci: dict
     A: dict
+    A_ci: dict
     nu: float
     sigma: float
     shift: float
@@ -946,6 +962,17 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
 
     gc0 = float(p[0])
     gamma_c_ci = {names[0]: threshold_ci(0, gc0), names[1]: threshold_ci(1, gc0 + shift)}
+    # the time scales' intervals: the shift a parameter like the others, Γ_c,base searched globally
+    free = _Problem(_FreeShiftPowerLaw(codes, K), g, y, cens,
+                    [(gamma_c_min, tops[0] - eps), (shift_lo, shift_hi)]
+                    + [(gamma_c_min, tops[k] - eps) for k in helpers] + [(1e-3, 50.0)] + [(-60.0, 60.0)] * K)
+    p_free = np.insert(p, 1, shift)
+    gc_grid = tops[0] - (tops[0] - gamma_c_min) * np.geomspace(1e-3, 1.0, 10)
+    A_ci = {}
+    for k in (0, 1):
+        i = K + 1 + k
+        lo, hi = _profile_interval(free, p_free, nll_min, i, 0.3, crit, -60.0, 60.0, gc_grid)
+        A_ci[names[k]] = tuple(None if v is None else math.exp(v) for v in (lo, hi))
     p_no_shift = float(stats.chi2.sf(max(2 * (profile(0.0)[0] - nll_min), 0.0), 1))
     separate = _separate_log_likelihood(g, tau, cens, codes, K, gamma_c_min)
     p_same_nu = (None if separate is None
@@ -953,7 +980,7 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
     n_gc = K - 1
     gcs = [gc0, gc0 + shift, *map(float, p[1:n_gc])]
     return ThresholdShiftFit(
-        groups=names, gamma_c=dict(zip(names, gcs, strict=True)), gamma_c_ci=gamma_c_ci,
+        groups=names, gamma_c=dict(zip(names, gcs, strict=True)), gamma_c_ci=gamma_c_ci, A_ci=A_ci,
         A={n: math.exp(p[n_gc + 1 + k]) for k, n in enumerate(names)}, nu=float(p[n_gc]),
         sigma=math.exp(p[-1]), shift=shift, shift_ci=tuple(ci), ci_level=ci_level, p_no_shift=p_no_shift,
         p_same_nu=p_same_nu, log_likelihood=-nll_min,
