@@ -759,7 +759,7 @@ class _ShiftedPowerLaw:
     further group its own Γ_c,k; parameters (Γ_c,0, Γ_c,2 … Γ_c,K−1, ν, ln A_0 … ln A_K−1)."""
 
     def __init__(self, codes: np.ndarray, n_groups: int, shift: float):
-        self.codes, self.shift, self.K = codes, shift, n_groups
+        self.codes, self.shift = codes, shift
         # the Γ_c parameter of each group: group 1 reads group 0's (shifted)
         self.gc_param = np.array([0, 0] + list(range(1, n_groups - 1)))[codes]
         self.n_gc = n_groups - 1
