@@ -50,7 +50,7 @@ def load(store, name: str) -> tuple[dict, list[dict]]:
                    if n.startswith(RESUMED_NOTE)]
         earlier = [float(n.split(" after ")[1].split()[0]) for n in notes if n.startswith(STOPPED_NOTE)]
         parts = 1
-        if wall is not None and resumed and len(earlier) >= len(resumed):  # every part's wall is known
+        if wall is not None and earlier and len(earlier) >= len(resumed):  # every part's wall is known
             wall = sum(earlier) + (wall if run.status != "interrupted" else 0.0)
             parts = len(earlier) + (run.status != "interrupted")
         out.append({"id": run.id, "gamma_f": run.gamma_f, "realization": detail["realization"],

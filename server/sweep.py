@@ -614,6 +614,10 @@ def store_result(store: Store, result: dict, stored: dict[str, int] | None = Non
     parts = result.get("parts", {})
     store_parts(store, run_id, {part: [0, items] for part, items in parts.items()}, stored or {},
                 result["frames_path"])
+    if result.get("resumed_from_s") is not None:
+        how = RESUMED_FROM_STATE if result.get("resumed_mode") == "state" else ""
+        store.add_event(run_id, None, "note",
+                        {"text": f"{RESUMED_NOTE}{result['resumed_from_s']:.4f} s{how}"}, "sweep")
     if status == "aborted":
         covered = (progress or {}).get("t_s")
         where = f" at t = {covered:.3f} s" if covered is not None else ""
@@ -625,10 +629,6 @@ def store_result(store: Store, result: dict, stored: dict[str, int] | None = Non
             store.add_event(run_id, None, "note", {"text": f"{STOPPED_NOTE}{covered:.4f} s after {wall:.1f} "
                                                            "s of wall time"}, "sweep")
         return "interrupted"
-    if result.get("resumed_from_s") is not None:
-        how = RESUMED_FROM_STATE if result.get("resumed_mode") == "state" else ""
-        store.add_event(run_id, None, "note",
-                        {"text": f"{RESUMED_NOTE}{result['resumed_from_s']:.4f} s{how}"}, "sweep")
     values = {"status": status, "error": result["error"], "ended_at": utcnow(),
               "n_escaped": stored_escapes(store, run_id),
               "frames_path": result["frames_path"]}

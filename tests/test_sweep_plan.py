@@ -225,6 +225,32 @@ def test_a_stopped_task_is_left_interrupted_with_what_it_reached(store):
     assert sweep_summary(store, spec.sweep_name)["counts"] == {"interrupted": 1}
 
 
+def test_a_run_stopped_twice_has_its_three_parts_wall_time_in_the_report(store, docs_script):
+    from datetime import timedelta
+
+    from server.database import utcnow
+
+    spec = SweepSpec(gamma_f=(3.5,), realizations=1, lattice=6, duration_s=0.13)
+    run_id = plan_sweep(store, spec)[0].run_id
+    report = docs_script("melting_report")
+    for part, (status, resumed_from) in enumerate((("aborted", None), ("aborted", 0.05), ("completed", 0.1))):
+        if part:
+            clear_run_data(store, run_id, keep_notes=True)  # as a resume that replays the frame file
+        store.set_run(run_id, started_at=utcnow() - timedelta(seconds=100 * (part + 1)))
+        result = _result(run_id, status=status)
+        result["resumed_from_s"] = resumed_from
+        store_result(store, result)
+        store.flush()
+        (run,) = report.load(store, spec.sweep_name)[1]
+        # each part took 100 s (part + 1) of wall time; a stopped run's last part is its last note
+        assert run["parts"] == part + 1 and run["wall_s"] == pytest.approx(sum(100 * (k + 1) for k in
+                                                                               range(part + 1)), abs=5)
+    notes = [e.detail["text"] for e in store.read_events(run_id) if e.kind == "note"]
+    assert [n.split(" after ")[0].split(",")[0] for n in notes] == [
+        "stopped at t = 0.1300 s", "resumed from its checkpoint at t = 0.0500 s", "stopped at t = 0.1300 s",
+        "resumed from its checkpoint at t = 0.1000 s"]
+
+
 def test_cli_plans_and_reports_bad_flags(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("SHAKELAB_DATA_DIR", str(tmp_path))
     monkeypatch.delenv("SHAKELAB_DATABASE_URL", raising=False)
