@@ -148,6 +148,9 @@ def run(args: argparse.Namespace) -> int:
         control = SweepControl()
 
         def on_term(_signo, _frame):
+            # once: a second SIGTERM (``timeout`` passing on the one pkill also sent it, say) would cut
+            # short the stop's wait for the tasks' last checkpoints and leave their runs "running"
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
             raise KeyboardInterrupt
 
         signal.signal(signal.SIGTERM, on_term)
