@@ -1,9 +1,11 @@
-"""The bench-shape test (twin.fits.fit_time_scale: Γ_c = 3.225 and ν = 1.8 held, A free) on the run
-tables of generated melting reports — for sweeps whose store is gone (each report lists its runs).
+"""The bench-shape test (twin.fits.fit_time_scale: Γ_c = 3.225 and ν = 1.8 held, A free) and the
+calibration test (twin.fits.fit_exponent: Γ_c = 3.225 and A = 2.5 s held, ν free — issue 9 calibrates
+Γ_c and A, ν is the prediction) on the run tables of generated melting reports — for sweeps whose store
+is gone (each report lists its runs).
 
     .venv/bin/python docs/bench_shape_from_reports.py docs/melting_e096_m016.md docs/melting_m016.md
 
-Prints, per report, the free fit (95 % profile intervals) and the held one as a Markdown table row.
+Prints, per report, the free fit (95 % profile intervals) and the two held ones as a Markdown table row.
 Reports joined by "+" (a.md+b.md) are pooled into one fit: one sweep whose runs sit in two stores.
 """
 
@@ -19,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from melting_report import EXPERIMENT, fmt_ci, fmt_p_bootstrap  # noqa: E402  (puts the repo on sys.path)
 
-from twin.fits import FitError, fit_melting_time, fit_time_scale  # noqa: E402
+from twin.fits import FitError, fit_exponent, fit_melting_time, fit_time_scale  # noqa: E402
 
 # | run | Γ_f | real. | seed | lattice | preset | duration | status | τ_m (or "> bound (censored)") | …
 # A run stopped before its end shows "interrupted at t s" and, where the report counted it
@@ -50,21 +52,25 @@ def main(paths: list[str]) -> int:
     if not paths:
         print(__doc__)
         return 2
-    print("| report | runs (censored) | free fit: Γ_c, ν, A | bench's Γ_c, ν held: A, σ | "
-          f"p, asymptotic χ² | p, bootstrap of {N_BOOTSTRAP} |")
-    print("|---|---|---|---|---|---|")
+    print("| report | runs (censored) | free fit: Γ_c, ν, A | bench's Γ_c, ν held: A, σ; p χ², "
+          f"bootstrap of {N_BOOTSTRAP} | bench's Γ_c, A held: ν, σ; p χ², bootstrap of {N_BOOTSTRAP} |")
+    print("|---|---|---|---|---|")
     for p in paths:
         g, tau, cens, t_max_s = pooled_runs(p)
         try:
             fit = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu", "A"))
-            held = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,
+            shape = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,
+                                   t_max_s=t_max_s)
+            target = fit_exponent(fit, EXPERIMENT["gamma_c"], EXPERIMENT["A"], n_bootstrap=N_BOOTSTRAP,
                                   t_max_s=t_max_s)
         except FitError as exc:
-            print(f"| {p} | {g.size} ({cens.sum()}) | no fit: {exc} | | | |")
+            print(f"| {p} | {g.size} ({cens.sum()}) | no fit: {exc} | | |")
             continue
         print(f"| {p} | {g.size} ({cens.sum()}) | {fit.gamma_c:.3g} {fmt_ci(fit.ci['gamma_c'])}, "
               f"{fit.nu:.2g} {fmt_ci(fit.ci['nu'], 2)}, {fit.A:.3g} s {fmt_ci(fit.ci['A'])} | "
-              f"{held.A:.3g} s, {held.sigma:.2g} | {held.p_value:.2g} | {fmt_p_bootstrap(held)} |")
+              f"{shape.A:.3g} s, {shape.sigma:.2g}; {shape.p_value:.2g}, {fmt_p_bootstrap(shape)} | "
+              f"{target.nu:.3g} {fmt_ci(target.nu_ci, 3)}, {target.sigma:.2g}; {target.p_value:.2g}, "
+              f"{fmt_p_bootstrap(target)} |")
     return 0
 
 

@@ -6,7 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from twin.fits import FitError, fit_jmak, fit_melting_time, fit_time_scale, simulate_melting_times
+from twin.fits import (
+    FitError,
+    fit_exponent,
+    fit_jmak,
+    fit_melting_time,
+    fit_time_scale,
+    simulate_melting_times,
+)
 
 TRUE = {"A": 2.5, "gamma_c": 3.225, "nu": 1.8}
 LEVELS = np.array([3.20, 3.26, 3.28, 3.30, 3.33, 3.36, 3.40, 3.45, 3.50])
@@ -220,6 +227,42 @@ def test_bootstrap_p_rejects_a_wrong_shape_and_keeps_the_true_one():
     held = fit_time_scale(right, TRUE["gamma_c"], TRUE["nu"], n_bootstrap=29, t_max_s=220.0)
     assert held.p_bootstrap > 0.05
     assert held.p_bootstrap >= held.p_value  # with 10 runs the asymptotic χ² rejects too often
+
+
+# ------------------------------------------------------- a held Γ_c and A, ν free ------------------------
+
+
+def test_exponent_fit_at_the_true_threshold_and_time_scale_recovers_nu():
+    p_values, covered = [], 0
+    for seed in range(20):
+        g, tau, cens = runs(200 + seed, reps=4, levels=TWIN_LEVELS)
+        target = fit_exponent(fit_melting_time(g, tau, cens, compute_ci=()), TRUE["gamma_c"], TRUE["A"])
+        assert target.held == ("gamma_c", "A") and target.A == TRUE["A"]
+        assert abs(target.nu - TRUE["nu"]) < 0.3
+        lo, hi = target.nu_ci
+        assert lo < target.nu < hi
+        covered += lo < TRUE["nu"] < hi
+        p_values.append(target.p_value)
+    assert covered >= 16  # a 95 % interval: about 19 of 20
+    assert sum(p < 0.05 for p in p_values) <= 4
+    assert np.median(p_values) > 0.2
+
+
+def test_exponent_fit_rejects_a_threshold_and_time_scale_the_runs_do_not_have():
+    # the twin's kind of curve: a lower threshold, a steeper law (docs/calibration.md)
+    fit = fit_melting_time(*runs(3, reps=4, levels=TWIN_LEVELS, A=10.0, gamma_c=2.85, nu=3.8), compute_ci=())
+    target = fit_exponent(fit, TRUE["gamma_c"], TRUE["A"], n_bootstrap=29, t_max_s=220.0)
+    assert target.p_value < 0.01 and target.p_bootstrap < 0.05
+    assert target.log_likelihood < fit.log_likelihood
+    assert fit_exponent(fit, 2.85, 10.0).p_value > 0.05
+
+
+def test_exponent_fit_refuses_bad_held_values():
+    fit = fit_melting_time(*runs(5, reps=3, levels=TWIN_LEVELS), compute_ci=())
+    with pytest.raises(FitError, match=r"at or below the held Γ_c = 3.35"):
+        fit_exponent(fit, 3.35, 2.5)
+    with pytest.raises(FitError, match=r"A=0: the held time scale must be > 0 s"):
+        fit_exponent(fit, 3.225, 0)
 
 
 def test_synthetic_runs_are_censored_each_at_its_own_horizon():

@@ -8,6 +8,7 @@ Usage::
     pooled = fit_common_threshold(gamma_f, tau_s, censored, group)   # shared Γ_c, ν; A per group
     shift = fit_threshold_shift(gamma_f, tau_s, censored, group)  # Γ_c moved, ν shared
     bench = fit_time_scale(fit, gamma_c=3.225, nu=1.8)   # that shape, A free: bench.A, bench.p_value
+    target = fit_exponent(fit, gamma_c=3.225, A=2.5)     # that Γ_c and A, ν free: target.nu, .nu_ci
     jmak = fit_jmak(t_s, phi_s, gamma_free=False)        # k (1/s), t0 (s), gamma
 
 **Melting time.** τ = A (Γ_f − Γ_c)^(−ν) is the *median* melting time at Γ_f; runs scatter around
@@ -50,6 +51,7 @@ __all__ = [
     "MeltingTimeFit",
     "ThresholdShiftFit",
     "fit_common_threshold",
+    "fit_exponent",
     "fit_jmak",
     "fit_melting_time",
     "fit_threshold_shift",
@@ -560,17 +562,22 @@ def fit_melting_time(
 
 @dataclass
 class FixedShapeFit:
-    """τ = A (Γ_f − Γ_c)^(−ν) with Γ_c and ν held (e.g. at the bench's) and only A (s) and σ fitted.
+    """τ = A (Γ_f − Γ_c)^(−ν) with Γ_c and one of ν, A held (e.g. at the bench's), the rest and σ fitted.
 
-    p_value      likelihood-ratio test of the held (Γ_c, ν) against the free fit, asymptotic χ² with 2
-                 degrees of freedom: small means the runs' τ_m(Γ_f) does not have that shape at any time
-                 scale. With few runs it is too small (the 10 runs of docs/melting_kt0004_e098_m016.md:
-                 0.012 against a bootstrap p of 0.05); use p_bootstrap there
+    held         the names of the held parameters: ("gamma_c", "nu") or ("gamma_c", "A")
+    gamma_c, nu, A, sigma   the law (A in s): the held values and the fitted ones
+    nu_ci        with ν fitted (:func:`fit_exponent`): its profile-likelihood interval at ``ci_level``
+                 under the held Γ_c and A, None on a side that does not close; else None
+    p_value      likelihood-ratio test of the held values against the free fit, asymptotic χ² with 2
+                 degrees of freedom: small means the runs' τ_m(Γ_f) cannot have them. With few runs it
+                 is too small (the 10 runs of docs/melting_kt0004_e098_m016.md: 0.012 against a
+                 bootstrap p of 0.05); use p_bootstrap there
     p_bootstrap  the same test calibrated by a parametric bootstrap (runs drawn from the held law with
-                 the fitted A and σ, censored at t_max_s), or None when not asked for
+                 the fitted parameters, censored at t_max_s), or None when not asked for
     n_bootstrap  bootstrap data sets that could be fitted (those with too few melted runs are left out)
     """
 
+    held: tuple[str, ...]
     gamma_c: float
     nu: float
     A: float
@@ -579,25 +586,62 @@ class FixedShapeFit:
     p_value: float
     p_bootstrap: float | None = None
     n_bootstrap: int = 0
+    nu_ci: tuple | None = None
+    ci_level: float = 0.95
 
 
-def _held_shape(g, tau, cens, gamma_c, nu):
-    """(NLL, ln A, ln σ) of the runs with Γ_c and ν held; FitError if a run melted at Γ_f ≤ Γ_c."""
+def _held_law(g, tau, cens, gamma_c, *, nu=None, ln_a=None):
+    """(problem, NLL, parameters (Γ_c, ν, ln A, ln σ)) of the runs with Γ_c and one of ν, ln A held;
+    FitError if a run melted at Γ_f ≤ Γ_c."""
     below = g[~cens & (g <= gamma_c)]
     if below.size:
         raise FitError(f"runs melted at Γ_f = {', '.join(f'{v:g}' for v in np.unique(below))}, at or below "
                        f"the held Γ_c = {gamma_c:g}: that law cannot describe them at any A")
     y = np.log(tau)
-    prob = _Problem(_PowerLaw, g, y, cens, [(gamma_c, gamma_c), (nu, nu), (-60.0, 60.0)])
-    resid = y[~cens] + nu * np.log(g[~cens] - gamma_c)
-    start = np.array([gamma_c, nu, resid.mean(), math.log(max(resid.std(), 0.05))])
-    nll, p = prob.minimise(start, fixed={0: gamma_c, 1: nu})
-    return nll, p[2], p[3]
+    melted = ~cens
+    x = np.log(g[melted] - gamma_c)
+    if nu is not None:
+        resid = y[melted] + nu * x
+        bounds, start = [(nu, nu), (-60.0, 60.0)], [nu, resid.mean()]
+    else:
+        # least squares through ln A: y − ln A = −ν x
+        nu0 = -np.dot(x, y[melted] - ln_a) / max(np.dot(x, x), 1e-12) if x.size else 1.0
+        nu0 = float(np.clip(nu0, 0.05, 50.0))
+        resid = y[melted] - ln_a + nu0 * x
+        bounds, start = [(1e-3, 50.0), (ln_a, ln_a)], [nu0, ln_a]
+    prob = _Problem(_PowerLaw, g, y, cens, [(gamma_c, gamma_c)] + bounds)
+    s0 = math.log(max(resid.std(), 0.05)) if resid.size > 1 else math.log(0.3)
+    fixed = {0: gamma_c, 1: nu} if nu is not None else {0: gamma_c, 2: ln_a}
+    nll, p = prob.minimise(np.array([gamma_c, *start, s0]), fixed=fixed)
+    return prob, nll, p
+
+
+def _bootstrap_p(fit: MeltingTimeFit, held: FixedShapeFit, stat: float, refit, n_bootstrap: int,
+                 t_max_s, seed: int) -> None:
+    """Fill ``held.p_bootstrap``: data sets drawn from the held law, each refitted free and by ``refit``
+    (g, tau, cens) → held NLL, and their likelihood-ratio statistics compared with ``stat``."""
+    g, tau, cens = fit.gamma_f, fit.tau_s, fit.censored
+    if t_max_s is None:
+        t_max_s = float(tau[cens].max()) if cens.any() else math.inf
+    rng = np.random.default_rng(seed)
+    stats_b = []
+    for _ in range(n_bootstrap):
+        gb, taub, censb = simulate_melting_times(rng, g, held.A, held.gamma_c, held.nu, held.sigma, t_max_s)
+        try:
+            free_b = fit_melting_time(gb, taub, censb, compute_ci=())
+            nll_b = refit(gb, taub, censb)
+        except FitError:
+            continue
+        stats_b.append(2.0 * (nll_b + free_b.log_likelihood))
+    held.n_bootstrap = len(stats_b)
+    if stats_b:
+        held.p_bootstrap = (1 + sum(b >= stat for b in stats_b)) / (1 + len(stats_b))
 
 
 def fit_time_scale(fit: MeltingTimeFit, gamma_c: float, nu: float, *, n_bootstrap: int = 0,
                    t_max_s=None, seed: int = 0) -> FixedShapeFit:
-    """Refit ``fit``'s runs with Γ_c and ν held at the given values; see :class:`FixedShapeFit`.
+    """Refit ``fit``'s runs with Γ_c and ν held at the given values, A and σ free: is the runs' curve
+    that shape at some time scale? See :class:`FixedShapeFit`.
 
     n_bootstrap  bootstrap data sets for ``p_bootstrap`` (0: none; each costs one free fit, ~0.3 s)
     t_max_s      the runs' duration, s, where the bootstrap censors: one for all, or (n,) one per run
@@ -608,27 +652,39 @@ def fit_time_scale(fit: MeltingTimeFit, gamma_c: float, nu: float, *, n_bootstra
     """
     if not nu > 0:
         raise FitError(f"nu={nu!r}: the held exponent must be > 0")
-    g, tau, cens = fit.gamma_f, fit.tau_s, fit.censored
-    nll, ln_a, ln_s = _held_shape(g, tau, cens, gamma_c, nu)
+    _, nll, p = _held_law(fit.gamma_f, fit.tau_s, fit.censored, gamma_c, nu=nu)
     stat = max(2.0 * (nll + fit.log_likelihood), 0.0)
-    held = FixedShapeFit(gamma_c=float(gamma_c), nu=float(nu), A=math.exp(ln_a), sigma=math.exp(ln_s),
-                         log_likelihood=-nll, p_value=float(stats.chi2.sf(stat, 2)))
+    held = FixedShapeFit(held=("gamma_c", "nu"), gamma_c=float(gamma_c), nu=float(nu), A=math.exp(p[2]),
+                         sigma=math.exp(p[3]), log_likelihood=-nll, p_value=float(stats.chi2.sf(stat, 2)))
     if n_bootstrap > 0:
-        if t_max_s is None:
-            t_max_s = float(tau[cens].max()) if cens.any() else math.inf
-        rng = np.random.default_rng(seed)
-        stats_b = []
-        for _ in range(n_bootstrap):
-            gb, taub, censb = simulate_melting_times(rng, g, held.A, gamma_c, nu, held.sigma, t_max_s)
-            try:
-                free_b = fit_melting_time(gb, taub, censb, compute_ci=())
-                nll_b = _held_shape(gb, taub, censb, gamma_c, nu)[0]
-            except FitError:
-                continue
-            stats_b.append(2.0 * (nll_b + free_b.log_likelihood))
-        held.n_bootstrap = len(stats_b)
-        if stats_b:
-            held.p_bootstrap = (1 + sum(b >= stat for b in stats_b)) / (1 + len(stats_b))
+        _bootstrap_p(fit, held, stat, lambda gb, tb, cb: _held_law(gb, tb, cb, gamma_c, nu=nu)[1],
+                     n_bootstrap, t_max_s, seed)
+    return held
+
+
+def fit_exponent(fit: MeltingTimeFit, gamma_c: float, A: float, *, ci_level: float = 0.95,
+                 n_bootstrap: int = 0, t_max_s=None, seed: int = 0) -> FixedShapeFit:
+    """Refit ``fit``'s runs with Γ_c and A (s) held, ν and σ free: can the runs have the bench's
+    threshold and time scale, and which exponent do they predict then? (Issue 9 calibrates Γ_c and A;
+    ν is the prediction.) ``nu_ci`` is ν's profile interval under the held values; ``n_bootstrap``,
+    ``t_max_s`` and ``seed`` as in :func:`fit_time_scale`. See :class:`FixedShapeFit`.
+
+    Raises FitError when a run melted at a Γ_f ≤ gamma_c or A is not > 0.
+    """
+    if not A > 0:
+        raise FitError(f"A={A!r}: the held time scale must be > 0 s")
+    _check_ci_level(ci_level)
+    ln_a = math.log(A)
+    prob, nll, p = _held_law(fit.gamma_f, fit.tau_s, fit.censored, gamma_c, ln_a=ln_a)
+    stat = max(2.0 * (nll + fit.log_likelihood), 0.0)
+    crit = float(stats.chi2.ppf(ci_level, 1))
+    nu_ci = _profile_interval(prob, p, nll, 1, 0.1 * max(p[1], 0.1), crit, *prob.bounds[1])
+    held = FixedShapeFit(held=("gamma_c", "A"), gamma_c=float(gamma_c), nu=float(p[1]), A=float(A),
+                         sigma=math.exp(p[3]), log_likelihood=-nll, p_value=float(stats.chi2.sf(stat, 2)),
+                         nu_ci=nu_ci, ci_level=ci_level)
+    if n_bootstrap > 0:
+        _bootstrap_p(fit, held, stat, lambda gb, tb, cb: _held_law(gb, tb, cb, gamma_c, ln_a=ln_a)[1],
+                     n_bootstrap, t_max_s, seed)
     return held
 
 
