@@ -290,6 +290,26 @@ def bench_shape_line(fit, t_max_s, n_bootstrap: int = 199) -> list[str]:
             "have the bench's shape at any time scale)"]
 
 
+
+def calibration_line(fit, t_max_s, n_bootstrap: int = 199) -> list[str]:
+    """τ_m with the bench's Γ_c and A held and ν fitted: issue 9's calibration target (Γ_c and A
+    matched, ν the prediction). t_max_s as in :func:`bench_shape_line`."""
+    from twin.fits import FitError, fit_exponent
+
+    if fit is None:
+        return []
+    e = EXPERIMENT
+    head = f"- τ_m with the bench's Γ_c = {e['gamma_c']} and A = {e['A']} s held, ν free"
+    try:
+        target = fit_exponent(fit, e["gamma_c"], e["A"], n_bootstrap=n_bootstrap, t_max_s=t_max_s)
+    except FitError as exc:
+        return [f"{head}: **impossible** — {exc}"]
+    boot = ("" if target.p_bootstrap is None else
+            f", {fmt_p_bootstrap(target)} by a parametric bootstrap of {target.n_bootstrap} data sets")
+    return [f"{head}: ν = {target.nu:.3g} {fmt_ci(target.nu_ci)} (experiment: {e['nu']}), σ = "
+            f"{target.sigma:.2g}; likelihood ratio against the free fit p = {target.p_value:.2g} "
+            f"(asymptotic χ²){boot} (small: the runs cannot have the bench's threshold and time scale)"]
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sweep", required=True, nargs="+",
@@ -427,7 +447,9 @@ def main(argv=None) -> int:
               + (f"; the {n_stopped} run(s) stopped before the end count as censored where they stopped "
                  "(`--count-stopped`)" if n_stopped else "") + ":", ""]
     lines += fit_lines(fits[None], errs[None], "τ_m", EXPERIMENT)
-    lines += bench_shape_line(fits[None], melting_points(runs, None, horizons=True)[3])
+    horizons = melting_points(runs, None, horizons=True)[3]
+    lines += bench_shape_line(fits[None], horizons)
+    lines += calibration_line(fits[None], horizons)
     for k in range(1, 7):
         ref = EXPERIMENT_NC.get(k)
         lines += fit_lines(fits[k], errs[k], f"τ_{{N_c={k}}}",

@@ -275,3 +275,17 @@ def test_synthetic_runs_are_censored_each_at_its_own_horizon():
     assert 0.9 < early and 0.4 < full < 0.7, (early, full)
     with pytest.raises(ValueError):
         simulate_melting_times(np.random.default_rng(1), g, 2.5, 3.225, 1.8, 0.8, horizon[:3])
+
+
+def test_report_states_the_calibration_target_or_why_it_cannot_hold(docs_script):
+    report = docs_script("melting_report")
+    fit = fit_melting_time(*runs(13, reps=4, levels=TWIN_LEVELS), compute_ci=())
+    (line,) = report.calibration_line(fit, 220.0, n_bootstrap=9)
+    nu = float(line.split("ν = ")[1].split()[0])
+    assert abs(nu - TRUE["nu"]) < 0.3 and "by a parametric bootstrap of" in line
+    # a twin whose threshold lies lower melts at 3.2, where the bench's law never melts
+    low = fit_melting_time(*runs(13, reps=4, levels=np.array([3.2, 3.45, 3.6, 3.9]), gamma_c=2.9, nu=3.0),
+                           compute_ci=())
+    (line,) = report.calibration_line(low, 220.0, n_bootstrap=0)
+    assert "**impossible**" in line and "Γ_f = 3.2, at or below the held Γ_c = 3.225" in line
+    assert report.calibration_line(None, 220.0) == []
