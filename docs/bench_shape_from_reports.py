@@ -28,24 +28,26 @@ from twin.fits import FitError, fit_exponent, fit_melting_time, fit_time_scale  
 # (--count-stopped), its bound.
 ROW = re.compile(r"^\| \d+ \| ([\d.]+) \| \d+ \| \d+ \| \d+ \| \w+ \| ([\d.]+)[^|]* \| "
                  r"(?:completed|interrupted at [\d.]+ s) \| (> )?([\d.]+)")
-N_BOOTSTRAP = 99
+N_BOOTSTRAP = 199
 
 
 def report_runs(path: Path):
-    """(Γ_f, τ_m or its lower bound in s, censored, the longest run duration in s) of the runs in a
-    report's run table that count: the completed ones and those stopped and counted as censored."""
+    """(Γ_f, τ_m or its lower bound in s, censored, horizon in s) of the runs in a report's run table
+    that count: the completed ones and those stopped and counted as censored. The horizon is where the
+    bootstrap censors a run: a censored run at its bound, a melted one at its duration."""
     rows = [m for m in map(ROW.match, path.read_text().splitlines()) if m]
     if not rows:
         raise ValueError(f"{path}: no completed (or counted stopped) runs in a melting_report.py run table")
-    return (np.array([float(m[1]) for m in rows]), np.array([float(m[4]) for m in rows]),
-            np.array([m[3] is not None for m in rows]), max(float(m[2]) for m in rows))
+    tau = np.array([float(m[4]) for m in rows])
+    cens = np.array([m[3] is not None for m in rows])
+    return (np.array([float(m[1]) for m in rows]), tau, cens,
+            np.where(cens, tau, [float(m[2]) for m in rows]))
 
 
 def pooled_runs(arg: str):
     """report_runs of the reports in ``arg`` ("a.md" or "a.md+b.md"), concatenated."""
     parts = [report_runs(Path(p)) for p in arg.split("+")]
-    g, tau, cens = (np.concatenate(c) for c in zip(*(r[:3] for r in parts), strict=True))
-    return g, tau, cens, max(r[3] for r in parts)
+    return tuple(np.concatenate(c) for c in zip(*parts, strict=True))
 
 
 def main(paths: list[str]) -> int:
@@ -56,13 +58,13 @@ def main(paths: list[str]) -> int:
           f"bootstrap of {N_BOOTSTRAP} | bench's Γ_c, A held: ν, σ; p χ², bootstrap of {N_BOOTSTRAP} |")
     print("|---|---|---|---|---|")
     for p in paths:
-        g, tau, cens, t_max_s = pooled_runs(p)
+        g, tau, cens, horizon_s = pooled_runs(p)
         try:
             fit = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu", "A"))
             shape = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,
-                                   t_max_s=t_max_s)
+                                   t_max_s=horizon_s)
             target = fit_exponent(fit, EXPERIMENT["gamma_c"], EXPERIMENT["A"], n_bootstrap=N_BOOTSTRAP,
-                                  t_max_s=t_max_s)
+                                  t_max_s=horizon_s)
         except FitError as exc:
             print(f"| {p} | {g.size} ({cens.sum()}) | no fit: {exc} | | |")
             continue
