@@ -290,7 +290,6 @@ def bench_shape_line(fit, t_max_s, n_bootstrap: int = 199) -> list[str]:
             "have the bench's shape at any time scale)"]
 
 
-
 def calibration_line(fit, t_max_s, n_bootstrap: int = 199) -> list[str]:
     """τ_m with the bench's Γ_c and A held and ν fitted: issue 9's calibration target (Γ_c and A
     matched, ν the prediction). t_max_s as in :func:`bench_shape_line`."""
