@@ -270,44 +270,38 @@ def fmt_p_bootstrap(held) -> str:
     return f"≤ {floor:.2g}" if held.p_bootstrap <= floor * (1 + 1e-9) else f"{held.p_bootstrap:.2g}"
 
 
-def bench_shape_line(fit, t_max_s, n_bootstrap: int = 199) -> list[str]:
-    """τ_m with the bench's Γ_c and ν held and only A fitted: is the twin's curve the bench's, rescaled?
+def bench_held_lines(fit, t_max_s, n_bootstrap: int = 199) -> list[str]:
+    """τ_m refitted with two of the bench's parameters held: Γ_c and ν (A fitted: is the twin's curve
+    the bench's, rescaled?) and Γ_c and A (ν fitted: issue 9's calibration target, ν the prediction).
     t_max_s: (n,) where each fitted run stopped being watched, s — where the bootstrap censors it."""
-    from twin.fits import FitError, fit_time_scale
+    from twin.fits import FitError, fit_exponent, fit_time_scale
 
     if fit is None:
         return []
     e = EXPERIMENT
-    head = f"- τ_m with the bench's Γ_c = {e['gamma_c']} and ν = {e['nu']} held, A free"
-    try:
-        held = fit_time_scale(fit, e["gamma_c"], e["nu"], n_bootstrap=n_bootstrap, t_max_s=t_max_s)
-    except FitError as exc:
-        return [f"{head}: **impossible** — {exc}"]
-    boot = ("" if held.p_bootstrap is None else
-            f", {fmt_p_bootstrap(held)} by a parametric bootstrap of {held.n_bootstrap} data sets")
-    return [f"{head}: A = {held.A:.3g} s (experiment: {e['A']}), σ = {held.sigma:.2g}; likelihood ratio "
-            f"against the free fit p = {held.p_value:.2g} (asymptotic χ²){boot} (small: the runs do not "
-            "have the bench's shape at any time scale)"]
+    tests = (
+        (f"- τ_m with the bench's Γ_c = {e['gamma_c']} and ν = {e['nu']} held, A free",
+         lambda: fit_time_scale(fit, e["gamma_c"], e["nu"], n_bootstrap=n_bootstrap, t_max_s=t_max_s),
+         lambda h: f"A = {h.A:.3g} s (experiment: {e['A']})",
+         "the runs do not have the bench's shape at any time scale"),
+        (f"- τ_m with the bench's Γ_c = {e['gamma_c']} and A = {e['A']} s held, ν free",
+         lambda: fit_exponent(fit, e["gamma_c"], e["A"], n_bootstrap=n_bootstrap, t_max_s=t_max_s),
+         lambda h: f"ν = {h.nu:.3g} {fmt_ci(h.nu_ci)} (experiment: {e['nu']})",
+         "the runs cannot have the bench's threshold and time scale"),
+    )
+    lines = []
+    for head, refit, fitted, small in tests:
+        try:
+            held = refit()
+        except FitError as exc:
+            lines.append(f"{head}: **impossible** — {exc}")
+            continue
+        boot = ("" if held.p_bootstrap is None else
+                f", {fmt_p_bootstrap(held)} by a parametric bootstrap of {held.n_bootstrap} data sets")
+        lines.append(f"{head}: {fitted(held)}, σ = {held.sigma:.2g}; likelihood ratio against the free fit "
+                     f"p = {held.p_value:.2g} (asymptotic χ²){boot} (small: {small})")
+    return lines
 
-
-def calibration_line(fit, t_max_s, n_bootstrap: int = 199) -> list[str]:
-    """τ_m with the bench's Γ_c and A held and ν fitted: issue 9's calibration target (Γ_c and A
-    matched, ν the prediction). t_max_s as in :func:`bench_shape_line`."""
-    from twin.fits import FitError, fit_exponent
-
-    if fit is None:
-        return []
-    e = EXPERIMENT
-    head = f"- τ_m with the bench's Γ_c = {e['gamma_c']} and A = {e['A']} s held, ν free"
-    try:
-        target = fit_exponent(fit, e["gamma_c"], e["A"], n_bootstrap=n_bootstrap, t_max_s=t_max_s)
-    except FitError as exc:
-        return [f"{head}: **impossible** — {exc}"]
-    boot = ("" if target.p_bootstrap is None else
-            f", {fmt_p_bootstrap(target)} by a parametric bootstrap of {target.n_bootstrap} data sets")
-    return [f"{head}: ν = {target.nu:.3g} {fmt_ci(target.nu_ci)} (experiment: {e['nu']}), σ = "
-            f"{target.sigma:.2g}; likelihood ratio against the free fit p = {target.p_value:.2g} "
-            f"(asymptotic χ²){boot} (small: the runs cannot have the bench's threshold and time scale)"]
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -446,9 +440,7 @@ def main(argv=None) -> int:
               + (f"; the {n_stopped} run(s) stopped before the end count as censored where they stopped "
                  "(`--count-stopped`)" if n_stopped else "") + ":", ""]
     lines += fit_lines(fits[None], errs[None], "τ_m", EXPERIMENT)
-    horizons = melting_points(runs, None, horizons=True)[3]
-    lines += bench_shape_line(fits[None], horizons)
-    lines += calibration_line(fits[None], horizons)
+    lines += bench_held_lines(fits[None], melting_points(runs, None, horizons=True)[3])
     for k in range(1, 7):
         ref = EXPERIMENT_NC.get(k)
         lines += fit_lines(fits[k], errs[k], f"τ_{{N_c={k}}}",

@@ -277,15 +277,19 @@ def test_synthetic_runs_are_censored_each_at_its_own_horizon():
         simulate_melting_times(np.random.default_rng(1), g, 2.5, 3.225, 1.8, 0.8, horizon[:3])
 
 
-def test_report_states_the_calibration_target_or_why_it_cannot_hold(docs_script):
+def test_report_states_both_held_tests_or_why_they_cannot_hold(docs_script):
     report = docs_script("melting_report")
     fit = fit_melting_time(*runs(13, reps=4, levels=TWIN_LEVELS), compute_ci=())
-    (line,) = report.calibration_line(fit, 220.0, n_bootstrap=9)
-    nu = float(line.split("ν = ")[1].split()[0])
-    assert abs(nu - TRUE["nu"]) < 0.3 and "by a parametric bootstrap of" in line
+    shape, target = report.bench_held_lines(fit, 220.0, n_bootstrap=9)
+    assert shape.startswith("- τ_m with the bench's Γ_c = 3.225 and ν = 1.8 held, A free: A = ")
+    assert abs(float(shape.split("A = ")[1].split()[0]) - TRUE["A"]) < 1.0
+    nu = float(target.split("ν free: ν = ")[1].split()[0])
+    assert abs(nu - TRUE["nu"]) < 0.3 and "by a parametric bootstrap of" in target
     # a twin whose threshold lies lower melts at 3.2, where the bench's law never melts
     low = fit_melting_time(*runs(13, reps=4, levels=np.array([3.2, 3.45, 3.6, 3.9]), gamma_c=2.9, nu=3.0),
                            compute_ci=())
-    (line,) = report.calibration_line(low, 220.0, n_bootstrap=0)
-    assert "**impossible**" in line and "Γ_f = 3.2, at or below the held Γ_c = 3.225" in line
-    assert report.calibration_line(None, 220.0) == []
+    lines = report.bench_held_lines(low, 220.0, n_bootstrap=0)
+    assert len(lines) == 2
+    for line in lines:
+        assert "**impossible**" in line and "Γ_f = 3.2, at or below the held Γ_c = 3.225" in line
+    assert report.bench_held_lines(None, 220.0) == []
