@@ -605,12 +605,13 @@ def _held_law(g, tau, cens, gamma_c, *, nu=None, ln_a=None):
         bounds, start = [(nu, nu), (-60.0, 60.0)], [nu, resid.mean()]
     else:
         # least squares through ln A: y − ln A = −ν x
-        nu0 = -np.dot(x, y[melted] - ln_a) / max(np.dot(x, x), 1e-12) if x.size else 1.0
-        nu0 = float(np.clip(nu0, 0.05, 50.0))
+        nu0 = float(np.clip(-np.dot(x, y[melted] - ln_a) / max(np.dot(x, x), 1e-12), 0.05, 50.0))
         resid = y[melted] - ln_a + nu0 * x
         bounds, start = [(1e-3, 50.0), (ln_a, ln_a)], [nu0, ln_a]
+    # the held parameters also get bounds of zero width, so that a profile over the free one
+    # (_profile_interval fixes only that one) keeps them held
     prob = _Problem(_PowerLaw, g, y, cens, [(gamma_c, gamma_c)] + bounds)
-    s0 = math.log(max(resid.std(), 0.05)) if resid.size > 1 else math.log(0.3)
+    s0 = math.log(max(resid.std(), 0.05))
     fixed = {0: gamma_c, 1: nu} if nu is not None else {0: gamma_c, 2: ln_a}
     nll, p = prob.minimise(np.array([gamma_c, *start, s0]), fixed=fixed)
     return prob, nll, p
