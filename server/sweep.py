@@ -34,7 +34,9 @@ it (:func:`server.twin_worker.resume_point`, mode ``state``), keeping what it ha
 checkpoint's last frame (anything later, from a task killed outright, is trimmed first) and writing no
 frames after it. :func:`carry_sweep` (``shakelab sweep --carry NAME --to DIR``) makes that copy. A
 checkpoint written before the observers' state was saved with it cannot continue without its frame
-file: its run is marked ``failed`` with a message, keeping its data.
+file: its run is marked ``failed`` with a message, keeping its data. When copies of one sweep go on in
+several stores (one run each, side by side), ``only`` (``--runs``) names the runs each continues; the
+others it leaves as they are.
 
 **Tasks.** A task runs :func:`server.twin_worker.run_twin` (the same code as a service twin run) with
 numba limited to ``threads`` threads (default 1: one worker per core, one thread each). Frame files and
@@ -60,6 +62,7 @@ import os
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -655,6 +658,8 @@ class SweepOutcome:
     resumed: list[int] = field(default_factory=list)
     busy: list[int] = field(default_factory=list)
     """Runs another process (a second start of the same sweep) is running now: left to it."""
+    left: list[int] = field(default_factory=list)
+    """Runs outside ``only``: not touched."""
     finished: dict[int, str] = field(default_factory=dict)
     wall_s: float = 0.0
 
@@ -712,23 +717,30 @@ def close_client(client) -> None:
 
 def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool = True,
               control: SweepControl | None = None, retry_failed: bool = False,
-              on_result=None) -> SweepOutcome:
+              on_result=None, only: Collection[int] | None = None) -> SweepOutcome:
     """Plan ``spec`` (creating missing runs), then run every run not done yet on ``client``.
 
     progress       show a tqdm bar over the sweep's simulated seconds
     control        a SweepControl to stop the sweep from another thread
     retry_failed   rerun ``failed`` runs too (by default they are skipped, like completed ones)
     on_result      callback(run_id, status) after each run is stored
+    only           run ids of the sweep to run; the others are left as they are (``left``), e.g. for
+                   another store or machine that holds their checkpoints
     """
 
     t0 = time.perf_counter()
     name = spec.sweep_name
     planned = plan_sweep(store, spec)
+    if only is not None:
+        check_run_ids(name, planned, only)
     skip = ("completed",) if retry_failed else SKIPPED_STATUSES
     outcome = SweepOutcome(name=name, planned=len(planned))
     todo = []
     locks = []
     for run in planned:
+        if only is not None and run.run_id not in only:
+            outcome.left.append(run.run_id)
+            continue
         if run.status in skip:
             outcome.skipped.append(run.run_id)
             continue
@@ -762,6 +774,15 @@ def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool
             os.close(fd)  # releases the claim
     outcome.wall_s = time.perf_counter() - t0
     return outcome
+
+
+def check_run_ids(name: str, planned: list[PlannedRun], only: Collection[int]) -> None:
+    """Refuse run ids that are not runs of sweep ``name`` (its ``planned`` runs), naming those that are."""
+    unknown = sorted(set(only) - {r.run_id for r in planned})
+    if unknown or not only:
+        runs = "; ".join(f"{r.run_id}: Γ_f {r.gamma_f:g} r{r.realization} {r.status}" for r in planned)
+        what = f"run ids {unknown} are not" if unknown else "no run ids given: name at least one of"
+        raise SweepError(f"{what} runs of sweep {name!r}; its runs: {runs}")
 
 
 def _claim(data_dir, name: str, run_id: int) -> int | None:
@@ -990,6 +1011,7 @@ __all__ = [
     "SweepError",
     "SweepOutcome",
     "SweepSpec",
+    "check_run_ids",
     "clear_run_data",
     "close_client",
     "parse_gamma_f",

@@ -336,6 +336,42 @@ def test_a_run_held_by_another_start_is_left_to_it(store, tmp_path):
     os.close(again)
 
 
+def test_runs_outside_only_are_left_as_they_are(store, tmp_path):
+    """A carried sweep continued in two stores: each start runs its own runs and leaves the others'."""
+    spec = SweepSpec(gamma_f=(3.5, 4.0, 4.5), realizations=1, lattice=6, duration_s=0.13)
+    done, theirs, mine = plan_sweep(store, spec)
+    store_result(store, _result(done.run_id))
+    store_result(store, _result(theirs.run_id, status="aborted"))
+    store_result(store, _result(mine.run_id))
+    outcome = run_sweep(store, spec, tmp_path, client=None, progress=False, only=(done.run_id, mine.run_id))
+    assert outcome.left == [theirs.run_id] and outcome.skipped == [done.run_id, mine.run_id]
+    assert outcome.finished == {} and outcome.busy == []
+    kept = store.get_run(theirs.run_id)
+    assert kept.status == "interrupted" and store.count_samples(theirs.run_id, "phi_s") == 5
+    with pytest.raises(SweepError, match=rf"run ids \[99\] are not runs of sweep .*{theirs.run_id}: Γ_f 4 r0 "
+                                         "interrupted"):
+        run_sweep(store, spec, tmp_path, client=None, progress=False, only=(mine.run_id, 99))
+    with pytest.raises(SweepError, match="no run ids given"):
+        run_sweep(store, spec, tmp_path, client=None, progress=False, only=())
+
+
+def test_cli_lists_each_run_and_refuses_bad_run_ids(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("SHAKELAB_DATA_DIR", str(tmp_path))
+    monkeypatch.delenv("SHAKELAB_DATABASE_URL", raising=False)
+    assert main(["sweep", "--gamma-f", "3.5,4.0", "--realizations", "1", "--lattice", "6", "--duration", "1",
+                 "--name", "two", "--plan-only"]) == 0
+    first, second = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["run_ids"]
+    assert main(["sweep", "--list"]) == 0
+    out = capsys.readouterr().out
+    assert f"  run {first}: Γ_f 3.5, realization 0, queued" in out
+    assert f"  run {second}: Γ_f 4, realization 0, queued" in out
+    with pytest.raises(SystemExit):
+        main(["sweep", "--resume", "two", "--runs", "3,x"])
+    assert "give run ids separated by commas" in capsys.readouterr().err
+    assert main(["sweep", "--resume", "two", "--runs", f"{second + 5}"]) == 2
+    assert f"are not runs of sweep 'two'; its runs: {first}: Γ_f 3.5 r0 queued" in capsys.readouterr().err
+
+
 def test_material_overrides_name_what_is_wrong_and_what_is_allowed():
     from server.commands.sweep import parse_materials
 

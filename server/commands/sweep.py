@@ -2,6 +2,7 @@
 
     shakelab sweep --gamma-f 3.3:4.5:0.15 --realizations 5 --lattice 16 --preset standard --duration 220
     shakelab sweep --resume sweep-1a2b3c4d5e          # continue a stopped sweep
+    shakelab sweep --resume sweep-1a2b3c4d5e --runs 3,4   # only these runs (--list shows the ids)
     shakelab sweep --list
     shakelab sweep --carry sweep-1a2b3c4d5e --to carried/   # to continue it on another machine
 
@@ -59,9 +60,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--scheduler", help="an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--retry-failed", action="store_true", help="rerun failed runs too")
+    p.add_argument("--runs", metavar="ID,ID", type=parse_run_ids,
+                   help="run only these run ids of the sweep (see --list); the others are left as they "
+                        "are, e.g. to another store that continues them")
     p.add_argument("--plan-only", action="store_true", help="create the sweep's runs and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def parse_run_ids(text: str) -> tuple[int, ...]:
+    """``--runs 3,4`` as run ids."""
+    try:
+        ids = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give run ids separated by commas, e.g. 3,4") from None
+    if any(i < 1 for i in ids):
+        raise argparse.ArgumentTypeError(f"{text!r}: run ids are positive integers")
+    return ids
 
 
 def parse_materials(items: list[str], exclude: tuple[str, ...] = ()) -> dict:
@@ -93,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
         SweepControl,
         SweepError,
         SweepSpec,
+        check_run_ids,
         close_client,
         parse_gamma_f,
         plan_sweep,
@@ -120,6 +136,11 @@ def run(args: argparse.Namespace) -> int:
                 counts = ", ".join(f"{k} {v}" for k, v in sorted(s["counts"].items()))
                 print(f"{name}: lattice {s['spec']['lattice']}, duration {s['spec']['duration_s']} s, "
                       f"preset {s['spec']['preset']}; {counts}")
+                for r in s["runs"]:
+                    reached = (r["progress"] or {}).get("t_s")
+                    at = f" at {reached:.2f} s" if reached is not None and r["status"] != "completed" else ""
+                    print(f"  run {r['run_id']}: Γ_f {r['gamma_f']:g}, realization {r['realization']}, "
+                          f"{r['status']}{at}")
             return 0
         if args.carry or args.to:
             return _carry(store, args, settings.data_dir)
@@ -141,6 +162,8 @@ def run(args: argparse.Namespace) -> int:
                 runs = plan_sweep(store, spec)
                 print(json.dumps({"name": spec.sweep_name, "run_ids": [r.run_id for r in runs]}))
                 return 0
+            if args.runs is not None:
+                check_run_ids(spec.sweep_name, plan_sweep(store, spec), args.runs)
             client = sweep_client(args.scheduler, args.workers)
         except (SweepError, ValueError) as exc:
             print(f"shakelab sweep: {exc}", file=sys.stderr)
@@ -160,12 +183,12 @@ def run(args: argparse.Namespace) -> int:
                   f"realizations, lattice {spec.lattice}, {spec.duration_s:g} s, preset {spec.preset}",
                   flush=True)
             outcome = run_sweep(store, spec, settings.data_dir, client, progress=not args.no_progress,
-                                control=control, retry_failed=args.retry_failed)
+                                control=control, retry_failed=args.retry_failed, only=args.runs)
             n_done = sum(1 for s in outcome.finished.values() if s == "completed")
             print(f"shakelab sweep: {outcome.name}: {outcome.planned} runs, {len(outcome.skipped)} already "
                   f"done, {len(outcome.resumed)} resumed from checkpoints, {n_done} completed now, "
                   f"{sum(1 for s in outcome.finished.values() if s == 'failed')} failed, "
-                  f"{outcome.wall_s:.1f} s", flush=True)
+                  f"{len(outcome.left)} left out (--runs), {outcome.wall_s:.1f} s", flush=True)
         except KeyboardInterrupt:
             print(f"shakelab sweep: stopped; resume with: shakelab sweep --resume {spec.sweep_name}",
                   file=sys.stderr)
