@@ -190,7 +190,8 @@ def run(args: argparse.Namespace) -> int:
                   f"{sum(1 for s in outcome.finished.values() if s == 'failed')} failed, "
                   f"{len(outcome.left)} left out (--runs), {outcome.wall_s:.1f} s", flush=True)
         except KeyboardInterrupt:
-            print(f"shakelab sweep: stopped; resume with: shakelab sweep --resume {spec.sweep_name}",
+            runs = f" --runs {','.join(map(str, args.runs))}" if args.runs else ""
+            print(f"shakelab sweep: stopped; resume with: shakelab sweep --resume {spec.sweep_name}{runs}",
                   file=sys.stderr)
             return 130
         finally:
