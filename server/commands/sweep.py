@@ -162,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
                 runs = plan_sweep(store, spec)
                 print(json.dumps({"name": spec.sweep_name, "run_ids": [r.run_id for r in runs]}))
                 return 0
-            if args.runs is not None:
+            if args.runs is not None:  # run_sweep checks them too, but only once the cluster is up
                 check_run_ids(spec.sweep_name, plan_sweep(store, spec), args.runs)
             client = sweep_client(args.scheduler, args.workers)
         except (SweepError, ValueError) as exc:
@@ -188,7 +188,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"shakelab sweep: {outcome.name}: {outcome.planned} runs, {len(outcome.skipped)} already "
                   f"done, {len(outcome.resumed)} resumed from checkpoints, {n_done} completed now, "
                   f"{sum(1 for s in outcome.finished.values() if s == 'failed')} failed, "
-                  f"{len(outcome.left)} left out (--runs), {outcome.wall_s:.1f} s", flush=True)
+                  + (f"{len(outcome.left)} left out (--runs), " if outcome.left else "")
+                  + f"{outcome.wall_s:.1f} s", flush=True)
         except KeyboardInterrupt:
             runs = f" --runs {','.join(map(str, args.runs))}" if args.runs else ""
             print(f"shakelab sweep: stopped; resume with: shakelab sweep --resume {spec.sweep_name}{runs}",
