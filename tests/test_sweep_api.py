@@ -43,6 +43,50 @@ def test_control_needs_the_token_and_unknown_sweeps_are_404(client):
     assert client.post("/api/sweeps/nothing-here/stop", headers=AUTH).status_code == 404
 
 
+class FakeProcess:
+    """What the launcher returns for a started process that keeps running."""
+
+    pid = 4242
+
+    def poll(self):
+        return None
+
+
+def test_resume_names_the_runs_it_takes_on_and_refuses_unknown_ones(client):
+    launched = []
+    client.app.state.sweep_launcher = lambda cmd, env, log_path: launched.append(cmd)  # plans only
+    body = {"gamma_f": [3.5, 4.0], "realizations": 2, "lattice": 4, "duration": 0.1, "name": "resumed"}
+    planned = client.post("/api/sweeps", json=body, headers=AUTH).json()["run_ids"]
+    assert len(planned) == 4 and launched[-1][-3:] == ["--resume", "resumed", "--no-progress"]
+
+    assert client.post("/api/sweeps/resumed/resume", json={"runs": [1]}).status_code == 401
+    assert client.post("/api/sweeps/nothing-here/resume", headers=AUTH).status_code == 404
+    unknown = client.post("/api/sweeps/resumed/resume", json={"runs": [planned[0], 999]}, headers=AUTH)
+    assert unknown.status_code == 422 and "[999]" in unknown.json()["detail"], unknown.text
+    assert str(planned[1]) in unknown.json()["detail"]  # says which ids there are
+    assert client.post("/api/sweeps/resumed/resume", json={"runs": []}, headers=AUTH).status_code == 422
+    n_launched = len(launched)
+
+    chosen = sorted(planned[2:])
+    reply = client.post("/api/sweeps/resumed/resume", json={"runs": chosen[::-1], "retry_failed": True,
+                                                            "workers": 1}, headers=AUTH)
+    assert reply.status_code == 202, reply.text
+    assert reply.json()["run_ids"] == chosen and len(launched) == n_launched + 1
+    cmd = launched[-1]
+    assert cmd[cmd.index("--runs") + 1] == ",".join(map(str, chosen))
+    assert "--retry-failed" in cmd and cmd[cmd.index("--workers") + 1] == "1"
+    assert client.get("/api/runs").json()["total"] == 4  # resuming plans nothing new
+
+    everything = client.post("/api/sweeps/resumed/resume", headers=AUTH)  # no body: every run not done
+    assert everything.status_code == 202 and sorted(everything.json()["run_ids"]) == sorted(planned)
+    assert "--runs" not in launched[-1] and "--retry-failed" not in launched[-1]
+
+    client.app.state.sweep_launcher = lambda cmd, env, log_path: FakeProcess()
+    assert client.post("/api/sweeps/resumed/resume", headers=AUTH).json()["running"] is True
+    busy = client.post("/api/sweeps/resumed/resume", headers=AUTH)
+    assert busy.status_code == 409 and "running already" in busy.json()["detail"]
+
+
 @pytest.mark.slow
 def test_started_sweep_runs_to_completion_in_the_service_store(client):
     body = {"gamma_f": [4.2], "realizations": 1, "lattice": 4, "duration": 0.1, "workers": 1,

@@ -1,4 +1,4 @@
-"""Sweeps: start a Γ_f sweep of twin runs (server.sweep) from the REST API, follow it, stop it.
+"""Sweeps: start a Γ_f sweep of twin runs (server.sweep) from the REST API, follow it, stop it, resume it.
 
 ``POST /api/sweeps`` plans the sweep in the service's store at once (its runs appear ``queued``, the
 reply lists their ids) and starts ``shakelab sweep --resume NAME`` as a separate process on the same
@@ -87,7 +87,6 @@ def start_sweep(body: SweepRequest, request: Request) -> dict:
     """Plan the sweep (its runs are created ``queued``) and start it in its own process."""
     from server.sweep import SweepError, SweepSpec, check_gamma_f, parse_gamma_f, plan_sweep
 
-    settings = request.app.state.settings
     store = store_of(request)
     try:
         gammas = parse_gamma_f(body.gamma_f) if isinstance(body.gamma_f, str) else check_gamma_f(body.gamma_f)
@@ -95,8 +94,7 @@ def start_sweep(body: SweepRequest, request: Request) -> dict:
                          model=body.model, preset=body.preset, duration_s=body.duration, f_hz=body.f_hz,
                          seed=body.seed, materials=body.materials, stop_when_melted=body.stop_when_melted,
                          margin=body.margin, name=body.name)
-        if body.scheduler is not None and not body.scheduler.startswith(("tcp://", "tls://")):
-            raise SweepError(f"scheduler={body.scheduler!r}: give the scheduler's address, tcp://host:port")
+        _check_scheduler(body.scheduler)
     except SweepError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
     name = spec.sweep_name
@@ -106,24 +104,85 @@ def start_sweep(body: SweepRequest, request: Request) -> dict:
         runs = plan_sweep(store, spec)
     except SweepError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
+    return _start(request, name, [r.run_id for r in runs], [], body.workers, body.scheduler)
+
+
+class ResumeRequest(BaseModel):
+    """How to continue a sweep; the fields match ``shakelab sweep --resume NAME``'s flags."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"runs": [3, 4]}]})
+
+    runs: list[int] | None = Field(default=None, min_length=1, max_length=10_000,
+                                   description="run only these run ids of the sweep; the others are left "
+                                               "as they are (default: every run not done)")
+    retry_failed: bool = Field(default=False, description="rerun failed runs too")
+    workers: int | None = Field(default=None, ge=1, le=1024,
+                                description="LocalCluster worker processes (default: one per core)")
+    scheduler: str | None = Field(default=None, max_length=200,
+                                  description="an existing Dask scheduler, tcp://host:port")
+
+
+@router.post("/{name}/resume", status_code=202, dependencies=[Depends(control)],
+             responses={404: {"description": "unknown sweep"},
+                        409: {"description": "this sweep is running already"},
+                        422: {"description": "a run id or parameter is not allowed"}})
+def resume_sweep(name: SweepName, request: Request, body: ResumeRequest | None = None) -> dict:
+    """Continue a stored sweep in its own process (``shakelab sweep --resume NAME``): completed (and
+    unless ``retry_failed``, failed) runs are skipped, checkpointed ones go on from their checkpoints; the
+    reply's ``run_ids`` are the runs it takes on."""
+    from server.sweep import SKIPPED_STATUSES, SweepError, check_run_ids, plan_sweep, stored_spec
+
+    body = body or ResumeRequest()
+    store = store_of(request)
+    try:
+        spec = stored_spec(store, name)
+    except SweepError as exc:
+        raise HTTPException(status_code=404, detail=str(exc)) from None
+    if _running(request, name):
+        raise HTTPException(status_code=409, detail=f"sweep {name} is running already; stop it first")
+    try:
+        _check_scheduler(body.scheduler)
+        planned = plan_sweep(store, spec)
+        if body.runs is not None:
+            check_run_ids(name, planned, body.runs)
+    except SweepError as exc:
+        raise HTTPException(status_code=422, detail=str(exc)) from None
+    args = ["--retry-failed"] if body.retry_failed else []
+    if body.runs is not None:
+        args += ["--runs", ",".join(str(i) for i in sorted(set(body.runs)))]
+    skip = ("completed",) if body.retry_failed else SKIPPED_STATUSES
+    ids = [r.run_id for r in planned if r.status not in skip and (body.runs is None or r.run_id in body.runs)]
+    return _start(request, name, ids, args, body.workers, body.scheduler)
+
+
+def _check_scheduler(scheduler: str | None) -> None:
+    from server.sweep import SweepError
+
+    if scheduler is not None and not scheduler.startswith(("tcp://", "tls://")):
+        raise SweepError(f"scheduler={scheduler!r}: give the scheduler's address, tcp://host:port")
+
+
+def _start(request: Request, name: str, run_ids: list[int], args: list[str], workers: int | None,
+           scheduler: str | None) -> dict:
+    """Start ``shakelab sweep --resume NAME`` (plus ``args``) in its own process, logging to the sweep's
+    folder; the reply names the runs it takes on."""
+    settings = request.app.state.settings
     folder = Path(settings.data_dir) / "sweeps" / name
     folder.mkdir(parents=True, exist_ok=True)
     log_path = folder / "sweep.log"
-    cmd = [sys.executable, "-m", "server.cli", "sweep", "--resume", name, "--no-progress"]
-    if body.scheduler:
-        cmd += ["--scheduler", body.scheduler]
-    elif body.workers:
-        cmd += ["--workers", str(body.workers)]
+    cmd = [sys.executable, "-m", "server.cli", "sweep", "--resume", name, "--no-progress", *args]
+    if scheduler:
+        cmd += ["--scheduler", scheduler]
+    elif workers:
+        cmd += ["--workers", str(workers)]
     env = dict(os.environ, SHAKELAB_DATABASE_URL=settings.resolved_database_url,
                SHAKELAB_DATA_DIR=str(settings.data_dir))
     launcher = getattr(request.app.state, "sweep_launcher", None) or launch
     proc = launcher(cmd, env, log_path)
     if proc is None:
-        return {"name": name, "run_ids": [r.run_id for r in runs], "pid": None, "log": None,
-                "running": False}
+        return {"name": name, "run_ids": run_ids, "pid": None, "log": None, "running": False}
     _processes(request)[name] = proc
-    return {"name": name, "run_ids": [r.run_id for r in runs], "pid": proc.pid, "log": str(log_path),
-            "running": True}
+    return {"name": name, "run_ids": run_ids, "pid": proc.pid, "log": str(log_path), "running": True}
 
 
 def launch(cmd: list[str], env: dict, log_path: Path) -> subprocess.Popen:
