@@ -26,22 +26,22 @@ from twin.fits import FitError, fit_exponent, fit_melting_time, fit_time_scale  
 # | run | Γ_f | real. | seed | lattice | preset | duration | status | τ_m (or "> bound (censored)") | …
 # A run stopped before its end shows "interrupted at t s" and, where the report counted it
 # (--count-stopped), its bound.
-ROW = re.compile(r"^\| \d+ \| ([\d.]+) \| \d+ \| \d+ \| \d+ \| \w+ \| ([\d.]+)[^|]* \| "
+ROW = re.compile(r"^\| \d+ \| ([\d.]+) \| \d+ \| (\d+) \| \d+ \| \w+ \| ([\d.]+)[^|]* \| "
                  r"(?:completed|interrupted at [\d.]+ s) \| (> )?([\d.]+)")
 N_BOOTSTRAP = 199
 
 
 def report_runs(path: Path):
-    """(Γ_f, τ_m or its lower bound in s, censored, horizon in s) of the runs in a report's run table
-    that count: the completed ones and those stopped and counted as censored. The horizon is where the
-    bootstrap censors a run: a censored run at its bound, a melted one at its duration."""
+    """(Γ_f, τ_m or its lower bound in s, censored, horizon in s, seed) of the runs in a report's run
+    table that count: the completed ones and those stopped and counted as censored. The horizon is where
+    the bootstrap censors a run: a censored run at its bound, a melted one at its duration."""
     rows = [m for m in map(ROW.match, path.read_text().splitlines()) if m]
     if not rows:
         raise ValueError(f"{path}: no completed (or counted stopped) runs in a melting_report.py run table")
-    tau = np.array([float(m[4]) for m in rows])
-    cens = np.array([m[3] is not None for m in rows])
+    tau = np.array([float(m[5]) for m in rows])
+    cens = np.array([m[4] is not None for m in rows])
     return (np.array([float(m[1]) for m in rows]), tau, cens,
-            np.where(cens, tau, [float(m[2]) for m in rows]))
+            np.where(cens, tau, [float(m[3]) for m in rows]), np.array([int(m[2]) for m in rows]))
 
 
 def pooled_runs(arg: str):
@@ -58,7 +58,7 @@ def main(paths: list[str]) -> int:
           f"bootstrap of {N_BOOTSTRAP} | bench's Γ_c, A held: ν, σ; p χ², bootstrap of {N_BOOTSTRAP} |")
     print("|---|---|---|---|---|")
     for p in paths:
-        g, tau, cens, horizon_s = pooled_runs(p)
+        g, tau, cens, horizon_s, _ = pooled_runs(p)
         try:
             fit = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu", "A"))
             shape = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,

@@ -12,7 +12,8 @@ both μ_m):
     .venv/bin/python docs/threshold_shift_from_reports.py docs/melting_kn96k_30x30.md \
         docs/melting_kn96k_30x30_mu0235.md docs/melting_kt0004_e099_30x30.md   # a helper
 
-Prints each report's own fit and the shared-ν fit as Markdown, for docs/calibration.md.
+Prints each report's own fit and the shared-ν fit as Markdown, for docs/calibration.md; given two
+reports, also the sign test of their runs with the same Γ_f and seed (twin.fits.paired_sign_test).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_shape_from_reports import pooled_runs  # noqa: E402  (puts the repo on sys.path)
 from melting_report import fmt_ci  # noqa: E402
 
-from twin.fits import FitError, fit_melting_time, fit_threshold_shift  # noqa: E402
+from twin.fits import FitError, fit_melting_time, fit_threshold_shift, paired_sign_test  # noqa: E402
 
 FRICTION_HEADER = "| Γ_f | μ_m | run | real. |"
 
@@ -51,7 +52,30 @@ def friction_table_runs(path: Path) -> dict:
     return {k: tuple(np.array(c) for c in zip(*v, strict=True)) for k, v in out.items()}
 
 
+def same_seed_signs(base_arg: str, changed_arg: str) -> str:
+    """The sign test (twin.fits.paired_sign_test) of the runs of two sweeps with the same Γ_f and seed:
+    the sweeps share their seeds, so the pairs are fixed before any run, not chosen by outcome."""
+    g0, t0, c0, _, s0 = pooled_runs(base_arg)
+    g1, t1, c1, _, s1 = pooled_runs(changed_arg)
+    index = {(round(g, 9), s): i for i, (g, s) in enumerate(zip(g0, s0, strict=True))}
+    pairs = [(index[(round(g, 9), s)], j) for j, (g, s) in enumerate(zip(g1, s1, strict=True))
+             if (round(g, 9), s) in index]
+    if not pairs:
+        return "- same-seed pairs: none (the two sweeps share no Γ_f and seed)"
+    i, j = (np.array(c) for c in zip(*pairs, strict=True))
+    t = paired_sign_test(t0[i], c0[i], t1[j], c1[j])
+    listed = ", ".join(f"{g0[a]:g}: {_fmt(t0[a], c0[a])} → {_fmt(t1[b], c1[b])}" for a, b in pairs)
+    return (f"- same Γ_f and seed, no law assumed: {t.n_pairs} pairs, the changed run melted first in "
+            f"{t.sooner_changed}, the base run in {t.sooner_base}, {t.undecided} undecided; exact sign-test "
+            f"p {t.p_value:.2g} ({listed}; s)")
+
+
+def _fmt(tau: float, censored: bool) -> str:
+    return f"> {tau:.4g}" if censored else f"{tau:.4g}"
+
+
 def main(paths: list[str]) -> int:
+    reports = paths[:2] if len(paths) >= 2 else None  # the base's and the changed sweep's reports
     if len(paths) >= 2:
         runs = dict(zip(paths, (pooled_runs(p)[:3] for p in paths), strict=True))
     elif len(paths) == 1:
@@ -85,6 +109,8 @@ def main(paths: list[str]) -> int:
           f"{len(s.groups)} own fits {same_nu} (both asymptotic χ²)")
     for h in helpers:
         print(f"- helper {h}: Γ_c {s.gamma_c[h]:.3g}, A {s.A[h]:.3g} s (ν and σ shared)")
+    if reports:
+        print(same_seed_signs(*reports))
     return 0
 
 

@@ -10,6 +10,7 @@ Usage::
     bench = fit_time_scale(fit, gamma_c=3.225, nu=1.8)   # that shape, A free: bench.A, bench.p_value
     target = fit_exponent(fit, gamma_c=3.225, A=2.5)     # that Γ_c and A, ν free: target.nu, .nu_ci
     jmak = fit_jmak(t_s, phi_s, gamma_free=False)        # k (1/s), t0 (s), gamma
+    signs = paired_sign_test(tau_base, cens_base, tau_halved, cens_halved)   # no law: who melts first
 
 **Melting time.** τ = A (Γ_f − Γ_c)^(−ν) is the *median* melting time at Γ_f; runs scatter around
 it log-normally, ln τ = ln A − ν ln(Γ_f − Γ_c) + σ ε with ε ~ N(0, 1), σ the same at every Γ_f.
@@ -49,6 +50,7 @@ __all__ = [
     "CommonThresholdFit",
     "FixedShapeFit",
     "MeltingTimeFit",
+    "PairedSignTest",
     "ThresholdShiftFit",
     "fit_common_threshold",
     "fit_exponent",
@@ -56,6 +58,7 @@ __all__ = [
     "fit_melting_time",
     "fit_threshold_shift",
     "fit_time_scale",
+    "paired_sign_test",
     "simulate_melting_times",
 ]
 
@@ -1043,6 +1046,47 @@ def fit_threshold_shift(gamma_f, tau_s, censored, group, *, gamma_c_min: float =
         p_same_nu=p_same_nu, log_likelihood=-nll_min,
         n_runs={n: int(np.sum(codes == k)) for k, n in enumerate(names)},
     )
+
+
+@dataclass(frozen=True)
+class PairedSignTest:
+    """Which of two sweeps melts sooner, run by run, with no law assumed (:func:`paired_sign_test`).
+
+    n_pairs          pairs given
+    sooner_changed   pairs whose changed run melted before its base run (or the base run's bound)
+    sooner_base      pairs whose base run melted first
+    undecided        pairs that cannot be ordered: both runs bounds, or one melted after the other's bound
+    p_value          exact two-sided binomial p of the decided pairs, each sooner with probability 1/2
+    """
+
+    n_pairs: int
+    sooner_changed: int
+    sooner_base: int
+    undecided: int
+    p_value: float
+
+
+def paired_sign_test(tau_base_s, censored_base, tau_changed_s, censored_changed) -> PairedSignTest:
+    """Sign test of pairs of runs at one Γ_f (a base run and a changed one, e.g. halved friction, paired
+    beforehand — by seed — not by outcome): under "the change does nothing" each decided pair's changed
+    run melts first with probability 1/2. A censored run (τ a lower bound, s) still orders a pair when
+    the other run melted before its bound; the test stays exact when the runs were stopped for reasons
+    that do not depend on how they would have gone on. It needs the two runs of a pair to be independent
+    (their chaos decorrelates them within a few impacts; a shared seed shares only the initial state)."""
+    a, ca, b, cb = (np.atleast_1d(np.asarray(x)) for x in (tau_base_s, censored_base, tau_changed_s,
+                                                            censored_changed))
+    if not (a.shape == ca.shape == b.shape == cb.shape) or a.ndim != 1:
+        raise FitError(f"paired_sign_test: the four arrays must be one entry per pair, equally long; got "
+                       f"shapes {a.shape}, {ca.shape}, {b.shape}, {cb.shape}")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(a > 0) and np.all(b > 0)):
+        raise FitError("paired_sign_test: melting times and bounds must be finite and > 0 s")
+    ca, cb = ca.astype(bool), cb.astype(bool)
+    changed_first = ~cb & (b < a)  # b melted before a melted, or before a's bound
+    base_first = ~ca & (a < b)
+    k, m = int(changed_first.sum()), int(base_first.sum())
+    p = float(stats.binomtest(k, k + m, 0.5).pvalue) if k + m else 1.0
+    return PairedSignTest(n_pairs=int(a.size), sooner_changed=k, sooner_base=m,
+                          undecided=int(a.size) - k - m, p_value=p)
 
 
 def simulate_melting_times(rng, gamma_f, A, gamma_c, nu, sigma, t_max_s):
