@@ -363,8 +363,13 @@ def test_cli_lists_each_run_and_refuses_bad_run_ids(tmp_path, monkeypatch, capsy
     first, second = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["run_ids"]
     assert main(["sweep", "--list"]) == 0
     out = capsys.readouterr().out
-    assert f"  run {first}: Γ_f 3.5, realization 0, queued" in out
-    assert f"  run {second}: Γ_f 4, realization 0, queued" in out
+    store = Store(make_engine(f"sqlite:///{tmp_path / 'shakelab.db'}"))
+    try:
+        seeds = {r["run_id"]: r["seed"] for r in sweep_summary(store, "two")["runs"]}
+    finally:
+        store.close()
+    assert f"  run {first}: Γ_f 3.5, realization 0, seed {seeds[first]}, queued" in out
+    assert f"  run {second}: Γ_f 4, realization 0, seed {seeds[second]}, queued" in out
     with pytest.raises(SystemExit):
         main(["sweep", "--resume", "two", "--runs", "3,x"])
     assert "give run ids separated by commas" in capsys.readouterr().err

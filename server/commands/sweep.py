@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
                     reached = (r["progress"] or {}).get("t_s")
                     at = f" at {reached:.2f} s" if reached is not None and r["status"] != "completed" else ""
                     print(f"  run {r['run_id']}: Γ_f {r['gamma_f']:g}, realization {r['realization']}, "
-                          f"{r['status']}{at}")
+                          f"seed {r['seed']}, {r['status']}{at}")
             return 0
         if args.carry or args.to:
             return _carry(store, args, settings.data_dir)
