@@ -1071,8 +1071,9 @@ def paired_sign_test(tau_base_s, censored_base, tau_changed_s, censored_changed)
     beforehand — by seed — not by outcome): under "the change does nothing" each decided pair's changed
     run melts first with probability 1/2. A censored run (τ a lower bound, s) still orders a pair when
     the other run melted before its bound; the test stays exact when the runs were stopped for reasons
-    that do not depend on how they would have gone on. It needs the two runs of a pair to be independent
-    (their chaos decorrelates them within a few impacts; a shared seed shares only the initial state)."""
+    that do not depend on how they would have gone on. It assumes the two runs of a pair independent: a
+    shared seed shares only the small initial velocities, and we expect (not measured) the layer's
+    chaotic impacts to erase them long before it melts."""
     a, ca, b, cb = (np.atleast_1d(np.asarray(x)) for x in (tau_base_s, censored_base, tau_changed_s,
                                                             censored_changed))
     if not (a.shape == ca.shape == b.shape == cb.shape) or a.ndim != 1:
