@@ -52,11 +52,12 @@ def friction_table_runs(path: Path) -> dict:
     return {k: tuple(np.array(c) for c in zip(*v, strict=True)) for k, v in out.items()}
 
 
-def same_seed_signs(base_arg: str, changed_arg: str) -> str:
-    """The sign test (twin.fits.paired_sign_test) of the runs of two sweeps with the same Γ_f and seed:
-    the sweeps share their seeds, so the pairs are fixed before any run, not chosen by outcome."""
-    g0, t0, c0, _, s0 = pooled_runs(base_arg)
-    g1, t1, c1, _, s1 = pooled_runs(changed_arg)
+def same_seed_signs(base, changed) -> str:
+    """The sign test (twin.fits.paired_sign_test) of the runs of two sweeps (``pooled_runs`` of each) with
+    the same Γ_f and seed: the sweeps share their seeds, so the pairs are fixed before any run, not chosen
+    by outcome."""
+    g0, t0, c0, _, s0 = base
+    g1, t1, c1, _, s1 = changed
     index = {(round(g, 9), s): i for i, (g, s) in enumerate(zip(g0, s0, strict=True))}
     pairs = [(index[(round(g, 9), s)], j) for j, (g, s) in enumerate(zip(g1, s1, strict=True))
              if (round(g, 9), s) in index]
@@ -75,9 +76,9 @@ def _fmt(tau: float, censored: bool) -> str:
 
 
 def main(paths: list[str]) -> int:
-    reports = paths[:2] if len(paths) >= 2 else None  # the base's and the changed sweep's reports
-    if len(paths) >= 2:
-        runs = dict(zip(paths, (pooled_runs(p)[:3] for p in paths), strict=True))
+    reports = [pooled_runs(p) for p in paths] if len(paths) >= 2 else None
+    if reports:
+        runs = {p: r[:3] for p, r in zip(paths, reports, strict=True)}
     elif len(paths) == 1:
         runs = friction_table_runs(Path(paths[0]))
     else:
@@ -110,7 +111,7 @@ def main(paths: list[str]) -> int:
     for h in helpers:
         print(f"- helper {h}: Γ_c {s.gamma_c[h]:.3g}, A {s.A[h]:.3g} s (ν and σ shared)")
     if reports:
-        print(same_seed_signs(*reports))
+        print(same_seed_signs(*reports[:2]))  # the base's and the changed sweep's runs
     return 0
 
 

@@ -686,14 +686,24 @@ class SweepControl:
                 log.warning("sweep: could not reach the scheduler to stop the tasks")
 
 
+def check_scheduler(scheduler: str | None) -> None:
+    """Refuse a ``--scheduler`` that is not a Dask scheduler's address (None: a LocalCluster)."""
+    if scheduler is not None and not scheduler.startswith(("tcp://", "tls://", "inproc://", "ucx://")):
+        raise SweepError(f"scheduler={scheduler!r}: give the scheduler's address, e.g. tcp://host:8786")
+
+
+def skipped_statuses(retry_failed: bool) -> tuple[str, ...]:
+    """The run states a sweep leaves alone when it resumes: completed, and failed unless retried."""
+    return ("completed",) if retry_failed else SKIPPED_STATUSES
+
+
 def sweep_client(scheduler: str | None = None, workers: int | None = None):
     """A Dask client: on ``scheduler`` (``tcp://host:port``), or on a LocalCluster with ``workers``
     processes (default: one per core), one thread each. Close it (``with``) to stop the cluster."""
     from distributed import Client, LocalCluster
 
     if scheduler:
-        if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ucx://")):
-            raise SweepError(f"scheduler={scheduler!r}: give the scheduler's address, e.g. tcp://host:8786")
+        check_scheduler(scheduler)
         return Client(scheduler, timeout="20s")
     n = workers or os.cpu_count() or 1
     if not (isinstance(n, int) and 1 <= n <= 1024):
@@ -733,7 +743,7 @@ def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool
     planned = plan_sweep(store, spec)
     if only is not None:
         check_run_ids(name, planned, only)
-    skip = ("completed",) if retry_failed else SKIPPED_STATUSES
+    skip = skipped_statuses(retry_failed)
     outcome = SweepOutcome(name=name, planned=len(planned))
     todo = []
     locks = []

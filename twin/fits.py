@@ -1062,8 +1062,11 @@ class PairedSignTest:
     n_pairs: int
     sooner_changed: int
     sooner_base: int
-    undecided: int
     p_value: float
+
+    @property
+    def undecided(self) -> int:
+        return self.n_pairs - self.sooner_changed - self.sooner_base
 
 
 def paired_sign_test(tau_base_s, censored_base, tau_changed_s, censored_changed) -> PairedSignTest:
@@ -1086,8 +1089,7 @@ def paired_sign_test(tau_base_s, censored_base, tau_changed_s, censored_changed)
     base_first = ~ca & (a < b)
     k, m = int(changed_first.sum()), int(base_first.sum())
     p = float(stats.binomtest(k, k + m, 0.5).pvalue) if k + m else 1.0
-    return PairedSignTest(n_pairs=int(a.size), sooner_changed=k, sooner_base=m,
-                          undecided=int(a.size) - k - m, p_value=p)
+    return PairedSignTest(n_pairs=int(a.size), sooner_changed=k, sooner_base=m, p_value=p)
 
 
 def simulate_melting_times(rng, gamma_f, A, gamma_c, nu, sigma, t_max_s):

@@ -85,7 +85,7 @@ def _running(request: Request, name: str) -> bool:
                         422: {"description": "a parameter is not allowed"}})
 def start_sweep(body: SweepRequest, request: Request) -> dict:
     """Plan the sweep (its runs are created ``queued``) and start it in its own process."""
-    from server.sweep import SweepError, SweepSpec, check_gamma_f, parse_gamma_f, plan_sweep
+    from server.sweep import SweepError, SweepSpec, check_gamma_f, check_scheduler, parse_gamma_f, plan_sweep
 
     store = store_of(request)
     try:
@@ -94,7 +94,7 @@ def start_sweep(body: SweepRequest, request: Request) -> dict:
                          model=body.model, preset=body.preset, duration_s=body.duration, f_hz=body.f_hz,
                          seed=body.seed, materials=body.materials, stop_when_melted=body.stop_when_melted,
                          margin=body.margin, name=body.name)
-        _check_scheduler(body.scheduler)
+        check_scheduler(body.scheduler)
     except SweepError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
     name = spec.sweep_name
@@ -130,7 +130,14 @@ def resume_sweep(name: SweepName, request: Request, body: ResumeRequest | None =
     """Continue a stored sweep in its own process (``shakelab sweep --resume NAME``): completed (and
     unless ``retry_failed``, failed) runs are skipped, checkpointed ones go on from their checkpoints; the
     reply's ``run_ids`` are the runs it takes on."""
-    from server.sweep import SKIPPED_STATUSES, SweepError, check_run_ids, plan_sweep, stored_spec
+    from server.sweep import (
+        SweepError,
+        check_run_ids,
+        check_scheduler,
+        plan_sweep,
+        skipped_statuses,
+        stored_spec,
+    )
 
     body = body or ResumeRequest()
     store = store_of(request)
@@ -141,7 +148,7 @@ def resume_sweep(name: SweepName, request: Request, body: ResumeRequest | None =
     if _running(request, name):
         raise HTTPException(status_code=409, detail=f"sweep {name} is running already; stop it first")
     try:
-        _check_scheduler(body.scheduler)
+        check_scheduler(body.scheduler)
         planned = plan_sweep(store, spec)
         if body.runs is not None:
             check_run_ids(name, planned, body.runs)
@@ -150,16 +157,9 @@ def resume_sweep(name: SweepName, request: Request, body: ResumeRequest | None =
     args = ["--retry-failed"] if body.retry_failed else []
     if body.runs is not None:
         args += ["--runs", ",".join(str(i) for i in sorted(set(body.runs)))]
-    skip = ("completed",) if body.retry_failed else SKIPPED_STATUSES
+    skip = skipped_statuses(body.retry_failed)
     ids = [r.run_id for r in planned if r.status not in skip and (body.runs is None or r.run_id in body.runs)]
     return _start(request, name, ids, args, body.workers, body.scheduler)
-
-
-def _check_scheduler(scheduler: str | None) -> None:
-    from server.sweep import SweepError
-
-    if scheduler is not None and not scheduler.startswith(("tcp://", "tls://")):
-        raise SweepError(f"scheduler={scheduler!r}: give the scheduler's address, tcp://host:port")
 
 
 def _start(request: Request, name: str, run_ids: list[int], args: list[str], workers: int | None,
