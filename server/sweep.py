@@ -329,8 +329,12 @@ def sweep_names(store: Store) -> list[str]:
     return list(seen)
 
 
-def plan_sweep(store: Store, spec: SweepSpec) -> list[PlannedRun]:
+def plan_sweep(store: Store, spec: SweepSpec, *, grow: bool = True) -> list[PlannedRun]:
     """Create the runs of ``spec`` that the store does not hold yet; return all of its runs.
+
+    grow   False: create nothing, return the stored runs among ``spec``'s points — a resume continues
+           what was planned; ``stored_spec``'s grid (every Γ_f × the most realizations) would otherwise
+           add runs to a sweep whose Γ_f have uneven realizations
 
     Raises SweepError when a sweep of this name exists with another identity (lattice, duration, …)."""
     name = spec.sweep_name
@@ -342,7 +346,7 @@ def plan_sweep(store: Store, spec: SweepSpec) -> list[PlannedRun]:
                              f"({_diff(detail.get('spec'), ident)}); choose another --name or repeat "
                              "the sweep's own parameters")
     have = {(round(r.gamma_f, 9), d["realization"]): r for r, d in existing}
-    missing = [(g, k) for g, k in spec.points() if (g, k) not in have]
+    missing = [(g, k) for g, k in spec.points() if (g, k) not in have] if grow else []
     if missing:
         rows = []
         for g, k in missing:
@@ -727,8 +731,9 @@ def close_client(client) -> None:
 
 def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool = True,
               control: SweepControl | None = None, retry_failed: bool = False,
-              on_result=None, only: Collection[int] | None = None) -> SweepOutcome:
-    """Plan ``spec`` (creating missing runs), then run every run not done yet on ``client``.
+              on_result=None, only: Collection[int] | None = None, grow: bool = True) -> SweepOutcome:
+    """Plan ``spec`` (creating missing runs unless not ``grow``), then run every run not done yet on
+    ``client``.
 
     progress       show a tqdm bar over the sweep's simulated seconds
     control        a SweepControl to stop the sweep from another thread
@@ -736,11 +741,12 @@ def run_sweep(store: Store, spec: SweepSpec, data_dir, client, *, progress: bool
     on_result      callback(run_id, status) after each run is stored
     only           run ids of the sweep to run; the others are left as they are (``left``), e.g. for
                    another store or machine that holds their checkpoints
+    grow           False (a resume): run only the runs the store holds (``plan_sweep``)
     """
 
     t0 = time.perf_counter()
     name = spec.sweep_name
-    planned = plan_sweep(store, spec)
+    planned = plan_sweep(store, spec, grow=grow)
     if only is not None:
         check_run_ids(name, planned, only)
     skip = skipped_statuses(retry_failed)

@@ -355,6 +355,31 @@ def test_runs_outside_only_are_left_as_they_are(store, tmp_path):
         run_sweep(store, spec, tmp_path, client=None, progress=False, only=())
 
 
+def test_a_resume_runs_what_was_planned_and_plans_nothing(store, tmp_path, monkeypatch, capsys):
+    """Γ_f with uneven realizations (one grown to three): the stored grid is 2 Γ_f × 3, but a resume
+    neither creates the three runs the store does not hold nor runs them."""
+    spec = SweepSpec(gamma_f=(3.5, 4.0), realizations=1, lattice=6, duration_s=0.13, name="uneven")
+    plan_sweep(store, spec)
+    plan_sweep(store, SweepSpec(gamma_f=(3.5,), realizations=3, lattice=6, duration_s=0.13, name="uneven"))
+    held = [p.run_id for p in plan_sweep(store, stored_spec(store, "uneven"), grow=False)]
+    assert len(held) == 4 and len(sweep_runs(store, "uneven")) == 4
+    for run_id in held:
+        store_result(store, _result(run_id))
+    outcome = run_sweep(store, stored_spec(store, "uneven"), tmp_path, client=None, progress=False,
+                        grow=False)
+    assert outcome.planned == 4 and sorted(outcome.skipped) == sorted(held) and outcome.finished == {}
+    store.close()
+    monkeypatch.setenv("SHAKELAB_DATA_DIR", str(tmp_path))
+    monkeypatch.setenv("SHAKELAB_DATABASE_URL", f"sqlite:///{tmp_path / 'sweep.db'}")
+    assert main(["sweep", "--resume", "uneven", "--plan-only"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["run_ids"] == held
+    check = Store(make_engine(f"sqlite:///{tmp_path / 'sweep.db'}"))
+    try:
+        assert len(sweep_runs(check, "uneven")) == 4
+    finally:
+        check.close()
+
+
 def test_cli_lists_each_run_and_refuses_bad_run_ids(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("SHAKELAB_DATA_DIR", str(tmp_path))
     monkeypatch.delenv("SHAKELAB_DATABASE_URL", raising=False)

@@ -144,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
             return 0
         if args.carry or args.to:
             return _carry(store, args, settings.data_dir)
+        grow = not args.resume  # a resume continues the runs stored, it plans none
         try:
             if args.resume:
                 spec = stored_spec(store, args.resume)
@@ -159,11 +160,11 @@ def run(args: argparse.Namespace) -> int:
                       file=sys.stderr)
                 return 2
             if args.plan_only:
-                runs = plan_sweep(store, spec)
+                runs = plan_sweep(store, spec, grow=grow)
                 print(json.dumps({"name": spec.sweep_name, "run_ids": [r.run_id for r in runs]}))
                 return 0
             if args.runs is not None:  # run_sweep checks them too, but only once the cluster is up
-                check_run_ids(spec.sweep_name, plan_sweep(store, spec), args.runs)
+                check_run_ids(spec.sweep_name, plan_sweep(store, spec, grow=grow), args.runs)
             client = sweep_client(args.scheduler, args.workers)
         except (SweepError, ValueError) as exc:
             print(f"shakelab sweep: {exc}", file=sys.stderr)
@@ -183,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
                   f"realizations, lattice {spec.lattice}, {spec.duration_s:g} s, preset {spec.preset}",
                   flush=True)
             outcome = run_sweep(store, spec, settings.data_dir, client, progress=not args.no_progress,
-                                control=control, retry_failed=args.retry_failed, only=args.runs)
+                                control=control, retry_failed=args.retry_failed, only=args.runs,
+                                grow=grow)
             n_done = sum(1 for s in outcome.finished.values() if s == "completed")
             print(f"shakelab sweep: {outcome.name}: {outcome.planned} runs, {len(outcome.skipped)} already "
                   f"done, {len(outcome.resumed)} resumed from checkpoints, {n_done} completed now, "

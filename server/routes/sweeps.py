@@ -149,7 +149,7 @@ def resume_sweep(name: SweepName, request: Request, body: ResumeRequest | None =
         raise HTTPException(status_code=409, detail=f"sweep {name} is running already; stop it first")
     try:
         check_scheduler(body.scheduler)
-        planned = plan_sweep(store, spec)
+        planned = plan_sweep(store, spec, grow=False)
         if body.runs is not None:
             check_run_ids(name, planned, body.runs)
     except SweepError as exc:
