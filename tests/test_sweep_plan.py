@@ -357,7 +357,7 @@ def test_runs_outside_only_are_left_as_they_are(store, tmp_path):
 
 def test_a_resume_runs_what_was_planned_and_plans_nothing(store, tmp_path, monkeypatch, capsys):
     """Γ_f with uneven realizations (one grown to three): the stored grid is 2 Γ_f × 3, but a resume
-    neither creates the three runs the store does not hold nor runs them."""
+    neither creates the two runs the store does not hold (4.0 r1, r2) nor runs them."""
     spec = SweepSpec(gamma_f=(3.5, 4.0), realizations=1, lattice=6, duration_s=0.13, name="uneven")
     plan_sweep(store, spec)
     plan_sweep(store, SweepSpec(gamma_f=(3.5,), realizations=3, lattice=6, duration_s=0.13, name="uneven"))
