@@ -373,6 +373,11 @@ def test_a_resume_runs_what_was_planned_and_plans_nothing(store, tmp_path, monke
     monkeypatch.setenv("SHAKELAB_DATABASE_URL", f"sqlite:///{tmp_path / 'sweep.db'}")
     assert main(["sweep", "--resume", "uneven", "--plan-only"]) == 0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["run_ids"] == held
+    monkeypatch.setattr("server.sweep.sweep_client", lambda *a: None)  # every run is done: no cluster
+    monkeypatch.setattr("server.sweep.close_client", lambda client: None)
+    assert main(["sweep", "--resume", "uneven", "--no-progress"]) == 0
+    first, *_, last = capsys.readouterr().out.strip().splitlines()
+    assert "uneven: 4 runs over 2 Γ_f, lattice 6" in first and "4 runs, 4 already done" in last
     check = Store(make_engine(f"sqlite:///{tmp_path / 'sweep.db'}"))
     try:
         assert len(sweep_runs(check, "uneven")) == 4

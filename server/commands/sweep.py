@@ -24,6 +24,7 @@ import argparse
 import json
 import signal
 import sys
+from collections import Counter
 
 from server.schemas import MARGIN_DEFAULT
 
@@ -163,8 +164,9 @@ def run(args: argparse.Namespace) -> int:
                 runs = plan_sweep(store, spec, grow=grow)
                 print(json.dumps({"name": spec.sweep_name, "run_ids": [r.run_id for r in runs]}))
                 return 0
+            planned = plan_sweep(store, spec, grow=grow)
             if args.runs is not None:  # run_sweep checks them too, but only once the cluster is up
-                check_run_ids(spec.sweep_name, plan_sweep(store, spec, grow=grow), args.runs)
+                check_run_ids(spec.sweep_name, planned, args.runs)
             client = sweep_client(args.scheduler, args.workers)
         except (SweepError, ValueError) as exc:
             print(f"shakelab sweep: {exc}", file=sys.stderr)
@@ -180,9 +182,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, on_term)
         n_done = 0
         try:
-            print(f"shakelab sweep: {spec.sweep_name}: {len(spec.gamma_f)} Γ_f × {spec.realizations} "
-                  f"realizations, lattice {spec.lattice}, {spec.duration_s:g} s, preset {spec.preset}",
-                  flush=True)
+            print(f"shakelab sweep: {spec.sweep_name}: {_shape(spec, planned)}, lattice {spec.lattice}, "
+                  f"{spec.duration_s:g} s, preset {spec.preset}", flush=True)
             outcome = run_sweep(store, spec, settings.data_dir, client, progress=not args.no_progress,
                                 control=control, retry_failed=args.retry_failed, only=args.runs,
                                 grow=grow)
@@ -202,6 +203,15 @@ def run(args: argparse.Namespace) -> int:
         return 0
     finally:
         store.close()
+
+
+def _shape(spec, planned) -> str:
+    """The runs a sweep holds: a grid when every Γ_f has the spec's realizations, a count otherwise
+    (a grown sweep's stored spec takes the most realizations of any Γ_f)."""
+    per_gamma = Counter(p.gamma_f for p in planned)
+    if set(per_gamma.values()) == {spec.realizations}:
+        return f"{len(per_gamma)} Γ_f × {spec.realizations} realizations"
+    return f"{len(planned)} runs over {len(per_gamma)} Γ_f"
 
 
 def _carry(store, args, data_dir) -> int:
