@@ -327,6 +327,17 @@ class Store:
             return int(s.scalar(select(func.coalesce(func.sum(SeriesChunk.n), 0)).where(
                 SeriesChunk.run_id == run_id, SeriesChunk.name == name)) or 0)
 
+    def last_sample(self, run_id: int, name: str) -> tuple[float, float] | None:
+        """The newest (t, value) of a run's series, from its newest chunk; None before the first."""
+        q = (select(SeriesChunk.t, SeriesChunk.v)
+             .where(SeriesChunk.run_id == run_id, SeriesChunk.name == name)
+             .order_by(SeriesChunk.id.desc()).limit(1))
+        with Session(self.engine) as s:
+            row = s.execute(q).first()
+        if row is None:
+            return None
+        return float(unpack(row[0])[-1]), float(unpack(row[1])[-1])
+
     def series_names(self, run_id: int) -> list[str]:
         with Session(self.engine) as s:
             return list(s.scalars(select(SeriesChunk.name).where(SeriesChunk.run_id == run_id)

@@ -1005,8 +1005,15 @@ def checkpoint_time(path: Path) -> float | None:
         return None
 
 
+def _last_samples(store: Store, run_id: int) -> dict:
+    last = {name: store.last_sample(run_id, name) for name in ("phi_s", "n_c")}
+    return {name: list(tv) for name, tv in last.items() if tv is not None}
+
+
 def sweep_summary(store: Store, name: str) -> dict:
-    """The sweep's identity and the state of each of its runs (the REST API's sweep object)."""
+    """The sweep's identity and the state of each of its runs (the REST API's sweep object); a run
+    not completed carries its newest Φ_s and N_c (``last``: {name: [t_s, value]}), how near it is to
+    melting."""
     runs = sweep_runs(store, name)
     if not runs:
         raise SweepError(f"no sweep named {name!r}")
@@ -1017,7 +1024,8 @@ def sweep_summary(store: Store, name: str) -> dict:
         items.append({"run_id": run.id, "gamma_f": run.gamma_f, "realization": detail["realization"],
                       "seed": run.seed, "status": run.status, "tau_m_s": run.tau_m_s,
                       "tau_m_censored": bool(run.tau_m_censored), "tau_m_lower_s": run.tau_m_lower_s,
-                      "n_escaped": run.n_escaped or 0, "progress": run.progress, "error": run.error})
+                      "n_escaped": run.n_escaped or 0, "progress": run.progress, "error": run.error,
+                      "last": {} if run.status == "completed" else _last_samples(store, run.id)})
     return {"name": name, "spec": runs[0][1]["spec"], "counts": dict(counts), "runs": items}
 
 

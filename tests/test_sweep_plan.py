@@ -348,6 +348,9 @@ def test_runs_outside_only_are_left_as_they_are(store, tmp_path):
     assert outcome.finished == {} and outcome.busy == []
     kept = store.get_run(theirs.run_id)
     assert kept.status == "interrupted" and store.count_samples(theirs.run_id, "phi_s") == 5
+    last = {r["run_id"]: r["last"] for r in sweep_summary(store, spec.sweep_name)["runs"]}
+    assert last[theirs.run_id] == {"phi_s": [pytest.approx(4 / 30), 0.8], "n_c": [pytest.approx(4 / 30), 2.0]}
+    assert last[done.run_id] == {}
     with pytest.raises(SweepError, match=rf"run ids \[99\] are not runs of sweep .*{theirs.run_id}: Γ_f 4 r0 "
                                          "interrupted"):
         run_sweep(store, spec, tmp_path, client=None, progress=False, only=(mine.run_id, 99))
@@ -391,15 +394,17 @@ def test_cli_lists_each_run_and_refuses_bad_run_ids(tmp_path, monkeypatch, capsy
     assert main(["sweep", "--gamma-f", "3.5,4.0", "--realizations", "1", "--lattice", "6", "--duration", "1",
                  "--name", "two", "--plan-only"]) == 0
     first, second = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["run_ids"]
-    assert main(["sweep", "--list"]) == 0
-    out = capsys.readouterr().out
     store = Store(make_engine(f"sqlite:///{tmp_path / 'shakelab.db'}"))
     try:
+        store_result(store, _result(second, status="aborted"))
         seeds = {r["run_id"]: r["seed"] for r in sweep_summary(store, "two")["runs"]}
     finally:
         store.close()
-    assert f"  run {first}: Γ_f 3.5, realization 0, seed {seeds[first]}, queued" in out
-    assert f"  run {second}: Γ_f 4, realization 0, seed {seeds[second]}, queued" in out
+    assert main(["sweep", "--list"]) == 0
+    out = capsys.readouterr().out
+    assert f"  run {first}: Γ_f 3.5, realization 0, seed {seeds[first]}, queued\n" in out
+    assert (f"  run {second}: Γ_f 4, realization 0, seed {seeds[second]}, interrupted at 0.13 s, Φ_s 0.800, "
+            "N_c 2\n") in out
     with pytest.raises(SystemExit):
         main(["sweep", "--resume", "two", "--runs", "3,x"])
     assert "give run ids separated by commas" in capsys.readouterr().err

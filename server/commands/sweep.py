@@ -140,6 +140,10 @@ def run(args: argparse.Namespace) -> int:
                 for r in s["runs"]:
                     reached = (r["progress"] or {}).get("t_s")
                     at = f" at {reached:.2f} s" if reached is not None and r["status"] != "completed" else ""
+                    if "phi_s" in r["last"]:  # how near the run is to melting
+                        at += f", Φ_s {r['last']['phi_s'][1]:.3f}"
+                    if "n_c" in r["last"]:
+                        at += f", N_c {r['last']['n_c'][1]:.0f}"
                     print(f"  run {r['run_id']}: Γ_f {r['gamma_f']:g}, realization {r['realization']}, "
                           f"seed {r['seed']}, {r['status']}{at}")
             return 0
