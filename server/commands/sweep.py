@@ -164,11 +164,10 @@ def run(args: argparse.Namespace) -> int:
                 print("shakelab sweep: give --gamma-f (a new or grown sweep), --resume NAME or --list",
                       file=sys.stderr)
                 return 2
-            if args.plan_only:
-                runs = plan_sweep(store, spec, grow=grow)
-                print(json.dumps({"name": spec.sweep_name, "run_ids": [r.run_id for r in runs]}))
-                return 0
             planned = plan_sweep(store, spec, grow=grow)
+            if args.plan_only:
+                print(json.dumps({"name": spec.sweep_name, "run_ids": [r.run_id for r in planned]}))
+                return 0
             if args.runs is not None:  # run_sweep checks them too, but only once the cluster is up
                 check_run_ids(spec.sweep_name, planned, args.runs)
             client = sweep_client(args.scheduler, args.workers)
