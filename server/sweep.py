@@ -1010,10 +1010,10 @@ def _last_samples(store: Store, run_id: int) -> dict:
     return {name: list(tv) for name, tv in last.items() if tv is not None}
 
 
-def sweep_summary(store: Store, name: str) -> dict:
+def sweep_summary(store: Store, name: str, *, last_samples: bool = True) -> dict:
     """The sweep's identity and the state of each of its runs (the REST API's sweep object); a run
     not completed carries its newest Φ_s and N_c (``last``: {name: [t_s, value]}), how near it is to
-    melting."""
+    melting — two reads a run, skipped (``last`` empty) where a caller wants only the counts."""
     runs = sweep_runs(store, name)
     if not runs:
         raise SweepError(f"no sweep named {name!r}")
@@ -1025,7 +1025,8 @@ def sweep_summary(store: Store, name: str) -> dict:
                       "seed": run.seed, "status": run.status, "tau_m_s": run.tau_m_s,
                       "tau_m_censored": bool(run.tau_m_censored), "tau_m_lower_s": run.tau_m_lower_s,
                       "n_escaped": run.n_escaped or 0, "progress": run.progress, "error": run.error,
-                      "last": {} if run.status == "completed" else _last_samples(store, run.id)})
+                      "last": _last_samples(store, run.id) if last_samples and run.status != "completed"
+                      else {}})
     return {"name": name, "spec": runs[0][1]["spec"], "counts": dict(counts), "runs": items}
 
 

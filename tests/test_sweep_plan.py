@@ -351,6 +351,8 @@ def test_runs_outside_only_are_left_as_they_are(store, tmp_path):
     last = {r["run_id"]: r["last"] for r in sweep_summary(store, spec.sweep_name)["runs"]}
     assert last[theirs.run_id] == {"phi_s": [pytest.approx(4 / 30), 0.8], "n_c": [pytest.approx(4 / 30), 2.0]}
     assert last[done.run_id] == {}
+    counts_only = sweep_summary(store, spec.sweep_name, last_samples=False)["runs"]
+    assert all(r["last"] == {} for r in counts_only)
     with pytest.raises(SweepError, match=rf"run ids \[99\] are not runs of sweep .*{theirs.run_id}: Γ_f 4 r0 "
                                          "interrupted"):
         run_sweep(store, spec, tmp_path, client=None, progress=False, only=(mine.run_id, 99))

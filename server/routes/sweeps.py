@@ -203,7 +203,7 @@ def list_sweeps(request: Request) -> dict:
     store = store_of(request)
     items = []
     for name in sweep_names(store):
-        s = sweep_summary(store, name)
+        s = sweep_summary(store, name, last_samples=False)
         items.append({"name": name, "spec": s["spec"], "counts": s["counts"],
                       "running": _running(request, name)})
     return {"items": items}
@@ -231,7 +231,7 @@ def stop_sweep(name: SweepName, request: Request) -> dict:
 
     store = store_of(request)
     try:
-        sweep_summary(store, name)
+        sweep_summary(store, name, last_samples=False)  # 404 before a signal goes anywhere
     except SweepError as exc:
         raise HTTPException(status_code=404, detail=str(exc)) from None
     proc = _processes(request).get(name)
