@@ -115,3 +115,4 @@ def test_started_sweep_runs_to_completion_in_the_service_store(client):
     assert run["tau_m"]["censored"] is True
     listed = client.get("/api/sweeps").json()["items"]
     assert [s["name"] for s in listed] == ["api-sweep"] and listed[0]["spec"]["lattice"] == 4
+    assert listed[0]["gamma_f"] == [4.2] and listed[0]["counts"] == {"completed": 1}

@@ -136,8 +136,8 @@ def _shot(pg, name: str) -> None:
 
 
 def _api(service, method, path, **kw):
-    return httpx.request(method, f"{service}{path}", headers={"Authorization": f"Bearer {TOKEN}"},
-                         timeout=10, **kw)
+    kw.setdefault("timeout", 10)
+    return httpx.request(method, f"{service}{path}", headers={"Authorization": f"Bearer {TOKEN}"}, **kw)
 
 
 def _give_token(pg) -> None:
@@ -500,3 +500,74 @@ def test_page_reconnects_after_the_service_restarts_and_misses_nothing(tmp_path,
             pytest.fail(f"the top view shows {shown}, not the last frame {last_k}:\n"
                         f"{(tmp_path / 'service.log').read_text()[-3000:]}")
         _shot(page, "run-after-service-restart")
+
+
+def _sweep_state(service, name: str) -> dict:
+    return _api(service, "GET", f"/api/sweeps/{name}").json()
+
+
+def test_sweeps_page_follows_a_sweep_run_by_run_and_stops_and_resumes_it(service, page):
+    # one short sweep that ends (2 × 2 cubes for 0.1 s), one that runs until it is stopped; one worker,
+    # so the long sweep's second run waits queued behind its first
+    short = {"gamma_f": [4.2], "realizations": 1, "lattice": 2, "duration": 0.1, "workers": 1,
+             "name": "page-short"}
+    long = {"gamma_f": [3.6, 4.0], "realizations": 1, "lattice": 2, "duration": 1800.0, "workers": 1,
+            "name": "page-long", "materials": {"friction_cube": 0.235}}
+    for body in (short, long):
+        reply = _api(service, "POST", "/api/sweeps", json=body)
+        assert reply.status_code == 202, reply.text
+    try:
+        deadline = time.monotonic() + COLD_START_S
+        while time.monotonic() < deadline:  # its process ends a moment after its run, with its Dask cluster
+            state = _sweep_state(service, "page-short")
+            if state["counts"] == {"completed": 1} and not state["running"]:
+                break
+            time.sleep(0.5)
+
+        page.goto(f"{service}/web/sweeps.html")
+        page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+        short_row = page.locator('tr[data-sweep="page-short"]')
+        short_row.wait_for()
+        assert "completed 1" in short_row.inner_text() and "1 of 1" in short_row.inner_text()
+        long_row = page.locator('tr[data-sweep="page-long"]')
+        assert "3.6, 4" in long_row.inner_text() and "friction_cube 0.235" in long_row.inner_text()
+
+        page.click('a[data-choose="page-short"]')
+        page.wait_for_function("document.querySelector('[data-role=\"name\"]').textContent === 'page-short'")
+        assert page.url.endswith("?name=page-short")
+        page.wait_for_selector('#sweep-runs tr[data-status="completed"]')
+        assert page.inner_text('[data-role="done-text"]').startswith("1 of 1 runs completed")
+        assert page.inner_text("#sweep-runs td.tau").startswith("not melted by")
+        assert page.locator('[data-role="resume"]').is_hidden()
+        assert page.locator('[data-role="stop"]').is_hidden()
+
+        # the long sweep: its first run goes, with how far it has got and its newest Φ_s and N_c
+        page.click('a[data-choose="page-long"]')
+        first = page.locator('#sweep-runs tr[data-status="running"]')
+        first.wait_for(timeout=COLD_START_S * 1000)
+        page.wait_for_function("""() => {
+            const row = document.querySelector('#sweep-runs tr[data-status="running"]');
+            return row && row.querySelector('[data-role="phi"]').textContent.includes(' at ')
+                && row.querySelector('progress') !== null;
+        }""", timeout=COLD_START_S * 1000)
+        assert page.locator('#sweep-runs tr[data-status="queued"]').count() == 1
+        assert "0 of 2 runs completed · running here" in page.inner_text('[data-role="done-text"]')
+        _shot(page, "sweeps-running")
+
+        page.click('[data-role="stop"]')
+        page.wait_for_selector('#sweep[data-running="false"]', timeout=120_000)
+        state = _sweep_state(service, "page-long")
+        assert not state["running"] and state["counts"].get("running", 0) == 0, state["counts"]
+        assert "interrupted" in state["counts"], state["counts"]
+        page.wait_for_selector('#sweep-runs tr[data-status="interrupted"]')
+        resume = page.locator('[data-role="resume"]')
+        resume.wait_for()
+        assert page.locator('[data-role="stop"]').is_hidden()
+        _shot(page, "sweeps-stopped")
+
+        resume.click()
+        page.wait_for_selector('#sweep[data-running="true"]', timeout=30_000)
+        page.wait_for_selector('#sweep-runs tr[data-status="running"]', timeout=COLD_START_S * 1000)
+    finally:  # the sweep's process outlives the service (its own session): never leave it running
+        stopped = _api(service, "POST", "/api/sweeps/page-long/stop", timeout=120).json()
+    assert not stopped["running"]

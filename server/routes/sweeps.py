@@ -197,14 +197,15 @@ def launch(cmd: list[str], env: dict, log_path: Path) -> subprocess.Popen:
 
 @router.get("")
 def list_sweeps(request: Request) -> dict:
-    """Every sweep in the store with the count of its runs by status."""
+    """Every sweep in the store: its parameters, its Γ_f values and the count of its runs by status."""
     from server.sweep import sweep_names, sweep_summary
 
     store = store_of(request)
     items = []
     for name in sweep_names(store):
         s = sweep_summary(store, name, last_samples=False)
-        items.append({"name": name, "spec": s["spec"], "counts": s["counts"],
+        items.append({"name": name, "spec": s["spec"],
+                      "gamma_f": sorted({r["gamma_f"] for r in s["runs"]}), "counts": s["counts"],
                       "running": _running(request, name)})
     return {"items": items}
 

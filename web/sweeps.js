@@ -1,0 +1,137 @@
+// Γ_f sweeps: every sweep of the store with its runs by status; the chosen one (?name=) run by run,
+// with how far each has got and its newest Φ_s and N_c, and Stop / Resume for the sweep's process.
+// Data: GET /api/sweeps, GET /api/sweeps/{name}; POST …/stop and …/resume (control token).
+"use strict";
+
+(() => {
+  const S = shakelab;
+  S.header("sweeps");
+  const listBody = document.querySelector("#sweeps tbody");
+  const noneEl = document.getElementById("sweeps-none");
+  const errorEl = document.getElementById("sweeps-error");
+  const card = document.getElementById("sweep");
+  const role = (r) => card.querySelector(`[data-role="${r}"]`);
+  const POLL_MS = 3000;
+  // a run a sweep will not take on again when resumed (server.sweep.skipped_statuses, no retry)
+  const SETTLED = new Set(["completed", "failed"]);
+  let chosen = new URLSearchParams(location.search).get("name") || "";
+  let busy = false;  // a Stop or Resume is in flight: its reply, not a poll, redraws the card
+
+  // a parameter as it was given (3.525, 0.235, 96000), not rounded to a fixed number of digits
+  const given = (v) => String(Number(Number(v).toPrecision(6)));
+  const gammaText = (values) => values.map(given).join(", ");
+  const materialsText = (m) => Object.entries(m || {}).map(([k, v]) => `${k} ${given(v)}`).join(" · ") || "defaults";
+  const countsText = (counts) => Object.entries(counts).map(([k, n]) =>
+    `<span class="status ${S.esc(k)}">${S.esc(k)} ${n}</span>`).join(" ");
+  const total = (counts) => Object.values(counts).reduce((a, n) => a + n, 0);
+
+  function processText(item, anyRunning) {
+    if (item.running) return "running here";
+    return anyRunning ? "not started here" : "–";
+  }
+
+  function listRow(item) {
+    const n = total(item.counts);
+    const done = item.counts.completed || 0;
+    const sp = item.spec;
+    return `<tr data-sweep="${S.esc(item.name)}"${item.name === chosen ? ' class="chosen"' : ""}>
+      <td><a href="?name=${encodeURIComponent(item.name)}" data-choose="${S.esc(item.name)}">${S.esc(item.name)}</a></td>
+      <td>${S.esc(gammaText(item.gamma_f))}</td><td>${n}</td>
+      <td>${S.esc(sp.lattice)}² · ${S.esc(sp.preset)}</td><td>${S.esc(S.seconds(sp.duration_s))}</td>
+      <td class="muted">${S.esc(materialsText(sp.materials))}</td><td>${countsText(item.counts)}</td>
+      <td>${done} of ${n}</td><td>${S.esc(processText(item, (item.counts.running || 0) > 0))}</td></tr>`;
+  }
+
+  function lastText(last, name, digits) {
+    const v = last && last[name];
+    return v ? `${S.num(v[1], digits)} <span class="muted">at ${S.esc(S.seconds(v[0]))}</span>` : "–";
+  }
+
+  function tauOf(r) {
+    if (r.tau_m_s !== null && !r.tau_m_censored) return S.seconds(r.tau_m_s);
+    if (r.tau_m_censored || r.tau_m_lower_s !== null) return `not melted by ${S.seconds(r.tau_m_lower_s ?? r.tau_m_s)}`;
+    return "–";
+  }
+
+  function runRow(r) {
+    const p = r.progress || {};
+    const sim = p.t_end_s
+      ? (S.ACTIVE.has(r.status) ? `<progress max="1" value="${Math.min(1, (p.t_s ?? 0) / p.t_end_s)}"></progress> ` : "")
+        + `${S.esc(S.seconds(p.t_s))} of ${S.esc(S.seconds(p.t_end_s))}`
+      : "–";
+    return `<tr data-run="${S.esc(r.run_id)}" data-status="${S.esc(r.status)}">
+      <td><a href="/web/run.html?id=${encodeURIComponent(r.run_id)}">${S.esc(r.run_id)}</a></td>
+      <td>${given(r.gamma_f)}</td><td>${S.esc(r.realization)}</td><td>${S.esc(r.seed)}</td>
+      <td><span class="status ${S.esc(r.status)}">${S.esc(r.status)}</span>${r.error ? ` <span class="error" title="${S.esc(r.error)}">!</span>` : ""}</td>
+      <td class="tau">${S.esc(tauOf(r))}</td><td>${S.esc(r.n_escaped)}</td><td>${sim}</td>
+      <td data-role="phi">${lastText(r.last, "phi_s", 3)}</td><td data-role="nc">${lastText(r.last, "n_c", 4)}</td></tr>`;
+  }
+
+  function renderSweep(s) {
+    card.hidden = false;
+    card.dataset.running = String(s.running);
+    role("name").textContent = s.name;
+    const sp = s.spec;
+    role("spec").innerHTML = [
+      ["Γ_f", gammaText([...new Set(s.runs.map((r) => r.gamma_f))].sort((a, b) => a - b))],
+      ["lattice", `${sp.lattice}² · ${sp.model}`], ["preset", sp.preset], ["duration", S.seconds(sp.duration_s)],
+      ["f", `${S.num(sp.f_hz)} Hz`], ["Γ₀", S.num(sp.gamma0)], ["base seed", sp.seed],
+      ["materials", materialsText(sp.materials)], ["stops when melted", sp.stop_when_melted ? "yes" : "no"],
+    ].map(([k, v]) => `<span><b>${S.esc(k)}</b> ${S.esc(v)}</span>`).join("");
+    const n = s.runs.length;
+    const done = s.counts.completed || 0;
+    role("done").value = n ? done / n : 0;
+    role("done-text").textContent = `${done} of ${n} runs completed`
+      + (s.counts.failed ? `, ${s.counts.failed} failed` : "")
+      + (s.running ? " · running here" : (s.counts.running ? " · running, not started here" : ""));
+    role("stop").hidden = !s.running;
+    // resumable: not running anywhere (a run held by another process shows "running") and something left
+    role("resume").hidden = s.running || (s.counts.running || 0) > 0 || s.runs.every((r) => SETTLED.has(r.status));
+    card.querySelector("#sweep-runs tbody").innerHTML = s.runs.map(runRow).join("");
+  }
+
+  async function load() {
+    try {
+      const list = await S.get("/api/sweeps");
+      errorEl.textContent = "";
+      noneEl.hidden = list.items.length > 0;
+      listBody.innerHTML = list.items.map(listRow).join("");
+      if (!chosen && list.items.length === 1) chosen = list.items[0].name;
+      if (chosen && !busy) renderSweep(await S.get(`/api/sweeps/${encodeURIComponent(chosen)}`));
+    } catch (e) {
+      errorEl.textContent = e.status === 404 ? `no sweep named ${chosen} in this store`
+        : `could not read the sweeps: ${e.message}`;
+      if (e.status === 404) card.hidden = true;
+    }
+  }
+
+  async function act(path) {
+    const errEl = role("action-error");
+    errEl.textContent = "";
+    busy = true;
+    role("stop").disabled = role("resume").disabled = true;
+    try {
+      const reply = await S.post(path, path.endsWith("/stop") ? undefined : {});
+      if (reply && reply.runs) renderSweep(reply);
+    } catch (e) {
+      errEl.textContent = e.message;
+    } finally {
+      busy = false;
+      role("stop").disabled = role("resume").disabled = false;
+      load();
+    }
+  }
+
+  listBody.addEventListener("click", (ev) => {
+    const a = ev.target.closest("a[data-choose]");
+    if (!a) return;
+    ev.preventDefault();
+    chosen = a.dataset.choose;
+    history.replaceState(null, "", `${location.pathname}${S.query({ name: chosen })}`);
+    load();
+  });
+  role("stop").addEventListener("click", () => act(`/api/sweeps/${encodeURIComponent(chosen)}/stop`));
+  role("resume").addEventListener("click", () => act(`/api/sweeps/${encodeURIComponent(chosen)}/resume`));
+  load();
+  setInterval(load, POLL_MS);
+})();
