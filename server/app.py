@@ -49,6 +49,15 @@ def explain_validation(exc: RequestValidationError) -> tuple[str, list[dict]]:
     return "; ".join(f"{e['field']}: {e['message']}" for e in errors), errors
 
 
+def _held_by_sweeps(store: Store, data_dir, run_ids: list[int]) -> set[int]:
+    from server.sweep import runs_held
+
+    held = runs_held(store, data_dir, run_ids)
+    if held:
+        log.warning("runs %s are being run by a sweep process now: left as they are", sorted(held))
+    return held
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
     engine = make_engine(settings.resolved_database_url)
@@ -56,7 +65,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     db_error = None
     try:
         migrate(engine)
-        interrupted = mark_interrupted(engine)
+        interrupted = mark_interrupted(
+            engine, lambda ids: _held_by_sweeps(store, settings.data_dir, ids))
         if interrupted:
             log.warning("runs %s were active when the service stopped: marked interrupted", interrupted)
     except Exception as exc:  # noqa: BLE001 - the service starts and reports the database as down

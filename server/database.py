@@ -4,6 +4,7 @@ migrations at start-up, and the recovery of runs a crash left active.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Collection
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -60,12 +61,19 @@ def migrate(engine: Engine) -> None:
         command.upgrade(cfg, "head")
 
 
-def mark_interrupted(engine: Engine) -> list[int]:
-    """Runs left queued or running by a previous process become ``interrupted``; returns their ids."""
+def mark_interrupted(engine: Engine, running_elsewhere: Callable[[list[int]], Collection[int]] | None = None
+                     ) -> list[int]:
+    """Runs left queued or running by a previous process become ``interrupted``; returns their ids.
+
+    ``running_elsewhere(active ids)`` names the active runs another live process is running now (a sweep
+    started from the command line); those are left as they are."""
     now = utcnow()
     with engine.begin() as conn:
         ids = [row[0] for row in conn.execute(
             Run.__table__.select().with_only_columns(Run.id).where(Run.status.in_(ACTIVE_STATUSES)))]
+        if ids and running_elsewhere is not None:
+            alive = set(running_elsewhere(ids))
+            ids = [i for i in ids if i not in alive]
         if ids:
             conn.execute(update(Run).where(Run.id.in_(ids)).values(
                 status="interrupted", ended_at=now, error=INTERRUPTED_ERROR))

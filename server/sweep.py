@@ -817,6 +817,30 @@ def _claim(data_dir, name: str, run_id: int) -> int | None:
     return fd
 
 
+def runs_held(store: Store, data_dir, run_ids: Collection[int]) -> set[int]:
+    """Those of ``run_ids`` that a live sweep process holds now (its ``_claim`` lock), e.g. a sweep
+    started from the command line on the service's database while the service was down."""
+    import fcntl
+
+    wanted = set(run_ids)
+    held = set()
+    for name in sweep_names(store):
+        for run, _ in sweep_runs(store, name):
+            if run.id not in wanted:
+                continue
+            lock = run_files(data_dir, name, run.id)[0].with_suffix(".lock")
+            if not lock.exists():
+                continue
+            fd = os.open(lock, os.O_RDWR)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)  # taken (and let go) only when nobody holds it
+            except OSError:
+                held.add(run.id)
+            finally:
+                os.close(fd)
+    return held
+
+
 def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on_result) -> None:
     """Run the claimed runs ``todo`` [(PlannedRun, start time)] on ``client``, storing each result."""
     from distributed import as_completed
@@ -1043,6 +1067,7 @@ __all__ = [
     "plan_sweep",
     "run_point",
     "run_sweep",
+    "runs_held",
     "store_parts",
     "store_result",
     "stored_spec",

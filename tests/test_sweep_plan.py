@@ -336,6 +336,43 @@ def test_a_run_held_by_another_start_is_left_to_it(store, tmp_path):
     os.close(again)
 
 
+def test_the_service_starting_leaves_the_runs_a_live_sweep_process_holds(store, tmp_path):
+    """A sweep started from the command line on the service's database keeps its runs running when the
+    service (re)starts; only the runs nobody holds are marked interrupted."""
+    import subprocess
+    import sys
+
+    from fastapi.testclient import TestClient
+
+    from server.app import create_app
+    from server.settings import Settings
+    from server.sweep import _claim
+
+    spec = SweepSpec(gamma_f=(3.5, 4.0), realizations=1, lattice=6, duration_s=0.13)
+    held, left = plan_sweep(store, spec)
+    for run in (held, left):
+        store.set_run(run.run_id, status="running")
+    os.close(_claim(tmp_path, spec.sweep_name, left.run_id))  # a lock file that nobody holds any more
+    lock = run_files(tmp_path, spec.sweep_name, held.run_id)[0].with_suffix(".lock")
+    holder = subprocess.Popen(  # another process, as `shakelab sweep` would be, holds the run's claim
+        [sys.executable, "-c", "import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
+         "fcntl.flock(fd, fcntl.LOCK_EX); print('held', flush=True); sys.stdin.read()", str(lock)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        settings = Settings(data_dir=tmp_path, database_url=str(store.engine.url), token="t")
+        with TestClient(create_app(settings)) as client:
+            runs = client.get(f"/api/sweeps/{spec.sweep_name}").json()["runs"]
+        statuses = {r["run_id"]: r["status"] for r in runs}
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=10)
+    assert statuses == {held.run_id: "running", left.run_id: "interrupted"}
+    with TestClient(create_app(settings)):  # its holder gone, the run was left active: interrupted now
+        pass
+    assert store.get_run(held.run_id).status == "interrupted"
+
+
 def test_runs_outside_only_are_left_as_they_are(store, tmp_path):
     """A carried sweep continued in two stores: each start runs its own runs and leaves the others'."""
     spec = SweepSpec(gamma_f=(3.5, 4.0, 4.5), realizations=1, lattice=6, duration_s=0.13)
