@@ -506,16 +506,34 @@ def _sweep_state(service, name: str) -> dict:
     return _api(service, "GET", f"/api/sweeps/{name}").json()
 
 
-def test_sweeps_page_follows_a_sweep_run_by_run_and_stops_and_resumes_it(service, page):
-    # one short sweep that ends (2 × 2 cubes for 0.1 s), one that runs until it is stopped; one worker,
-    # so the long sweep's second run waits queued behind its first
-    short = {"gamma_f": [4.2], "realizations": 1, "lattice": 2, "duration": 0.1, "workers": 1,
-             "name": "page-short"}
+def test_sweeps_page_starts_follows_stops_and_resumes_a_sweep(service, page):
+    page.goto(f"{service}/web/sweeps.html")
+    page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+    page.click("#new-sweep summary")
+    # what the page refuses itself, and what the service refuses, each next to its field
+    page.fill('#sweep-form [name="gamma_f"]', "4:3:0.1")
+    page.fill('#sweep-form [name="materials"]', "k_n")
+    page.click("#start-sweep")
+    assert "name=number" in page.inner_text('#sweep-form [data-error-for="materials"]')
+    page.fill('#sweep-form [name="materials"]', "")
+    page.click("#start-sweep")
+    gamma_err = page.locator('#sweep-form [data-error-for="gamma_f"]')
+    page.wait_for_function("(el) => el.textContent !== ''", arg=gamma_err.element_handle())
+    assert "stop must not be below start" in gamma_err.inner_text()
+    assert page.inner_text('#sweep-form [data-error-for="lattice"]') == ""
+    assert _api(service, "GET", "/api/sweeps").json()["items"] == []  # nothing was planned
+
+    # one short sweep from the form (2 × 2 cubes for 0.1 s), one through the API that runs until it is
+    # stopped; one worker each, so the long sweep's second run waits queued behind its first
+    for name, value in {"gamma_f": "4.2", "realizations": "1", "lattice": "2", "duration": "0.1",
+                        "workers": "1", "name": "page-short"}.items():
+        page.fill(f'#sweep-form [name="{name}"]', value)
+    page.click("#start-sweep")
+    page.wait_for_url("**/web/sweeps.html?name=page-short")
     long = {"gamma_f": [3.6, 4.0], "realizations": 1, "lattice": 2, "duration": 1800.0, "workers": 1,
             "name": "page-long", "materials": {"friction_cube": 0.235}}
-    for body in (short, long):
-        reply = _api(service, "POST", "/api/sweeps", json=body)
-        assert reply.status_code == 202, reply.text
+    reply = _api(service, "POST", "/api/sweeps", json=long)
+    assert reply.status_code == 202, reply.text
     try:
         deadline = time.monotonic() + COLD_START_S
         while time.monotonic() < deadline:  # its process ends a moment after its run, with its Dask cluster
@@ -523,12 +541,13 @@ def test_sweeps_page_follows_a_sweep_run_by_run_and_stops_and_resumes_it(service
             if state["counts"] == {"completed": 1} and not state["running"]:
                 break
             time.sleep(0.5)
+        assert state["spec"]["lattice"] == 2 and state["spec"]["duration_s"] == 0.1
 
-        page.goto(f"{service}/web/sweeps.html")
-        page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
         short_row = page.locator('tr[data-sweep="page-short"]')
-        short_row.wait_for()
-        assert "completed 1" in short_row.inner_text() and "1 of 1" in short_row.inner_text()
+        page.wait_for_function(  # the list is redrawn at each poll: look the row up each time
+            """() => document.querySelector('tr[data-sweep="page-short"]')
+                ?.textContent.includes('completed 1')""")
+        assert "1 of 1" in short_row.inner_text()
         long_row = page.locator('tr[data-sweep="page-long"]')
         assert "3.6, 4" in long_row.inner_text() and "friction_cube 0.235" in long_row.inner_text()
 

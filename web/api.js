@@ -202,6 +202,57 @@ const shakelab = (() => {
     return String(s ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c]));
   }
 
+  /**
+   * Errors of a form's fields: each shown in the form's `[data-error-for=FIELD]` slot (its input marked
+   * invalid), anything else in `formError`. `showValidation` spreads a 422 reply over the fields: the
+   * service sends `errors: [{field, message}]` beside its one-line `detail`; FastAPI's own list (`loc`,
+   * `msg`) and a bare string are read too, a string being split at "; " and each part placed by the
+   * field name it starts with.
+   */
+  function fieldErrors(form, fields, formError) {
+    function clear() {
+      formError.textContent = "";
+      for (const el of form.querySelectorAll("[data-error-for]")) el.textContent = "";
+      for (const el of form.querySelectorAll(".invalid")) { el.classList.remove("invalid"); el.removeAttribute("aria-invalid"); }
+    }
+
+    function show(field, message) {
+      const slot = field ? form.querySelector(`[data-error-for="${field}"]`) : null;
+      if (!slot) { formError.textContent = [formError.textContent, message].filter(Boolean).join(" · "); return; }
+      slot.textContent = [slot.textContent, message].filter(Boolean).join("; ");
+      const input = form.elements[field];
+      if (input && input.classList) { input.classList.add("invalid"); input.setAttribute("aria-invalid", "true"); }
+    }
+
+    function showValidation(reply) {
+      const errors = reply && Array.isArray(reply.errors) ? reply.errors : null;
+      const detail = reply ? reply.detail : null;
+      if (errors) {
+        for (const e of errors) {
+          const field = String(e.field || "").split(".")[0];
+          show(fields.includes(field) ? field : "", fields.includes(field) ? e.message : `${e.field}: ${e.message}`);
+        }
+        return;
+      }
+      if (Array.isArray(detail)) {
+        for (const d of detail) {
+          const loc = (d.loc || []).filter((p) => p !== "body");
+          const field = loc.find((p) => fields.includes(p));
+          show(field || "", field ? d.msg.replace(/^Value error, /, "") : `${loc.join(".")}: ${d.msg}`);
+        }
+        return;
+      }
+      const text = typeof detail === "string" ? detail : JSON.stringify(detail);
+      for (const part of text.split("; ")) {
+        const m = /^(\w+):\s*(.*)$/s.exec(part);
+        if (m && fields.includes(m[1])) show(m[1], m[2]);
+        else show(fields.find((f) => new RegExp(`\\b${f}\\b`).test(part)) || "", part);  // "field=value: why"
+      }
+    }
+
+    return { clear, show, showValidation };
+  }
+
   /** Fill the shared header (nav + token state) into <header id="top">. */
   function header(active) {
     const el = document.getElementById("top");
@@ -227,5 +278,5 @@ const shakelab = (() => {
   }
 
   return { ApiError, token, setToken, askToken, request, get, post, query, follow, num, seconds, when,
-    tauText, durationOf, ACTIVE, esc, header };
+    tauText, durationOf, ACTIVE, esc, fieldErrors, header };
 })();

@@ -21,48 +21,7 @@
     for (const el of form.querySelectorAll(".twin-only")) el.style.visibility = k === "bench" ? "hidden" : "visible";
   }
 
-  function clearErrors() {
-    formError.textContent = "";
-    for (const el of form.querySelectorAll("[data-error-for]")) el.textContent = "";
-    for (const el of form.querySelectorAll(".invalid")) { el.classList.remove("invalid"); el.removeAttribute("aria-invalid"); }
-  }
-
-  function showError(field, message) {
-    const slot = form.querySelector(`[data-error-for="${field}"]`);
-    if (!slot) { formError.textContent = [formError.textContent, message].filter(Boolean).join(" · "); return; }
-    slot.textContent = [slot.textContent, message].filter(Boolean).join("; ");
-    const input = form.elements[field];
-    if (input && input.classList) { input.classList.add("invalid"); input.setAttribute("aria-invalid", "true"); }
-  }
-
-  /** Spread a 422 reply over the fields. The service sends `errors: [{field, message}]` beside its
-   * one-line `detail`; FastAPI's own list (`loc`, `msg`) and a bare string are read too, a string
-   * being split at "; " and each part placed by the field name it starts with. */
-  function showValidation(reply) {
-    const errors = reply && Array.isArray(reply.errors) ? reply.errors : null;
-    const detail = reply ? reply.detail : null;
-    if (errors) {
-      for (const e of errors) {
-        const field = String(e.field || "").split(".")[0];
-        showError(FIELDS.includes(field) ? field : "", FIELDS.includes(field) ? e.message : `${e.field}: ${e.message}`);
-      }
-      return;
-    }
-    if (Array.isArray(detail)) {
-      for (const d of detail) {
-        const loc = (d.loc || []).filter((p) => p !== "body");
-        const field = loc.find((p) => FIELDS.includes(p));
-        showError(field || "", field ? d.msg.replace(/^Value error, /, "") : `${loc.join(".")}: ${d.msg}`);
-      }
-      return;
-    }
-    const text = typeof detail === "string" ? detail : JSON.stringify(detail);
-    for (const part of text.split("; ")) {
-      const m = /^(\w+):\s*(.*)$/s.exec(part);
-      if (m && FIELDS.includes(m[1])) showError(m[1], m[2]);
-      else showError(FIELDS.find((f) => new RegExp(`\\b${f}\\b`).test(part)) || "", part);
-    }
-  }
+  const errors = S.fieldErrors(form, FIELDS, formError);
 
   function body() {
     const out = { kind: kind() };
@@ -85,11 +44,11 @@
   form.addEventListener("change", (ev) => { if (ev.target.name === "kind") showKindDefaults(); });
   form.addEventListener("submit", async (ev) => {
     ev.preventDefault();
-    clearErrors();
+    errors.clear();
     const start = document.getElementById("start");
     // an input the browser cannot read as a number arrives as "": say so instead of sending a default
     for (const el of form.querySelectorAll('input[type="number"]')) {
-      if (el.validity.badInput) showError(el.name, "not a number");
+      if (el.validity.badInput) errors.show(el.name, "not a number");
     }
     if (form.querySelector(".invalid")) return;
     start.disabled = true;
@@ -97,7 +56,7 @@
       const run = await S.post("/api/runs", body());
       location.href = `/web/run.html?id=${encodeURIComponent(run.id)}`;
     } catch (e) {
-      if (e.status === 422) showValidation(e.body);
+      if (e.status === 422) errors.showValidation(e.body);
       else if (e.status === 409) {
         const rid = e.body && e.body.run_id;
         formError.innerHTML = `${S.esc(e.detail || "the bench is busy")}${rid != null

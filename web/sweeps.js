@@ -1,6 +1,7 @@
 // Γ_f sweeps: every sweep of the store with its runs by status; the chosen one (?name=) run by run,
-// with how far each has got and its newest Φ_s and N_c, and Stop / Resume for the sweep's process.
-// Data: GET /api/sweeps, GET /api/sweeps/{name}; POST …/stop and …/resume (control token).
+// with how far each has got and its newest Φ_s and N_c, and Stop / Resume for the sweep's process; a
+// form that starts a new one. Data: GET /api/sweeps, GET /api/sweeps/{name}; POST /api/sweeps,
+// …/stop and …/resume (control token).
 "use strict";
 
 (() => {
@@ -122,13 +123,78 @@
     }
   }
 
+  // ---- the new-sweep form: POST /api/sweeps with only the fields filled in ----------------------
+  const form = document.getElementById("sweep-form");
+  const FIELDS = ["gamma_f", "realizations", "lattice", "duration", "preset", "f_hz", "seed", "materials",
+    "workers", "name", "model", "stop_when_melted"];
+  const formErrors = S.fieldErrors(form, FIELDS, document.getElementById("sweep-form-error"));
+
+  /** "k_n=96000, friction_cube=0.235" → {k_n: 96000, friction_cube: 0.235}; null (and the field's
+   * error shown) when an entry is not name=number. */
+  function materials(text) {
+    const out = {};
+    for (const entry of text.split(/[\s,;]+/).filter(Boolean)) {
+      const m = /^(\w+)=(.+)$/.exec(entry);
+      const v = m ? Number(m[2]) : NaN;
+      if (!m || !Number.isFinite(v)) {
+        formErrors.show("materials", `${entry}: write name=number, e.g. k_n=96000, friction_cube=0.235`);
+        return null;
+      }
+      out[m[1]] = v;
+    }
+    return out;
+  }
+
+  function sweepBody() {
+    const out = {};
+    for (const name of FIELDS) {
+      const el = form.elements[name];
+      if (el.type === "checkbox") { if (el.checked) out[name] = true; continue; }
+      const raw = el.value.trim();
+      if (raw === "") continue;
+      if (name === "materials") out[name] = materials(raw);
+      else if (el.type === "number") out[name] = Number.isFinite(Number(raw)) ? Number(raw) : raw;
+      else out[name] = raw;
+    }
+    return out;
+  }
+
+  form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    formErrors.clear();
+    for (const el of form.querySelectorAll('input[type="number"]')) {
+      if (el.validity.badInput) formErrors.show(el.name, "not a number");
+    }
+    const body = sweepBody();
+    if (form.querySelector(".invalid") || body.materials === null) return;
+    const button = document.getElementById("start-sweep");
+    button.disabled = true;
+    try {
+      const started = await S.post("/api/sweeps", body);
+      choose(started.name);
+    } catch (e) {
+      const d = e.body && e.body.detail;
+      // the sweep's own checks answer one line, "field=value: why" or "field: why"
+      const named = typeof d === "string" && !(e.body.errors) ? /^(\w+)[=:]/.exec(d) : null;
+      if (e.status === 422 && named && FIELDS.includes(named[1])) formErrors.show(named[1], d);
+      else if (e.status === 422) formErrors.showValidation(e.body);
+      else formErrors.show("", e.message);
+    } finally {
+      button.disabled = false;
+    }
+  });
+
+  function choose(name) {
+    chosen = name;
+    history.replaceState(null, "", `${location.pathname}${S.query({ name })}`);
+    load();
+  }
+
   listBody.addEventListener("click", (ev) => {
     const a = ev.target.closest("a[data-choose]");
     if (!a) return;
     ev.preventDefault();
-    chosen = a.dataset.choose;
-    history.replaceState(null, "", `${location.pathname}${S.query({ name: chosen })}`);
-    load();
+    choose(a.dataset.choose);
   });
   role("stop").addEventListener("click", () => act(`/api/sweeps/${encodeURIComponent(chosen)}/stop`));
   role("resume").addEventListener("click", () => act(`/api/sweeps/${encodeURIComponent(chosen)}/resume`));
