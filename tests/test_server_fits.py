@@ -76,3 +76,33 @@ def test_tau_nc_uses_the_kth_escape_and_censors_runs_with_fewer(client):
     points = {p["run_id"]: p for p in melting_points(store, n_c=2)}
     assert points[runs[0].id]["tau_s"] == 2.0 and not points[runs[0].id]["censored"]
     assert points[runs[1].id]["censored"] and points[runs[1].id]["tau_s"] == 20.0
+
+
+def test_a_sweep_selects_its_own_runs_and_an_unknown_one_is_named(client):
+    """Two sweeps at two frictions in one store: each fit uses its own sweep's runs only."""
+    rng = np.random.default_rng(5)
+    grid = np.repeat([3.3, 3.4, 3.5, 3.6, 3.8], 4)
+    store = client.app.state.store
+    members = {}
+    for name, gamma_c in (("full", 3.225), ("halved", 3.0)):
+        g, tau, cens = simulate_melting_times(rng, grid, A=2.5, gamma_c=gamma_c, nu=1.8, sigma=0.3,
+                                              t_max_s=220)
+        runs = store.create_runs([_row(a, b, c) for a, b, c in zip(g, tau, cens, strict=True)])
+        for run in runs:
+            store.add_event_now(run.id, None, "sweep", {"sweep": name, "realization": 0, "spec": {}}, "sweep")
+        members[name] = {run.id for run in runs}
+    store.create_runs([_row(3.4, 1.0, False)])  # in no sweep
+    gamma_c = {}
+    for name, ids in members.items():
+        body = client.get("/api/fits/melting-time", params={"sweep": name}).json()
+        points = body["points"]
+        assert {p["run_id"] for p in points} == ids and len(points) == len(ids)
+        expected = fit_melting_time([p["gamma_f"] for p in points], [p["tau_s"] for p in points],
+                                    [p["censored"] for p in points]).to_dict()
+        assert body["gamma_c"] == pytest.approx(expected["gamma_c"], rel=1e-9)
+        gamma_c[name] = body["gamma_c"]
+    assert gamma_c["halved"] < gamma_c["full"]  # the two sets were drawn 0.225 apart
+    assert len(client.get("/api/fits/melting-time").json()["points"]) == 2 * grid.size + 1
+    reply = client.get("/api/fits/melting-time", params={"sweep": "third"})
+    assert reply.status_code == 422
+    assert "no sweep named 'third'" in reply.json()["detail"] and "full, halved" in reply.json()["detail"]

@@ -560,6 +560,20 @@ def test_sweeps_page_starts_follows_stops_and_resumes_a_sweep(service, page):
         assert page.locator('[data-role="resume"]').is_hidden()
         assert page.locator('[data-role="stop"]').is_hidden()
 
+        # the melting-time page narrowed to that sweep draws its one run, not the others in the store
+        short_run = state["runs"][0]["run_id"]
+        melting = page.context.new_page()
+        melting.goto(f"{service}/web/melting.html?sweep=page-short")
+        melting.wait_for_function("document.body.dataset.points === '1'")
+        assert melting.eval_on_selector('[name="sweep"]', "el => el.value") == "page-short"
+        assert "friction_cube 0.235" in melting.inner_text('[name="sweep"] option[value="page-long"]')
+        shown = melting.evaluate("""() => document.getElementById('plot-linear').data
+            .flatMap((tr) => tr.customdata || [])""")
+        assert shown == [short_run]
+        melting.select_option('[name="sweep"]', "")
+        melting.wait_for_function("+document.body.dataset.points > 1")  # the runs of the other tests
+        melting.close()
+
         # the long sweep: its first run goes, with how far it has got and its newest Φ_s and N_c
         page.click('a[data-choose="page-long"]')
         first = page.locator('#sweep-runs tr[data-status="running"]')

@@ -1,7 +1,7 @@
 // τ_m (or τ_{N_c=k}) against Γ_f: points from every finished run, censored ones as lower bounds,
 // the service's censored power-law fit with its band, Γ_c and ν with intervals, the alternative law
-// and AIC. Data: GET /api/fits/melting-time; when the fit is not identifiable (422) the points still
-// come from GET /api/runs so the operator sees what there is.
+// and AIC, over all runs or one sweep's. Data: GET /api/fits/melting-time; when the fit is not
+// identifiable (422) the points still come from GET /api/runs so the operator sees what there is.
 "use strict";
 
 (() => {
@@ -16,13 +16,22 @@
   let lastKey = "";
 
   const params = new URLSearchParams(location.search);
-  for (const el of form.elements) if (el.name && params.has(el.name)) el.value = params.get(el.name);
+
+  // A sweep is one set of materials (e.g. full against halved friction): its options name them.
+  async function sweepOptions() {
+    const select = form.elements.sweep;
+    const list = await S.get("/api/sweeps").catch(() => ({ items: [] }));
+    for (const s of list.items) {
+      const m = Object.entries(s.spec.materials || {}).map(([k, v]) => `${k} ${v}`).join(", ") || "default materials";
+      select.add(new Option(`${s.name} (${m})`, s.name));
+    }
+  }
 
   function selection() {
     const f = Object.fromEntries([...form.elements].filter((e) => e.name).map((e) => [e.name, e.value]));
     form.querySelector('[data-role="k-label"]').hidden = f.n_c !== "custom";
     const n_c = f.n_c === "custom" ? f.k : f.n_c;
-    return { kind: f.kind, model: f.model, lattice: f.lattice, n_c };
+    return { kind: f.kind, model: f.model, lattice: f.lattice, n_c, sweep: f.sweep };
   }
 
   async function pointsFromRuns(sel) {
@@ -35,8 +44,10 @@
       if (items.length >= page.total || !page.items.length) break;
     }
     const pts = [];
+    const members = sel.sweep
+      ? new Set((await S.get(`/api/sweeps/${encodeURIComponent(sel.sweep)}`)).runs.map((r) => r.run_id)) : null;
     const chosen = items.filter((r) => (!sel.model || r.model === sel.model)
-      && (!sel.lattice || String(r.lattice) === String(sel.lattice)));
+      && (!sel.lattice || String(r.lattice) === String(sel.lattice)) && (!members || members.has(r.id)));
     if (sel.n_c) {
       const k = +sel.n_c;
       const finished = chosen.filter((r) => FINISHED.has(r.status)).slice(0, MAX_EVENT_READS);
@@ -226,6 +237,10 @@
     });
   }
   form.addEventListener("input", () => { lastSignature = ""; refresh(); });
-  refresh();
-  setInterval(refresh, REFRESH_MS);
+  sweepOptions().then(() => {
+    // the address's filters, the sweep among them, once its options exist
+    for (const el of form.elements) if (el.name && params.has(el.name)) el.value = params.get(el.name);
+    refresh();
+    setInterval(refresh, REFRESH_MS);
+  });
 })();

@@ -14,8 +14,8 @@ router = APIRouter(prefix="/api/fits", tags=["fits"])
 FINISHED = ("completed", "aborted", "interrupted")
 
 
-def melting_points(store, *, kind=None, model=None, lattice=None, n_c=None) -> list[dict]:
-    """One point per finished run: ``tau_s`` and whether it is a lower bound.
+def melting_points(store, *, kind=None, model=None, lattice=None, n_c=None, run_ids=None) -> list[dict]:
+    """One point per finished run (of ``run_ids``, when given): ``tau_s`` and whether it is a lower bound.
 
     τ_m comes from the run (the twin's detector or the operator's "melted" mark). τ_{N_c=k} is the
     time of the k-th escape event; a run with fewer escapes is censored at the last time it covered.
@@ -23,6 +23,8 @@ def melting_points(store, *, kind=None, model=None, lattice=None, n_c=None) -> l
     runs, _ = store.list_runs(kind=kind, model=model, lattice=lattice, limit=None)
     points = []
     for run in runs:
+        if run_ids is not None and run.id not in run_ids:
+            continue
         if run.status not in FINISHED and run.tau_m_s is None:
             continue
         if n_c is None:
@@ -51,10 +53,21 @@ def melting_time(request: Request, kind: Literal["bench", "twin", "paired"] | No
                  model: Literal["spherocube", "wireframe"] | None = None,
                  lattice: int | None = Query(None, ge=1, le=1000),
                  n_c: int | None = Query(None, ge=1, le=10000,
-                                         description="absent: τ_m; k: time of the k-th escape")) -> dict:
+                                         description="absent: τ_m; k: time of the k-th escape"),
+                 sweep: str | None = Query(None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$",
+                                           description="only the runs of this sweep (one set of materials)")
+                 ) -> dict:
     """τ = A (Γ_f − Γ_c)^(−ν) by censored maximum likelihood over the selected runs."""
     store = store_of(request)
-    points = melting_points(store, kind=kind, model=model, lattice=lattice, n_c=n_c)
+    run_ids = None
+    if sweep is not None:
+        from server.sweep import sweep_names, sweep_runs
+
+        run_ids = {run.id for run, _ in sweep_runs(store, sweep)}
+        if not run_ids:
+            known = ", ".join(sweep_names(store)) or "none"
+            raise HTTPException(status_code=422, detail=f"sweep: no sweep named {sweep!r}; known: {known}")
+    points = melting_points(store, kind=kind, model=model, lattice=lattice, n_c=n_c, run_ids=run_ids)
     try:
         from twin.fits import FitError, fit_melting_time
     except ImportError as exc:
@@ -68,6 +81,6 @@ def melting_time(request: Request, kind: Literal["bench", "twin", "paired"] | No
     except FitError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
     result["points"] = points
-    selection = {"kind": kind, "model": model, "lattice": lattice, "n_c": n_c}
+    selection = {"kind": kind, "model": model, "lattice": lattice, "n_c": n_c, "sweep": sweep}
     store.save_fit(selection, result)
     return result
