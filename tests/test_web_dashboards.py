@@ -572,6 +572,14 @@ def test_sweeps_page_starts_follows_stops_and_resumes_a_sweep(service, page):
         assert shown == [short_run]
         melting.select_option('[name="sweep"]', "")
         melting.wait_for_function("+document.body.dataset.points > 1")  # the runs of the other tests
+        # compared with the sweep: its run is drawn a second time, in the compared set's traces
+        melting.select_option('[name="compare"]', "page-short")
+        melting.wait_for_function("document.body.dataset.comparePoints === '1'")
+        compared = melting.evaluate("""() => document.getElementById('plot-linear').data
+            .filter((tr) => tr.name.startsWith('page-short: ')).flatMap((tr) => tr.customdata || [])""")
+        assert compared == [short_run]
+        assert melting.locator('#fit-summary [data-set="page-short"]').count() == 1
+        _shot(melting, "melting-time-compared")
         melting.close()
 
         # the long sweep: its first run goes, with how far it has got and its newest Φ_s and N_c

@@ -19,11 +19,10 @@
 
   // A sweep is one set of materials (e.g. full against halved friction): its options name them.
   async function sweepOptions() {
-    const select = form.elements.sweep;
     const list = await S.get("/api/sweeps").catch(() => ({ items: [] }));
     for (const s of list.items) {
       const m = Object.entries(s.spec.materials || {}).map(([k, v]) => `${k} ${v}`).join(", ") || "default materials";
-      select.add(new Option(`${s.name} (${m})`, s.name));
+      for (const select of [form.elements.sweep, form.elements.compare]) select.add(new Option(`${s.name} (${m})`, s.name));
     }
   }
 
@@ -31,7 +30,7 @@
     const f = Object.fromEntries([...form.elements].filter((e) => e.name).map((e) => [e.name, e.value]));
     form.querySelector('[data-role="k-label"]').hidden = f.n_c !== "custom";
     const n_c = f.n_c === "custom" ? f.k : f.n_c;
-    return { kind: f.kind, model: f.model, lattice: f.lattice, n_c, sweep: f.sweep };
+    return { kind: f.kind, model: f.model, lattice: f.lattice, n_c, sweep: f.sweep, compare: f.compare };
   }
 
   async function pointsFromRuns(sel) {
@@ -103,18 +102,29 @@
     const sel = selection();
     history.replaceState(null, "", `${location.pathname}${S.query(Object.fromEntries(
       [...form.elements].filter((e) => e.name && e.value && !e.disabled).map((e) => [e.name, e.value])))}`);
-    let fit = null, why = null, points;
-    try {
-      fit = await S.get(`/api/fits/melting-time${S.query(sel)}`);
-      points = fit.points;
-    } catch (e) {
-      why = e.detail && typeof e.detail === "string" ? e.detail : e.message;
-      points = await pointsFromRuns(sel).catch(() => []);
-    }
-    const key = JSON.stringify([sel, fit, points, why]);
+    const sets = [await fitted(sel, sel.sweep, STYLES[0])];
+    if (sel.compare && sel.compare !== sel.sweep) sets.push(await fitted(sel, sel.compare, STYLES[1]));
+    const key = JSON.stringify([sel, sets]);
     if (key === lastKey) return;   // nothing new: keep the user's zoom and hover
     lastKey = key;
-    render(sel, fit, points, why);
+    render(sel, sets);
+  }
+
+  // The drawn set first, the one it is compared with second, each in its own colours.
+  const STYLES = [{ point: "#2563eb", bound: "#b54708", line: "#d92d20", band: "rgba(217,45,32,.13)" },
+    { point: "#079455", bound: "#7a2e0e", line: "#6927da", band: "rgba(105,39,218,.13)" }];
+
+  /** One set of runs (all, or one sweep's): the service's fit and its points, or why there is none. */
+  async function fitted(sel, sweep, style) {
+    const one = { kind: sel.kind, model: sel.model, lattice: sel.lattice, n_c: sel.n_c, sweep };
+    const label = sweep || "all runs";
+    try {
+      const fit = await S.get(`/api/fits/melting-time${S.query(one)}`);
+      return { label, style, fit, points: fit.points, why: null };
+    } catch (e) {
+      const why = e.detail && typeof e.detail === "string" ? e.detail : e.message;
+      return { label, style, fit: null, points: await pointsFromRuns(one).catch(() => []), why };
+    }
   }
 
   function interval(ci, name) {
@@ -125,17 +135,26 @@
     return `[${end(v[0], "below")}, ${end(v[1], "above")}]`;
   }
 
-  function render(sel, fit, points, why) {
+  function render(sel, sets) {
     const what = sel.n_c ? `τ_{N_c=${sel.n_c}}` : "τ_m";
+    const [first, second] = sets;
+    document.body.dataset.points = String(first.points.length);
+    document.body.dataset.censored = String(first.points.filter((p) => p.censored).length);
+    document.body.dataset.comparePoints = second ? String(second.points.length) : "";
+    summary.className = "";
+    summary.innerHTML = sets.map((set) => `<div data-set="${S.esc(set.label)}">${sets.length > 1
+      ? `<b style="color:${set.style.point}">${S.esc(set.label)}</b>` : ""}${summaryHtml(what, set)}</div>`).join("");
+    drawLinear(what, sets);
+    drawLogLog(what, sets);
+  }
+
+  function summaryHtml(what, { fit, points, why }) {
     const nCens = points.filter((p) => p.censored).length;
-    document.body.dataset.points = String(points.length);
-    document.body.dataset.censored = String(nCens);
     if (fit) {
       const alt = fit.alternative || {};
       const altParams = alt.params ? Object.entries(alt.params).map(([k, v]) => `${k} = ${S.num(v, 4)}`).join(", ") : "–";
       const dAic = alt.aic != null && fit.aic != null ? alt.aic - fit.aic : null;
-      summary.className = "";
-      summary.innerHTML = `<table class="fit-table">
+      return `<table class="fit-table">
         <tr><td>${what} power law</td><td>Γ_c = <b data-role="gamma-c">${S.num(fit.gamma_c, 4)}</b> ${interval(fit.ci, "gamma_c")}</td>
           <td>ν = <b data-role="nu">${S.num(fit.nu, 3)}</b> ${interval(fit.ci, "nu")}</td>
           <td>A = <b>${S.num(fit.A, 3)}</b> s ${interval(fit.ci, "A")}</td>
@@ -145,29 +164,25 @@
           <td>${dAic === null ? "" : dAic > 0 ? `power law preferred (ΔAIC = ${S.num(dAic, 3)})` : `alternative preferred (ΔAIC = ${S.num(-dAic, 3)})`}</td></tr>
         <tr><td colspan="6" class="hint">${points.length} runs, ${nCens} censored (lower bounds); intervals are the fit's confidence intervals</td></tr>
         </table>`;
-    } else {
-      summary.className = "muted";
-      summary.innerHTML = `<span data-role="no-fit">no fit: ${S.esc(why)}</span>
-        <br><span class="hint">${points.length} run${points.length === 1 ? "" : "s"} shown, ${nCens} censored</span>`;
     }
-    drawLinear(what, fit, points);
-    drawLogLog(what, fit, points);
+    return `<p class="muted"><span data-role="no-fit">no fit: ${S.esc(why)}</span>
+      <br><span class="hint">${points.length} run${points.length === 1 ? "" : "s"} shown, ${nCens} censored</span></p>`;
   }
 
-  function pointTraces(points, xOf) {
+  function pointTraces(points, xOf, style = STYLES[0], prefix = "") {
     const melted = points.filter((p) => !p.censored), cens = points.filter((p) => p.censored);
     const hover = (p) => `run ${p.run_id}<br>Γ_f = ${S.num(p.gamma_f, 4)}<br>τ ${p.censored ? "≥" : "="} ${S.seconds(p.tau_s)}`;
     return [
-      { x: melted.map(xOf), y: melted.map((p) => p.tau_s), mode: "markers", name: `melted (${melted.length})`,
-        marker: { size: 8, color: "#2563eb" }, text: melted.map(hover), hoverinfo: "text",
+      { x: melted.map(xOf), y: melted.map((p) => p.tau_s), mode: "markers", name: `${prefix}melted (${melted.length})`,
+        marker: { size: 8, color: style.point }, text: melted.map(hover), hoverinfo: "text",
         customdata: melted.map((p) => p.run_id) },
-      { x: cens.map(xOf), y: cens.map((p) => p.tau_s), mode: "markers", name: `not melted: lower bound (${cens.length})`,
-        marker: { size: 14, symbol: "arrow-bar-up", color: "#b54708", line: { width: 1.5, color: "#b54708" } },
+      { x: cens.map(xOf), y: cens.map((p) => p.tau_s), mode: "markers", name: `${prefix}not melted: lower bound (${cens.length})`,
+        marker: { size: 14, symbol: "arrow-bar-up", color: style.bound, line: { width: 1.5, color: style.bound } },
         text: cens.map(hover), hoverinfo: "text", customdata: cens.map((p) => p.run_id) },
     ];
   }
 
-  function fitTraces(fit, xOf, keep = () => true) {
+  function fitTraces(fit, xOf, keep = () => true, style = STYLES[0], prefix = "") {
     if (!fit || !fit.curve) return [];
     const c = fit.curve;
     const idx = c.gamma_f.map((_, i) => i).filter((i) => keep(c.gamma_f[i]) && c.tau_s[i] > 0);
@@ -176,10 +191,10 @@
     if (c.lo && c.hi) {
       traces.push({ x, y: idx.map((i) => c.hi[i]), mode: "lines", line: { width: 0 }, showlegend: false, hoverinfo: "skip" });
       traces.push({ x, y: idx.map((i) => c.lo[i]), mode: "lines", line: { width: 0 }, fill: "tonexty",
-        fillcolor: "rgba(217,45,32,.13)", name: "confidence band", hoverinfo: "skip" });
+        fillcolor: style.band, name: `${prefix}confidence band`, hoverinfo: "skip" });
     }
-    traces.push({ x, y: idx.map((i) => c.tau_s[i]), mode: "lines", line: { color: "#d92d20", width: 2 },
-      name: `fit: ${S.num(fit.A, 3)} (Γ_f − ${S.num(fit.gamma_c, 4)})^−${S.num(fit.nu, 3)}` });
+    traces.push({ x, y: idx.map((i) => c.tau_s[i]), mode: "lines", line: { color: style.line, width: 2 },
+      name: `${prefix}fit: ${S.num(fit.A, 3)} (Γ_f − ${S.num(fit.gamma_c, 4)})^−${S.num(fit.nu, 3)}` });
     return traces;
   }
 
@@ -189,40 +204,54 @@
       showlegend: true, legend: { orientation: "h", y: -0.22, font: { size: 11 } }, ...extra };
   }
 
-  function drawLinear(what, fit, points) {
-    const traces = [...fitTraces(fit, (g) => g), ...pointTraces(points, (p) => p.gamma_f)];
-    const shapes = [];
-    if (fit && fit.gamma_c != null) {
+  const prefixOf = (set, sets) => (sets.length > 1 ? `${set.label}: ` : "");
+
+  function drawLinear(what, sets) {
+    const traces = [], shapes = [];
+    for (const set of sets) {
+      const { fit, points, style } = set;
+      traces.push(...fitTraces(fit, (g) => g, () => true, style, prefixOf(set, sets)),
+        ...pointTraces(points, (p) => p.gamma_f, style, prefixOf(set, sets)));
+      if (!fit || fit.gamma_c == null) continue;
       const ci = fit.ci && fit.ci.gamma_c;
-      if (ci) shapes.push({ type: "rect", xref: "x", yref: "paper", x0: ci[0], x1: ci[1], y0: 0, y1: 1,
-        fillcolor: "rgba(102,112,133,.15)", line: { width: 0 }, layer: "below" });
+      // an interval with an open end has no edge to shade to
+      if (ci && ci[0] != null && ci[1] != null) shapes.push({ type: "rect", xref: "x", yref: "paper", x0: ci[0], x1: ci[1],
+        y0: 0, y1: 1, fillcolor: sets.length > 1 ? style.band : "rgba(102,112,133,.15)", line: { width: 0 }, layer: "below" });
       shapes.push({ type: "line", xref: "x", yref: "paper", x0: fit.gamma_c, x1: fit.gamma_c, y0: 0, y1: 1,
-        line: { color: "#667085", dash: "dash" } });
+        line: { color: sets.length > 1 ? style.line : "#667085", dash: "dash" } });
     }
     const el = document.getElementById("plot-linear");
     // the law diverges at Γ_c: scale to the runs, not to the curve's climb
-    const top = Math.max(0, ...points.map((p) => p.tau_s));
+    const top = Math.max(0, ...sets.flatMap((set) => set.points.map((p) => p.tau_s)));
     const yaxis = { title: { text: `${what} (s)` }, rangemode: "tozero" };
     if (top > 0) yaxis.range = [0, 1.25 * top];
     Plotly.react(el, traces, layout(`${what} against Γ_f (linear)`, "Γ_f", `${what} (s)`, { shapes, yaxis }), PLOT_CONFIG);
   }
 
-  function drawLogLog(what, fit, points) {
+  function drawLogLog(what, sets) {
     const el = document.getElementById("plot-loglog");
     const note = document.getElementById("loglog-note");
-    if (fit && fit.gamma_c != null) {
-      // against Γ_f − Γ_c the power law is a straight line of slope −ν
-      const gc = fit.gamma_c;
-      const above = points.filter((p) => p.gamma_f > gc);
-      note.textContent = above.length < points.length
-        ? `${points.length - above.length} run(s) at Γ_f ≤ Γ_c not shown here (no melting expected there; see the linear plot).` : "";
-      const traces = [...fitTraces(fit, (g) => g - gc, (g) => g > gc), ...pointTraces(above, (p) => p.gamma_f - gc)];
-      Plotly.react(el, traces, layout(`${what} against Γ_f − Γ_c (log–log)`, `Γ_f − Γ_c (Γ_c = ${S.num(gc, 4)})`, `${what} (s)`,
-        { xaxis: { type: "log", title: { text: `Γ_f − Γ_c (Γ_c = ${S.num(gc, 4)})` } }, yaxis: { type: "log", title: { text: `${what} (s)` } } }),
+    if (sets.every((set) => set.fit && set.fit.gamma_c != null)) {
+      // against Γ_f − Γ_c the power law is a straight line of slope −ν; each set against its own Γ_c
+      const traces = [];
+      let hidden = 0;
+      for (const set of sets) {
+        const gc = set.fit.gamma_c;
+        const above = set.points.filter((p) => p.gamma_f > gc);
+        hidden += set.points.length - above.length;
+        traces.push(...fitTraces(set.fit, (g) => g - gc, (g) => g > gc, set.style, prefixOf(set, sets)),
+          ...pointTraces(above, (p) => p.gamma_f - gc, set.style, prefixOf(set, sets)));
+      }
+      note.textContent = hidden
+        ? `${hidden} run(s) at Γ_f ≤ Γ_c not shown here (no melting expected there; see the linear plot).` : "";
+      const xtitle = sets.length > 1 ? "Γ_f − Γ_c (each set's own Γ_c)" : `Γ_f − Γ_c (Γ_c = ${S.num(sets[0].fit.gamma_c, 4)})`;
+      Plotly.react(el, traces, layout(`${what} against Γ_f − Γ_c (log–log)`, xtitle, `${what} (s)`,
+        { xaxis: { type: "log", title: { text: xtitle } }, yaxis: { type: "log", title: { text: `${what} (s)` } } }),
       PLOT_CONFIG);
     } else {
       note.textContent = "Without a fitted Γ_c the log–log view is against Γ_f itself.";
-      Plotly.react(el, pointTraces(points, (p) => p.gamma_f), layout(`${what} against Γ_f (log–log)`, "Γ_f", `${what} (s)`,
+      const traces = sets.flatMap((set) => pointTraces(set.points, (p) => p.gamma_f, set.style, prefixOf(set, sets)));
+      Plotly.react(el, traces, layout(`${what} against Γ_f (log–log)`, "Γ_f", `${what} (s)`,
         { xaxis: { type: "log", title: { text: "Γ_f" } }, yaxis: { type: "log", title: { text: `${what} (s)` } } }), PLOT_CONFIG);
     }
   }
