@@ -562,16 +562,22 @@ def test_sweeps_page_starts_follows_stops_and_resumes_a_sweep(service, page):
 
         # the melting-time page narrowed to that sweep draws its one run, not the others in the store
         short_run = state["runs"][0]["run_id"]
+        link = page.get_attribute('[data-role="melting-link"]', "href")
+        assert link == "/web/melting.html?sweep=page-short"
         melting = page.context.new_page()
-        melting.goto(f"{service}/web/melting.html?sweep=page-short")
+        melting.goto(f"{service}{link}")
         melting.wait_for_function("document.body.dataset.points === '1'")
         assert melting.eval_on_selector('[name="sweep"]', "el => el.value") == "page-short"
         assert "friction_cube 0.235" in melting.inner_text('[name="sweep"] option[value="page-long"]')
         shown = melting.evaluate("""() => document.getElementById('plot-linear').data
             .flatMap((tr) => tr.customdata || [])""")
         assert shown == [short_run]
-        melting.select_option('[name="sweep"]', "")
-        melting.wait_for_function("+document.body.dataset.points > 1")  # the runs of the other tests
+        runs = _api(service, "GET", "/api/runs", params={"limit": 500}).json()["items"]
+        finished = [r for r in runs if r["status"] in ("completed", "aborted", "interrupted")
+                    or r["tau_m"]["value_s"] is not None]
+        melting.select_option('[name="sweep"]', "")  # every finished run: this sweep's and other tests'
+        melting.wait_for_function(f"""() => !location.search.includes('sweep=')
+            && document.body.dataset.points === '{len(finished)}'""")
         # compared with the sweep: its run is drawn a second time, in the compared set's traces
         melting.select_option('[name="compare"]', "page-short")
         melting.wait_for_function("document.body.dataset.comparePoints === '1'")

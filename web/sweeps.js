@@ -72,6 +72,7 @@
     card.hidden = false;
     card.dataset.running = String(s.running);
     role("name").textContent = s.name;
+    role("melting-link").href = `/web/melting.html${S.query({ sweep: s.name })}`;
     const sp = s.spec;
     role("spec").innerHTML = [
       ["Γ_f", gammaText([...new Set(s.runs.map((r) => r.gamma_f))].sort((a, b) => a - b))],
