@@ -73,8 +73,9 @@ def main(argv=None) -> int:
         ax.plot(grid, med, "-", color=color,
                 label=f"{label}: fit {fit.A:.3g} (Γ_f − {fit.gamma_c:.3g})^−{fit.nu:.2g}")
         ax.fill_between(grid, lo, np.where(np.isfinite(hi), hi, np.nan), color=color, alpha=0.12)
-        print(f"| {label} | {g.size} ({cens.sum()}) | {grid_f} | {fit.gamma_c:.3g} {fmt_ci(fit.ci['gamma_c'])} | "
-              f"{fit.nu:.2g} {fmt_ci(fit.ci['nu'], 2)} | {fit.A:.3g} {fmt_ci(fit.ci['A'])} | "
+        print(f"| {label} | {g.size} ({cens.sum()}) | {grid_f} | "
+              f"{fit.gamma_c:.3g} {fmt_ci(fit.ci['gamma_c'])} | {fit.nu:.2g} {fmt_ci(fit.ci['nu'], 2)} | "
+              f"{fit.A:.3g} {fmt_ci(fit.ci['A'])} | "
               f"{held.nu:.3g} {fmt_ci(held.nu_ci)}; {held.p_value:.2g} |")
     g_all = np.concatenate(g_all)
     grid = np.linspace(max(g_all.min() - 0.1, e["gamma_c"] + 0.02), g_all.max() + 0.05, 200)
