@@ -820,24 +820,19 @@ def _claim(data_dir, name: str, run_id: int) -> int | None:
 def runs_held(store: Store, data_dir, run_ids: Collection[int]) -> set[int]:
     """Those of ``run_ids`` that a live sweep process holds now (its ``_claim`` lock), e.g. a sweep
     started from the command line on the service's database while the service was down."""
-    import fcntl
-
-    wanted = set(run_ids)
+    q = select(Event.run_id, Event.detail).where(Event.kind == "sweep", Event.source == "sweep",
+                                                 Event.run_id.in_(list(run_ids)))
+    with Session(store.engine) as s:
+        members = [(run_id, d["sweep"]) for run_id, d in s.execute(q) if (d or {}).get("sweep")]
     held = set()
-    for name in sweep_names(store):
-        for run, _ in sweep_runs(store, name):
-            if run.id not in wanted:
-                continue
-            lock = run_files(data_dir, name, run.id)[0].with_suffix(".lock")
-            if not lock.exists():
-                continue
-            fd = os.open(lock, os.O_RDWR)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)  # taken (and let go) only when nobody holds it
-            except OSError:
-                held.add(run.id)
-            finally:
-                os.close(fd)
+    for run_id, name in members:
+        if not run_files(data_dir, name, run_id)[0].with_suffix(".lock").exists():
+            continue  # never claimed: no process runs it
+        fd = _claim(data_dir, name, run_id)  # taken, and let go at once, only when nobody holds it
+        if fd is None:
+            held.add(run_id)
+        else:
+            os.close(fd)
     return held
 
 

@@ -7,6 +7,7 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, Query, Request
 
 from server.routes.common import store_of
+from server.schemas import SWEEP_NAME_PATTERN
 
 router = APIRouter(prefix="/api/fits", tags=["fits"])
 
@@ -54,7 +55,7 @@ def melting_time(request: Request, kind: Literal["bench", "twin", "paired"] | No
                  lattice: int | None = Query(None, ge=1, le=1000),
                  n_c: int | None = Query(None, ge=1, le=10000,
                                          description="absent: τ_m; k: time of the k-th escape"),
-                 sweep: str | None = Query(None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$",
+                 sweep: str | None = Query(None, min_length=1, max_length=64, pattern=SWEEP_NAME_PATTERN,
                                            description="only the runs of this sweep (one set of materials)")
                  ) -> dict:
     """τ = A (Γ_f − Γ_c)^(−ν) by censored maximum likelihood over the selected runs."""

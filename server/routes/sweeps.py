@@ -29,12 +29,13 @@ from server.schemas import (
     LATTICE_MIN,
     MARGIN_DEFAULT,
     MARGIN_MAX,
+    SWEEP_NAME_PATTERN,
     TWIN_GAMMA_MAX,
 )
 
 router = APIRouter(prefix="/api/sweeps", tags=["sweeps"])
 
-SweepName = Annotated[str, PathParam(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$",
+SweepName = Annotated[str, PathParam(min_length=1, max_length=64, pattern=SWEEP_NAME_PATTERN,
                                      description="the sweep's name")]
 
 
@@ -61,7 +62,7 @@ class SweepRequest(BaseModel):
                                                                "instead of running the whole duration")
     margin: float = Field(default=MARGIN_DEFAULT, ge=0.0, le=MARGIN_MAX, allow_inf_nan=False,
                           description="λ / d, the box's slack: the box is N d + λ wide")
-    name: str | None = Field(default=None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")
+    name: str | None = Field(default=None, min_length=1, max_length=64, pattern=SWEEP_NAME_PATTERN)
     workers: int | None = Field(default=None, ge=1, le=1024,
                                 description="LocalCluster worker processes (default: one per core)")
     scheduler: str | None = Field(default=None, max_length=200,
