@@ -182,6 +182,12 @@ const shakelab = (() => {
     const d = new Date(iso);
     return Number.isNaN(d.getTime()) ? iso : d.toLocaleString();
   }
+  /** A parameter as it was given (3.525, 0.235, 96000), not rounded to a fixed number of digits. */
+  const given = (v) => String(Number(Number(v).toPrecision(6)));
+  /** A sweep's material overrides as text: "friction_cube 0.235 · k_n 96000", or "defaults". */
+  function materialsText(m) {
+    return Object.entries(m || {}).map(([k, v]) => `${k} ${given(v)}`).join(" · ") || "defaults";
+  }
   /** τ_m of a run as text: the value, "≥ bound (not melted by t)", or "–". */
   function tauText(run) {
     const tau = run.tau_m || {};
@@ -243,10 +249,13 @@ const shakelab = (() => {
         return;
       }
       const text = typeof detail === "string" ? detail : JSON.stringify(detail);
+      let last = "";
       for (const part of text.split("; ")) {
         const m = /^(\w+):\s*(.*)$/s.exec(part);
-        if (m && fields.includes(m[1])) show(m[1], m[2]);
-        else show(fields.find((f) => new RegExp(`\\b${f}\\b`).test(part)) || "", part);  // "field=value: why"
+        if (m && fields.includes(m[1])) { last = m[1]; show(m[1], m[2]); continue; }
+        // "field=value: why" names its field inside; a part that names none ("allowed: …") goes on the one before
+        last = fields.find((f) => new RegExp(`\\b${f}\\b`).test(part)) || last;
+        show(last, part);
       }
     }
 
@@ -278,5 +287,5 @@ const shakelab = (() => {
   }
 
   return { ApiError, token, setToken, askToken, request, get, post, query, follow, num, seconds, when,
-    tauText, durationOf, ACTIVE, esc, fieldErrors, header };
+    given, materialsText, tauText, durationOf, ACTIVE, esc, fieldErrors, header };
 })();

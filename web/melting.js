@@ -21,8 +21,8 @@
   async function sweepOptions() {
     const list = await S.get("/api/sweeps").catch(() => ({ items: [] }));
     for (const s of list.items) {
-      const m = Object.entries(s.spec.materials || {}).map(([k, v]) => `${k} ${v}`).join(", ") || "default materials";
-      for (const select of [form.elements.sweep, form.elements.compare]) select.add(new Option(`${s.name} (${m})`, s.name));
+      const label = `${s.name} (${S.materialsText(s.spec.materials)})`;
+      for (const select of [form.elements.sweep, form.elements.compare]) select.add(new Option(label, s.name));
     }
   }
 
@@ -116,7 +116,7 @@
 
   /** One set of runs (all, or one sweep's): the service's fit and its points, or why there is none. */
   async function fitted(sel, sweep, style) {
-    const one = { kind: sel.kind, model: sel.model, lattice: sel.lattice, n_c: sel.n_c, sweep };
+    const one = { ...sel, sweep, compare: undefined };  // S.query leaves out what is undefined
     const label = sweep || "all runs";
     try {
       const fit = await S.get(`/api/fits/melting-time${S.query(one)}`);

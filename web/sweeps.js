@@ -18,10 +18,8 @@
   let chosen = new URLSearchParams(location.search).get("name") || "";
   let busy = false;  // a Stop or Resume is in flight: its reply, not a poll, redraws the card
 
-  // a parameter as it was given (3.525, 0.235, 96000), not rounded to a fixed number of digits
-  const given = (v) => String(Number(Number(v).toPrecision(6)));
+  const { given, materialsText } = S;
   const gammaText = (values) => values.map(given).join(", ");
-  const materialsText = (m) => Object.entries(m || {}).map(([k, v]) => `${k} ${given(v)}`).join(" · ") || "defaults";
   const countsText = (counts) => Object.entries(counts).map(([k, n]) =>
     `<span class="status ${S.esc(k)}">${S.esc(k)} ${n}</span>`).join(" ");
   const total = (counts) => Object.values(counts).reduce((a, n) => a + n, 0);
@@ -48,11 +46,9 @@
     return v ? `${S.num(v[1], digits)} <span class="muted">at ${S.esc(S.seconds(v[0]))}</span>` : "–";
   }
 
-  function tauOf(r) {
-    if (r.tau_m_s !== null && !r.tau_m_censored) return S.seconds(r.tau_m_s);
-    if (r.tau_m_censored || r.tau_m_lower_s !== null) return `not melted by ${S.seconds(r.tau_m_lower_s ?? r.tau_m_s)}`;
-    return "–";
-  }
+  // a sweep's run carries τ_m flat; S.tauText reads a Run's tau_m object
+  const tauOf = (r) => S.tauText({
+    tau_m: { value_s: r.tau_m_s, censored: r.tau_m_censored, lower_bound_s: r.tau_m_lower_s } });
 
   function runRow(r) {
     const p = r.progress || {};
@@ -174,11 +170,7 @@
       const started = await S.post("/api/sweeps", body);
       choose(started.name);
     } catch (e) {
-      const d = e.body && e.body.detail;
-      // the sweep's own checks answer one line, "field=value: why" or "field: why"
-      const named = typeof d === "string" && !(e.body.errors) ? /^(\w+)[=:]/.exec(d) : null;
-      if (e.status === 422 && named && FIELDS.includes(named[1])) formErrors.show(named[1], d);
-      else if (e.status === 422) formErrors.showValidation(e.body);
+      if (e.status === 422) formErrors.showValidation(e.body);
       else formErrors.show("", e.message);
     } finally {
       button.disabled = false;
