@@ -4,7 +4,8 @@ start skips them all; a running run's data is in the store while it runs; a swee
 leaves its run interrupted with what it reached and a checkpoint, and the next start resumes it: the
 stored series and escapes are those of the frame file's trajectory, every frame once (replayed before
 the checkpoint, computed live after it), and equal to those of an uninterrupted run of the same seed;
-carried to another data folder without its frame file, it resumes from the checkpoint's observer state.
+carried to another data folder without its frame file, it resumes from the checkpoint's observer state;
+imported into another store under a new id, it resumes there.
 docs/melting_report.py turns the stored sweep into its report."""
 
 import re
@@ -22,11 +23,13 @@ from server.sweep import (
     carry_sweep,
     checkpoint_time,
     close_client,
+    plan_sweep,
     run_files,
     run_sweep,
     sweep_client,
     sweep_runs,
 )
+from server.sweep_import import import_sweep
 from server.twin_worker import rdf_range
 from twin.frames import FrameFile, load_checkpoint, save_checkpoint
 from twin.observables import EscapeTracker, LayerObservables
@@ -261,6 +264,48 @@ def test_a_sweep_carried_without_its_frame_files_resumes_from_the_checkpoints_st
     finally:
         there.close()
     assert store.get_run(run_id).status == "interrupted", "the carried-from store is left as it was"
+
+
+def test_a_stopped_run_imported_into_another_store_resumes_there_under_its_new_id(client, world, tmp_path):
+    """The way back from a carry: a stopped run and a completed one gathered into a store that already
+    holds other runs (so their ids change, and with them the checkpoint's name) by ``import_sweep``;
+    the stopped one resumes there from its checkpoint and ends equal to the uninterrupted run."""
+    store, folder = world
+    ref = _uninterrupted(store, folder, client)
+    spec = _long("gathered")
+    run_id, _ = _stopped_mid_run(store, folder, client, spec)
+    reached = checkpoint_time(run_files(folder, "gathered", run_id)[1])
+    here = tmp_path / "here"
+    here.mkdir()
+    engine = make_engine(f"sqlite:///{here / 'shakelab.db'}")
+    migrate(engine)
+    other = Store(engine, flush_interval_s=0.05)
+    other.start()
+    try:
+        plan_sweep(other, SweepSpec(gamma_f=(3.0, 3.5, 4.0), realizations=2, lattice=6, duration_s=0.1))
+        (whole,) = import_sweep(other, here, folder, "uninterrupted")
+        (stopped,) = import_sweep(other, here, folder, "gathered")
+        assert whole.imported and stopped.imported and stopped.run_id not in (run_id, ref.id)
+        assert checkpoint_time(run_files(here, "gathered", stopped.run_id)[1]) == reached
+        copied = other.get_run(whole.run_id)
+        assert (copied.status, copied.tau_m_censored, copied.n_escaped) == ("completed", True, ref.n_escaped)
+        np.testing.assert_array_equal(_series(other, whole.run_id, "phi_s")[1],
+                                      _series(store, ref.id, "phi_s")[1])
+        second = run_sweep(other, spec, here, client, progress=False)
+        assert second.resumed == [stopped.run_id] and second.finished == {stopped.run_id: "completed"}
+        for name in ("phi_s", "n_c", "gamma"):
+            t, v = _series(other, stopped.run_id, name)
+            t_ref, v_ref = _series(store, ref.id, name)
+            np.testing.assert_array_equal(t, t_ref)
+            np.testing.assert_array_equal(v, v_ref)
+
+        def escapes(st, r):
+            return [(e.t_s, e.detail["cube"]) for e in st.read_events(r) if e.kind == "cube_escaped"]
+
+        assert escapes(other, stopped.run_id) == escapes(store, ref.id)
+    finally:
+        other.close()
+    assert store.get_run(run_id).status == "interrupted", "the folder gathered from is left as it was"
 
 
 def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path, docs_script):

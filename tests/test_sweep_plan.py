@@ -451,6 +451,96 @@ def test_cli_lists_each_run_and_refuses_bad_run_ids(tmp_path, monkeypatch, capsy
     assert f"are not runs of sweep 'two'; its runs: {first}: Γ_f 3.5 r0 queued" in capsys.readouterr().err
 
 
+def _data_folder(path):
+    path.mkdir()
+    engine = make_engine(f"sqlite:///{path / 'shakelab.db'}")
+    migrate(engine)
+    return Store(engine)
+
+
+def test_import_gathers_a_sweeps_runs_from_another_folder_under_new_ids(tmp_path, monkeypatch, capsys):
+    """One sweep run in two data folders: the import copies what the other folder got further with —
+    a run missing here (completed there), a run stopped earlier here (with its checkpoint; what this
+    folder had of it goes) — and leaves runs not started there, done here, or running here."""
+    from server.sweep import _claim
+    from server.sweep_import import import_sweep
+    from twin.frames import save_checkpoint
+
+    spec = SweepSpec(gamma_f=(3.5, 4.0, 4.5), realizations=1, lattice=6, duration_s=0.13, name="long")
+    a, b = tmp_path / "a", tmp_path / "b"
+    there = _data_folder(a)
+    here = _data_folder(b)
+    try:
+        done, stopped, idle = plan_sweep(there, spec)
+        store_result(there, _result(done.run_id))
+        store_result(there, _result(stopped.run_id, status="aborted"))
+        there.flush()
+        _, their_checkpoint = run_files(a, "long", stopped.run_id)
+        save_checkpoint(their_checkpoint, {"run": "there"}, {"step": np.array([7])})
+        plan_sweep(here, SweepSpec(gamma_f=(4.0,), realizations=1, lattice=6, duration_s=0.13, name="other"))
+        mine = plan_sweep(here, SweepSpec(gamma_f=(4.0, 4.5), realizations=1, lattice=6, duration_s=0.13,
+                                          name="long"))
+        early = _result(mine[0].run_id, status="aborted")
+        early["parts"] = {"samples:phi_s": early["parts"]["samples:phi_s"][:2]}
+        early["progress"] = {"t_s": 1 / 30}
+        store_result(here, early)
+        frames, checkpoint = run_files(b, "long", mine[0].run_id)
+        save_checkpoint(checkpoint, {"run": "here"}, {"step": np.array([1])})
+        frames.write_bytes(b"frames of the data that goes")
+
+        items = import_sweep(here, b, a, "long")
+        assert [(i.gamma_f, i.imported) for i in items] == [(3.5, True), (4.0, True), (4.5, False)]
+        assert items[2].why == "queued there: not started"
+        new_id = items[0].run_id
+        assert new_id not in (done.run_id, *(p.run_id for p in mine)) and items[1].run_id == mine[0].run_id
+        run = here.get_run(new_id)
+        assert (run.status, run.seed, run.n_escaped, run.tau_m_lower_s, run.frames_path) == (
+            "completed", done.seed, 2, 0.13, None)
+        np.testing.assert_array_equal(here.read_series(new_id, "phi_s").v, [1.0, 1.0, 0.9, 0.8, 0.8])
+        assert [e.kind for e in here.read_events(new_id)] == ["sweep", "cube_escaped", "cube_escaped", "note"]
+        assert here.read_events(new_id)[-1].detail["text"] == f"imported from {a} (run {done.run_id} there)"
+        assert len(here.read_rdf(new_id)) == 1 and here.read_frames(new_id) == []
+        replaced = here.get_run(mine[0].run_id)
+        assert replaced.status == "interrupted" and replaced.progress["t_s"] == 0.13
+        assert here.count_samples(mine[0].run_id, "phi_s") == 5
+        assert checkpoint.read_bytes() == their_checkpoint.read_bytes() and not frames.exists()
+        assert {r.id for r, _ in sweep_runs(here, "long")} == {new_id, mine[0].run_id, mine[1].run_id}
+        assert there.get_run(stopped.run_id).status == "interrupted", "the source is only read"
+
+        again = import_sweep(here, b, a, "long")
+        assert [i.why for i in again] == ["completed here", "here it reached 0.13 s, there 0.13 s",
+                                          "queued there: not started"]
+        here.set_run(mine[0].run_id, progress={"t_s": 0.01})
+        lock = _claim(b, "long", mine[0].run_id)
+        try:
+            assert import_sweep(here, b, a, "long")[1].why == "a sweep process runs it here"
+        finally:
+            os.close(lock)
+
+        with pytest.raises(SweepError, match="holds no sweep named 'nope'; it holds: long"):
+            import_sweep(here, b, a, "nope")
+        with pytest.raises(SweepError, match="this store's own data folder"):
+            import_sweep(here, b, b, "long")
+        with pytest.raises(SweepError, match="no shakelab.db there"):
+            import_sweep(here, b, tmp_path / "none", "long")
+        plan_sweep(there, SweepSpec(gamma_f=(4.0,), realizations=1, lattice=6, duration_s=0.5, name="other"))
+        there.flush()
+        with pytest.raises(SweepError, match=r"'other' exists here with other parameters .*duration_s: 0.13 "
+                                             r"here, 0.5 asked"):
+            import_sweep(here, b, a, "other")
+    finally:
+        there.close()
+        here.close()
+    monkeypatch.setenv("SHAKELAB_DATA_DIR", str(b))
+    monkeypatch.delenv("SHAKELAB_DATABASE_URL", raising=False)
+    assert main(["sweep", "--import", "long", "--from", str(a)]) == 0
+    out = capsys.readouterr().out
+    assert f"  run {done.run_id} there: Γ_f 3.5, realization 0: left: completed here\n" in out
+    assert f"long: 1 of 3 runs imported from {a}" in out, "the run stopped earlier here (0.01 s) is replaced"
+    assert main(["sweep", "--import", "long"]) == 2
+    assert "--import NAME and --from DIR go together" in capsys.readouterr().err
+
+
 def test_material_overrides_name_what_is_wrong_and_what_is_allowed():
     from server.commands.sweep import parse_materials
 

@@ -5,6 +5,7 @@
     shakelab sweep --resume sweep-1a2b3c4d5e --runs 3,4   # only these runs (--list shows the ids)
     shakelab sweep --list
     shakelab sweep --carry sweep-1a2b3c4d5e --to carried/   # to continue it on another machine
+    shakelab sweep --import sweep-1a2b3c4d5e --from carried/   # and to gather its runs back
 
 By default a LocalCluster with one worker process per core (one thread each) runs the tasks;
 ``--scheduler tcp://host:8786`` uses an existing cluster instead (its workers need this repository
@@ -15,7 +16,8 @@ runs become ``interrupted``, to be resumed next time. Ctrl-C in a terminal also 
 LocalCluster's workers, which die without a last checkpoint: their runs resume from the periodic one
 (at most 1 s of simulated time earlier). ``--carry NAME --to DIR`` copies a stopped sweep's store
 and checkpoints (no frame files, a few MB) into a new data folder; with ``SHAKELAB_DATA_DIR`` set to
-(a copy of) that folder, ``--resume NAME`` continues it there.
+(a copy of) that folder, ``--resume NAME`` continues it there; ``--import NAME --from DIR`` gathers
+such a folder's runs of the sweep back into this store (server/sweep_import.py).
 """
 
 from __future__ import annotations
@@ -58,6 +60,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--carry", metavar="NAME", help="copy the stopped sweep NAME's store and checkpoints, "
                                                      "without frame files, into the new data folder --to")
     p.add_argument("--to", metavar="DIR", help="with --carry: the data folder to create")
+    p.add_argument("--import", dest="import_name", metavar="NAME",
+                   help="copy sweep NAME's runs from the data folder --from into this store (its finished "
+                        "runs, and the checkpoints of those not done)")
+    p.add_argument("--from", dest="from_dir", metavar="DIR", help="with --import: the data folder to read")
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--scheduler", help="an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--retry-failed", action="store_true", help="rerun failed runs too")
@@ -149,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
             return 0
         if args.carry or args.to:
             return _carry(store, args, settings.data_dir)
+        if args.import_name or args.from_dir:
+            return _import(store, args, settings.data_dir)
         grow = not args.resume  # a resume continues the runs stored, it plans none
         try:
             if args.resume:
@@ -231,4 +239,25 @@ def _carry(store, args, data_dir) -> int:
     print(f"shakelab sweep: carried {args.carry}: the store and {len(done['checkpoints'])} checkpoints "
           f"({done['bytes'] / 1e6:.1f} MB) in {args.to}; continue with: "
           f"SHAKELAB_DATA_DIR=<a copy of {args.to}> shakelab sweep --resume {args.carry}")
+    return 0
+
+
+def _import(store, args, data_dir) -> int:
+    from server.sweep import SweepError
+    from server.sweep_import import import_sweep
+
+    if not (args.import_name and args.from_dir):
+        print("shakelab sweep: --import NAME and --from DIR go together", file=sys.stderr)
+        return 2
+    try:
+        done = import_sweep(store, data_dir, args.from_dir, args.import_name)
+    except SweepError as exc:
+        print(f"shakelab sweep: {exc}", file=sys.stderr)
+        return 2
+    for item in done:
+        what = (f"imported as run {item.run_id}, {item.status}" if item.imported
+                else f"left: {item.why}")
+        print(f"  run {item.source_id} there: Γ_f {item.gamma_f:g}, realization {item.realization}: {what}")
+    print(f"shakelab sweep: {args.import_name}: {sum(i.imported for i in done)} of {len(done)} runs imported "
+          f"from {args.from_dir}")
     return 0
