@@ -15,7 +15,8 @@ it here; a run done here (completed or failed) is never replaced. Frame files do
 store has none), so an imported run has no frame references: its layer view is not available here.
 
 The source database is read from a consistent copy (SQLite's backup), upgraded to this schema there,
-never written. Units: SI; times in s from the quench.
+never written; a source folder without a write-ahead log (carried, committed) gets no files added.
+Units: SI; times in s from the quench.
 """
 
 from __future__ import annotations
@@ -84,7 +85,11 @@ def import_sweep(store: Store, data_dir, source, name: str) -> list[ImportedRun]
         raise SweepError(f"{source} is this store's own data folder; give another one")
     with tempfile.TemporaryDirectory(prefix="shakelab-import-") as tmp:
         copy = Path(tmp) / "source.db"
-        src, dst = sqlite3.connect(f"file:{database}?mode=ro", uri=True), sqlite3.connect(copy)
+        # a store in use has its write-ahead log beside it, which a read-only reader must see (and then
+        # leaves its shared-memory file there); a folder without one — carried, committed — is read
+        # as immutable, creating nothing in it
+        how = "mode=ro" if database.with_name(database.name + "-wal").exists() else "immutable=1"
+        src, dst = sqlite3.connect(f"file:{database}?{how}", uri=True), sqlite3.connect(copy)
         try:
             src.backup(dst)
         finally:

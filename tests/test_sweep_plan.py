@@ -451,8 +451,8 @@ def test_cli_lists_each_run_and_refuses_bad_run_ids(tmp_path, monkeypatch, capsy
     assert f"are not runs of sweep 'two'; its runs: {first}: Γ_f 3.5 r0 queued" in capsys.readouterr().err
 
 
-def _data_folder(path):
-    path.mkdir()
+def _data_folder(path, exist_ok=False):
+    path.mkdir(exist_ok=exist_ok)
     engine = make_engine(f"sqlite:///{path / 'shakelab.db'}")
     migrate(engine)
     return Store(engine)
@@ -506,6 +506,12 @@ def test_import_gathers_a_sweeps_runs_from_another_folder_under_new_ids(tmp_path
         assert checkpoint.read_bytes() == their_checkpoint.read_bytes() and not frames.exists()
         assert {r.id for r, _ in sweep_runs(here, "long")} == {new_id, mine[0].run_id, mine[1].run_id}
         assert there.get_run(stopped.run_id).status == "interrupted", "the source is only read"
+        there.close()  # as a carried folder is: no write-ahead log, and none is made by the import
+        there.engine.dispose()
+        assert not (a / "shakelab.db-wal").exists()
+        import_sweep(here, b, a, "long")
+        assert sorted(p.name for p in a.iterdir()) == ["shakelab.db", "sweeps"]
+        there = _data_folder(a, exist_ok=True)
 
         again = import_sweep(here, b, a, "long")
         assert [i.why for i in again] == ["completed here", "here it reached 0.13 s, there 0.13 s",
