@@ -801,9 +801,11 @@ def check_run_ids(name: str, planned: list[PlannedRun], only: Collection[int]) -
         raise SweepError(f"{what} runs of sweep {name!r}; its runs: {runs}")
 
 
-def _claim(data_dir, name: str, run_id: int) -> int | None:
+def _claim(data_dir, name: str, run_id: int, *, record: bool = True) -> int | None:
     """Lock a run for this process (an flock on ``run-<id>.lock``, released when the process ends, even
-    by kill -9); None when another process holds it: two starts of one sweep never run a run twice."""
+    by kill -9); None when another process holds it: two starts of one sweep never run a run twice.
+    With ``record`` the lock file then names this process's pid, so that a service that did not start
+    the sweep can stop it (:func:`run_holders`); a probe that only tests the lock records nothing."""
     import fcntl
 
     frames, _ = run_files(data_dir, name, run_id)
@@ -814,7 +816,27 @@ def _claim(data_dir, name: str, run_id: int) -> int | None:
     except OSError:
         os.close(fd)
         return None
+    os.ftruncate(fd, 0)
+    if record:
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
     return fd
+
+
+def run_holders(data_dir, name: str, run_ids: Collection[int]) -> dict[int, int | None]:
+    """{run id: pid} for those of sweep ``name``'s ``run_ids`` that a live process holds now (its
+    ``_claim`` lock); the pid is None where the holder did not write it (a process of an older version)."""
+    held: dict[int, int | None] = {}
+    for run_id in run_ids:
+        lock = run_files(data_dir, name, run_id)[0].with_suffix(".lock")
+        if not lock.exists():
+            continue  # never claimed: no process runs it
+        text = lock.read_text().strip()  # read first: a probe that wins empties the file
+        fd = _claim(data_dir, name, run_id, record=False)  # taken and let go at once when nobody holds it
+        if fd is None:
+            held[run_id] = int(text) if text.isdigit() else None
+        else:
+            os.close(fd)
+    return held
 
 
 def runs_held(store: Store, data_dir, run_ids: Collection[int]) -> set[int]:
@@ -824,16 +846,7 @@ def runs_held(store: Store, data_dir, run_ids: Collection[int]) -> set[int]:
                                                  Event.run_id.in_(list(run_ids)))
     with Session(store.engine) as s:
         members = [(run_id, d["sweep"]) for run_id, d in s.execute(q) if (d or {}).get("sweep")]
-    held = set()
-    for run_id, name in members:
-        if not run_files(data_dir, name, run_id)[0].with_suffix(".lock").exists():
-            continue  # never claimed: no process runs it
-        fd = _claim(data_dir, name, run_id)  # taken, and let go at once, only when nobody holds it
-        if fd is None:
-            held.add(run_id)
-        else:
-            os.close(fd)
-    return held
+    return {run_id for run_id, name in members if run_holders(data_dir, name, [run_id])}
 
 
 def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on_result) -> None:
@@ -1062,6 +1075,7 @@ __all__ = [
     "plan_sweep",
     "run_point",
     "run_sweep",
+    "run_holders",
     "runs_held",
     "store_parts",
     "store_result",

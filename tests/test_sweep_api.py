@@ -2,6 +2,7 @@
 nothing, control needs the token, and a tiny sweep started with POST /api/sweeps runs in its own
 process (a one-worker LocalCluster) and ends with its run completed in the service's own store."""
 
+import os
 import time
 
 import pytest
@@ -50,6 +51,69 @@ class FakeProcess:
 
     def poll(self):
         return None
+
+
+# a process that holds a run's claim as `shakelab sweep` does; the lock's path comes by the environment so
+# that the holder's command line says "sweep" only where the test means it to
+HOLDER = """
+import fcntl, os, signal, sys
+fd = os.open(os.environ["LOCK"], os.O_RDWR | os.O_CREAT)
+fcntl.flock(fd, fcntl.LOCK_EX)
+os.ftruncate(fd, 0)
+if os.environ.get("WRITE_PID"):
+    os.write(fd, str(os.getpid()).encode())
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+print("held", flush=True)
+sys.stdin.read()
+"""
+
+
+def _hold(lock, *, write_pid: bool, says_sweep: bool):
+    import subprocess
+    import sys
+
+    code = HOLDER + ("# shakelab sweep\n" if says_sweep else "")
+    env = dict(os.environ, LOCK=str(lock), WRITE_PID="1" if write_pid else "")
+    holder = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              text=True, env=env)
+    assert holder.stdout.readline().strip() == "held"
+    return holder
+
+
+def test_a_sweep_run_by_another_process_is_shown_and_stopped_through_its_lock(client, tmp_path):
+    """A sweep started from a terminal (or left running by an earlier start of the service) on this data
+    folder: the service names the process that holds its runs and stops it with SIGTERM, but signals
+    nothing where the lock names no pid or a pid that is not a sweep process."""
+    from server.sweep import run_files
+
+    client.app.state.sweep_launcher = lambda cmd, env, log_path: None  # plans only
+    body = {"gamma_f": [3.5], "realizations": 2, "lattice": 4, "duration": 0.1, "name": "elsewhere"}
+    first, _ = client.post("/api/sweeps", json=body, headers=AUTH).json()["run_ids"]
+    lock = run_files(tmp_path, "elsewhere", first)[0].with_suffix(".lock")
+    assert client.get("/api/sweeps/elsewhere").json()["held_by"] == []
+    for write_pid, says_sweep, why in ((False, True, "did not record its pid"),
+                                       (True, False, "is not a sweep process; nothing was signalled")):
+        holder = _hold(lock, write_pid=write_pid, says_sweep=says_sweep)
+        try:
+            reply = client.post("/api/sweeps/elsewhere/stop", headers=AUTH)
+            assert reply.status_code == 409 and why in reply.json()["detail"], reply.text
+            assert holder.poll() is None
+        finally:
+            holder.stdin.close()
+            holder.wait(timeout=10)
+    holder = _hold(lock, write_pid=True, says_sweep=True)
+    try:
+        shown = client.get("/api/sweeps/elsewhere").json()
+        assert shown["held_by"] == [holder.pid] and shown["running"] is False
+        assert client.get("/api/sweeps").json()["items"][0]["held_by"] == [holder.pid]
+        stopped = client.post("/api/sweeps/elsewhere/stop", headers=AUTH)
+        assert stopped.status_code == 200, stopped.text
+        assert holder.wait(timeout=5) == 0, "SIGTERM reached the holder"
+        assert stopped.json()["held_by"] == []
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+        holder.wait(timeout=10)
 
 
 def test_resume_names_the_runs_it_takes_on_and_refuses_unknown_ones(client):

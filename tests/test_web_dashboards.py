@@ -618,3 +618,35 @@ def test_sweeps_page_starts_follows_stops_and_resumes_a_sweep(service, page):
     finally:  # the sweep's process outlives the service (its own session): never leave it running
         stopped = _api(service, "POST", "/api/sweeps/page-long/stop", timeout=120).json()
     assert not stopped["running"]
+
+
+def test_sweeps_page_stops_a_sweep_started_from_a_terminal(tmp_path, page):
+    """`shakelab sweep` run from a terminal on the service's data folder: the page names its process
+    and its Stop reaches it (SIGTERM through the pid in the run's lock), leaving the run interrupted."""
+    env = dict(os.environ, SHAKELAB_DATA_DIR=str(tmp_path), SHAKELAB_DATABASE_URL="")
+    env.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
+    with _running_service(tmp_path) as base, open(tmp_path / "terminal.log", "w") as log:
+        terminal = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", "sweep", "--gamma-f", "4.0", "--realizations", "1",
+             "--lattice", "2", "--duration", "1800", "--workers", "1", "--no-progress", "--name", "terminal"],
+            cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            page.goto(f"{base}/web/sweeps.html?name=terminal")
+            page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+            page.wait_for_selector('#sweep-runs tr[data-status="running"]', timeout=COLD_START_S * 1000)
+            page.wait_for_function(f"""() => document.querySelector('[data-role="done-text"]').textContent
+                .includes('running in process {terminal.pid}, started elsewhere')""")
+            listed = page.inner_text('tr[data-sweep="terminal"]')
+            assert f"process {terminal.pid}, started elsewhere" in listed
+            assert page.locator('[data-role="resume"]').is_hidden()
+            _shot(page, "sweeps-started-elsewhere")
+            page.click('[data-role="stop"]')
+            assert terminal.wait(timeout=120) == 130, "the sweep's own stop: SIGTERM, checkpoint, exit 130"
+            page.wait_for_selector('#sweep-runs tr[data-status="interrupted"]', timeout=30_000)
+            page.locator('[data-role="resume"]').wait_for()
+            assert page.locator('[data-role="stop"]').is_hidden()
+            assert _sweep_state(base, "terminal")["held_by"] == []
+        finally:
+            if terminal.poll() is None:
+                terminal.kill()
+                terminal.wait(timeout=10)

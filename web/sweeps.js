@@ -24,8 +24,13 @@
     `<span class="status ${S.esc(k)}">${S.esc(k)} ${n}</span>`).join(" ");
   const total = (counts) => Object.values(counts).reduce((a, n) => a + n, 0);
 
+  // held_by: the pids of the processes holding its runs now (null: one that did not record its pid)
+  const elsewhere = (item) => !item.running && (item.held_by || []).length > 0;
+  const pidsText = (item) => item.held_by.map((pid) => pid ?? "?").join(", ");
+
   function processText(item, anyRunning) {
     if (item.running) return "running here";
+    if (elsewhere(item)) return `process ${pidsText(item)}, started elsewhere`;
     return anyRunning ? "not started here" : "–";
   }
 
@@ -81,10 +86,13 @@
     role("done").value = n ? done / n : 0;
     role("done-text").textContent = `${done} of ${n} runs completed`
       + (s.counts.failed ? `, ${s.counts.failed} failed` : "")
-      + (s.running ? " · running here" : (s.counts.running ? " · running, not started here" : ""));
-    role("stop").hidden = !s.running;
+      + (s.running ? " · running here"
+        : elsewhere(s) ? ` · running in process ${pidsText(s)}, started elsewhere (Stop sends it SIGTERM)`
+          : (s.counts.running ? " · running, not started here" : ""));
+    role("stop").hidden = !(s.running || elsewhere(s));
     // resumable: not running anywhere (a run held by another process shows "running") and something left
-    role("resume").hidden = s.running || (s.counts.running || 0) > 0 || s.runs.every((r) => SETTLED.has(r.status));
+    role("resume").hidden = s.running || elsewhere(s) || (s.counts.running || 0) > 0
+      || s.runs.every((r) => SETTLED.has(r.status));
     card.querySelector("#sweep-runs tbody").innerHTML = s.runs.map(runRow).join("");
   }
 

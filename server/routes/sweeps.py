@@ -81,6 +81,54 @@ def _running(request: Request, name: str) -> bool:
     return proc is not None and proc.poll() is None
 
 
+def _held_by(request: Request, name: str, runs: list[dict]) -> list[int | None]:
+    """The processes that run sweep ``name``'s ``runs`` now, this service's or not (``shakelab sweep``
+    from a terminal, or one a previous start of the service left running): their pids, None for one
+    that did not record its pid."""
+    from server.sweep import SKIPPED_STATUSES, run_holders
+
+    ids = [r["run_id"] for r in runs if r["status"] not in SKIPPED_STATUSES]
+    pids = set(run_holders(request.app.state.settings.data_dir, name, ids).values())
+    return sorted(pids, key=lambda pid: (pid is None, pid or 0))
+
+
+def _is_sweep_process(pid: int) -> bool:
+    """Whether ``pid`` is (still) a process whose command line runs a sweep: a guard before a signal
+    goes to a pid read from a lock file. Where /proc is missing the lock's word is taken."""
+    proc = Path("/proc")
+    if not proc.is_dir():
+        return True
+    try:
+        return b"sweep" in (proc / str(pid) / "cmdline").read_bytes()
+    except OSError:
+        return False
+
+
+def _stop_elsewhere(request: Request, name: str, runs: list[dict]) -> None:
+    """SIGTERM the processes that hold the sweep's runs (not started by this service) and wait up to
+    90 s for them to let go; 409 when one of them cannot be stopped from here."""
+    import time
+
+    held = _held_by(request, name, runs)
+    if None in held:
+        raise HTTPException(status_code=409, detail=f"a run of sweep {name} is held by a process that did "
+                                                    "not record its pid (an older shakelab): stop it with "
+                                                    f"SIGTERM (pgrep -af 'sweep --resume {name}')")
+    for pid in held:
+        if pid == os.getpid() or not _is_sweep_process(pid):
+            raise HTTPException(status_code=409, detail=f"process {pid} holds a run of sweep {name} but is "
+                                                        "not a sweep process; nothing was signalled")
+    for pid in held:
+        try:
+            os.kill(pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass  # it ended meanwhile
+    deadline = time.monotonic() + 90
+    while held and time.monotonic() < deadline:
+        time.sleep(0.2)
+        held = _held_by(request, name, runs)
+
+
 @router.post("", status_code=202, dependencies=[Depends(control)],
              responses={409: {"description": "this sweep is running already"},
                         422: {"description": "a parameter is not allowed"}})
@@ -207,7 +255,7 @@ def list_sweeps(request: Request) -> dict:
         s = sweep_summary(store, name, last_samples=False)
         items.append({"name": name, "spec": s["spec"],
                       "gamma_f": sorted({r["gamma_f"] for r in s["runs"]}), "counts": s["counts"],
-                      "running": _running(request, name)})
+                      "running": _running(request, name), "held_by": _held_by(request, name, s["runs"])})
     return {"items": items}
 
 
@@ -221,19 +269,23 @@ def get_sweep(name: SweepName, request: Request) -> dict:
     except SweepError as exc:
         raise HTTPException(status_code=404, detail=str(exc)) from None
     out["running"] = _running(request, name)
+    out["held_by"] = _held_by(request, name, out["runs"])
     return out
 
 
 @router.post("/{name}/stop", dependencies=[Depends(control)],
-             responses={404: {"description": "unknown sweep"}})
+             responses={404: {"description": "unknown sweep"},
+                        409: {"description": "a process that holds its runs cannot be stopped from here"}})
 def stop_sweep(name: SweepName, request: Request) -> dict:
-    """Stop a sweep this service started: its tasks checkpoint, their runs become ``interrupted`` and
-    are resumed by the next start. Waits up to 90 s for the process to end."""
+    """Stop a sweep: its tasks checkpoint, their runs become ``interrupted`` and are resumed by the next
+    start. A sweep this service started is its child; one started elsewhere on this data folder (from a
+    terminal, or left by an earlier start of the service) is stopped through the pids its run locks
+    name (``held_by``). Waits up to 90 s for the processes to end."""
     from server.sweep import SweepError, sweep_summary
 
     store = store_of(request)
     try:
-        sweep_summary(store, name, last_samples=False)  # 404 before a signal goes anywhere
+        runs = sweep_summary(store, name, last_samples=False)["runs"]  # 404 before a signal goes anywhere
     except SweepError as exc:
         raise HTTPException(status_code=404, detail=str(exc)) from None
     proc = _processes(request).get(name)
@@ -244,6 +296,8 @@ def stop_sweep(name: SweepName, request: Request) -> dict:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=10)
+    _stop_elsewhere(request, name, runs)  # what else runs it: a terminal's sweep, one left by a restart
     out = sweep_summary(store, name)
     out["running"] = _running(request, name)
+    out["held_by"] = _held_by(request, name, out["runs"])
     return out
