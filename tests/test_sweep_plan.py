@@ -444,6 +444,14 @@ def test_cli_lists_each_run_and_refuses_bad_run_ids(tmp_path, monkeypatch, capsy
     assert f"  run {first}: Γ_f 3.5, realization 0, seed {seeds[first]}, queued\n" in out
     assert (f"  run {second}: Γ_f 4, realization 0, seed {seeds[second]}, interrupted at 0.13 s, Φ_s 0.800, "
             "N_c 2\n") in out
+    from server.sweep import _claim
+
+    lock = _claim(tmp_path, "two", first)  # as the process running it holds it, naming its pid
+    try:
+        assert main(["sweep", "--list"]) == 0
+    finally:
+        os.close(lock)
+    assert f"seed {seeds[first]}, queued, held by process {os.getpid()}\n" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["sweep", "--resume", "two", "--runs", "3,x"])
     assert "give run ids separated by commas" in capsys.readouterr().err

@@ -112,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
     from server.settings import SettingsError, load_settings
     from server.store import Store
     from server.sweep import (
+        SKIPPED_STATUSES,
         SweepControl,
         SweepError,
         SweepSpec,
@@ -119,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         close_client,
         parse_gamma_f,
         plan_sweep,
+        run_holders,
         run_sweep,
         stored_spec,
         sweep_client,
@@ -140,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
         if args.list:
             for name in sweep_names(store):
                 s = sweep_summary(store, name)
+                pending = [r["run_id"] for r in s["runs"] if r["status"] not in SKIPPED_STATUSES]
+                holders = run_holders(settings.data_dir, name, pending)
                 counts = ", ".join(f"{k} {v}" for k, v in sorted(s["counts"].items()))
                 print(f"{name}: lattice {s['spec']['lattice']}, duration {s['spec']['duration_s']} s, "
                       f"preset {s['spec']['preset']}; {counts}")
@@ -150,6 +154,8 @@ def run(args: argparse.Namespace) -> int:
                         at += f", Φ_s {r['last']['phi_s'][1]:.3f}"
                     if "n_c" in r["last"]:
                         at += f", N_c {r['last']['n_c'][1]:.0f}"
+                    if r["run_id"] in holders:  # the process to SIGTERM to stop it
+                        at += f", held by process {holders[r['run_id']] or '? (an older shakelab)'}"
                     print(f"  run {r['run_id']}: Γ_f {r['gamma_f']:g}, realization {r['realization']}, "
                           f"seed {r['seed']}, {r['status']}{at}")
             return 0
