@@ -555,6 +555,37 @@ def test_import_gathers_a_sweeps_runs_from_another_folder_under_new_ids(tmp_path
     assert "--import NAME and --from DIR go together" in capsys.readouterr().err
 
 
+def test_same_seed_check_says_where_two_runs_of_one_seed_part(tmp_path, docs_script, capsys):
+    """docs/same_seed_check.py: identical over the span both cover (one run shorter), then one Φ_s
+    sample changed and one escape moved."""
+    check = docs_script("same_seed_check")
+    spec = SweepSpec(gamma_f=(3.5,), realizations=1, lattice=6, duration_s=0.13)
+    paths = []
+    for name, cut in (("a", 5), ("b", 4)):
+        store = _data_folder(tmp_path / name)
+        run_id = plan_sweep(store, spec)[0].run_id
+        result = _result(run_id)
+        result["parts"] = {k: v[:cut] if k.startswith("samples:") else v for k, v in result["parts"].items()}
+        store_result(store, result)
+        store.close()
+        paths.append(str(tmp_path / name / "shakelab.db"))
+    assert check.main([paths[0], "1", paths[1], "1"]) == 0
+    out = capsys.readouterr().out
+    assert "- phi_s: 4 samples up to 0.1000 s, every one identical" in out
+    assert "escapes up to 0.1000 s: 1 and 1, the same cubes at the same times" in out
+    assert out.strip().endswith("the two runs agree")
+    store = Store(make_engine(f"sqlite:///{paths[1]}"))
+    store.append_samples(1, "phi_s", [4 / 30], [0.7])  # A has 0.8 there
+    store.add_event(1, 0.08, "cube_escaped", {"cube": 9, "n_c": 1}, "twin")
+    store.flush()
+    store.close()
+    assert check.main([paths[0], "1", paths[1], "1"]) == 1
+    out = capsys.readouterr().out
+    assert "- phi_s: 5 samples up to 0.1333 s; first differ at t = 0.1333 s (0.8 and 0.7)" in out
+    assert "escapes up to 0.1000 s: 1 and 2, not the same" in out and "the two runs part" in out
+    assert check.main([paths[0], "1"]) == 2
+
+
 def test_material_overrides_name_what_is_wrong_and_what_is_allowed():
     from server.commands.sweep import parse_materials
 
