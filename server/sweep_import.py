@@ -11,8 +11,10 @@ melting-time fit by sweep and ``docs/melting_report.py`` then see every run of t
 Which copy of a run wins: runs are matched by their point (Γ_f, realization); the same sweep name with
 the same parameters has the same seeds everywhere (``SweepSpec.run_seed``). A run is copied when this
 store lacks its point, or holds it less far along (not started, or stopped earlier) and no process runs
-it here; a run done here (completed or failed) is never replaced. Frame files do not travel (a carried
-store has none), so an imported run has no frame references: its layer view is not available here.
+it here; a run done here (completed or failed) is never replaced. A run still running there is left,
+unless no process holds it there any more (its process died): it comes as ``interrupted``. Frame files
+do not travel (a carried store has none), so an imported run has no frame references: its layer view
+is not available here.
 
 The source database is read from a consistent copy (SQLite's backup), upgraded to this schema there,
 never written; a source folder without a write-ahead log (carried, committed) gets no files added.
@@ -41,6 +43,7 @@ from server.sweep import (
     _diff,
     clear_run_data,
     run_files,
+    run_holders,
     sweep_names,
     sweep_runs,
 )
@@ -49,6 +52,9 @@ from server.tables import Event, RdfSnapshot, Run, SeriesChunk
 RUN_COLUMNS = ("status", "started_at", "ended_at", "error", "progress", "tau_m_s", "tau_m_censored",
                "tau_m_lower_s", "n_escaped")
 """What a run's row says about how it went; the rest (Γ_f, seed, lattice, protocol …) the sweep fixes."""
+
+DIED_THERE = ("found running where no process held it (its process ended without stopping it); start "
+              "the sweep again to resume it from its checkpoint")
 
 IMPORTED_NOTE = "imported from "  # an imported run's note; then the source folder and its run id there
 
@@ -124,6 +130,10 @@ def _import(store: Store, data_dir, theirs: Store, source: Path, name: str) -> l
     for run, detail in sorted(there, key=lambda rd: (rd[0].gamma_f, rd[1]["realization"])):
         point = (round(run.gamma_f, 9), detail["realization"])
         mine = here.get(point)
+        if run.status == "running" and not run_holders(source, name, [run.id]):
+            # no process holds it there: the one that ran it died (a session cut short, kill -9) and
+            # left it as it was at its last store, resumable from its checkpoint like a stopped run
+            run.status, run.error = "interrupted", DIED_THERE
         item = ImportedRun(run.id, point[0], point[1], run.status, mine.id if mine else None, False)
         out.append(item)
         if run.status in ("queued", "running"):

@@ -531,6 +531,19 @@ def test_import_gathers_a_sweeps_runs_from_another_folder_under_new_ids(tmp_path
         finally:
             os.close(lock)
 
+        # a run running there is left while its process holds it, and comes as interrupted once that
+        # process is gone without having stopped it
+        there.set_run(idle.run_id, status="running", progress={"t_s": 0.05})
+        theirs = _claim(a, "long", idle.run_id)
+        try:
+            assert import_sweep(here, b, a, "long")[2].why.startswith("running there: stop that sweep")
+        finally:
+            os.close(theirs)
+        died = import_sweep(here, b, a, "long")[2]
+        assert died.imported and died.run_id == mine[1].run_id and died.status == "interrupted"
+        assert here.get_run(mine[1].run_id).error.startswith("found running where no process held it")
+        here.set_run(mine[0].run_id, progress={"t_s": 0.01})  # for the command line below
+
         with pytest.raises(SweepError, match="holds no sweep named 'nope'; it holds: long"):
             import_sweep(here, b, a, "nope")
         with pytest.raises(SweepError, match="this store's own data folder"):
