@@ -282,7 +282,9 @@ def test_a_stopped_run_imported_into_another_store_resumes_there_under_its_new_i
     other = Store(engine, flush_interval_s=0.05)
     other.start()
     try:
-        plan_sweep(other, SweepSpec(gamma_f=(3.0, 3.5, 4.0), realizations=2, lattice=6, duration_s=0.1))
+        # as many runs as the source's ids go: the imported ones land past them
+        plan_sweep(other, SweepSpec(gamma_f=tuple(3.0 + 0.01 * k for k in range(run_id)), realizations=1,
+                                    lattice=6, duration_s=0.1))
         (whole,) = import_sweep(other, here, folder, "uninterrupted")
         (stopped,) = import_sweep(other, here, folder, "gathered")
         assert whole.imported and stopped.imported and stopped.run_id not in (run_id, ref.id)
