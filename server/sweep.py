@@ -384,10 +384,10 @@ def stored_spec(store: Store, name: str) -> SweepSpec:
     return SweepSpec(gamma_f=tuple(gammas), realizations=reals, name=name, **ident)
 
 
-def _diff(old: dict | None, new: dict) -> str:
+def _diff(old: dict | None, new: dict, new_is: str = "asked") -> str:
     old = old or {}
     keys = sorted(set(old) | set(new))
-    return ", ".join(f"{k}: {old.get(k)!r} here, {new.get(k)!r} asked" for k in keys
+    return ", ".join(f"{k}: {old.get(k)!r} here, {new.get(k)!r} {new_is}" for k in keys
                      if old.get(k) != new.get(k))
 
 

@@ -125,7 +125,8 @@ def _import(store: Store, data_dir, theirs: Store, source: Path, name: str) -> l
     for _, detail in stored[:1]:
         if detail.get("spec") != ident:
             raise SweepError(f"sweep {name!r} exists here with other parameters than in {source} "
-                             f"({_diff(detail.get('spec'), ident)}); only the same sweep can be gathered")
+                             f"({_diff(detail.get('spec'), ident, 'there')}); only the same sweep can be "
+                             "gathered")
     out = []
     for run, detail in sorted(there, key=lambda rd: (rd[0].gamma_f, rd[1]["realization"])):
         point = (round(run.gamma_f, 9), detail["realization"])

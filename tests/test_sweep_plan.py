@@ -553,7 +553,7 @@ def test_import_gathers_a_sweeps_runs_from_another_folder_under_new_ids(tmp_path
         plan_sweep(there, SweepSpec(gamma_f=(4.0,), realizations=1, lattice=6, duration_s=0.5, name="other"))
         there.flush()
         with pytest.raises(SweepError, match=r"'other' exists here with other parameters .*duration_s: 0.13 "
-                                             r"here, 0.5 asked"):
+                                             r"here, 0.5 there"):
             import_sweep(here, b, a, "other")
     finally:
         there.close()
