@@ -186,15 +186,22 @@ def plot_tau(plt, path, runs, fits_by_nc, title):
     plt.close(fig)
 
 
+JMAK_FITS = {"γ free": dict(gamma_free=True),
+             "γ free, t0 = 0 (from the quench)": dict(gamma_free=True, t0_s=0.0),
+             "γ = 1": dict(gamma_free=False)}
+"""The JMAK fits of each Φ_s(t) shown: onset and γ free (the onset can trade off against γ when the
+decay has no plateau before it), the general law counted from the quench, and physics.md's γ = 1."""
+
+
 def jmak_fits(r):
     from twin.fits import FitError, fit_jmak
 
     out = {}
-    for free in (True, False):
+    for name, how in JMAK_FITS.items():
         try:
-            out[free] = fit_jmak(r["t"], r["phi"], gamma_free=free)
+            out[name] = fit_jmak(r["t"], r["phi"], **how)
         except FitError as exc:
-            out[free] = str(exc)
+            out[name] = str(exc)
     return out
 
 
@@ -202,10 +209,9 @@ def plot_phi(plt, path, chosen, title):
     fig, axes = plt.subplots(1, len(chosen), figsize=(4 * len(chosen), 3.6), squeeze=False)
     for ax, (r, fits) in zip(axes[0], chosen, strict=True):
         ax.plot(r["t"], r["phi"], ".", ms=2, color="0.4", label="twin Φ_s")
-        for free, style in ((True, "-"), (False, "--")):
-            fit = fits[free]
+        for fit, style in zip(fits.values(), ("-", ":", "--"), strict=True):
             if not isinstance(fit, str):
-                lab = f"JMAK γ={fit.gamma:.2f}" if free else "JMAK γ=1"
+                lab = f"JMAK γ={fit.gamma:.2f}" if fit.gamma_free else "JMAK γ=1"
                 ax.plot(r["t"], fit(r["t"]), style, label=f"{lab}, k={fit.k:.3g}/s, t0={fit.t0:.2f} s")
         ax.set_title(f"Γ_f = {r['gamma_f']:g} (run {r['id']}, seed {r['seed']})", fontsize=9)
         ax.set_xlabel("t, s")
@@ -465,9 +471,7 @@ def main(argv=None) -> int:
         lines += [f"![Φ_s]({link}/melting_phi.png)", "",
                   "| Γ_f | run | fit | k, 1/s | t0, s | γ | rms |", "|---|---|---|---|---|---|---|"]
         for r, f in chosen:
-            for free in (True, False):
-                fit = f[free]
-                name = "γ free" if free else "γ = 1"
+            for name, fit in f.items():
                 if isinstance(fit, str):
                     lines.append(f"| {r['gamma_f']:g} | {r['id']} | {name} | no fit: {fit} | | | |")
                 elif _at_bound(fit, r["t"]):
@@ -475,9 +479,11 @@ def main(argv=None) -> int:
                                  f"{fit.t0:.3g} s or γ = {fit.gamma:.3g} sits on its search bound (the "
                                  "decay's shape does not fix t0 and γ apart) | | | |")
                 else:
+                    held = "t0_s" in JMAK_FITS[name]
+                    t0 = f"{fit.t0:.3g} (held)" if held else f"{fit.t0:.3g} ± {fit.stderr['t0']:.2g}"
+                    gamma = f"{fit.gamma:.3g}" + (f" ± {fit.stderr['gamma']:.2g}" if fit.gamma_free else "")
                     lines.append(f"| {r['gamma_f']:g} | {r['id']} | {name} | {fit.k:.3g} ± "
-                                 f"{fit.stderr['k']:.2g} | {fit.t0:.3g} ± {fit.stderr['t0']:.2g} | "
-                                 f"{fit.gamma:.3g} | {fit.rms:.3f} |")
+                                 f"{fit.stderr['k']:.2g} | {t0} | {gamma} | {fit.rms:.3f} |")
     # -- g(r; t)
     gc = fits[None].gamma_c if fits[None] is not None else EXPERIMENT["gamma_c"]
     below = [g for g in gam if g < gc and g in by_g]

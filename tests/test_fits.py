@@ -169,6 +169,26 @@ def test_jmak_recovers_rate_onset_and_exponent(gamma):
     assert fit(np.array([0.0]))[0] == 1.0
 
 
+def test_jmak_from_the_quench_fixes_the_exponent_a_free_onset_cannot():
+    """A decay with no plateau before it (the general JMAK law from t = 0): with the onset held at the
+    quench the fit recovers k and γ; with the onset free, onset and γ trade off."""
+    rng = np.random.default_rng(3)
+    t = np.linspace(0, 40, 300)
+    k, gamma = 0.1, 1.6
+    phi = np.clip(np.exp(-((k * t) ** gamma)) + rng.normal(0, 0.01, t.size), 0, 1)
+    held = fit_jmak(t, phi, gamma_free=True, t0_s=0.0)
+    assert held.t0 == 0.0 and held.stderr["t0"] == 0.0
+    assert abs(held.k - k) < 4 * held.stderr["k"] and held.stderr["k"] < 0.05 * k
+    assert abs(held.gamma - gamma) < 4 * held.stderr["gamma"] and held.stderr["gamma"] < 0.05 * gamma
+    assert held.rms == pytest.approx(0.01, rel=0.25)
+    exponential = fit_jmak(t, phi, gamma_free=False, t0_s=0.0)
+    assert exponential.gamma == 1.0 and exponential.rms > 2 * held.rms
+    free = fit_jmak(t, phi, gamma_free=True)
+    assert free.stderr["gamma"] > 2 * held.stderr["gamma"], "a free onset leaves γ less determined"
+    with pytest.raises(FitError, match=r"t0_s=30.0: the onset held must come before Φ_s has fallen halfway"):
+        fit_jmak(t, phi, t0_s=30.0)
+
+
 def test_jmak_refuses_series_it_cannot_fit():
     t = np.linspace(0, 10, 50)
     with pytest.raises(FitError, match="never decays"):

@@ -1141,19 +1141,23 @@ def _jmak(t, k, t0, gamma):
     return np.exp(-((k * s) ** gamma))
 
 
-def fit_jmak(t_s, phi_s, gamma_free: bool = True, *, min_decay: float = 0.2) -> JMAKFit:
+def fit_jmak(t_s, phi_s, gamma_free: bool = True, *, t0_s: float | None = None,
+             min_decay: float = 0.2) -> JMAKFit:
     """Least-squares fit of the JMAK law to a solid-fraction series.
 
     t_s        (n,) times, s, strictly increasing
     phi_s      (n,) solid fraction, in [0, 1]
     gamma_free fit the Avrami exponent γ (True) or fix γ = 1 (False)
+    t0_s       hold the onset at this time (s) instead of fitting it (its stderr is then 0): t0_s = 0 is
+               the general JMAK law counted from the quench, φ = 1 − exp(−(k t)^γ) — which fixes γ where
+               a decay with no plateau before it lets a free onset and γ trade off
     min_decay  Φ_s must fall below 1 − min_decay somewhere, or there is no decay to fit
     """
     t = np.asarray(t_s, dtype=float)
     phi = np.asarray(phi_s, dtype=float)
     if t.ndim != 1 or phi.ndim != 1 or t.size != phi.size:
         raise FitError(f"t_s and phi_s must be 1-D arrays of equal length; got shapes {t.shape}, {phi.shape}")
-    n_par = 3 if gamma_free else 2
+    n_par = (3 if gamma_free else 2) - (t0_s is not None)
     if t.size < n_par + 2:
         raise FitError(f"{t.size} samples: the JMAK fit needs at least {n_par + 2}; record Φ_s more often")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(phi))):
@@ -1172,22 +1176,32 @@ def fit_jmak(t_s, phi_s, gamma_free: bool = True, *, min_decay: float = 0.2) -> 
     if decayed.size < 2:
         raise FitError("Φ_s has fewer than 2 samples inside its decay; record Φ_s more often during melting")
 
+    # the free parameters in order: k, then t0 unless held, then γ when free
+    names = ["k"] + (["t0"] if t0_s is None else []) + (["gamma"] if gamma_free else [])
+
+    def unpack(p):
+        v = dict(zip(names, p, strict=True))
+        return v["k"], v.get("t0", t0_s), v.get("gamma", 1.0)
+
     def residual(p):
-        gamma = p[2] if gamma_free else 1.0
-        return _jmak(t, p[0], p[1], gamma) - phi
+        return _jmak(t, *unpack(p)) - phi
 
     span = t[-1] - t[0]
     t_half = t[int(np.flatnonzero(phi <= 0.5 * (1 + phi.min()))[0])]
+    if t0_s is not None and not (math.isfinite(t0_s) and t0_s < t_half):
+        raise FitError(f"t0_s={t0_s!r}: the onset held must come before Φ_s has fallen halfway "
+                       f"(at t = {t_half:.4g} s)")
+    lower, upper = {"t0": t[0] - span, "gamma": 0.05}, {"t0": t[-1], "gamma": 20.0}
     best = None
-    for t0 in np.linspace(t[0], t_half, 8)[:-1]:
+    for t0 in (np.linspace(t[0], t_half, 8)[:-1] if t0_s is None else [t0_s]):
         k0 = 1.0 / max(t_half - t0, 1e-9 * max(span, 1.0)) * 0.7
-        p0 = [k0, t0, 1.0] if gamma_free else [k0, t0]
-        lo = [0.0, t[0] - span, 0.05][:n_par]
-        hi = [np.inf, t[-1], 20.0][:n_par]
+        p0 = [{"k": k0, "t0": t0, "gamma": 1.0}[n] for n in names]
+        lo = [0.0] + [lower[n] for n in names[1:]]
+        hi = [np.inf] + [upper[n] for n in names[1:]]
         res = optimize.least_squares(residual, p0, bounds=(lo, hi), method="trf", x_scale="jac")
         if best is None or res.cost < best.cost:
             best = res
-    p = best.x
+    k, t0, gamma = unpack(best.x)
     dof = max(t.size - n_par, 1)
     s2 = 2 * best.cost / dof
     jtj = best.jac.T @ best.jac
@@ -1195,12 +1209,12 @@ def fit_jmak(t_s, phi_s, gamma_free: bool = True, *, min_decay: float = 0.2) -> 
         cov = np.linalg.inv(jtj) * s2
     except np.linalg.LinAlgError:
         cov = np.linalg.pinv(jtj) * s2
-    err = np.sqrt(np.abs(np.diag(cov)))
+    err = dict(zip(names, np.sqrt(np.abs(np.diag(cov))), strict=True))
     return JMAKFit(
-        k=float(p[0]),
-        t0=float(p[1]),
-        gamma=float(p[2]) if gamma_free else 1.0,
-        stderr={"k": float(err[0]), "t0": float(err[1]), "gamma": float(err[2]) if gamma_free else 0.0},
+        k=float(k),
+        t0=float(t0),
+        gamma=float(gamma),
+        stderr={n: float(err.get(n, 0.0)) for n in ("k", "t0", "gamma")},
         rms=float(math.sqrt(2 * best.cost / t.size)),
         n=int(t.size),
         gamma_free=gamma_free,
