@@ -13,7 +13,6 @@ Exits 0 when the runs agree over their common span, 1 when they part. Times in s
 
 from __future__ import annotations
 
-import sqlite3
 import sys
 import tempfile
 from pathlib import Path
@@ -22,21 +21,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from server.database import make_engine, migrate  # noqa: E402
+from server.database import read_only_copy  # noqa: E402
 from server.store import Store  # noqa: E402
 
 
 def open_copy(path: str, folder: Path) -> Store:
-    copy = folder / f"{len(list(folder.iterdir()))}.db"
-    src, dst = sqlite3.connect(f"file:{path}?mode=ro", uri=True), sqlite3.connect(copy)
-    try:
-        src.backup(dst)
-    finally:
-        src.close()
-        dst.close()
-    engine = make_engine(f"sqlite:///{copy}")
-    migrate(engine)
-    return Store(engine)
+    return Store(read_only_copy(Path(path), folder / f"{len(list(folder.iterdir()))}.db"))
 
 
 def escapes(store: Store, run_id: int, t_max: float) -> list[tuple[float, int]]:

@@ -61,6 +61,25 @@ def migrate(engine: Engine) -> None:
         command.upgrade(cfg, "head")
 
 
+def read_only_copy(database: Path, to: Path) -> Engine:
+    """An engine on a consistent copy (SQLite's backup) at ``to`` of the SQLite file ``database``,
+    upgraded to this schema there, for reading another store without writing it: one in use has its
+    write-ahead log beside it, which the reader must see (and then leaves its shared-memory file there);
+    one without — carried, committed — is read as immutable, so nothing is added to its folder."""
+    import sqlite3
+
+    how = "mode=ro" if database.with_name(database.name + "-wal").exists() else "immutable=1"
+    src, dst = sqlite3.connect(f"file:{database}?{how}", uri=True), sqlite3.connect(to)
+    try:
+        src.backup(dst)
+    finally:
+        src.close()
+        dst.close()
+    engine = make_engine(f"sqlite:///{to}")
+    migrate(engine)  # a store from an older version of shakelab reads as this schema
+    return engine
+
+
 def mark_interrupted(engine: Engine, running_elsewhere: Callable[[list[int]], Collection[int]] | None = None
                      ) -> list[int]:
     """Runs left queued or running by a previous process become ``interrupted``; returns their ids.

@@ -26,7 +26,6 @@ from __future__ import annotations
 import math
 import os
 import shutil
-import sqlite3
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +33,7 @@ from pathlib import Path
 from sqlalchemy import insert, select
 from sqlalchemy.orm import Session
 
-from server.database import make_engine, migrate, utcnow
+from server.database import read_only_copy, utcnow
 from server.store import Store
 from server.sweep import (
     SKIPPED_STATUSES,
@@ -90,20 +89,8 @@ def import_sweep(store: Store, data_dir, source, name: str) -> list[ImportedRun]
     if own and Path(own).resolve() == database.resolve():
         raise SweepError(f"{source} is this store's own data folder; give another one")
     with tempfile.TemporaryDirectory(prefix="shakelab-import-") as tmp:
-        copy = Path(tmp) / "source.db"
-        # a store in use has its write-ahead log beside it, which a read-only reader must see (and then
-        # leaves its shared-memory file there); a folder without one — carried, committed — is read
-        # as immutable, creating nothing in it
-        how = "mode=ro" if database.with_name(database.name + "-wal").exists() else "immutable=1"
-        src, dst = sqlite3.connect(f"file:{database}?{how}", uri=True), sqlite3.connect(copy)
+        engine = read_only_copy(database, Path(tmp) / "source.db")
         try:
-            src.backup(dst)
-        finally:
-            src.close()
-            dst.close()
-        engine = make_engine(f"sqlite:///{copy}")
-        try:
-            migrate(engine)  # a store from an older version of shakelab reads as this schema
             theirs = Store(engine)
             try:
                 return _import(store, data_dir, theirs, source, name)
