@@ -10,6 +10,7 @@ Usage::
     bench = fit_time_scale(fit, gamma_c=3.225, nu=1.8)   # that shape, A free: bench.A, bench.p_value
     target = fit_exponent(fit, gamma_c=3.225, A=2.5)     # that Γ_c and A, ν free: target.nu, .nu_ci
     jmak = fit_jmak(t_s, phi_s, gamma_free=False)        # k (1/s), t0 (s), gamma
+    avrami = fit_jmak(t_s, phi_s, t0_s=0.0)              # the general law from the quench: k, gamma
     signs = paired_sign_test(tau_base, cens_base, tau_halved, cens_halved)   # no law: who melts first
 
 **Melting time.** τ = A (Γ_f − Γ_c)^(−ν) is the *median* melting time at Γ_f; runs scatter around
@@ -1117,7 +1118,7 @@ class JMAKFit:
     """Φ_s(t) = 1 for t < t0, exp(−(k (t − t0))^γ) after.
 
     k (1/s), t0 (s), gamma (Avrami exponent; 1 when fixed), stderr {k, t0, gamma} (gamma's is 0 when
-    fixed), rms residual of Φ_s, n points.
+    fixed, t0's when the onset was held), rms residual of Φ_s, n points.
     """
 
     k: float
