@@ -845,8 +845,11 @@ def runs_held(store: Store, data_dir, run_ids: Collection[int]) -> set[int]:
     q = select(Event.run_id, Event.detail).where(Event.kind == "sweep", Event.source == "sweep",
                                                  Event.run_id.in_(list(run_ids)))
     with Session(store.engine) as s:
-        members = [(run_id, d["sweep"]) for run_id, d in s.execute(q) if (d or {}).get("sweep")]
-    return {run_id for run_id, name in members if run_holders(data_dir, name, [run_id])}
+        by_sweep: dict[str, list[int]] = defaultdict(list)
+        for run_id, d in s.execute(q):
+            if (d or {}).get("sweep"):
+                by_sweep[d["sweep"]].append(run_id)
+    return {run_id for name, ids in by_sweep.items() for run_id in run_holders(data_dir, name, ids)}
 
 
 def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on_result) -> None:

@@ -135,9 +135,9 @@ def _import(store: Store, data_dir, theirs: Store, source: Path, name: str) -> l
             if mine.status in SKIPPED_STATUSES:
                 item.why = f"{mine.status} here"
                 continue
-            if _reached(theirs, run) <= _reached(store, mine):
-                item.why = (f"here it reached {_reached(store, mine)[1]:.2f} s, "
-                            f"there {_reached(theirs, run)[1]:.2f} s")
+            reached_there, reached_here = _reached(theirs, run), _reached(store, mine)
+            if reached_there <= reached_here:
+                item.why = f"here it reached {reached_here[1]:.2f} s, there {reached_there[1]:.2f} s"
                 continue
         lock = _claim(data_dir, name, mine.id) if mine is not None else None
         if mine is not None and lock is None:

@@ -1158,7 +1158,9 @@ def fit_jmak(t_s, phi_s, gamma_free: bool = True, *, t0_s: float | None = None,
     phi = np.asarray(phi_s, dtype=float)
     if t.ndim != 1 or phi.ndim != 1 or t.size != phi.size:
         raise FitError(f"t_s and phi_s must be 1-D arrays of equal length; got shapes {t.shape}, {phi.shape}")
-    n_par = (3 if gamma_free else 2) - (t0_s is not None)
+    # the free parameters in order: k, then t0 unless held, then γ when free
+    names = ["k"] + (["t0"] if t0_s is None else []) + (["gamma"] if gamma_free else [])
+    n_par = len(names)
     if t.size < n_par + 2:
         raise FitError(f"{t.size} samples: the JMAK fit needs at least {n_par + 2}; record Φ_s more often")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(phi))):
@@ -1176,9 +1178,6 @@ def fit_jmak(t_s, phi_s, gamma_free: bool = True, *, t0_s: float | None = None,
     decayed = np.flatnonzero(phi < 1 - min_decay / 2)
     if decayed.size < 2:
         raise FitError("Φ_s has fewer than 2 samples inside its decay; record Φ_s more often during melting")
-
-    # the free parameters in order: k, then t0 unless held, then γ when free
-    names = ["k"] + (["t0"] if t0_s is None else []) + (["gamma"] if gamma_free else [])
 
     def unpack(p):
         v = dict(zip(names, p, strict=True))

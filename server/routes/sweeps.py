@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -107,8 +108,6 @@ def _is_sweep_process(pid: int) -> bool:
 def _stop_elsewhere(request: Request, name: str, runs: list[dict]) -> None:
     """SIGTERM the processes that hold the sweep's runs (not started by this service) and wait up to
     90 s for them to let go; 409 when one of them cannot be stopped from here."""
-    import time
-
     held = _held_by(request, name, runs)
     if None in held:
         raise HTTPException(status_code=409, detail=f"a run of sweep {name} is held by a process that did "
