@@ -352,9 +352,14 @@ class QuenchProcedure:
             ):
                 break
             if clock.now() > deadline:
+                # the last Γ may read inside the band while other windows fail (lost samples): say so
+                n_in = sum(e.gamma is not None and abs(e.gamma - prep.gamma) <= self.tol for e in recent)
+                flags = sorted({f for e in recent for f in e.flags})
                 raise GammaNotReached(
                     f"accelerometer: Γ did not settle at {prep.gamma} ± {self.tol} within "
-                    f"{self.prepare_timeout_s} s with generator 1 ({self._last_gamma_text()})"
+                    f"{self.prepare_timeout_s} s with generator 1 ({self._last_gamma_text()}; "
+                    f"{n_in} of the last {len(recent)} windows inside, {self.steady_windows} in a row "
+                    f"needed; window flags: {', '.join(flags) or 'none'})"
                 )
             self._progress(clock.now(), f"preparing: {self._last_gamma_text()}")
         t_prepared = clock.now()

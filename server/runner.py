@@ -84,6 +84,14 @@ class _Active:
     twin_started: bool = False
     pending: dict | None = None  # the operator's confirmation the procedure waits for
 
+    def signal_stop(self) -> None:
+        """Ask the run to end: its procedure, the bench's drive and the twin's worker each see it."""
+        self.abort.set()
+        if self.proc is not None:
+            self.proc.abort()
+        if self.stop is not None:
+            self.stop.set()
+
 
 class NothingToConfirm(RuntimeError):
     """The run is not waiting for an operator's confirmation."""
@@ -389,11 +397,7 @@ class RunManager:
             return
         acts = [act] + ([act.partner] if act.partner is not None else [])
         for a in acts:
-            a.abort.set()
-            if a.proc is not None:
-                a.proc.abort()
-            if a.stop is not None:
-                a.stop.set()
+            a.signal_stop()
         for a in acts:
             if a.role == "twin" and a.partner is not None:
                 with self._lock:  # a paired twin still waiting for its drive never starts now
@@ -480,11 +484,7 @@ class RunManager:
             self._shutting_down = True
             acts = list(self._active.values())
         for a in acts:
-            a.abort.set()
-            if a.proc is not None:
-                a.proc.abort()
-            if a.stop is not None:
-                a.stop.set()
+            a.signal_stop()
         for a in acts:
             never_started = False
             if a.role == "twin" and a.partner is not None:

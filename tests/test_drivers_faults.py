@@ -226,7 +226,9 @@ def test_manual_generator_dialled_off_its_frequency_is_caught_by_the_acceleromet
             prepare_timeout_s=3.0,
         )
         with pytest.raises(
-            GammaNotReached, match=r"did not settle at 1.68 ± 0.05.*at 121.[23] Hz \(off the setting\)"
+            GammaNotReached,
+            match=r"did not settle at 1.68 ± 0.05.*at 121.[23] Hz \(off the setting\);"
+            r".*window flags: .*f_mismatch",
         ):
             proc.run()
         assert sim.is_safe()
