@@ -327,6 +327,12 @@ def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path
     assert {float(g) for _, g in rows} == set(CI["gamma_f"])
     links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
     assert links and all((out.parent / link).is_file() for link in links), links
+    # docs/reports_index.py reads the report back: what was run, and how many runs melted or are bounds
+    row = docs_script("reports_index").describe(out)
+    assert (row["sweeps"], row["lattice"], row["setting"], row["box"], row["drive"]) == (
+        spec.sweep_name, 6, "defaults", "0.3 d", "60 Hz")
+    assert [float(g) for g in row["gamma_f"].split(", ")] == sorted(CI["gamma_f"])
+    assert (row["runs"], row["melted"], row["bounds"]) == (len(outcome.finished), 0, len(outcome.finished))
     # a curve is one lattice, model, preset and material set: a sweep that differs is refused by name
     plan_sweep(store, SweepSpec(gamma_f=(4.0,), realizations=1, lattice=8, duration_s=DURATION_S,
                                 name="other-lattice"))
