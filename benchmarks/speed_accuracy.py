@@ -64,11 +64,6 @@ def scene_record(res: dict[str, A.SceneResult]) -> dict:
             for name, r in res.items()}
 
 
-def as_results(rec: dict) -> dict[str, A.SceneResult]:
-    return {name: A.SceneResult(name, r["values"], r["steps"], r["wall_s"], r.get("samples", {}))
-            for name, r in rec.items()}
-
-
 # --------------------------------------------------------------------------- lattice cost
 def lattice_cost(settings: Settings, lattice: int = 30, gamma: float = 4.25, sim_s: float = 0.01,
                  repeats: int = 3, threads: int | None = None, model: str | None = None,

@@ -455,10 +455,6 @@ class RunManager:
         pending["answer"].set()
         return ev
 
-    def active_ids(self) -> list[int]:
-        with self._lock:
-            return sorted(self._active)
-
     def bench_status(self) -> dict:
         """Instrument identities and connection state (the bench in use, or opened briefly)."""
         with self._lock:

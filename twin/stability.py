@@ -114,11 +114,6 @@ def _key(m: Materials) -> tuple:
             m.damping_t_wall, m.damping_cube, m.damping_t_cube)
 
 
-def lattice_omega_max(materials: Materials) -> float:
-    """Highest undamped angular frequency of the dense face-aligned lattice on the floor, rad/s."""
-    return _bound(*_key(materials))[0]
-
-
 @dataclass(frozen=True)
 class StepBound:
     """Time-step figures of a material set (s, rad/s)."""

@@ -26,10 +26,6 @@ class WallClock:
         if seconds > 0:
             time.sleep(seconds)
 
-    def to_real(self, seconds: float) -> float:
-        """Real seconds that ``seconds`` of this clock's time take."""
-        return seconds
-
 
 class SimClock(WallClock):
     """Simulated time = ``speed`` × real time elapsed since construction (s)."""
@@ -46,6 +42,3 @@ class SimClock(WallClock):
     def sleep(self, seconds: float) -> None:
         if seconds > 0:
             time.sleep(seconds / self.speed)
-
-    def to_real(self, seconds: float) -> float:
-        return seconds / self.speed
