@@ -450,14 +450,23 @@ def test_cli_lists_each_run_and_refuses_bad_run_ids(tmp_path, monkeypatch, capsy
     lock = _claim(tmp_path, "two", first)  # as the process running it holds it, naming its pid
     try:
         assert main(["sweep", "--list"]) == 0
+        assert f"seed {seeds[first]}, queued, held by process {os.getpid()}\n" in capsys.readouterr().out
+        store = Store(make_engine(f"sqlite:///{tmp_path / 'shakelab.db'}"))
+        try:  # as its worker reports it: the pace and the wall time left
+            store.set_run(first, status="running",
+                          progress={"t_s": 0.25, "t_end_s": 1.0, "rtf": 0.0125, "eta_s": 60.0 * 2.5 * 60})
+        finally:
+            store.close()
+        assert main(["sweep", "--list"]) == 0
     finally:
         os.close(lock)
-    assert f"seed {seeds[first]}, queued, held by process {os.getpid()}\n" in capsys.readouterr().out
+    assert (f"seed {seeds[first]}, running at 0.25 s, 0.0125 × real time, ≈ 2.5 h to 1 s, held by process "
+            f"{os.getpid()}\n") in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["sweep", "--resume", "two", "--runs", "3,x"])
     assert "give run ids separated by commas" in capsys.readouterr().err
     assert main(["sweep", "--resume", "two", "--runs", f"{second + 5}"]) == 2
-    assert f"are not runs of sweep 'two'; its runs: {first}: Γ_f 3.5 r0 queued" in capsys.readouterr().err
+    assert f"are not runs of sweep 'two'; its runs: {first}: Γ_f 3.5 r0 running" in capsys.readouterr().err
 
 
 def _data_folder(path, exist_ok=False):

@@ -154,6 +154,10 @@ def run(args: argparse.Namespace) -> int:
                         at += f", Φ_s {r['last']['phi_s'][1]:.3f}"
                     if "n_c" in r["last"]:
                         at += f", N_c {r['last']['n_c'][1]:.0f}"
+                    prog = r["progress"] or {}
+                    if r["status"] == "running" and prog.get("eta_s") is not None and prog.get("rtf"):
+                        at += (f", {prog['rtf']:.3g} × real time, {_duration_text(prog['eta_s'])} "
+                               f"to {prog['t_end_s']:g} s")
                     if r["run_id"] in holders:  # the process to SIGTERM to stop it
                         at += f", held by process {holders[r['run_id']] or '? (an older shakelab)'}"
                     print(f"  run {r['run_id']}: Γ_f {r['gamma_f']:g}, realization {r['realization']}, "
@@ -220,6 +224,15 @@ def run(args: argparse.Namespace) -> int:
         return 0
     finally:
         store.close()
+
+
+def _duration_text(seconds: float) -> str:
+    """Wall time left, as a person reads it: "≈ 3 min", "≈ 4.5 h"."""
+    if seconds < 90:
+        return f"≈ {seconds:.0f} s"
+    if seconds < 5400:
+        return f"≈ {seconds / 60:.0f} min"
+    return f"≈ {seconds / 3600:.1f} h"
 
 
 def _shape(spec, planned) -> str:
