@@ -562,6 +562,11 @@ def main(argv=None) -> int:
     out.write_text("\n".join(lines) + "\n" + _tail(out))
     print(f"melting_report: wrote {out} and figures in {figs}")
     store.close()
+    if out.resolve().parent == ROOT / "docs" and out.name.startswith("melting"):
+        sys.path.insert(0, str(ROOT / "docs"))
+        import reports_index  # a report in docs/ joins its index (docs/reports.md) at once
+
+        reports_index.main([])
     return 0
 
 
