@@ -6,11 +6,13 @@ is gone (each report lists its runs).
     .venv/bin/python docs/bench_shape_from_reports.py docs/melting_e096_m016.md docs/melting_m016.md
 
 Prints, per report, the free fit (95 % profile intervals) and the two held ones as a Markdown table row.
-Reports joined by "+" (a.md+b.md) are pooled into one fit: one sweep whose runs sit in two stores.
+Reports joined by "+" (a.md+b.md) are pooled into one fit: one sweep whose runs sit in two stores;
+"@NAME" is a named pool of docs/pools.json (`… @e099-kn96k @e099-kn96k-mu0235`).
 """
 
 from __future__ import annotations
 
+import json
 import re
 import sys
 from pathlib import Path
@@ -29,6 +31,7 @@ from twin.fits import FitError, fit_exponent, fit_melting_time, fit_time_scale  
 ROW = re.compile(r"^\| \d+ \| ([\d.]+) \| \d+ \| (\d+) \| \d+ \| \w+ \| ([\d.]+)[^|]* \| "
                  r"(?:completed|interrupted at [\d.]+ s) \| (> )?([\d.]+)")
 N_BOOTSTRAP = 199
+POOLS = Path(__file__).resolve().parent / "pools.json"
 
 
 def report_runs(path: Path):
@@ -44,9 +47,20 @@ def report_runs(path: Path):
             np.where(cens, tau, [float(m[3]) for m in rows]), np.array([int(m[2]) for m in rows]))
 
 
+def pool_reports(arg: str) -> list[Path]:
+    """The reports ``arg`` names: "a.md", "a.md+b.md", or "@NAME", a pool of docs/pools.json."""
+    if arg.startswith("@"):
+        pools = json.loads(POOLS.read_text())
+        if arg[1:] not in pools or arg[1:].startswith("_"):
+            known = ", ".join(f"@{k}" for k in pools if not k.startswith("_"))
+            raise SystemExit(f"no pool {arg} in {POOLS}; its pools: {known}")
+        return [POOLS.parent / name for name in pools[arg[1:]]]
+    return [Path(p) for p in arg.split("+")]
+
+
 def pooled_runs(arg: str):
-    """report_runs of the reports in ``arg`` ("a.md" or "a.md+b.md"), concatenated."""
-    parts = [report_runs(Path(p)) for p in arg.split("+")]
+    """report_runs of the reports in ``arg`` (see pool_reports), concatenated."""
+    parts = [report_runs(p) for p in pool_reports(arg)]
     return tuple(np.concatenate(c) for c in zip(*parts, strict=True))
 
 
