@@ -1,7 +1,8 @@
 """The index of the melting reports in docs/: one row per report of docs/melting_report.py — when it was
 generated, from which sweeps, lattice, the contact parameters moved from the engine's defaults, the Γ_f
-run and how many of its runs melted or stopped at a bound — so that a study's reports can be found
-without opening each (docs/calibration.md says which of them are pooled, and why).
+run and how many of its runs melted or stopped at a bound, and the pools of docs/pools.json that hold it —
+so that a study's reports can be found without opening each (docs/calibration.md says why a report is
+pooled).
 
     .venv/bin/python docs/reports_index.py            # writes docs/reports.md
     .venv/bin/python docs/reports_index.py --check    # exit 1 if docs/reports.md is not up to date
