@@ -47,14 +47,20 @@ def report_runs(path: Path):
             np.where(cens, tau, [float(m[3]) for m in rows]), np.array([int(m[2]) for m in rows]))
 
 
+def named_pools() -> dict[str, list[Path]]:
+    """docs/pools.json's pools: name → the reports fitted as one (keys starting with "_" are notes)."""
+    pools = json.loads(POOLS.read_text())
+    return {name: [POOLS.parent / r for r in reports] for name, reports in pools.items()
+            if not name.startswith("_")}
+
+
 def pool_reports(arg: str) -> list[Path]:
     """The reports ``arg`` names: "a.md", "a.md+b.md", or "@NAME", a pool of docs/pools.json."""
     if arg.startswith("@"):
-        pools = json.loads(POOLS.read_text())
-        if arg[1:] not in pools or arg[1:].startswith("_"):
-            known = ", ".join(f"@{k}" for k in pools if not k.startswith("_"))
-            raise SystemExit(f"no pool {arg} in {POOLS}; its pools: {known}")
-        return [POOLS.parent / name for name in pools[arg[1:]]]
+        pools = named_pools()
+        if arg[1:] not in pools:
+            raise SystemExit(f"no pool {arg} in {POOLS}; its pools: {', '.join(f'@{k}' for k in pools)}")
+        return pools[arg[1:]]
     return [Path(p) for p in arg.split("+")]
 
 
