@@ -81,7 +81,11 @@ def import_sweep(store: Store, data_dir, source, name: str) -> list[ImportedRun]
     with other parameters than this store's sweep of that name."""
     source = Path(source)
     database = source / "shakelab.db"
-    if not database.is_file():
+    try:
+        found = database.is_file()
+    except OSError as exc:  # a name too long, a folder not readable: nothing to import either way
+        raise SweepError(f"{source}: cannot be read ({exc.strerror}); give a data folder") from None
+    if not found:
         raise SweepError(f"{source}: no shakelab.db there; give a data folder (a carried one, or another "
                          "session's SHAKELAB_DATA_DIR)")
     url = store.engine.url

@@ -578,6 +578,50 @@ def test_import_gathers_a_sweeps_runs_from_another_folder_under_new_ids(tmp_path
     assert "--import NAME and --from DIR go together" in capsys.readouterr().err
 
 
+def test_the_rest_api_imports_a_sweep_into_the_services_store(tmp_path):
+    """POST /api/sweeps/NAME/import gathers another folder's runs as the command line does, needs the
+    token, and refuses a folder it cannot use with the reason."""
+    from fastapi.testclient import TestClient
+
+    from server.app import create_app
+    from server.settings import Settings
+    from twin.frames import save_checkpoint
+
+    spec = SweepSpec(gamma_f=(3.5, 4.0), realizations=1, lattice=6, duration_s=0.13, name="carried")
+    source = tmp_path / "carried"
+    there = _data_folder(source)
+    try:
+        done, stopped = plan_sweep(there, spec)
+        store_result(there, _result(done.run_id))
+        store_result(there, _result(stopped.run_id, status="aborted"))
+        there.flush()
+        save_checkpoint(run_files(source, "carried", stopped.run_id)[1], {"run": "there"},
+                        {"step": np.array([7])})
+    finally:
+        there.close()
+    auth = {"Authorization": "Bearer import-token"}
+    (tmp_path / "service").mkdir()
+    with TestClient(create_app(Settings(data_dir=tmp_path / "service", token="import-token"))) as client:
+        url, body = "/api/sweeps/carried/import", {"source": str(source)}
+        assert client.post(url, json=body).status_code == 401
+        reply = client.post(url, json=body, headers=auth)
+        assert reply.status_code == 200, reply.text
+        got = reply.json()
+        assert got["imported"] == 2 and [r["status"] for r in got["runs"]] == ["completed", "interrupted"]
+        shown = client.get("/api/sweeps/carried").json()["runs"]
+        assert sorted(r["status"] for r in shown) == ["completed", "interrupted"]
+        resumable = run_files(tmp_path / "service", "carried", got["runs"][1]["run_id"])[1]
+        assert resumable.exists(), "the run not done comes with its checkpoint, to resume here"
+        again = client.post(url, json=body, headers=auth).json()
+        assert again["imported"] == 0 and again["runs"][0]["why"] == "completed here"
+        for folder, says in ((tmp_path / "nothing", "no shakelab.db there"), ("x" * 999, "cannot be read"),
+                             (tmp_path / "service", "this store's own data folder")):
+            refused = client.post(url, json={"source": str(folder)}, headers=auth)
+            assert refused.status_code == 422 and says in refused.json()["detail"], refused.text
+        other = client.post("/api/sweeps/elsewhere/import", json=body, headers=auth)
+        assert other.status_code == 422 and "it holds: carried" in other.json()["detail"]
+
+
 def test_same_seed_check_says_where_two_runs_of_one_seed_part(tmp_path, docs_script, capsys):
     """docs/same_seed_check.py: identical over the span both cover (one run shorter), then one Φ_s
     sample changed and one escape moved."""

@@ -1,4 +1,5 @@
-"""Sweeps: start a Γ_f sweep of twin runs (server.sweep) from the REST API, follow it, stop it, resume it.
+"""Sweeps: start a Γ_f sweep of twin runs (server.sweep) from the REST API, follow it, stop it, resume it,
+and gather its runs from another data folder.
 
 ``POST /api/sweeps`` plans the sweep in the service's store at once (its runs appear ``queued``, the
 reply lists their ids) and starts ``shakelab sweep --resume NAME`` as a separate process on the same
@@ -35,6 +36,9 @@ from server.schemas import (
 )
 
 router = APIRouter(prefix="/api/sweeps", tags=["sweeps"])
+
+PROJECT_DIR = Path(__file__).resolve().parents[2]
+"""Where the sweep processes start, and what a relative import source is taken from."""
 
 SweepName = Annotated[str, PathParam(min_length=1, max_length=64, pattern=SWEEP_NAME_PATTERN,
                                      description="the sweep's name")]
@@ -240,7 +244,7 @@ def launch(cmd: list[str], env: dict, log_path: Path) -> subprocess.Popen:
     "planned, not started" (the API fuzzing test uses that so it starts no computations)."""
     with open(log_path, "ab") as log:
         return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                cwd=str(Path(__file__).resolve().parents[2]), start_new_session=True)
+                                cwd=str(PROJECT_DIR), start_new_session=True)
 
 
 @router.get("")
@@ -300,3 +304,39 @@ def stop_sweep(name: SweepName, request: Request) -> dict:
     out["running"] = _running(request, name)
     out["held_by"] = _held_by(request, name, out["runs"])
     return out
+
+
+class ImportRequest(BaseModel):
+    """Where to gather a sweep's runs from; matches ``shakelab sweep --import NAME --from DIR``."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "examples": [{"source": "docs/carried/kn96k-30x30-s33b"}]})
+
+    source: str = Field(min_length=1, max_length=1000,
+                        description="a data folder on the service's machine (its shakelab.db and sweeps/): "
+                                    "a carried one, or another session's SHAKELAB_DATA_DIR; a relative "
+                                    "path is taken from the project's folder")
+
+
+@router.post("/{name}/import", dependencies=[Depends(control)],
+             responses={422: {"description": "the folder holds no such sweep, or holds it with other "
+                                             "parameters, or is this store's own"}})
+def import_into_store(name: SweepName, body: ImportRequest, request: Request) -> dict:
+    """Copy the runs of sweep ``name`` that another data folder holds further along into the service's
+    store (server.sweep_import): each with its series, events, g(r) and checkpoint, so that the
+    dashboards show them and ``resume`` continues a run not done. Runs done here, running here or not
+    started there are left, each with the reason in ``runs[].why``. The source is only read."""
+    from dataclasses import asdict
+
+    from server.sweep import SweepError
+    from server.sweep_import import import_sweep
+
+    source = Path(body.source)
+    if not source.is_absolute():
+        source = PROJECT_DIR / source
+    try:
+        done = import_sweep(store_of(request), request.app.state.settings.data_dir, source, name)
+    except SweepError as exc:
+        raise HTTPException(status_code=422, detail=str(exc)) from None
+    return {"name": name, "source": str(source), "imported": sum(item.imported for item in done),
+            "runs": [asdict(item) for item in done]}
