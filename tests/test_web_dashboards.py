@@ -645,8 +645,34 @@ def test_sweeps_page_stops_a_sweep_started_from_a_terminal(tmp_path, page):
             page.wait_for_selector('#sweep-runs tr[data-status="interrupted"]', timeout=30_000)
             page.locator('[data-role="resume"]').wait_for()
             assert page.locator('[data-role="stop"]').is_hidden()
-            assert _sweep_state(base, "terminal")["held_by"] == []
+            stopped = _sweep_state(base, "terminal")
+            assert stopped["held_by"] == []
         finally:
             if terminal.poll() is None:
                 terminal.kill()
                 terminal.wait(timeout=10)
+
+    # a second service on another data folder gathers that stopped run from the page, to resume it there
+    other = tmp_path / "other"
+    other.mkdir()
+    with _running_service(other) as base:
+        page.goto(f"{base}/web/sweeps.html")
+        page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+        page.click("#import-sweep summary")
+        page.fill('#import-form [name="name"]', "terminal")
+        page.fill('#import-form [name="source"]', str(tmp_path / "nowhere"))
+        page.click("#import-runs")
+        refused = page.locator("#import-form-error")
+        page.wait_for_function("(el) => el.textContent !== ''", arg=refused.element_handle())
+        assert "no shakelab.db there" in refused.inner_text()
+        assert _api(base, "GET", "/api/sweeps").json()["items"] == []
+        page.fill('#import-form [name="source"]', str(tmp_path))
+        page.click("#import-runs")
+        page.wait_for_url("**/web/sweeps.html?name=terminal")
+        assert page.inner_text("#import-result li:first-child") == f"1 of 1 runs imported from {tmp_path}"
+        page.wait_for_selector('#sweep-runs tr[data-status="interrupted"]')
+        page.locator('[data-role="resume"]').wait_for()
+        imported = _sweep_state(base, "terminal")["runs"]
+        assert [(r["status"], r["seed"], r["progress"]) for r in imported] == [
+            ("interrupted", r["seed"], r["progress"]) for r in stopped["runs"]]
+        _shot(page, "sweeps-imported")

@@ -1,7 +1,7 @@
 // Γ_f sweeps: every sweep of the store with its runs by status; the chosen one (?name=) run by run,
 // with how far each has got and its newest Φ_s and N_c, and Stop / Resume for the sweep's process; a
-// form that starts a new one. Data: GET /api/sweeps, GET /api/sweeps/{name}; POST /api/sweeps,
-// …/stop and …/resume (control token).
+// form that starts a new one, and one that imports a sweep's runs from another data folder. Data: GET
+// /api/sweeps, GET /api/sweeps/{name}; POST /api/sweeps, …/stop, …/resume and …/import (control token).
 "use strict";
 
 (() => {
@@ -180,6 +180,37 @@
     } catch (e) {
       if (e.status === 422) formErrors.showValidation(e.body);
       else formErrors.show("", e.message);
+    } finally {
+      button.disabled = false;
+    }
+  });
+
+  // ---- the import form: POST /api/sweeps/{name}/import, then the sweep is shown --------------------
+  const importForm = document.getElementById("import-form");
+  const importResult = document.getElementById("import-result");
+  const importErrors = S.fieldErrors(importForm, ["name", "source"], document.getElementById("import-form-error"));
+
+  importForm.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    importErrors.clear();
+    importResult.innerHTML = "";
+    const name = importForm.elements.name.value.trim();
+    const source = importForm.elements.source.value.trim();
+    if (!name) importErrors.show("name", "the sweep's name, as the other folder holds it");
+    if (!source) importErrors.show("source", "a data folder: one holding shakelab.db");
+    if (!name || !source) return;
+    const button = document.getElementById("import-runs");
+    button.disabled = true;
+    try {
+      const done = await S.post(`/api/sweeps/${encodeURIComponent(name)}/import`, { source });
+      importResult.innerHTML = `<li>${done.imported} of ${done.runs.length} runs imported from ${S.esc(done.source)}</li>`
+        + done.runs.map((r) => `<li>run ${S.esc(r.source_id)} there (Γ_f ${given(r.gamma_f)}, realization `
+          + `${S.esc(r.realization)}): ${r.imported ? `imported as run ${S.esc(r.run_id)}, ${S.esc(r.status)}`
+            : `left: ${S.esc(r.why)}`}</li>`).join("");
+      choose(name);
+    } catch (e) {
+      if (e.status === 422) importErrors.showValidation(e.body);
+      else importErrors.show("", e.message);
     } finally {
       button.disabled = false;
     }
