@@ -26,11 +26,14 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import sqlite3
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from alembic.util import CommandError
 from sqlalchemy import insert, select
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from server.database import read_only_copy, utcnow
@@ -93,7 +96,10 @@ def import_sweep(store: Store, data_dir, source, name: str) -> list[ImportedRun]
     if own and Path(own).resolve() == database.resolve():
         raise SweepError(f"{source} is this store's own data folder; give another one")
     with tempfile.TemporaryDirectory(prefix="shakelab-import-") as tmp:
-        engine = read_only_copy(database, Path(tmp) / "source.db")
+        try:
+            engine = read_only_copy(database, Path(tmp) / "source.db")
+        except (sqlite3.DatabaseError, SQLAlchemyError, CommandError) as exc:
+            raise SweepError(f"{database} is not a shakelab store this version can read ({exc})") from None
         try:
             theirs = Store(engine)
             try:

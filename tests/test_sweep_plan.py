@@ -614,8 +614,11 @@ def test_the_rest_api_imports_a_sweep_into_the_services_store(tmp_path):
         assert resumable.exists(), "the run not done comes with its checkpoint, to resume here"
         again = client.post(url, json=body, headers=auth).json()
         assert again["imported"] == 0 and again["runs"][0]["why"] == "completed here"
+        (tmp_path / "garbage").mkdir()
+        (tmp_path / "garbage" / "shakelab.db").write_bytes(b"not a database")
         for folder, says in ((tmp_path / "nothing", "no shakelab.db there"), ("x" * 999, "cannot be read"),
-                             (tmp_path / "service", "this store's own data folder")):
+                             (tmp_path / "service", "this store's own data folder"),
+                             (tmp_path / "garbage", "is not a shakelab store this version can read")):
             refused = client.post(url, json={"source": str(folder)}, headers=auth)
             assert refused.status_code == 422 and says in refused.json()["detail"], refused.text
         other = client.post("/api/sweeps/elsewhere/import", json=body, headers=auth)
