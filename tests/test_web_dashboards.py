@@ -526,7 +526,7 @@ def test_sweeps_page_starts_follows_stops_and_resumes_a_sweep(service, page):
     # one short sweep from the form (2 × 2 cubes for 0.1 s), one through the API that runs until it is
     # stopped; one worker each, so the long sweep's second run waits queued behind its first
     for name, value in {"gamma_f": "4.2", "realizations": "1", "lattice": "2", "duration": "0.1",
-                        "workers": "1", "name": "page-short"}.items():
+                        "margin": "0.5", "workers": "1", "name": "page-short"}.items():
         page.fill(f'#sweep-form [name="{name}"]', value)
     page.click("#start-sweep")
     page.wait_for_url("**/web/sweeps.html?name=page-short")
@@ -542,6 +542,7 @@ def test_sweeps_page_starts_follows_stops_and_resumes_a_sweep(service, page):
                 break
             time.sleep(0.5)
         assert state["spec"]["lattice"] == 2 and state["spec"]["duration_s"] == 0.1
+        assert state["spec"]["margin"] == 0.5
 
         short_row = page.locator('tr[data-sweep="page-short"]')
         page.wait_for_function(  # the list is redrawn at each poll: look the row up each time
@@ -556,6 +557,7 @@ def test_sweeps_page_starts_follows_stops_and_resumes_a_sweep(service, page):
         assert page.url.endswith("?name=page-short")
         page.wait_for_selector('#sweep-runs tr[data-status="completed"]')
         assert page.inner_text('[data-role="done-text"]').startswith("1 of 1 runs completed")
+        assert "box slack λ / d 0.5" in page.inner_text('[data-role="spec"]')
         assert page.inner_text("#sweep-runs td.tau").startswith("not melted by")
         assert page.locator('[data-role="resume"]').is_hidden()
         assert page.locator('[data-role="stop"]').is_hidden()

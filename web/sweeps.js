@@ -80,6 +80,8 @@
       ["lattice", `${sp.lattice}² · ${sp.model}`], ["preset", sp.preset], ["duration", S.seconds(sp.duration_s)],
       ["f", `${S.num(sp.f_hz)} Hz`], ["Γ₀", S.num(sp.gamma0)], ["base seed", sp.seed],
       ["materials", materialsText(sp.materials)], ["stops when melted", sp.stop_when_melted ? "yes" : "no"],
+      // stored only where it is not the study's 0.3 (server.sweep.SweepSpec.identity)
+      ...(sp.margin !== undefined ? [["box slack λ / d", S.num(sp.margin)]] : []),
     ].map(([k, v]) => `<span><b>${S.esc(k)}</b> ${S.esc(v)}</span>`).join("");
     const n = s.runs.length;
     const done = s.counts.completed || 0;
@@ -131,7 +133,7 @@
   // ---- the new-sweep form: POST /api/sweeps with only the fields filled in ----------------------
   const form = document.getElementById("sweep-form");
   const FIELDS = ["gamma_f", "realizations", "lattice", "duration", "preset", "f_hz", "seed", "materials",
-    "workers", "name", "model", "stop_when_melted"];
+    "margin", "workers", "name", "model", "stop_when_melted"];
   const formErrors = S.fieldErrors(form, FIELDS, document.getElementById("sweep-form-error"));
 
   /** "k_n=96000, friction_cube=0.235" → {k_n: 96000, friction_cube: 0.235}; null (and the field's
