@@ -53,10 +53,11 @@ def main(argv=None) -> int:
     e = EXPERIMENT
     print("| set | runs (censored) | Γ_f | own fit: Γ_c | ν | A, s | bench's Γ_c, A held: ν; p χ² |")
     print("|---|---|---|---|---|---|---|")
-    g_all = []
+    g_all, tau_all = [], []
     for (label, reports), color in zip(args.sets, COLORS, strict=False):
         g, tau, cens, _, _ = pooled_runs(reports)
         g_all.append(g)
+        tau_all.append(tau)
         ax.plot(g[~cens], tau[~cens], "o", color=color, alpha=0.8, label=f"{label}: melted ({(~cens).sum()})")
         ax.plot(g[cens], tau[cens], "^", color=color, mfc="none", ms=8,
                 label=f"{label}: not melted, τ > bound ({cens.sum()})")
@@ -82,6 +83,9 @@ def main(argv=None) -> int:
     ax.plot(grid, e["A"] * (grid - e["gamma_c"]) ** -e["nu"], ":", color="0.4",
             label=f"bench: {e['A']:g} (Γ_f − {e['gamma_c']:g})^−{e['nu']:g}")
     ax.set_yscale("log")
+    # a band whose Γ_c interval is open below runs to τ → ∞ near the threshold: keep the runs in view
+    tau_all = np.concatenate(tau_all)
+    ax.set_ylim(tau_all.min() / 3, tau_all.max() * 10)
     ax.set_xlabel("Γ_f")
     ax.set_ylabel("τ_m, s")
     ax.grid(alpha=0.3)
