@@ -313,3 +313,26 @@ def test_report_states_both_held_tests_or_why_they_cannot_hold(docs_script):
     for line in lines:
         assert "**impossible**" in line and "Γ_f = 3.2, at or below the held Γ_c = 3.225" in line
     assert report.bench_held_lines(None, 220.0) == []
+
+
+def test_a_median_with_a_bound_among_its_middle_values_is_a_bound(docs_script):
+    ratio = docs_script("bench_ratio_from_reports")
+    median = ratio.censored_median
+    assert median([3.0, 1.0, 2.0], [False, False, False]) == (2.0, False)
+    assert median([1.0, 2.0, 9.0], [False, False, True]) == (2.0, False)  # the bound above cannot move it
+    assert median([1.0, 2.0, 3.0, 9.0], [False, False, True, False]) == (2.5, True)  # upper middle value
+    assert median([1.0, 2.0, 3.0, 9.0], [True, False, False, False]) == (2.5, True)  # below: may pass it
+    assert median([1.0, 2.0, 3.0, 9.0], [False, False, False, True]) == (2.5, False)
+    with pytest.raises(ValueError, match="one censored flag per"):
+        median([1.0, 2.0], [False])
+    with pytest.raises(ValueError, match="at least one run"):
+        median([], [])
+
+
+def test_the_exponent_through_a_point_of_the_bench_law_is_the_bench_exponent(docs_script):
+    ratio = docs_script("bench_ratio_from_reports")
+    for gamma_f in (3.3, 3.45, 3.9, 4.6):
+        assert ratio.exponent_through(gamma_f, ratio.bench_law_s(gamma_f)) == pytest.approx(1.8)
+    assert ratio.exponent_through(3.45, 2 * ratio.bench_law_s(3.45)) > 1.8  # slower near Γ_c: steeper
+    assert ratio.bench_law_s(3.225) == float("inf") and ratio.exponent_through(3.2, 100.0) is None
+    assert ratio.exponent_through(4.225, 2.5) is None  # τ = A there for every ν: no exponent to tell
