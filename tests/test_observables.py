@@ -408,3 +408,32 @@ def test_a_cube_thrown_up_above_its_own_site_has_not_escaped():
     assert not res.escaped_mask.any()
     assert not res.in_layer_mask[[40, 41, 500]].any() and not res.solid_mask[[40, 41, 500]].any()
     assert EscapeTracker(side=D).update(frame) == []
+
+
+def test_a_decay_to_its_level_settles_where_the_running_mean_enters_the_band(docs_script):
+    tail = docs_script("liquid_tail")
+    t = np.arange(0, 12, 1 / 30)
+    # the 1 s running mean of 0.95 e^(−kt) is within 0.05 of 0 from t = ln(19 (1 − e^−k) / k) = 2.49 s
+    k = 1.0  # /s
+    phi = 0.05 + 0.95 * np.exp(-k * t) + 0.01 * np.random.default_rng(0).standard_normal(t.size)
+    level, settle = tail.settling(t, phi)
+    assert level == pytest.approx(0.05, abs=0.005)
+    assert settle == pytest.approx(np.log(19 * (1 - np.exp(-1))), abs=0.1)
+    # a brief return of the crystal after the decay: settled only after it
+    back = phi.copy()
+    back[(t > 6) & (t < 7)] = 0.5
+    assert tail.settling(t, back)[1] > 7.0 - 1.0
+    # a layer still melting at the run's end has no level to settle to yet
+    assert tail.settling(t, 1.0 - t / 12)[1] is None
+    with pytest.raises(ValueError, match="spanning more than 3"):
+        tail.settling(t[:60], phi[:60])
+
+
+def test_the_criterion_at_a_lower_level_fires_later(docs_script):
+    tail = docs_script("liquid_tail")
+    t = np.arange(0, 12, 1 / 30)
+    # crosses 0.2 at 2 ln(0.98 / 0.18) = 3.39 s, 0.1 at 2 ln(0.98 / 0.08) = 5.01 s
+    phi = 0.02 + 0.98 * np.exp(-t / 2)
+    assert tail.first_held(t, phi, 0.2) == pytest.approx(3.39, abs=0.04)
+    assert tail.first_held(t, phi, 0.1) == pytest.approx(5.01, abs=0.04)
+    assert tail.first_held(t, phi, 0.01) is None  # never that low
