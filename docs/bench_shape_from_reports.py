@@ -8,6 +8,10 @@ is gone (each report lists its runs).
 Prints, per report, the free fit (95 % profile intervals) and the two held ones as a Markdown table row.
 Reports joined by "+" (a.md+b.md) are pooled into one fit: one sweep whose runs sit in two stores;
 "@NAME" is a named pool of docs/pools.json (`… @e099-kn96k @e099-kn96k-mu0235`).
+
+``--later S`` first adds S seconds to every τ_m and bound: how the fits would read if the bench timed
+melting S s after the twin's criterion does (docs/liquid_tail.py measures how much later the twin's Φ_s
+settles at its liquid level).
 """
 
 from __future__ import annotations
@@ -70,15 +74,28 @@ def pooled_runs(arg: str):
     return tuple(np.concatenate(c) for c in zip(*parts, strict=True))
 
 
-def main(paths: list[str]) -> int:
+def main(argv: list[str]) -> int:
+    later_s = 0.0
+    if argv[:1] == ["--later"]:
+        try:
+            later_s = float(argv[1])
+        except (IndexError, ValueError):
+            raise SystemExit("--later S: S must be a number of seconds, e.g. --later 1.5") from None
+        if not 0.0 <= later_s < 1e3:
+            raise SystemExit(f"--later {argv[1]}: allowed 0 ≤ S < 1000 s")
+        argv = argv[2:]
+    paths = argv
     if not paths:
         print(__doc__)
         return 2
+    if later_s:
+        print(f"(every τ_m and bound {later_s:g} s later)")
     print("| report | runs (censored) | free fit: Γ_c, ν, A | bench's Γ_c, ν held: A, σ; p χ², "
           f"bootstrap of {N_BOOTSTRAP} | bench's Γ_c, A held: ν, σ; p χ², bootstrap of {N_BOOTSTRAP} |")
     print("|---|---|---|---|---|")
     for p in paths:
         g, tau, cens, horizon_s, _ = pooled_runs(p)
+        tau, horizon_s = tau + later_s, horizon_s + later_s
         try:
             fit = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu", "A"))
             shape = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,

@@ -336,3 +336,11 @@ def test_the_exponent_through_a_point_of_the_bench_law_is_the_bench_exponent(doc
     assert ratio.exponent_through(3.45, 2 * ratio.bench_law_s(3.45)) > 1.8  # slower near Γ_c: steeper
     assert ratio.bench_law_s(3.225) == float("inf") and ratio.exponent_through(3.2, 100.0) is None
     assert ratio.exponent_through(4.225, 2.5) is None  # τ = A there for every ν: no exponent to tell
+
+
+def test_the_bench_shape_script_refuses_a_delay_that_is_not_a_time(docs_script):
+    shape = docs_script("bench_shape_from_reports")
+    with pytest.raises(SystemExit, match="--later S: S must be a number of seconds"):
+        shape.main(["--later", "soon", "@e099-kn24k"])
+    with pytest.raises(SystemExit, match="allowed 0 ≤ S < 1000 s"):
+        shape.main(["--later", "-1", "@e099-kn24k"])
