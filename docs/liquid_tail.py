@@ -9,6 +9,11 @@ runs that went on past τ_m (a sweep without --stop-when-melted).
 Prints, per run, τ_m, the time Φ_s first reaches 0.1 and 0.05 held as τ_m's criterion is (recovering
 above the level + 0.2 undoes it), the liquid's level (mean Φ_s over the run's last 2 s) and when the
 1 s running mean of Φ_s settles within ±0.05 of that level for good.
+
+``--pool @NAME`` (a pool of docs/pools.json, as in bench_shape_from_reports.py) then fits the settled
+times instead of τ_m: each of the pool's runs that a run in the store repeats (same Γ_f and seed, and the
+same τ_m: the same trajectory) counts with its settled time; every other melted run counts as censored
+at its τ_m, for its layer settles no sooner than it melts.
 """
 
 from __future__ import annotations
@@ -21,7 +26,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from melting_report import load  # noqa: E402  (puts the repo on sys.path)
+from bench_shape_from_reports import N_BOOTSTRAP, pooled_runs  # noqa: E402  (puts the repo on sys.path)
+from melting_report import EXPERIMENT, fmt_ci, fmt_p_bootstrap, load  # noqa: E402
 
 from twin.observables import MeltingDetector  # noqa: E402
 
@@ -64,10 +70,51 @@ def first_held(t_s: np.ndarray, phi: np.ndarray, level: float) -> float | None:
     return det.value_s
 
 
+def settled_pool(pool: str, runs: list[dict]):
+    """(Γ_f, τ, censored, horizon s, repeated) of ``pool``'s runs with τ the settled time where a run of
+    ``runs`` repeats it, else a bound at its τ_m (see the module's doc)."""
+    g, tau, cens, horizon, seeds = pooled_runs(pool)
+    tau, cens, horizon = tau.copy(), cens.copy(), horizon.copy()
+    by_run = {(round(r["gamma_f"], 9), r["seed"]): r for r in runs}
+    repeated = np.zeros(g.size, bool)
+    for i in np.flatnonzero(~cens):
+        r = by_run.get((round(g[i], 9), int(seeds[i])))
+        settle = None
+        if r is not None:
+            if r["tau_m"] is None or abs(r["tau_m"] - tau[i]) > 0.02:
+                raise SystemExit(f"run {r['id']} (Γ_f {g[i]:g}, seed {seeds[i]}) melted at {r['tau_m']} s, "
+                                 f"the pool's run at {tau[i]:g} s: not the same trajectory")
+            settle = settling(np.asarray(r["t"]), np.asarray(r["phi"]))[1]
+        if settle is None:
+            cens[i], horizon[i] = True, tau[i]
+        else:
+            tau[i], repeated[i] = max(settle, tau[i]), True
+    return g, tau, cens, horizon, repeated
+
+
+def fit_row(pool: str, g, tau, cens, horizon) -> str:
+    from twin.fits import FitError, fit_exponent, fit_melting_time, fit_time_scale
+
+    try:
+        fit = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu", "A"))
+        shape = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,
+                               t_max_s=horizon)
+        target = fit_exponent(fit, EXPERIMENT["gamma_c"], EXPERIMENT["A"], n_bootstrap=N_BOOTSTRAP,
+                              t_max_s=horizon)
+    except FitError as exc:
+        return f"| {pool}, settled | {g.size} ({cens.sum()}) | no fit: {exc} | | |"
+    return (f"| {pool}, settled | {g.size} ({cens.sum()}) | {fit.gamma_c:.3g} {fmt_ci(fit.ci['gamma_c'])}, "
+            f"{fit.nu:.2g} {fmt_ci(fit.ci['nu'], 2)}, {fit.A:.3g} s {fmt_ci(fit.ci['A'])} | "
+            f"{shape.A:.3g} s, {shape.sigma:.2g}; {shape.p_value:.2g}, {fmt_p_bootstrap(shape)} | "
+            f"{target.nu:.3g} {fmt_ci(target.nu_ci, 3)}, {target.sigma:.2g}; {target.p_value:.2g}, "
+            f"{fmt_p_bootstrap(target)} |")
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sweep", nargs="+", required=True)
     ap.add_argument("--figure", type=Path)
+    ap.add_argument("--pool", help="fit this pool's settled times (see above), e.g. @e099-kn24k")
     args = ap.parse_args(argv)
 
     from server.database import make_engine
@@ -114,6 +161,14 @@ def main(argv: list[str]) -> int:
         args.figure.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(args.figure, dpi=110)
         print(f"\nfigure: {args.figure}")
+    if args.pool:
+        g, tau, cens, horizon, repeated = settled_pool(args.pool, runs)
+        print(f"\n{args.pool}: {repeated.sum()} of {g.size} runs repeated here count with their settled "
+              f"time; bootstrap of {N_BOOTSTRAP}\n")
+        print("| pool | runs (censored) | free fit: Γ_c, ν, A | bench's Γ_c, ν held: A, σ; p χ², bootstrap | "
+              "bench's Γ_c, A held: ν, σ; p χ², bootstrap |")
+        print("|---|---|---|---|---|")
+        print(fit_row(args.pool, g, tau, cens, horizon))
     return 0
 
 
