@@ -442,9 +442,10 @@ def test_the_criterion_at_a_lower_level_fires_later(docs_script):
 def test_a_pool_run_repeated_counts_settled_and_the_others_as_bounds_at_their_tau_m(tmp_path, docs_script):
     tail = docs_script("liquid_tail")
     report = tmp_path / "melting_x.md"
-    report.write_text("| 1 | 4.2 | 0 | 11 | 30 | standard | 220 (ended at 3.5, melted) | completed | 1.50 | 400 |\n"
-                      "| 2 | 3.9 | 0 | 12 | 30 | standard | 220 (ended at 5.0, melted) | completed | 3.00 | 400 |\n"
-                      "| 3 | 3.3 | 0 | 13 | 30 | standard | 220 | completed | > 220.00 (censored) | 9 |\n")
+    report.write_text(
+        "| 1 | 4.2 | 0 | 11 | 30 | standard | 220 (ended at 3.5, melted) | completed | 1.50 | 400 |\n"
+        "| 2 | 3.9 | 0 | 12 | 30 | standard | 220 (ended at 5.0, melted) | completed | 3.00 | 400 |\n"
+        "| 3 | 3.3 | 0 | 13 | 30 | standard | 220 | completed | > 220.00 (censored) | 9 |\n")
     t = np.arange(0, 12, 1 / 30)
     phi = 0.05 + 0.95 * np.exp(-t)  # settles at 2.49 s (the test above)
     run = {"id": 7, "gamma_f": 4.2, "seed": 11, "tau_m": 1.50, "t": t, "phi": phi}
