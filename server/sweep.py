@@ -179,6 +179,8 @@ class SweepSpec:
     materials          overrides of twin.scene.Materials fields (a calibration's contact parameters)
     stop_when_melted   end each run once its τ_m is confirmed (Φ_s ≤ 0.2 held 2 s) instead of running
                        the whole duration: near Γ_c most of a long run comes after the melting
+    after_melted_s     with stop_when_melted: go on this long after τ_m's confirmation, s (default 0), to
+                       see the liquid settle (docs/liquid_tail.py times when Φ_s reaches its liquid level)
     margin             λ / d, the box's slack: the box is N d + λ wide (the study: 0.3 at N = 30, which fills
                        98 % of the floor; the same λ fills only 96 % at N = 16, 0.16 d fills 98 %)
     name               the sweep's name; None: derived from the identity
@@ -197,6 +199,7 @@ class SweepSpec:
     seed: int = 0
     materials: dict = field(default_factory=dict)
     stop_when_melted: bool = False
+    after_melted_s: float = 0.0
     margin: float = MARGIN_DEFAULT
     name: str | None = None
 
@@ -245,6 +248,13 @@ class SweepSpec:
                 raise SweepError(f"materials: {exc}") from None
         if not isinstance(self.stop_when_melted, bool):
             raise SweepError(f"stop_when_melted={self.stop_when_melted!r}: allowed true or false")
+        if not (isinstance(self.after_melted_s, (int, float)) and math.isfinite(self.after_melted_s)
+                and 0 <= self.after_melted_s <= DURATION_MAX_S):
+            raise SweepError(f"after_melted_s={self.after_melted_s!r}: allowed 0 … {DURATION_MAX_S:g} s")
+        if self.after_melted_s and not self.stop_when_melted:
+            raise SweepError(f"after_melted_s={self.after_melted_s!r}: only with stop_when_melted (a run "
+                             "without it goes on to its duration anyway)")
+        object.__setattr__(self, "after_melted_s", float(self.after_melted_s))
         if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin)
                 and 0 <= self.margin <= MARGIN_MAX):
             raise SweepError(f"margin={self.margin!r}: allowed 0 … {MARGIN_MAX:g} (λ / d, the box's slack)")
@@ -267,6 +277,8 @@ class SweepSpec:
         # absent at their defaults, so sweeps stored before they existed keep their identity
         if not self.stop_when_melted:
             out.pop("stop_when_melted")
+        if not self.after_melted_s:
+            out.pop("after_melted_s")
         if self.margin == MARGIN_DEFAULT:
             out.pop("margin")
         return out
@@ -458,7 +470,8 @@ def task_spec(spec: SweepSpec, run: PlannedRun, data_dir, *, threads: int = 1) -
             "frame_interval_s": FRAME_INTERVAL_S, "frames_path": str(frames),
             "checkpoint_path": str(checkpoint), "resume": True, "materials": spec.materials,
             "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "rdf_every": 10, "threads": threads,
-            "t_end_s": spec.duration_s, "stop_when_melted": spec.stop_when_melted, "margin": spec.margin}
+            "t_end_s": spec.duration_s, "stop_when_melted": spec.stop_when_melted,
+            "after_melted_s": spec.after_melted_s, "margin": spec.margin}
 
 
 _PART_OF = {"event": "events", "rdf": "rdf", "frame": "frames"}

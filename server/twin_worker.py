@@ -28,7 +28,8 @@ def run_twin(spec: dict, out, stop) -> None:
     """Run one twin quench described by ``spec`` (see :meth:`server.runner.RunManager._twin_spec`).
 
     Optional keys: ``materials`` (overrides of :class:`twin.scene.Materials` fields),
-    ``stop_when_melted`` (end the run, ``completed``, once τ_m is confirmed), ``margin`` (λ / d, the
+    ``stop_when_melted`` (end the run, ``completed``, once τ_m is confirmed, or ``after_melted_s``
+    seconds later), ``margin`` (λ / d, the
     box's slack; default the study's 0.3), ``resume``
     (continue from ``checkpoint_path`` when that file exists, see :func:`resume_point`; used by
     :mod:`server.sweep`) and ``needs``
@@ -41,12 +42,19 @@ def run_twin(spec: dict, out, stop) -> None:
     state = {"k": 0, "obs": None, "tracker": None, "det": None, "t_last": None, "melted": False,
              "frames": True}
     until_melted = bool(spec.get("stop_when_melted"))
+    after_melted_s = float(spec.get("after_melted_s") or 0.0)
 
     def stopped() -> bool:
         return stop.is_set() or os.getppid() != parent
 
     def should_stop() -> bool:
-        return stopped() or (until_melted and state["melted"])
+        if stopped():
+            return True
+        if not (until_melted and state["melted"]):
+            return False
+        # from the detector, not the confirmation message: a run resumed after it still knows when
+        det = state["det"]
+        return after_melted_s == 0 or state["t_last"] >= det.value_s + det.hold_s + after_melted_s
 
     try:
         from drivers.protocol import QuenchProtocol

@@ -66,3 +66,19 @@ def test_a_run_told_to_stop_when_melted_ends_at_the_confirmation(tmp_path):
     last_frame_t = [m[2] for m in out if m[0] == "frame"][-1]
     assert out[-1][:2] == ("done", "completed") and out[-1][3]["censored"] is False
     assert melted["confirmed_at_s"] <= last_frame_t < melted["confirmed_at_s"] + 0.5
+
+
+def test_a_run_told_to_go_on_after_melting_ends_that_much_after_the_confirmation(tmp_path):
+    """As above, with after_melted_s = 0.5: the run goes on 0.5 s past the confirmation, to see the
+    liquid settle, and ends there, completed."""
+    proto = QuenchProtocol.quench(1.68, 8.0, f0_hz=125.0, f_hz=60.0, prep_s=0.0, duration_s=10.0)
+    out = _Out()
+    run_twin(_spec(tmp_path, protocol=proto.to_dict(), lattice=4, frame_interval_s=1 / 29, threads=1,
+                   materials={"kt_over_kn": 0.003}, stop_when_melted=True, after_melted_s=0.5), out,
+             threading.Event())
+    (melted,) = _events(out, "melted")
+    last_frame_t = [m[2] for m in out if m[0] == "frame"][-1]
+    assert out[-1][:2] == ("done", "completed") and out[-1][3]["censored"] is False
+    # the confirmation comes at the first frame 2 s (the hold) after τ_m: the run goes on to τ_m + 2.5 s
+    assert melted["tau_m_s"] + 2.0 + 0.5 <= last_frame_t + 1e-9
+    assert last_frame_t < melted["confirmed_at_s"] + 0.5 + 0.1

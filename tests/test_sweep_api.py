@@ -29,6 +29,7 @@ def client(tmp_path):
     ({"gamma_f": "3.5", "materials": {"stiffness": 1.0}}, "stiffness"),
     ({"gamma_f": "3.5", "scheduler": "localhost:8786"}, "tcp://"),
     ({"gamma_f": "3.5", "speed": 2}, "not a field"),
+    ({"gamma_f": "3.5", "after_melted_s": 8.0}, "only with stop_when_melted"),
 ])
 def test_refused_sweeps_say_why_and_create_nothing(client, body, says):
     reply = client.post("/api/sweeps", json=body, headers=AUTH)

@@ -102,6 +102,20 @@ def test_stop_when_melted_is_part_of_the_identity_only_when_set(store):
         SweepSpec(gamma_f=(3.5,), stop_when_melted="yes")
 
 
+def test_after_melted_is_part_of_the_identity_only_when_set_and_only_with_stop_when_melted(store):
+    until = SweepSpec(gamma_f=(3.5,), lattice=6, stop_when_melted=True)
+    assert "after_melted_s" not in until.identity()  # sweeps stored before the option keep their name
+    on = SweepSpec(gamma_f=(3.5,), lattice=6, stop_when_melted=True, after_melted_s=8)
+    assert on.identity()["after_melted_s"] == 8.0 and on.sweep_name != until.sweep_name
+    plan_sweep(store, on)
+    assert stored_spec(store, on.sweep_name).after_melted_s == 8.0
+    with pytest.raises(SweepError, match="only with stop_when_melted"):
+        SweepSpec(gamma_f=(3.5,), after_melted_s=8)
+    for bad in (-1.0, float("inf"), "8"):
+        with pytest.raises(SweepError, match=r"after_melted_s=.*allowed 0 … 3600 s"):
+            SweepSpec(gamma_f=(3.5,), stop_when_melted=True, after_melted_s=bad)
+
+
 def test_same_name_with_other_parameters_is_refused(store):
     plan_sweep(store, SweepSpec(gamma_f=(3.5,), realizations=1, lattice=6, duration_s=0.5, name="mine"))
     with pytest.raises(SweepError, match="lattice: 6 here, 8 asked"):

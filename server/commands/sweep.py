@@ -51,6 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stop-when-melted", action="store_true",
                    help="end each run once its τ_m is confirmed (Φ_s ≤ 0.2 held 2 s) instead of running the "
                         "whole --duration (default: the whole duration, as the study)")
+    p.add_argument("--after-melted", type=float, default=0.0, metavar="S",
+                   help="with --stop-when-melted: go on S s after τ_m's confirmation, to see the liquid "
+                        "settle (default 0)")
     p.add_argument("--margin", type=float, default=MARGIN_DEFAULT, metavar="LAMBDA",
                    help=f"λ / d, the box's slack: the box is N d + λ wide (default {MARGIN_DEFAULT:g}, the "
                         "study's, 98 %% of the floor filled at N = 30; 0.16 fills 98 %% at N = 16)")
@@ -176,7 +179,8 @@ def run(args: argparse.Namespace) -> int:
                                  lattice=args.lattice, model=args.model, preset=args.preset,
                                  duration_s=args.duration, f_hz=args.f, gamma0=args.gamma0, f0_hz=args.f0,
                                  prep_s=args.prep, seed=args.seed, materials=parse_materials(args.material),
-                                 stop_when_melted=args.stop_when_melted, margin=args.margin,
+                                 stop_when_melted=args.stop_when_melted,
+                                 after_melted_s=args.after_melted, margin=args.margin,
                                  name=args.name)
             else:
                 print("shakelab sweep: give --gamma-f (a new or grown sweep), --resume NAME or --list",

@@ -65,6 +65,9 @@ class SweepRequest(BaseModel):
                                         description="overrides of twin.scene.Materials fields")
     stop_when_melted: bool = Field(default=False, description="end each run once its τ_m is confirmed "
                                                                "instead of running the whole duration")
+    after_melted_s: float = Field(default=0.0, ge=0.0, allow_inf_nan=False,
+                                  description="with stop_when_melted: go on this long after τ_m's "
+                                              "confirmation, s, to see the liquid settle")
     margin: float = Field(default=MARGIN_DEFAULT, ge=0.0, le=MARGIN_MAX, allow_inf_nan=False,
                           description="λ / d, the box's slack: the box is N d + λ wide")
     name: str | None = Field(default=None, min_length=1, max_length=64, pattern=SWEEP_NAME_PATTERN)
@@ -145,7 +148,7 @@ def start_sweep(body: SweepRequest, request: Request) -> dict:
         spec = SweepSpec(gamma_f=gammas, realizations=body.realizations, lattice=body.lattice,
                          model=body.model, preset=body.preset, duration_s=body.duration, f_hz=body.f_hz,
                          seed=body.seed, materials=body.materials, stop_when_melted=body.stop_when_melted,
-                         margin=body.margin, name=body.name)
+                         after_melted_s=body.after_melted_s, margin=body.margin, name=body.name)
         check_scheduler(body.scheduler)
     except SweepError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
