@@ -10,6 +10,9 @@ Prints, per run, τ_m, the time Φ_s first reaches 0.1 and 0.05 held as τ_m's c
 above the level + 0.2 undoes it), the liquid's level (mean Φ_s over the run's last 2 s) and when the
 1 s running mean of Φ_s settles within ±0.05 of that level for good.
 
+``--after-melted S`` reads every run only up to where ``shakelab sweep --after-melted S`` would have ended
+it: the liquid's level, and so the settled time, depends on how long a run went on past τ_m.
+
 ``--pool @NAME`` (a pool of docs/pools.json, as in bench_shape_from_reports.py) then fits the settled
 times instead of τ_m: each of the pool's runs that a run in the store repeats (same Γ_f and seed, and the
 same τ_m: the same trajectory) counts with its settled time; every other melted run counts as censored
@@ -70,7 +73,17 @@ def first_held(t_s: np.ndarray, phi: np.ndarray, level: float) -> float | None:
     return det.value_s
 
 
-def settled_pool(pool: str, runs: list[dict]):
+def series(run: dict, after_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A run's Φ_s series (t in s), cut where ``--after-melted after_s`` would have ended it (τ_m + 2 s +
+    after_s), so that runs that went on for different times settle against levels read alike."""
+    t, phi = np.asarray(run["t"], float), np.asarray(run["phi"], float)
+    if after_s is None or run["tau_m"] is None:
+        return t, phi
+    keep = t <= run["tau_m"] + MeltingDetector.hold_s + after_s
+    return t[keep], phi[keep]
+
+
+def settled_pool(pool: str, runs: list[dict], after_s: float | None = None):
     """(Γ_f, τ, censored, horizon s, repeated) of ``pool``'s runs with τ the settled time where a run of
     ``runs`` repeats it, else a bound at its τ_m (see the module's doc)."""
     g, tau, cens, horizon, seeds = pooled_runs(pool)
@@ -84,7 +97,7 @@ def settled_pool(pool: str, runs: list[dict]):
             if r["tau_m"] is None or abs(r["tau_m"] - tau[i]) > 0.02:
                 raise SystemExit(f"run {r['id']} (Γ_f {g[i]:g}, seed {seeds[i]}) melted at {r['tau_m']} s, "
                                  f"the pool's run at {tau[i]:g} s: not the same trajectory")
-            settle = settling(np.asarray(r["t"]), np.asarray(r["phi"]))[1]
+            settle = settling(*series(r, after_s))[1]
         if settle is None:
             cens[i], horizon[i] = True, tau[i]
         else:
@@ -115,6 +128,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--sweep", nargs="+", required=True)
     ap.add_argument("--figure", type=Path)
     ap.add_argument("--pool", help="fit this pool's settled times (see above), e.g. @e099-kn24k")
+    ap.add_argument("--after-melted", type=float, metavar="S",
+                    help="read every run only up to τ_m + 2 + S s, as if run with --after-melted S")
     args = ap.parse_args(argv)
 
     from server.database import make_engine
@@ -132,7 +147,7 @@ def main(argv: list[str]) -> int:
         return "—" if x is None else f"{x:.2f}"
 
     for r in runs:
-        t, phi = np.asarray(r["t"]), np.asarray(r["phi"])
+        t, phi = series(r, args.after_melted)
         level, settle = settling(t, phi)
         delay = None if settle is None or r["tau_m"] is None else settle - r["tau_m"]
         print(f"| {r['id']} | {r['gamma_f']:g} | {r['realization']} | {r['seed']} | {t[-1]:.1f} | "
@@ -144,9 +159,13 @@ def main(argv: list[str]) -> int:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 3.6), squeeze=False)
-        for ax, r in zip(axes[0], runs, strict=True):
-            t, phi = np.asarray(r["t"]), np.asarray(r["phi"])
+        cols = min(4, len(runs))
+        rows = -(-len(runs) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+        for ax in axes.flat[len(runs):]:
+            ax.set_visible(False)
+        for ax, r in zip(axes.flat, runs, strict=False):
+            t, phi = series(r, args.after_melted)
             level, settle = settling(t, phi)
             ax.plot(t, phi, ".", ms=2, color="0.4", label="twin Φ_s")
             if r["tau_m"] is not None:
@@ -162,7 +181,7 @@ def main(argv: list[str]) -> int:
         fig.savefig(args.figure, dpi=110)
         print(f"\nfigure: {args.figure}")
     if args.pool:
-        g, tau, cens, horizon, repeated = settled_pool(args.pool, runs)
+        g, tau, cens, horizon, repeated = settled_pool(args.pool, runs, args.after_melted)
         print(f"\n{args.pool}: {repeated.sum()} of {g.size} runs repeated here count with their settled "
               f"time; bootstrap of {N_BOOTSTRAP}\n")
         print("| pool | runs (censored) | free fit: Γ_c, ν, A | bench's Γ_c, ν held: A, σ; p χ², bootstrap | "

@@ -455,3 +455,12 @@ def test_a_pool_run_repeated_counts_settled_and_the_others_as_bounds_at_their_ta
     assert horizon[1] == 3.0  # watched, for the settled time, only up to where it is known to lie beyond
     with pytest.raises(SystemExit, match="not the same trajectory"):
         tail.settled_pool(str(report), [{**run, "tau_m": 1.8}])
+
+
+def test_a_run_read_as_if_it_had_gone_on_only_so_long_after_melting(docs_script):
+    tail = docs_script("liquid_tail")
+    t = np.arange(0, 12, 1 / 30)
+    run = {"tau_m": 3.0, "t": t, "phi": np.exp(-t)}
+    cut_t, cut_phi = tail.series(run, 1.0)  # τ_m + the 2 s hold + 1 s
+    assert cut_t[-1] <= 6.0 < cut_t[-1] + 1 / 30 and cut_phi.size == cut_t.size
+    assert tail.series(run)[0].size == t.size and tail.series({**run, "tau_m": None}, 1.0)[0].size == t.size
