@@ -74,6 +74,24 @@ def pooled_runs(arg: str):
     return tuple(np.concatenate(c) for c in zip(*parts, strict=True))
 
 
+def fit_row(label: str, g, tau, cens, horizon_s) -> str:
+    """The free fit and the two held ones of runs (Γ_f, τ_m or bound in s, censored, the bootstrap's
+    horizon in s) as one Markdown table row."""
+    try:
+        fit = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu", "A"))
+        shape = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,
+                               t_max_s=horizon_s)
+        target = fit_exponent(fit, EXPERIMENT["gamma_c"], EXPERIMENT["A"], n_bootstrap=N_BOOTSTRAP,
+                              t_max_s=horizon_s)
+    except FitError as exc:
+        return f"| {label} | {g.size} ({cens.sum()}) | no fit: {exc} | | |"
+    return (f"| {label} | {g.size} ({cens.sum()}) | {fit.gamma_c:.3g} {fmt_ci(fit.ci['gamma_c'])}, "
+            f"{fit.nu:.2g} {fmt_ci(fit.ci['nu'], 2)}, {fit.A:.3g} s {fmt_ci(fit.ci['A'])} | "
+            f"{shape.A:.3g} s, {shape.sigma:.2g}; {shape.p_value:.2g}, {fmt_p_bootstrap(shape)} | "
+            f"{target.nu:.3g} {fmt_ci(target.nu_ci, 3)}, {target.sigma:.2g}; {target.p_value:.2g}, "
+            f"{fmt_p_bootstrap(target)} |")
+
+
 def main(argv: list[str]) -> int:
     later_s = 0.0
     if argv[:1] == ["--later"]:
@@ -96,20 +114,7 @@ def main(argv: list[str]) -> int:
     for p in paths:
         g, tau, cens, horizon_s, _ = pooled_runs(p)
         tau, horizon_s = tau + later_s, horizon_s + later_s
-        try:
-            fit = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu", "A"))
-            shape = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,
-                                   t_max_s=horizon_s)
-            target = fit_exponent(fit, EXPERIMENT["gamma_c"], EXPERIMENT["A"], n_bootstrap=N_BOOTSTRAP,
-                                  t_max_s=horizon_s)
-        except FitError as exc:
-            print(f"| {p} | {g.size} ({cens.sum()}) | no fit: {exc} | | |")
-            continue
-        print(f"| {p} | {g.size} ({cens.sum()}) | {fit.gamma_c:.3g} {fmt_ci(fit.ci['gamma_c'])}, "
-              f"{fit.nu:.2g} {fmt_ci(fit.ci['nu'], 2)}, {fit.A:.3g} s {fmt_ci(fit.ci['A'])} | "
-              f"{shape.A:.3g} s, {shape.sigma:.2g}; {shape.p_value:.2g}, {fmt_p_bootstrap(shape)} | "
-              f"{target.nu:.3g} {fmt_ci(target.nu_ci, 3)}, {target.sigma:.2g}; {target.p_value:.2g}, "
-              f"{fmt_p_bootstrap(target)} |")
+        print(fit_row(p, g, tau, cens, horizon_s))
     return 0
 
 

@@ -29,8 +29,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_shape_from_reports import N_BOOTSTRAP, pooled_runs  # noqa: E402  (puts the repo on sys.path)
-from melting_report import EXPERIMENT, fmt_ci, fmt_p_bootstrap, load  # noqa: E402
+from bench_shape_from_reports import N_BOOTSTRAP, fit_row, pooled_runs  # noqa: E402  (puts the repo on sys.path)
+from melting_report import load  # noqa: E402
 
 from twin.observables import MeltingDetector  # noqa: E402
 
@@ -105,24 +105,6 @@ def settled_pool(pool: str, runs: list[dict], after_s: float | None = None):
     return g, tau, cens, horizon, repeated
 
 
-def fit_row(pool: str, g, tau, cens, horizon) -> str:
-    from twin.fits import FitError, fit_exponent, fit_melting_time, fit_time_scale
-
-    try:
-        fit = fit_melting_time(g, tau, cens, compute_ci=("gamma_c", "nu", "A"))
-        shape = fit_time_scale(fit, EXPERIMENT["gamma_c"], EXPERIMENT["nu"], n_bootstrap=N_BOOTSTRAP,
-                               t_max_s=horizon)
-        target = fit_exponent(fit, EXPERIMENT["gamma_c"], EXPERIMENT["A"], n_bootstrap=N_BOOTSTRAP,
-                              t_max_s=horizon)
-    except FitError as exc:
-        return f"| {pool}, settled | {g.size} ({cens.sum()}) | no fit: {exc} | | |"
-    return (f"| {pool}, settled | {g.size} ({cens.sum()}) | {fit.gamma_c:.3g} {fmt_ci(fit.ci['gamma_c'])}, "
-            f"{fit.nu:.2g} {fmt_ci(fit.ci['nu'], 2)}, {fit.A:.3g} s {fmt_ci(fit.ci['A'])} | "
-            f"{shape.A:.3g} s, {shape.sigma:.2g}; {shape.p_value:.2g}, {fmt_p_bootstrap(shape)} | "
-            f"{target.nu:.3g} {fmt_ci(target.nu_ci, 3)}, {target.sigma:.2g}; {target.p_value:.2g}, "
-            f"{fmt_p_bootstrap(target)} |")
-
-
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sweep", nargs="+", required=True)
@@ -187,7 +169,7 @@ def main(argv: list[str]) -> int:
         print("| pool | runs (censored) | free fit: Γ_c, ν, A | bench's Γ_c, ν held: A, σ; p χ², bootstrap | "
               "bench's Γ_c, A held: ν, σ; p χ², bootstrap |")
         print("|---|---|---|---|---|")
-        print(fit_row(args.pool, g, tau, cens, horizon))
+        print(fit_row(f"{args.pool}, settled", g, tau, cens, horizon))
     return 0
 
 
