@@ -128,9 +128,9 @@ def main(argv: list[str]) -> int:
     def fmt(x):
         return "—" if x is None else f"{x:.2f}"
 
-    for r in runs:
-        t, phi = series(r, args.after_melted)
-        level, settle = settling(t, phi)
+    read = [(r, *series(r, args.after_melted)) for r in runs]
+    settled = [settling(t, phi) for _, t, phi in read]
+    for (r, t, phi), (level, settle) in zip(read, settled, strict=True):
         delay = None if settle is None or r["tau_m"] is None else settle - r["tau_m"]
         print(f"| {r['id']} | {r['gamma_f']:g} | {r['realization']} | {r['seed']} | {t[-1]:.1f} | "
               f"{fmt(r['tau_m'])} | {fmt(first_held(t, phi, 0.1))} | {fmt(first_held(t, phi, 0.05))} | "
@@ -146,9 +146,7 @@ def main(argv: list[str]) -> int:
         fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
         for ax in axes.flat[len(runs):]:
             ax.set_visible(False)
-        for ax, r in zip(axes.flat, runs, strict=False):
-            t, phi = series(r, args.after_melted)
-            level, settle = settling(t, phi)
+        for ax, (r, t, phi), (level, settle) in zip(axes.flat, read, settled, strict=False):
             ax.plot(t, phi, ".", ms=2, color="0.4", label="twin Φ_s")
             if r["tau_m"] is not None:
                 ax.axvline(r["tau_m"], color="C0", label=f"τ_m {r['tau_m']:.2f} s (Φ_s ≤ 0.2)")

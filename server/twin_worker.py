@@ -52,7 +52,8 @@ def run_twin(spec: dict, out, stop) -> None:
             return True
         if not (until_melted and state["melted"]):
             return False
-        # from the detector, not the confirmation message: a run resumed after it still knows when
+        # S = 0 ends at the confirming frame itself, as before the option; S > 0 counts from the detector's
+        # τ_m + hold, not from the confirmation message, so that a run resumed after it still knows when
         det = state["det"]
         return after_melted_s == 0 or state["t_last"] >= det.value_s + det.hold_s + after_melted_s
 
