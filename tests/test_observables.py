@@ -464,3 +464,23 @@ def test_a_run_read_as_if_it_had_gone_on_only_so_long_after_melting(docs_script)
     cut_t, cut_phi = tail.series(run, 1.0)  # τ_m + the 2 s hold + 1 s
     assert cut_t[-1] <= 6.0 < cut_t[-1] + 1 / 30 and cut_phi.size == cut_t.size
     assert tail.series(run)[0].size == t.size and tail.series({**run, "tau_m": None}, 1.0)[0].size == t.size
+
+
+def test_escape_stays_tells_a_cube_that_dropped_back_from_one_still_on_top(docs_script):
+    """docs/escape_stays.py: the distinct escapes (the twin's τ_{N_c}) beside the cubes out at once."""
+    xy = lattice_xy()
+    xy[[3, 5]] += 0.5 * D  # over hollows of the layer when lifted
+    heights = {0.0: {}, 1.0: {3: 1.5}, 2.0: {3: 1.3}, 2.5: {3: 0.5}, 3.0: {5: 1.3}, 4.0: {3: 1.5, 5: 1.3},
+               5.0: {3: 1.5, 5: 1.4}}
+    frames = []
+    for t, lifted in heights.items():
+        z = np.full(900, 0.5 * D)
+        for i, h in lifted.items():
+            z[i] = h * D
+        frames.append(make_frame(xy, np.zeros(900), z=z, t=t))
+    got = docs_script("escape_stays").stays(frames)
+    assert got["distinct"] == [1.0, 3.0] and got["t_end_s"] == 5.0
+    # one out from 1 s, none at 2.5 s, one again at 3 s, two at once only from 4 s (cube 3 again)
+    assert got["at_once"] == [1.0, 4.0, None, None, None, None]
+    assert list(got["stays"]) == [1.5], "cube 3's first stay: 1 s to its drop below 0.8 d at 2.5 s"
+    assert list(got["open"]) == [2.0], "cube 5 is still on top at the last frame, 2 s after it escaped"
