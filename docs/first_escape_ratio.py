@@ -1,0 +1,84 @@
+"""How soon the first cube escapes, against the melting time: the twin's τ_{N_c=1} / τ_m beside the bench's.
+
+    .venv/bin/python docs/first_escape_ratio.py docs/melting_kt0004_e099_30x30.md docs/melting_kt0008.md
+
+A ratio of two times of one run: a change that rescales every time of the twin alike (as ε and k_t / k_n do
+near the calibrated point, docs/calibration.md) leaves it where it is, so it tests the order of events
+— first escapes, then melting — rather than the time scale. Reads the run-by-run table of each report
+(docs/melting_report.py writes one, with τ_{N_c=1} and τ_m, where a report compares two frictions) and
+prints per report, Γ_f and μ_m the median of the runs' ratios, the median τ_{N_c=1} over the bench's law
+for it (physics.md: 1.4 (Γ_f − 3.245)^−1.35 s) and the bench's own ratio, the two laws' quotient.
+Runs that did not melt, or had no escape, are left out (their row holds no number there).
+"""
+
+from __future__ import annotations
+
+import re
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from melting_report import EXPERIMENT, EXPERIMENT_NC  # noqa: E402
+
+COLUMN_NC1, COLUMN_TAU = "τ_{N_c=1}, s", "τ_m, s"
+
+
+def bench_tau_m(gamma_f: float) -> float:
+    e = EXPERIMENT
+    return e["A"] * (gamma_f - e["gamma_c"]) ** -e["nu"]
+
+
+def bench_tau_1(gamma_f: float) -> float:
+    e = EXPERIMENT_NC[1]
+    return e["a"] * (gamma_f - e["gamma"]) ** -e["nu"]
+
+
+def runs(text: str) -> list[tuple[float, str, float, float]]:
+    """(Γ_f, μ_m, τ_{N_c=1} s, τ_m s) of every melted run with an escape in the report's run tables."""
+    out, header = [], None
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if not line.startswith("|"):
+            header = None
+        elif COLUMN_NC1 in cells and COLUMN_TAU in cells:
+            header = cells
+        elif header and not line.startswith("|---") and len(cells) == len(header):
+            row = dict(zip(header, cells, strict=True))
+            try:
+                out.append((float(row["Γ_f"]), row.get("μ_m", ""), float(row[COLUMN_NC1]),
+                            float(row[COLUMN_TAU])))
+            except ValueError:  # "—" or a bound: not melted, or no escape
+                pass
+    return out
+
+
+def main(paths: list[str]) -> int:
+    if not paths:
+        raise SystemExit("first_escape_ratio: give one or more reports (docs/melting*.md)")
+    print("| report | lattice | Γ_f | μ_m | runs | twin τ_{N_c=1} / τ_m | twin τ_{N_c=1} / bench's law "
+          "| bench's τ_{N_c=1} / τ_m |")
+    print("|---|---|---|---|---|---|---|---|")
+    for path in paths:
+        text = Path(path).read_text(encoding="utf-8")
+        found = runs(text)
+        if not found:
+            raise SystemExit(f"first_escape_ratio: {path} has no run table with columns {COLUMN_NC1!r} "
+                             f"and {COLUMN_TAU!r}")
+        lattice = re.search(r"Lattice \*\*(\d+) ×", text)
+        groups: dict[tuple[float, str], list[tuple[float, float]]] = {}
+        for gamma_f, mu, t1, tm in found:
+            groups.setdefault((gamma_f, mu), []).append((t1, tm))
+        for (gamma_f, mu), pairs in sorted(groups.items()):
+            if gamma_f <= EXPERIMENT_NC[1]["gamma"]:
+                continue  # the bench's laws give no time there
+            ratio = statistics.median(t1 / tm for t1, tm in pairs)
+            early = statistics.median(t1 for t1, _ in pairs) / bench_tau_1(gamma_f)
+            bench = bench_tau_1(gamma_f) / bench_tau_m(gamma_f)
+            print(f"| {Path(path).name} | {lattice.group(1) if lattice else '?'} | {gamma_f:g} | {mu} "
+                  f"| {len(pairs)} | {ratio:.3f} | {early:.3f} | {bench:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
