@@ -19,17 +19,14 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from melting_report import EXPERIMENT, EXPERIMENT_NC  # noqa: E402
+from bench_ratio_from_reports import bench_law_s  # noqa: E402
+from melting_report import EXPERIMENT_NC  # noqa: E402
 
 COLUMN_NC1, COLUMN_TAU = "τ_{N_c=1}, s", "τ_m, s"
 
 
-def bench_tau_m(gamma_f: float) -> float:
-    e = EXPERIMENT
-    return e["A"] * (gamma_f - e["gamma_c"]) ** -e["nu"]
-
-
 def bench_tau_1(gamma_f: float) -> float:
+    """The bench's first-escape law τ_{N_c=1}(Γ_f), s (physics.md)."""
     e = EXPERIMENT_NC[1]
     return e["a"] * (gamma_f - e["gamma"]) ** -e["nu"]
 
@@ -74,7 +71,7 @@ def main(paths: list[str]) -> int:
                 continue  # the bench's laws give no time there
             ratio = statistics.median(t1 / tm for t1, tm in pairs)
             early = statistics.median(t1 for t1, _ in pairs) / bench_tau_1(gamma_f)
-            bench = bench_tau_1(gamma_f) / bench_tau_m(gamma_f)
+            bench = bench_tau_1(gamma_f) / bench_law_s(gamma_f)
             print(f"| {Path(path).name} | {lattice.group(1) if lattice else '?'} | {gamma_f:g} | {mu} "
                   f"| {len(pairs)} | {ratio:.3f} | {early:.3f} | {bench:.3f} |")
     return 0

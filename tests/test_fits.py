@@ -344,3 +344,32 @@ def test_the_bench_shape_script_refuses_a_delay_that_is_not_a_time(docs_script):
         shape.main(["--later", "soon", "@e099-kn24k"])
     with pytest.raises(SystemExit, match="allowed 0 ≤ S < 1000 s"):
         shape.main(["--later", "-1", "@e099-kn24k"])
+
+
+def test_the_first_escape_ratio_reads_a_reports_run_table(docs_script, tmp_path, capsys):
+    ratio = docs_script("first_escape_ratio")
+    report = tmp_path / "melting_x.md"
+    report.write_text(
+        "- Lattice **30 × 30** (900 cubes)\n\n"
+        "| Γ_f | μ_m | run | real. | seed | τ_{N_c=1}, s | τ_{N_c=6}, s | N_c at end | τ_m, s |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
+        "| 3.6 | 0.47 | 1 | 0 | 11 | 0.20 | 2.10 | 370 | 20.00 |\n"
+        "| 3.6 | 0.47 | 2 | 1 | 12 | 0.60 | 1.77 | 357 | 10.00 |\n"
+        "| 3.6 | 0.47 | 3 | 2 | 13 | 0.30 | 1.77 | 357 | > 220.00 |\n"  # not melted: no ratio
+        "| 3.6 | 0.235 | 4 | 0 | 11 | — | — | 0 | 30.00 |\n"  # no escape: no ratio
+        "| 3.2 | 0.47 | 5 | 0 | 14 | 9.00 | 20.00 | 40 | 200.00 |\n",  # below the bench's γ: no law
+        encoding="utf-8")
+    assert ratio.runs(report.read_text(encoding="utf-8")) == [
+        (3.6, "0.47", 0.20, 20.0), (3.6, "0.47", 0.60, 10.0), (3.2, "0.47", 9.0, 200.0)]
+    assert ratio.main([str(report)]) == 0
+    rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| melting_x.md")]
+    assert len(rows) == 1, rows
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    law_1 = 1.4 * (3.6 - 3.245) ** -1.35
+    assert cells[:5] == ["melting_x.md", "30", "3.6", "0.47", "2"]
+    assert float(cells[5]) == pytest.approx((0.01 + 0.06) / 2, abs=5e-4)  # the median of 0.2/20 and 0.6/10
+    assert float(cells[6]) == pytest.approx(0.4 / law_1, abs=5e-4)
+    assert float(cells[7]) == pytest.approx(law_1 / (2.5 * (3.6 - 3.225) ** -1.8), abs=5e-4)
+    (tmp_path / "melting_y.md").write_text("# a report without a run-by-run table\n", encoding="utf-8")
+    with pytest.raises(SystemExit, match="melting_y.md has no run table"):
+        ratio.main([str(tmp_path / "melting_y.md")])
