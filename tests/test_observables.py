@@ -58,6 +58,17 @@ def make_frame(xy, theta, z=None, t=0.0, floor_z=0.0, q=None):
                  floor_z=floor_z, side=D, box=(BOX, BOX))
 
 
+def lifted_frames(xy, heights):
+    """One frame per time t of ``heights`` ({t: {cube: centre height in d}}), every other cube resting."""
+    frames = []
+    for t, lifted in heights.items():
+        z = np.full(len(xy), 0.5 * D)
+        for i, h in lifted.items():
+            z[i] = h * D
+        frames.append(make_frame(xy, np.zeros(len(xy)), z=z, t=t))
+    return frames
+
+
 @pytest.fixture(scope="module")
 def obs():
     return LayerObservables(side=D, box=(BOX, BOX), r_max=10 * D)
@@ -231,11 +242,8 @@ def test_a_cube_that_falls_back_and_leaves_again_counts_once_but_each_cube_count
     xy[[3, 5]] += 0.5 * D  # over hollows of the layer when lifted
     tracker = EscapeTracker(side=D)
     heights = {0.0: {}, 1.0: {3: 1.5}, 2.0: {3: 0.5}, 3.0: {3: 1.5, 5: 1.3}, 4.0: {3: 0.9, 5: 1.3}}
-    for t, lifted in heights.items():
-        z = np.full(900, 0.5 * D)
-        for i, h in lifted.items():
-            z[i] = h * D
-        tracker.update(make_frame(xy, np.zeros(900), z=z, t=t))
+    for frame in lifted_frames(xy, heights):
+        tracker.update(frame)
     assert tracker.n_c == 2
     assert list(tracker.escape_times) == [1.0, 3.0]
     assert [e.cube for e in tracker.events] == [3, 5]
@@ -247,12 +255,7 @@ def test_tracker_and_detector_restored_from_their_state_go_on_as_if_never_stoppe
     xy = lattice_xy()
     xy[[3, 5]] += 0.5 * D
     heights = {0.0: {}, 1.0: {3: 1.5}, 2.0: {3: 0.9}, 3.0: {3: 0.5, 5: 1.3}, 4.0: {3: 1.5, 5: 0.9}}
-    frames = []
-    for t, lifted in heights.items():
-        z = np.full(900, 0.5 * D)
-        for i, h in lifted.items():
-            z[i] = h * D
-        frames.append(make_frame(xy, np.zeros(900), z=z, t=t))
+    frames = lifted_frames(xy, heights)
     whole, first = EscapeTracker(side=D), EscapeTracker(side=D)
     assert EscapeTracker(side=D).state()["out_mask"].size == 0  # nothing seen yet is a state too
     for fr in frames:
@@ -472,12 +475,7 @@ def test_escape_stays_tells_a_cube_that_dropped_back_from_one_still_on_top(docs_
     xy[[3, 5]] += 0.5 * D  # over hollows of the layer when lifted
     heights = {0.0: {}, 1.0: {3: 1.5}, 2.0: {3: 1.3}, 2.5: {3: 0.5}, 3.0: {5: 1.3}, 4.0: {3: 1.5, 5: 1.3},
                5.0: {3: 1.5, 5: 1.4}}
-    frames = []
-    for t, lifted in heights.items():
-        z = np.full(900, 0.5 * D)
-        for i, h in lifted.items():
-            z[i] = h * D
-        frames.append(make_frame(xy, np.zeros(900), z=z, t=t))
+    frames = lifted_frames(xy, heights)
     got = docs_script("escape_stays").stays(frames)
     assert got["distinct"] == [1.0, 3.0] and got["t_end_s"] == 5.0
     # one out from 1 s, none at 2.5 s, one again at 3 s, two at once only from 4 s (cube 3 again)
