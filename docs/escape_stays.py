@@ -45,6 +45,8 @@ def stays(frames) -> dict:
         for k in KS:
             if k not in at_once and tracker.n_out >= k:
                 at_once[k] = t
+    if tracker is None:
+        raise ValueError("escape_stays: no frames to replay")
     still = [c for c in start if c not in length]
     return {"t_end_s": t, "distinct": [float(x) for x in tracker.escape_times[:len(KS)]],
             "at_once": [at_once.get(k) for k in KS],
@@ -79,7 +81,10 @@ def main(names: list[str]) -> int:
             frames, _ = run_files(settings.data_dir, name, run.id)
             if not frames.exists():
                 continue
-            s = stays(FrameFile(frames))
+            try:
+                s = stays(FrameFile(frames))
+            except ValueError:  # planned, or stopped before its first frame
+                continue
             n = len(s["stays"]) + len(s["open"])
             median = float(np.median(np.concatenate([s["stays"], s["open"]]))) if n else None
             print(f"| {name} | {run.id} | {run.gamma_f:g} | {run.seed} | {s['t_end_s']:.2f} "

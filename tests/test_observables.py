@@ -482,3 +482,5 @@ def test_escape_stays_tells_a_cube_that_dropped_back_from_one_still_on_top(docs_
     assert got["at_once"] == [1.0, 4.0, None, None, None, None]
     assert list(got["stays"]) == [1.5], "cube 3's first stay: 1 s to its drop below 0.8 d at 2.5 s"
     assert list(got["open"]) == [2.0], "cube 5 is still on top at the last frame, 2 s after it escaped"
+    with pytest.raises(ValueError, match="no frames to replay"):
+        docs_script("escape_stays").stays([])
