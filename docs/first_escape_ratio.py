@@ -21,8 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_ratio_from_reports import bench_law_s  # noqa: E402
 from melting_report import EXPERIMENT_NC  # noqa: E402
-
-COLUMN_NC1, COLUMN_TAU = "τ_{N_c=1}, s", "τ_m, s"
+from threshold_shift_from_reports import friction_table_rows  # noqa: E402
 
 
 def bench_tau_1(gamma_f: float) -> float:
@@ -31,22 +30,14 @@ def bench_tau_1(gamma_f: float) -> float:
     return e["a"] * (gamma_f - e["gamma"]) ** -e["nu"]
 
 
-def runs(text: str) -> list[tuple[float, str, float, float]]:
-    """(Γ_f, μ_m, τ_{N_c=1} s, τ_m s) of every melted run with an escape in the report's run tables."""
-    out, header = [], None
-    for line in text.splitlines():
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if not line.startswith("|"):
-            header = None
-        elif COLUMN_NC1 in cells and COLUMN_TAU in cells:
-            header = cells
-        elif header and not line.startswith("|---") and len(cells) == len(header):
-            row = dict(zip(header, cells, strict=True))
-            try:
-                out.append((float(row["Γ_f"]), row.get("μ_m", ""), float(row[COLUMN_NC1]),
-                            float(row[COLUMN_TAU])))
-            except ValueError:  # "—" or a bound: not melted, or no escape
-                pass
+def runs(path: Path) -> list[tuple[float, str, float, float]]:
+    """(Γ_f, μ_m, τ_{N_c=1} s, τ_m s) of every melted run with an escape in the report's run-by-run table."""
+    out = []
+    for row in friction_table_rows(path):
+        try:
+            out.append((float(row["Γ_f"]), row["μ_m"], float(row["τ_{N_c=1}, s"]), float(row["τ_m, s"])))
+        except ValueError:  # "—" or a bound: not melted, or no escape
+            pass
     return out
 
 
@@ -57,12 +48,12 @@ def main(paths: list[str]) -> int:
           "| bench's τ_{N_c=1} / τ_m |")
     print("|---|---|---|---|---|---|---|---|")
     for path in paths:
-        text = Path(path).read_text(encoding="utf-8")
-        found = runs(text)
-        if not found:
-            raise SystemExit(f"first_escape_ratio: {path} has no run table with columns {COLUMN_NC1!r} "
-                             f"and {COLUMN_TAU!r}")
-        lattice = re.search(r"Lattice \*\*(\d+) ×", text)
+        try:
+            found = runs(Path(path))
+        except ValueError:
+            raise SystemExit(f"first_escape_ratio: {path} has no run table of τ_{{N_c=1}} and τ_m (docs/"
+                             "melting_report.py writes one where a report compares two frictions)") from None
+        lattice = re.search(r"Lattice \*\*(\d+) ×", Path(path).read_text(encoding="utf-8"))
         groups: dict[tuple[float, str], list[tuple[float, float]]] = {}
         for gamma_f, mu, t1, tm in found:
             groups.setdefault((gamma_f, mu), []).append((t1, tm))

@@ -33,22 +33,30 @@ from twin.fits import FitError, fit_melting_time, fit_threshold_shift, paired_si
 FRICTION_HEADER = "| Γ_f | μ_m | run | real. |"
 
 
-def friction_table_runs(path: Path) -> dict:
-    """{μ_m: (Γ_f, τ_m or its lower bound in s, censored)} from a report's halved-friction table
-    (| Γ_f | μ_m | run | real. | [seed |] τ_{N_c=1} | τ_{N_c=6} | N_c at end | τ_m |)."""
+def friction_table_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of a report's halved-friction table, each {column header: cell}
+    (| Γ_f | μ_m | run | real. | [seed |] τ_{N_c=1}, s | τ_{N_c=6}, s | N_c at end | τ_m, s |)."""
     lines = path.read_text().splitlines()
     try:
-        start = next(i for i, line in enumerate(lines) if line.startswith(FRICTION_HEADER)) + 2
+        start = next(i for i, line in enumerate(lines) if line.startswith(FRICTION_HEADER))
     except StopIteration:
         raise ValueError(f"{path}: no halved-friction run table ({FRICTION_HEADER} …)") from None
-    out = {}
-    for line in lines[start:]:
+    header = [c.strip() for c in lines[start].strip("|").split("|")]
+    rows = []
+    for line in lines[start + 2:]:
         if not line.startswith("|"):
             break
-        cells = [c.strip() for c in line.strip("|").split("|")]
-        tau = cells[-1]
-        out.setdefault(f"μ_m {cells[1]}", []).append((float(cells[0]), float(tau.lstrip("> ")),
-                                                      tau.startswith(">")))
+        rows.append(dict(zip(header, (c.strip() for c in line.strip("|").split("|")), strict=True)))
+    return rows
+
+
+def friction_table_runs(path: Path) -> dict:
+    """{μ_m: (Γ_f, τ_m or its lower bound in s, censored)} from a report's halved-friction table."""
+    out = {}
+    for row in friction_table_rows(path):
+        tau = row["τ_m, s"]
+        out.setdefault(f"μ_m {row['μ_m']}", []).append((float(row["Γ_f"]), float(tau.lstrip("> ")),
+                                                        tau.startswith(">")))
     return {k: tuple(np.array(c) for c in zip(*v, strict=True)) for k, v in out.items()}
 
 

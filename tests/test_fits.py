@@ -359,7 +359,7 @@ def test_the_first_escape_ratio_reads_a_reports_run_table(docs_script, tmp_path,
         "| 3.6 | 0.235 | 4 | 0 | 11 | — | — | 0 | 30.00 |\n"  # no escape: no ratio
         "| 3.2 | 0.47 | 5 | 0 | 14 | 9.00 | 20.00 | 40 | 200.00 |\n",  # below the bench's γ: no law
         encoding="utf-8")
-    assert ratio.runs(report.read_text(encoding="utf-8")) == [
+    assert ratio.runs(report) == [
         (3.6, "0.47", 0.20, 20.0), (3.6, "0.47", 0.60, 10.0), (3.2, "0.47", 9.0, 200.0)]
     assert ratio.main([str(report)]) == 0
     rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| melting_x.md")]
