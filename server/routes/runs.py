@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse
 
 from server.auth import control
-from server.routes.common import RunId, run_or_404, runner_of, store_of
+from server.routes.common import ID_MAX, RunId, run_or_404, runner_of, store_of
 from server.schemas import TWIN_GAMMA_MAX, ConfirmRequest, RunList, RunOut, RunRequest, run_out
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
@@ -35,7 +35,8 @@ def start_run(body: RunRequest, request: Request):
 def list_runs(request: Request, kind: Kind | None = None, status: Status | None = None,
               gamma_f_min: float | None = Query(None, ge=0.0, le=TWIN_GAMMA_MAX),
               gamma_f_max: float | None = Query(None, ge=0.0, le=TWIN_GAMMA_MAX),
-              limit: int = Query(50, ge=1, le=500), offset: int = Query(0, ge=0)):
+              limit: int = Query(50, ge=1, le=500),
+              offset: int = Query(0, ge=0, le=ID_MAX, description="runs to skip, 0 … 2³¹−1")):
     """Runs, newest first, filtered by kind, status and a Γ_f range."""
     runs, total = store_of(request).list_runs(kind=kind, status=status, gamma_f_min=gamma_f_min,
                                               gamma_f_max=gamma_f_max, limit=limit, offset=offset)

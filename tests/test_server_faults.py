@@ -1,0 +1,62 @@
+"""Faults the service was probed for (issue 49): query bounds that overflow the database, bodies read
+before they are refused, input echoed at length, a fit broken by a run that never reached its quench,
+operator marks outside the run, the bench after a crash, the OpenAPI contract against the replies,
+and the smaller ones (sweep names, the bench's state, malformed JSON, the database password in the
+log, Host headers)."""
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.routes.common import ID_MAX
+from server.settings import Settings
+
+TOKEN = "faults-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+def _row(**over):
+    row = dict(kind="twin", role="twin", status="completed", gamma0=1.68, gamma_f=3.5, f0_hz=125.0,
+               f_hz=60.0, prep_s=0.0, duration=5.0, lattice=4, model="spherocube", preset="standard",
+               seed=0, protocol={"segments": []})
+    row.update(over)
+    return row
+
+
+@pytest.fixture
+def client(tmp_path):
+    with TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN, flush_interval_s=0.05))) as c:
+        yield c
+
+
+# -- integers bounded as the ids are -----------------------------------------------------------------
+
+def _integer_parameters(schema: dict):
+    for path, ops in schema["paths"].items():
+        for method, op in ops.items():
+            for p in op.get("parameters", []):
+                s = p.get("schema", {})
+                options = s.get("anyOf", [s])
+                if any(o.get("type") == "integer" for o in options):
+                    yield method, path, p, next(o for o in options if o.get("type") == "integer")
+
+
+def test_every_integer_parameter_has_a_ceiling_the_database_holds(client):
+    schema = client.get("/openapi.json").json()
+    found = list(_integer_parameters(schema))
+    assert any(p["name"] == "offset" for _, _, p, _ in found)
+    for method, path, p, s in found:
+        assert "maximum" in s and s["maximum"] <= ID_MAX, f"{method} {path} {p['name']}: {s}"
+
+
+@pytest.mark.parametrize("offset", [2**63, 2**31])
+def test_offset_beyond_the_ids_is_a_422_not_a_500(client, offset):
+    reply = client.get(f"/api/runs?offset={offset}")
+    assert reply.status_code == 422, reply.text
+    assert reply.json()["errors"][0]["field"] == "offset"
+
+
+def test_offset_at_the_ceiling_is_served(client):
+    reply = client.get(f"/api/runs?offset={ID_MAX}")
+    assert reply.status_code == 200, reply.text
+    assert reply.json()["items"] == []
