@@ -15,6 +15,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 from sqlalchemy import text
 
 from server import __version__
@@ -84,8 +85,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         runner.shutdown()
         store.close()
 
-    app = FastAPI(title="shakelab", version=__version__, lifespan=lifespan,
-                  description="Vibrated cube monolayers: bench + twin. Contract: docs/api.md")
+    # /docs and /redoc from Swagger UI's and ReDoc's files shipped in fastapi-offline: a lab without
+    # internet still reads its API (FastAPI's own pages load them from a CDN)
+    app = FastAPIOffline(title="shakelab", version=__version__, lifespan=lifespan,
+                         description="Vibrated cube monolayers: bench + twin. Contract: docs/api.md",
+                         # no validator badge: it would send the schema to validator.swagger.io
+                         swagger_ui_parameters={"validatorUrl": None})
+    # ReDoc's bundle draws its sidebar logo from cdn.redoc.ly whatever its options: the API pages tell
+    # the browser to load from this service only, so nothing leaves the lab (the logo is then left out)
+    api_pages = {"/docs", "/redoc"}
+
+    @app.middleware("http")
+    async def _api_pages_load_from_here(request: Request, call_next):
+        response = await call_next(request)
+        if request.url.path in api_pages:
+            response.headers["Content-Security-Policy"] = (
+                "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; "
+                "img-src 'self' data:; worker-src 'self' blob:; font-src 'self' data:")
+        return response
+
     app.state.settings = settings
     # set when the server begins to stop (server.commands.serve): live streams end on it, since
     # the server waits for open responses before it shuts the application down

@@ -678,3 +678,28 @@ def test_sweeps_page_stops_a_sweep_started_from_a_terminal(tmp_path, page):
         assert [(r["status"], r["seed"], r["progress"]) for r in imported] == [
             ("interrupted", r["seed"], r["progress"]) for r in stopped["runs"]]
         _shot(page, "sweeps-imported")
+
+
+def test_api_pages_render_with_every_other_host_unreachable(service, page):
+    """/docs (Swagger UI) and /redoc draw the API with nothing but the service to load from."""
+    elsewhere: list[str] = []
+    local = service.rstrip("/")
+
+    def only_the_service(route):
+        if route.request.url.startswith(local) or route.request.url.startswith("data:"):
+            route.continue_()
+        else:
+            elsewhere.append(route.request.url)
+            route.abort()
+
+    page.route("**/*", only_the_service)
+    page.goto(f"{service}/docs")
+    page.wait_for_selector(".swagger-ui .opblock", timeout=30_000)
+    assert page.locator(".swagger-ui .opblock").count() > 10
+    assert page.locator(".swagger-ui .opblock-summary-path", has_text="/api/runs").count() > 0
+    _shot(page, "api-docs-offline")
+    page.goto(f"{service}/redoc")
+    page.wait_for_selector("redoc h1, .api-content h1", timeout=30_000)
+    assert "shakelab" in page.inner_text(".api-content")
+    _shot(page, "api-redoc-offline")
+    assert elsewhere == [], f"the API pages asked other hosts: {elsewhere}"
