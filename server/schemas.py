@@ -31,7 +31,9 @@ DURATION_MAX_S = 3600.0
 LATTICE_MIN, LATTICE_MAX = 2, 30
 MARGIN_DEFAULT, MARGIN_MAX = 0.3, 10.0  # λ / d, the box's slack (twin.scene.Scene.margin: the study's 0.3)
 SEED_MAX = 2**31 - 1
-SWEEP_NAME_PATTERN = r"^[A-Za-z0-9_.\-]+$"  # a sweep's name is a folder name under <data dir>/sweeps
+# a sweep's name is a folder name under <data dir>/sweeps: not "." or ".." (the data folder itself, or
+# above it) nor hidden, so it may not begin with a dot
+SWEEP_NAME_PATTERN = r"^[A-Za-z0-9_\-][A-Za-z0-9_.\-]*$"
 
 DEFAULTS = {
     "bench": {"f_hz": 78.0, "prep_s": 5.0, "duration": 120.0},

@@ -59,6 +59,7 @@ import json
 import logging
 import math
 import os
+import re
 import threading
 import time
 from collections import defaultdict
@@ -79,6 +80,7 @@ from server.schemas import (
     LATTICE_MIN,
     MARGIN_DEFAULT,
     MARGIN_MAX,
+    SWEEP_NAME_PATTERN,
     TWIN_GAMMA_MAX,
 )
 from server.store import Store, pack, unpack
@@ -266,7 +268,8 @@ class SweepSpec:
         except ValueError as exc:  # a box too tight for the study's lattice spacing
             raise SweepError(f"margin={self.margin!r}: {exc}") from None
         if self.name is not None and not _valid_name(self.name):
-            raise SweepError(f"name={self.name!r}: 1 … 64 characters of letters, digits, '-', '_', '.'")
+            raise SweepError(f"name={self.name!r}: 1 … 64 characters of ASCII "
+                             "letters, digits, '-', '_', '.', not beginning with '.'")
 
     def identity(self) -> dict:
         """The fields that define the sweep (JSON-able; stored with every run)."""
@@ -304,7 +307,7 @@ class SweepSpec:
 
 
 def _valid_name(name: str) -> bool:
-    return 1 <= len(name) <= 64 and all(c.isalnum() or c in "-_." for c in name)
+    return len(name) <= 64 and re.fullmatch(SWEEP_NAME_PATTERN, name) is not None
 
 
 # ------------------------------------------------------------------ planning ------------------------

@@ -60,3 +60,34 @@ def test_offset_at_the_ceiling_is_served(client):
     reply = client.get(f"/api/runs?offset={ID_MAX}")
     assert reply.status_code == 200, reply.text
     assert reply.json()["items"] == []
+
+
+# -- sweep names are folder names under <data dir>/sweeps, never the folder itself or above it -------
+
+@pytest.mark.parametrize("name", [".", "..", ".hidden"])
+def test_sweep_names_of_dots_are_refused_everywhere(client, tmp_path, name):
+    launched = []
+    client.app.state.sweep_launcher = lambda cmd, env, log_path: launched.append(log_path)
+    reply = client.post("/api/sweeps", json={"gamma_f": "3.5", "name": name}, headers=AUTH)
+    assert reply.status_code == 422, reply.text
+    assert reply.json()["errors"][0]["field"] == "name"
+    assert not launched and not (tmp_path / "sweep.log").exists()
+    quoted = name.replace(".", "%2E")
+    assert client.get(f"/api/sweeps/{quoted}").status_code == 422
+    assert client.post(f"/api/sweeps/{quoted}/resume", headers=AUTH).status_code == 422
+    assert client.get(f"/api/fits/melting-time?sweep={quoted}").status_code == 422
+
+
+@pytest.mark.parametrize("name", [".", "..", "..x", "é"])
+def test_a_sweep_spec_refuses_names_that_are_not_plain_folder_names(name):
+    from server.sweep import SweepError, SweepSpec
+
+    with pytest.raises(SweepError, match="not beginning with '.'"):
+        SweepSpec(gamma_f=(3.5,), realizations=1, lattice=4, duration_s=1.0, name=name)
+
+
+def test_a_sweep_name_with_inner_dots_is_still_allowed(client):
+    client.app.state.sweep_launcher = lambda cmd, env, log_path: None
+    reply = client.post("/api/sweeps", json={"gamma_f": "3.5", "name": "v1.2-run_3", "lattice": 4,
+                                             "duration": 1.0, "realizations": 1}, headers=AUTH)
+    assert reply.status_code == 202, reply.text
