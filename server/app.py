@@ -21,6 +21,7 @@ from sqlalchemy import text
 from server import __version__
 from server.auth import resolve_token
 from server.database import make_engine, mark_interrupted, migrate
+from server.guards import MAX_BODY_BYTES, BodyLimit, brief
 from server.routes import bench, data, fits, runs, stream, sweeps
 from server.settings import Settings, get_settings
 from server.store import Store
@@ -40,12 +41,20 @@ def explain_validation(exc: RequestValidationError) -> tuple[str, list[dict]]:
         if field == "body" and named:
             field, msg = named.groups()
         ctx = err.get("ctx") or {}
-        if err.get("type") == "extra_forbidden":
+        if err.get("type") == "json_invalid":
+            # FastAPI's loc is ("body", <character position>): say what is wrong and where
+            position = err["loc"][-1] if err.get("loc") else None
+            field, named = "body", None
+            msg = f"is not valid JSON: {ctx.get('error', 'cannot be decoded')}"
+            if isinstance(position, int):
+                msg += f" at character {position}"
+        elif err.get("type") == "extra_forbidden":
             msg = "is not a field of this request"
         elif err.get("type") == "literal_error" and "expected" in ctx:
             msg = f"must be one of {ctx['expected']}"
         got = err.get("input") if not named else None
-        shown = "" if isinstance(got, dict | list) or got is None else f" (got {got!r})"
+        # a refused value is repeated only in brief: a 1 MB string is not sent back (twice)
+        shown = "" if isinstance(got, dict | list) or got is None else f" (got {brief(got)})"
         errors.append({"field": field, "message": f"{msg}{shown}"})
     return "; ".join(f"{e['field']}: {e['message']}" for e in errors), errors
 
@@ -140,4 +149,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return FileResponse(WEB_DIR / "index.html")
 
     app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
+    # outside everything else: a body over the limit is refused before it is read or a token checked
+    app.add_middleware(BodyLimit, limit=MAX_BODY_BYTES)
     return app

@@ -22,6 +22,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from server.guards import brief
+
 GAMMA_MAX = 6.0
 TWIN_GAMMA_MAX = 12.0
 F_MIN_HZ = 1.0
@@ -87,7 +89,7 @@ class RunRequest(BaseModel):
     def _known_preset(cls, value: str) -> str:
         allowed = twin_presets()
         if value not in allowed:
-            raise ValueError(f"unknown preset {value!r}; allowed: {', '.join(allowed)}")
+            raise ValueError(f"unknown preset {brief(value)}; allowed: {', '.join(allowed)}")
         return value
 
     @model_validator(mode="after")

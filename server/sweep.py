@@ -72,6 +72,7 @@ from sqlalchemy.orm import Session
 
 from drivers.protocol import QuenchProtocol
 from server.database import utcnow
+from server.guards import brief
 from server.schemas import (
     DURATION_MAX_S,
     F_MAX_HZ,
@@ -131,24 +132,25 @@ def parse_gamma_f(text: str) -> tuple[float, ...]:
         if ":" in text:
             parts = [float(p) for p in text.split(":")]
             if len(parts) != 3:
-                raise SweepError(f"gamma_f={text!r}: a range is start:stop:step, three numbers")
+                raise SweepError(f"gamma_f={brief(text)}: a range is start:stop:step, three numbers")
             start, stop, step = parts
             if not all(math.isfinite(v) for v in parts):
-                raise SweepError(f"gamma_f={text!r}: start, stop and step must be finite numbers")
+                raise SweepError(f"gamma_f={brief(text)}: start, stop and step must be finite numbers")
             if step <= 0:
-                raise SweepError(f"gamma_f={text!r}: step must be > 0")
+                raise SweepError(f"gamma_f={brief(text)}: step must be > 0")
             if stop < start:
-                raise SweepError(f"gamma_f={text!r}: stop must not be below start")
+                raise SweepError(f"gamma_f={brief(text)}: stop must not be below start")
             count = int(math.floor((stop - start) / step + 1e-9)) + 1
             if count > MAX_POINTS:
-                raise SweepError(f"gamma_f={text!r}: {count} values; at most {MAX_POINTS}")
+                raise SweepError(f"gamma_f={brief(text)}: {count} values; at most {MAX_POINTS}")
             values = [start + i * step for i in range(count)]
         else:
             values = [float(p) for p in text.split(",") if p.strip()]
     except ValueError as exc:
         if isinstance(exc, SweepError):
             raise
-        raise SweepError(f"gamma_f={text!r}: not numbers; give start:stop:step or a list a,b,c") from None
+        raise SweepError(f"gamma_f={brief(text)}: not numbers; give start:stop:step or a list a,b,c"
+                         ) from None
     return check_gamma_f(values)
 
 

@@ -91,3 +91,67 @@ def test_a_sweep_name_with_inner_dots_is_still_allowed(client):
     reply = client.post("/api/sweeps", json={"gamma_f": "3.5", "name": "v1.2-run_3", "lattice": 4,
                                              "duration": 1.0, "realizations": 1}, headers=AUTH)
     assert reply.status_code == 202, reply.text
+
+
+# -- request bodies: a ceiling before anything is parsed, and refused input never echoed at length ---
+
+def test_a_body_over_the_limit_is_a_413_before_the_token_is_looked_at(client):
+    from server.guards import MAX_BODY_BYTES
+
+    big = b"{" + b" " * MAX_BODY_BYTES + b"}"
+    for headers in ({}, AUTH):  # without a token it is not a 401: nothing of the request was used
+        reply = client.post("/api/runs", content=big, headers={**headers, "Content-Type": "application/json"})
+        assert reply.status_code == 413, reply.text
+        assert f"larger than {MAX_BODY_BYTES} bytes" in reply.json()["detail"]
+    assert client.get("/api/runs").json()["total"] == 0
+
+
+def test_a_chunked_body_is_cut_off_at_the_limit(client):
+    from server.guards import MAX_BODY_BYTES
+
+    sent = []
+
+    def chunks():  # no Content-Length: the service counts what arrives
+        yield b'{"kind": "twin", "gamma_f": 3.5, "text": "'
+        for _ in range(4 * MAX_BODY_BYTES // 65536):
+            sent.append(1)
+            yield b"x" * 65536
+        yield b'"}'
+
+    reply = client.post("/api/runs", content=chunks(), headers={**AUTH, "Content-Type": "application/json"})
+    assert reply.status_code == 413, reply.text
+    assert "larger than" in reply.json()["detail"]
+    assert client.get("/api/runs").json()["total"] == 0
+
+
+def test_a_body_just_under_the_limit_is_read_and_validated(client):
+    from server.guards import MAX_BODY_BYTES
+
+    body = b'{"kind": "twin", "gamma_f": 3.5, "preset": "' + b"p" * (MAX_BODY_BYTES - 100) + b'"}'
+    reply = client.post("/api/runs", content=body, headers={**AUTH, "Content-Type": "application/json"})
+    assert reply.status_code == 422, reply.text
+    assert reply.json()["errors"][0]["field"] == "preset"
+
+
+@pytest.mark.parametrize(("path", "body", "field"), [
+    ("/api/runs", {"kind": "twin", "gamma_f": "9" * 900_000 + "x"}, "gamma_f"),
+    ("/api/runs", {"kind": "twin", "gamma_f": 3.5, "preset": "p" * 900_000}, "preset"),
+    ("/api/runs", {"kind": "x" * 900_000, "gamma_f": 3.5}, "kind"),
+    ("/api/sweeps", {"gamma_f": "3" * 900_000 + ":x"}, None),
+])
+def test_refused_input_is_not_echoed_at_length(client, path, body, field):
+    reply = client.post(path, json=body, headers=AUTH)
+    assert reply.status_code == 422, reply.text[:300]
+    assert len(reply.content) < 2000, f"{len(reply.content)} bytes: {reply.text[:300]}"
+    if field is not None:
+        assert reply.json()["errors"][0]["field"] == field
+    assert "characters" in reply.json()["detail"]  # it says how long the value was
+
+
+def test_malformed_json_says_what_and_where(client):
+    reply = client.post("/api/runs", content=b'{"kind": "twin", ', headers={**AUTH, "Content-Type": "application/json"})
+    assert reply.status_code == 422
+    detail = reply.json()["detail"]
+    assert detail.startswith("body: is not valid JSON: "), detail
+    assert "at character 17" in detail and "JSON decode error" not in detail
+    assert reply.json()["errors"] == [{"field": "body", "message": detail.removeprefix("body: ")}]

@@ -17,6 +17,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
+from server.guards import brief
 from server.routes.common import ID_MAX, RunId, finite_list, run_or_404, store_of
 from server.schemas import event_out, run_out
 from server.store import Store, unpack
@@ -46,7 +47,7 @@ class Cursor:
         except ValueError:
             values = []
         if len(values) != 4 or min(values) < 0 or max(values) > ID_MAX:
-            raise HTTPException(status_code=422, detail=f"cursor {text!r}: expected the id of a stream "
+            raise HTTPException(status_code=422, detail=f"cursor {brief(text)}: expected the id of a stream "
                                                         f"message, four integers 0 … {ID_MAX} joined by '.'")
         return cls(*values)
 
