@@ -1,5 +1,10 @@
 """The database behind the run store: engine (SQLite in WAL mode with foreign keys on), Alembic
 migrations at start-up, and the recovery of runs a crash left active.
+
+The store's schema revision is kept in its own table, ``shakelab_schema_version``, not in Alembic's
+default ``alembic_version``: the calibration's Optuna study (server/calibrate.py) lives in the same
+database with its own tables, and Optuna keeps its own schema revision in ``alembic_version``. A store
+created before keeps its revision there; :func:`migrate` moves it.
 """
 
 from __future__ import annotations
@@ -10,11 +15,15 @@ from pathlib import Path
 
 from alembic import command
 from alembic.config import Config
-from sqlalchemy import Engine, create_engine, event, update
+from alembic.script import ScriptDirectory
+from sqlalchemy import Engine, create_engine, event, inspect, text, update
 
 from server.tables import ACTIVE_STATUSES, Run
 
 MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
+
+VERSION_TABLE = "shakelab_schema_version"
+"""Alembic's version table of the run store (``alembic_version`` is Optuna's, see the module docstring)."""
 
 INTERRUPTED_ERROR = "the service stopped while this run was active; the data recorded until then is kept"
 
@@ -57,8 +66,29 @@ def migrate(engine: Engine) -> None:
     """Bring the schema to the newest revision (creates it on an empty database)."""
     cfg = alembic_config(engine.url.render_as_string(hide_password=False))
     with engine.begin() as conn:
+        _move_version_table(conn, cfg)
         cfg.attributes["connection"] = conn
         command.upgrade(cfg, "head")
+
+
+def _move_version_table(conn, cfg: Config) -> None:
+    """A store whose revision is in ``alembic_version`` (before it had its own table) gets it moved to
+    ``VERSION_TABLE``; revisions there that are not the store's (Optuna's) stay."""
+    names = set(inspect(conn).get_table_names())
+    if "alembic_version" not in names or VERSION_TABLE in names:
+        return
+    ours = {rev.revision for rev in ScriptDirectory.from_config(cfg).walk_revisions()}
+    rows = [r[0] for r in conn.execute(text("SELECT version_num FROM alembic_version"))]
+    mine = [r for r in rows if r in ours]
+    if not mine:
+        return
+    conn.execute(text(f"CREATE TABLE {VERSION_TABLE} (version_num VARCHAR(32) NOT NULL, "
+                      f"CONSTRAINT {VERSION_TABLE}_pkc PRIMARY KEY (version_num))"))
+    for rev in mine:
+        conn.execute(text(f"INSERT INTO {VERSION_TABLE} (version_num) VALUES (:v)"), {"v": rev})
+        conn.execute(text("DELETE FROM alembic_version WHERE version_num = :v"), {"v": rev})
+    if len(mine) == len(rows):
+        conn.execute(text("DROP TABLE alembic_version"))
 
 
 def read_only_copy(database: Path, to: Path) -> Engine:

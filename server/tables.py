@@ -145,3 +145,15 @@ class Fit(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
     selection: Mapped[dict] = mapped_column(JSON)
     result: Mapped[dict] = mapped_column(JSON)
+
+
+class MaterialSet(Base):
+    """A named set of twin.scene.Materials overrides (a calibration's best trial, saved by name), which
+    runs and sweeps take by its name; ``origin`` says where it came from (study, trial, loss)."""
+
+    __tablename__ = "material_sets"
+
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    materials: Mapped[dict] = mapped_column(JSON)
+    origin: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))

@@ -37,7 +37,7 @@ def store(tmp_path):
 def test_schema_is_migrated_with_wal_and_foreign_keys(tmp_path, store):
     db = sqlite3.connect(tmp_path / "runs.db")
     assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-    assert db.execute("SELECT version_num FROM alembic_version").fetchone()[0] == "0001"
+    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchone()[0] == "0002"
     tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {"runs", "series_chunks", "events", "rdf_snapshots", "frames", "fits"} <= tables
     with store.engine.begin() as conn:
@@ -47,7 +47,24 @@ def test_schema_is_migrated_with_wal_and_foreign_keys(tmp_path, store):
                           "VALUES (999, 'note', 'test', '2026-01-01')"))
     # a second migration of an up-to-date database changes nothing
     migrate(store.engine)
-    assert db.execute("SELECT count(*) FROM alembic_version").fetchone()[0] == 1
+    assert db.execute("SELECT count(*) FROM shakelab_schema_version").fetchone()[0] == 1
+
+
+def test_a_store_with_its_revision_in_alembic_version_gets_it_moved(tmp_path):
+    """A store created when its revision lived in Alembic's default table: migrate moves it to the
+    store's own table (Optuna's study keeps its revision in ``alembic_version``) and upgrades it."""
+    engine = make_engine(f"sqlite:///{tmp_path / 'old.db'}")
+    migrate(engine)
+    with engine.begin() as conn:  # the layout of a store of revision 0001 before the move
+        conn.execute(text("DROP TABLE shakelab_schema_version"))
+        conn.execute(text("DROP TABLE material_sets"))
+        conn.execute(text("CREATE TABLE alembic_version (version_num VARCHAR(32) NOT NULL PRIMARY KEY)"))
+        conn.execute(text("INSERT INTO alembic_version VALUES ('0001')"))
+    migrate(engine)
+    db = sqlite3.connect(tmp_path / "old.db")
+    tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    assert "alembic_version" not in tables and "material_sets" in tables
+    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchall() == [("0002",)]
 
 
 def test_writer_batches_samples_into_few_commits(tmp_path, store):
@@ -119,5 +136,6 @@ def test_tables_and_first_migration_describe_the_same_schema(store):
     from server.tables import Base
 
     with store.engine.connect() as conn:
-        diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+        ctx = MigrationContext.configure(conn, opts={"version_table": "shakelab_schema_version"})
+        diff = compare_metadata(ctx, Base.metadata)
     assert diff == []
