@@ -1,0 +1,253 @@
+"""The reference twin runs (twin/reference_runs.sqlite, twin.reference): the dataset, its queries and
+analyses against figures computed here from its rows, the import into a store, the CLI and REST."""
+
+import re
+import sqlite3
+import statistics
+
+import numpy as np
+import pytest
+
+from twin import reference
+
+POOL = "e098-kn24k"  # 15 runs of one setting at 30 × 30, every one melted: an uncensored fit
+
+
+def _rows(sql, *args):
+    with sqlite3.connect(f"file:{reference.DATASET}?mode=ro", uri=True) as db:
+        return db.execute(sql, args).fetchall()
+
+
+def test_the_dataset_is_shipped_small_and_opens_read_only():
+    assert reference.DATASET.is_file()
+    assert reference.DATASET.stat().st_size < 4 * 2**20, "the dataset should stay a few MB"
+    with reference.connect() as db, pytest.raises(sqlite3.OperationalError, match="readonly"):
+        db.execute("insert into meta values ('x', 'y')")
+    with pytest.raises(FileNotFoundError, match="no reference-run dataset"):
+        reference.connect("/nonexistent/runs.sqlite")
+
+
+def test_the_dataset_has_the_schema_the_reader_writes():
+    with reference.connect() as db:
+        tables = dict(db.execute("select name, sql from sqlite_master where type = 'table'"))
+    with sqlite3.connect(":memory:") as fresh:
+        fresh.executescript(reference.SCHEMA)
+        want = dict(fresh.execute("select name, sql from sqlite_master where type = 'table'"))
+    assert tables == want
+    meta = dict(_rows("select key, value from meta"))
+    assert float(meta["grain_s"]) > 0 and meta["source"].startswith("tools/build_reference_runs.py")
+
+
+def test_every_run_has_a_setting_a_status_and_a_time_that_fits_it():
+    runs = reference.load()
+    assert len(runs) == _rows("select count(*) from runs")[0][0] > 300
+    assert {r.status for r in runs} <= {"completed", "interrupted", "planned"}
+    for r in runs:
+        assert r.setting.lattice in (16, 20, 30) and r.setting.f_hz > 0 and r.duration_s > 0
+        assert set(r.setting.overrides) <= set(r.setting.materials)
+        if r.counted:  # a counted run either melted or bounds τ_m from below, never both
+            assert (r.tau_m_s is None) != (r.tau_m_bound_s is None), r
+            assert (r.tau_m_s or r.tau_m_bound_s) <= r.duration_s + 1e-9
+        else:
+            assert r.tau_m_s is None and r.tau_m_bound_s is None
+        times = [r.escapes[k] for k in sorted(r.escapes)]
+        assert times == sorted(times), f"run {r.id}: τ_{{N_c=k}} must grow with k"
+
+
+def test_a_pool_is_one_setting_and_an_unknown_pool_names_the_pools():
+    pools = reference.pools()
+    assert POOL in pools and len(pools) >= 6
+    for name, n in pools.items():
+        runs = reference.load(name)
+        assert len(runs) == n and all(r.counted for r in runs)
+        assert len({r.setting.key for r in runs}) == 1, f"pool {name} mixes settings"
+    with pytest.raises(KeyError, match=f"the pools are .*{POOL}"):
+        reference.load("no-such-pool")
+
+
+def test_a_setting_is_queried_by_a_prefix_of_its_key():
+    run = reference.load(POOL)[0]
+    same = reference.load(setting=run.setting.key[:6])
+    assert run.id in {r.id for r in same} and {r.setting.key for r in same} == {run.setting.key}
+    with pytest.raises(KeyError, match="no setting"):
+        reference.load(setting="zzzz")
+
+
+def test_series_samples_are_read_by_run_and_name():
+    (run_id,) = _rows("select run_id from samples where name = 'phi_s' group by run_id limit 1")[0]
+    t, phi = reference.samples(run_id, "phi_s")
+    assert t.size > 10 and np.all(np.diff(t) > 0) and np.all((phi >= 0) & (phi <= 1))
+    t, n_c = reference.samples(run_id, "n_c")
+    assert t.size and np.all(np.diff(n_c) >= 0), "N_c counts escapes for good: it never falls"
+    with pytest.raises(ValueError, match="'phi_s' and 'n_c'"):
+        reference.samples(run_id, "gamma")
+
+
+def _independent_fit(g, tau):
+    """The uncensored log-normal MLE of τ = A (Γ_f − Γ_c)^−ν, written here: for a given Γ_c it is the
+    least-squares line of ln τ on ln(Γ_f − Γ_c); Γ_c maximizes the likelihood −n/2 ln(RSS/n)."""
+    from scipy.optimize import minimize_scalar
+
+    def line(gc):
+        x = np.log(g - gc)
+        slope, icpt = np.polyfit(x, np.log(tau), 1)
+        return slope, icpt, float(np.sum((np.log(tau) - icpt - slope * x) ** 2))
+
+    best = minimize_scalar(lambda gc: line(gc)[2], bounds=(1.0, g.min() - 1e-6), method="bounded",
+                           options={"xatol": 1e-7})
+    slope, icpt, _ = line(best.x)
+    return best.x, -slope, float(np.exp(icpt))
+
+
+def test_a_pools_fit_matches_the_fit_computed_here_from_its_rows():
+    rows = _rows("select r.gamma_f, r.tau_m_s, r.tau_m_bound_s from runs r "
+                 "join pool_runs p on p.run_id = r.id where p.pool = ?", POOL)
+    assert rows and all(t is not None and b is None for _, t, b in rows), "the pool's runs all melted"
+    g, tau = np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
+    gamma_c, nu, a = _independent_fit(g, tau)
+
+    row = reference.fit_row(POOL, reference.load(POOL), n_bootstrap=0)
+    m = re.match(rf"\| {POOL} \| (\d+) \((\d+)\) \| ([\d.]+) \[[^]]*\], ([\d.]+) \[[^]]*\], ([\d.]+) s", row)
+    assert m, row
+    assert (int(m[1]), int(m[2])) == (len(rows), 0)
+    assert float(m[3]) == pytest.approx(gamma_c, abs=0.006)  # printed to 3 digits
+    assert float(m[4]) == pytest.approx(nu, abs=0.06)  # printed to 2 digits
+    assert float(m[5]) == pytest.approx(a, rel=0.01)
+
+
+def test_the_bench_ratio_is_the_median_of_the_rows_over_the_bench_law():
+    rows = _rows("select r.gamma_f, r.tau_m_s from runs r join pool_runs p on p.run_id = r.id "
+                 "where p.pool = ?", POOL)
+    by_g: dict[float, list[float]] = {}
+    for g, t in rows:
+        by_g.setdefault(g, []).append(t)
+    got = reference.bench_ratio_rows(POOL, reference.load(POOL))
+    assert len(got) == len(by_g)
+    for line, (g, taus) in zip(got, sorted(by_g.items()), strict=True):
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        median = statistics.median(taus)
+        law = 2.5 * (g - 3.225) ** -1.8
+        assert float(cells[1]) == g and cells[2] == f"{len(taus)} (0)"
+        assert float(cells[3]) == pytest.approx(median, rel=5e-3)
+        assert float(cells[5]) == pytest.approx(median / law, abs=0.006)
+
+
+def test_a_median_with_a_bound_among_its_middle_values_is_a_bound():
+    assert reference.censored_median([10.0, 20.0, 30.0], [False, False, True]) == (20.0, False)
+    assert reference.censored_median([10.0, 20.0, 30.0], [False, True, False]) == (20.0, True)
+    assert reference.censored_median([10.0, 20.0, 30.0, 40.0], [False, False, True, False]) == (25.0, True)
+    assert reference.censored_median([10.0, 20.0, 30.0, 40.0], [False, False, False, True]) == (25.0, False)
+    with pytest.raises(ValueError, match="one censored flag per"):
+        reference.censored_median([1.0], [True, False])
+
+
+def test_the_exponent_through_a_point_of_the_bench_law_is_the_bench_exponent():
+    for g in (3.3, 3.6, 4.5):
+        assert reference.exponent_through(g, reference.bench_law_s(g)) == pytest.approx(1.8)
+    assert reference.exponent_through(3.225 + 1.0, 2.5) is None  # Γ_c + 1: the law is A whatever ν is
+    assert reference.exponent_through(3.2, 10.0) is None
+    assert reference.bench_law_s(3.2) == float("inf")
+
+
+def test_fit_row_refuses_a_delay_that_is_not_a_time():
+    with pytest.raises(ValueError, match="allowed 0 ≤ later_s < 1000 s"):
+        reference.fit_row(POOL, reference.load(POOL), later_s=-1.0)
+
+
+def test_the_first_escape_ratio_is_the_median_of_each_runs_two_times():
+    runs = [r for r in reference.load() if r.melted and 1 in r.escapes and r.gamma_f > 3.245]
+    assert runs
+    got = reference.first_escape_rows("all", runs)
+    key = (runs[0].gamma_f, runs[0].setting.materials["friction_cube"])
+    same = [r for r in runs if (r.gamma_f, r.setting.materials["friction_cube"]) == key]
+    line = next(x for x in got if x.startswith(f"| all | {key[0]:g} | {key[1]:g} |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert int(cells[3]) == len(same)
+    ratio = statistics.median(r.escapes[1] / r.tau_m_s for r in same)
+    assert float(cells[4]) == pytest.approx(ratio, abs=6e-4)
+
+
+def test_same_seed_pairs_are_matched_by_gamma_and_seed():
+    base, changed = reference.load("e099-kn96k"), reference.load("e099-kn96k-mu0235")
+    line = reference.same_seed_signs(base, changed)
+    shared = {(r.gamma_f, r.seed) for r in base} & {(r.gamma_f, r.seed) for r in changed}
+    assert f"{len(shared)} pairs" in line
+    assert "none" in reference.same_seed_signs(base, [])
+
+
+def test_settling_finds_where_a_decay_enters_its_band_for_good():
+    t = np.arange(0.0, 30.0, 0.5)
+    phi = 0.05 + 0.9 * np.exp(-t / 2.0)
+    level, settle = reference.settling(t, phi)
+    assert level == pytest.approx(0.05, abs=1e-3)
+    # the 1 s running mean from t covers t … t + 1: within 0.05 of the level once 0.9 e^{−t/2} ≲ 0.05
+    assert 4.5 <= settle <= 6.0
+    assert reference.settling(t, 1.0 - t / 30.0)[1] is None  # still falling at its end: no level
+    with pytest.raises(ValueError, match="spanning more than"):
+        reference.settling(t[:4], phi[:4])
+    assert reference.first_held(t, phi, 0.1) > reference.first_held(t, phi, 0.2)
+
+
+def test_common_threshold_pools_groups_with_their_own_time_scales():
+    lines = reference.common_threshold_lines({"kn96k": reference.load("e099-kn96k"),
+                                              "kn48k": reference.load("e099-kn48k")})
+    assert lines[0].startswith("- kn96k alone (17 runs)") and lines[-1].startswith("- pooled (26 runs")
+    with pytest.raises(ValueError, match="two or more groups"):
+        reference.common_threshold_lines({"one": reference.load(POOL)})
+
+
+def test_the_report_of_a_pool_lists_every_run_once():
+    text = reference.report(POOL, n_bootstrap=0)
+    runs = reference.load(POOL)
+    table = text.split("## Runs", 1)[1]
+    ids = [int(m) for m in re.findall(r"^\| (\d+) \|", table, re.M)]
+    assert sorted(ids) == sorted(r.id for r in runs)
+    assert f"shakelab reference report {POOL}" in text
+
+
+# -- the import into a store
+
+
+@pytest.fixture
+def store(tmp_path):
+    from server.database import make_engine, migrate
+    from server.store import Store
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'shakelab.db'}")
+    migrate(engine)
+    s = Store(engine, flush_interval_s=0.05)
+    yield s
+    s.close()
+
+
+def test_importing_a_pool_twice_into_a_fresh_store_adds_its_runs_once(store):
+    from server.reference_import import import_reference, reference_of
+
+    first = import_reference(store, POOL)
+    assert len(first) == reference.pools()[POOL] and all(x.imported for x in first)
+    again = import_reference(store, POOL)
+    assert [x.run_id for x in again] == [x.run_id for x in first] and not any(x.imported for x in again)
+    runs, total = store.list_runs(limit=None)
+    assert total == len(first)
+    by_dataset = {r.id: r for r in reference.load(POOL)}
+    for run in runs:
+        ref = reference_of(run)
+        assert ref is not None and POOL in ref["pools"]
+        src = by_dataset[ref["dataset_run"]]
+        assert (run.gamma_f, run.tau_m_s, run.status, run.lattice) == (src.gamma_f, src.tau_m_s, src.status,
+                                                                      src.setting.lattice)
+
+
+def test_the_fits_leave_reference_runs_out_unless_asked(store):
+    from server.reference_import import import_reference
+    from server.routes.fits import melting_points
+
+    store.create_runs([dict(kind="twin", role="twin", status="completed", gamma0=1.68, gamma_f=3.5,
+                            f0_hz=60.0, f_hz=60.0, prep_s=0.0, duration=5.0, lattice=4, model="spherocube",
+                            preset="standard", seed=0, tau_m_s=3.0, protocol={"segments": []})])
+    store.flush()
+    import_reference(store, POOL)
+    n = reference.pools()[POOL]
+    assert len(melting_points(store)) == 1  # the lab's own only
+    assert len(melting_points(store, source="reference")) == n
+    assert len(melting_points(store, source="all")) == n + 1
