@@ -1,0 +1,330 @@
+"""The calibration study (server/calibrate.py) with stand-in evaluators: the space file and its errors,
+the stages on the bench's grid, an optimum found within the budget, pruning, a trial whose run fails,
+Ctrl-C and a killed process leaving the study resumable, and named material sets."""
+
+import dataclasses
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from server.calibrate import (
+    PHYSICAL_RANGES,
+    CalibrationConfig,
+    CalibrationError,
+    StageResult,
+    TrialFailed,
+    bench_target,
+    best_trial,
+    importances,
+    load_space,
+    material_set,
+    material_sets,
+    measure,
+    open_study,
+    parse_space,
+    plan_stages,
+    run_study,
+    save_best,
+    study_summary,
+    trials_done,
+)
+from server.database import make_engine, migrate
+
+SPACE = {"parameters": {"k_n": {"low": 1.2e4, "high": 9.6e4, "scale": "log"},
+                        "restitution_cube": {"low": 0.5, "high": 0.99}},
+         "fixed": {"kt_over_kn": 0.004}}
+
+
+@pytest.fixture
+def url(tmp_path):
+    u = f"sqlite:///{tmp_path / 'shakelab.db'}"
+    migrate(make_engine(u))
+    return u
+
+
+# ------------------------------------------------------------------ the space -----------------------
+
+
+def test_space_from_toml_and_json(tmp_path):
+    toml = tmp_path / "space.toml"
+    toml.write_text(textwrap.dedent("""
+        [parameters.k_n]
+        low = 1.2e4
+        high = 9.6e4
+        scale = "log"
+
+        [parameters.restitution_cube]
+        low = 0.5
+        high = 0.99
+
+        [parameters.cube_contacts_face]
+        low = 4
+        high = 8
+
+        [fixed]
+        kt_over_kn = 0.004
+        """))
+    space = load_space(toml)
+    by = {p.name: p for p in space.params}
+    assert by["k_n"].log and not by["restitution_cube"].log and by["cube_contacts_face"].integer
+    assert space.fixed == {"kt_over_kn": 0.004}
+    js = tmp_path / "space.json"
+    js.write_text(json.dumps(SPACE))
+    assert load_space(js).to_dict() == parse_space(SPACE).to_dict()
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"parameters": {"k_x": {"low": 1, "high": 2}}}, "'k_x' is not a twin.scene.Materials field; known: "
+                                                      "cube_contacts_face"),
+    ({"parameters": {"k_n": {"low": 1e3, "high": 1e9}}}, "outside its physical range 100 … 1e+07"),
+    ({"parameters": {"friction_cube": {"low": -0.1, "high": 0.5}}}, "outside its physical range 0 … 5"),
+    ({"parameters": {"k_n": {"low": 2e4, "high": 1e4}}}, "must be below high"),
+    ({"parameters": {"k_n": {"low": 1e3, "high": 2e3, "scale": "ln"}}}, "allowed: log, linear"),
+    ({"parameters": {"friction_cube": {"low": 0, "high": 1, "scale": "log"}}}, "log scale needs low > 0"),
+    ({"parameters": {"k_n": {"low": 1e3}}}, "needs low and high"),
+    ({"parameters": {"k_n": {"low": 1e3, "high": 2e3, "step": 1}}}, "unknown keys ['step']"),
+    ({"parameters": {}}, "no parameters to search"),
+    ({"parameters": {"k_n": {"low": 1e3, "high": 2e3}}, "fixed": {"restitution_cube": 2}},
+     "fixed restitution_cube = 2 is outside its physical range"),
+    ({"parameters": {"k_n": {"low": 1e3, "high": 2e3}}, "fixed": {"k_n": 1e4}}, "both searched and fixed"),
+    ({"parameters": {"k_n": {"low": 1e3, "high": 2e3}}, "extra": {}}, "unknown sections ['extra']"),
+    ({"parameters": {"cube_contacts_face": {"low": 1.5, "high": 4}}}, "must be integers"),
+    ([1, 2], "must be a table"),
+])
+def test_space_errors_are_one_clear_line(data, message):
+    with pytest.raises(CalibrationError) as exc:
+        parse_space(data)
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_malformed_space_files(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[parameters.k_n\nlow = 1")
+    with pytest.raises(CalibrationError, match=r"bad.toml: not valid TOML"):
+        load_space(bad)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{\"parameters\": ")
+    with pytest.raises(CalibrationError, match=r"bad.json: not valid JSON"):
+        load_space(bad)
+    with pytest.raises(CalibrationError, match="cannot be read"):
+        load_space(tmp_path / "missing.toml")
+
+
+def test_every_physical_range_is_one_materials_accepts():
+    from twin.scene import Materials
+
+    for name, (lo, hi, _) in PHYSICAL_RANGES.items():
+        assert name in Materials.__dataclass_fields__
+        for v in (lo, hi):
+            Materials(**{name: v})
+
+
+def test_a_boolean_field_is_chosen_or_fixed(monkeypatch):
+    """A Materials field the ranges table does not know (a contact-law switch) is handled by its type:
+    a boolean is chosen among true/false or fixed; a range for it is refused."""
+    import twin.scene
+
+    @dataclasses.dataclass(frozen=True)
+    class WithSwitch(twin.scene.Materials):
+        shared_contacts: bool = False
+
+    monkeypatch.setattr(twin.scene, "Materials", WithSwitch)
+    space = parse_space({"parameters": {"shared_contacts": {"choices": [True, False]},
+                                        "k_n": {"low": 1e4, "high": 2e4}}})
+    assert space.params[0].choices == (True, False)
+    assert parse_space({**SPACE, "fixed": {"shared_contacts": True}}).fixed == {"shared_contacts": True}
+    with pytest.raises(CalibrationError, match="is a boolean; give choices"):
+        parse_space({"parameters": {"shared_contacts": {"low": 0, "high": 1}}})
+    with pytest.raises(CalibrationError, match="must be true or false"):
+        parse_space({**SPACE, "fixed": {"shared_contacts": 1}})
+
+
+# ------------------------------------------------------------------ the stages ----------------------
+
+
+def test_stages_on_the_bench_grid():
+    stages = plan_stages(bench_target(), 3, 3.0)
+    assert [s.gamma_f for s in stages] == [(3.9, 4.2), (3.6, 3.9, 4.2), (3.45, 3.75, 4.05)]
+    assert [s.until_melted for s in stages] == [False, True, True]
+    # stage 1 runs 3 × the bench's τ_6 at 3.9; stage 3 3 × its τ_m at 3.45
+    assert stages[0].duration_s == pytest.approx(3 * 1.8 * 0.66 ** -1.6, abs=1e-3)
+    assert stages[2].duration_s == pytest.approx(3 * 2.5 * 0.225 ** -1.8, abs=1e-3)
+    assert set(stages[0].wanted) == {("tau_1", 3.9), ("tau_6", 3.9), ("tau_1", 4.2), ("tau_6", 4.2)}
+    assert ("ratio_6m", 3.6) in stages[1].wanted and ("tau_1", 3.6) in stages[1].wanted
+    assert {g for o, g in stages[2].wanted if o == "tau_m"} == {3.45, 3.6, 3.75, 3.9, 4.05, 4.2}
+    assert len(plan_stages(bench_target(), 1, 3.0)) == 1
+
+
+def test_measure_pools_runs_into_median_intervals():
+    points = [{"gamma_f": 3.9, "times": {"tau_1": (1.0, False), "tau_6": (2.0, False), "tau_m": (9.0, True)},
+               "tau_m": True},
+              {"gamma_f": 3.9, "times": {"tau_1": (3.0, False), "tau_6": (10.0, True), "tau_m": (10.0, True)},
+               "tau_m": False}]
+    m = measure(points)
+    assert m["tau_1"][3.9].seconds() == (pytest.approx(2.0), pytest.approx(2.0))
+    assert m["tau_6"][3.9].seconds() == (pytest.approx(6.0), None)
+    assert m["tau_m"][3.9].seconds() == (pytest.approx(9.0), None)  # the run not meant for τ_m left out
+    assert m["ratio_6m"][3.9].lo == -math.inf
+
+
+# ------------------------------------------------------------------ stand-in studies ----------------
+
+OPT = {"k_n": 4e4, "restitution_cube": 0.8}
+
+
+def _stand_in(noise=0.02, fail_when=None, interrupt_at=None, calls=None):
+    """A fast evaluator with a known optimum: the loss grows with every stage's distance from OPT."""
+    rng = np.random.default_rng(1)
+
+    def evaluate(ctx, stage):
+        if calls is not None:
+            calls.append((ctx.trial, stage.number, dict(ctx.materials)))
+        if interrupt_at is not None and (ctx.trial, stage.number) == interrupt_at:
+            raise KeyboardInterrupt
+        m = ctx.materials
+        if fail_when is not None and fail_when(m):
+            return StageResult(None, failure="run 7 (Γ_f 4.2): numerical instability: NaN in the positions")
+        d = math.log(m["k_n"] / OPT["k_n"]) ** 2 + (m["restitution_cube"] - OPT["restitution_cube"]) ** 2 * 20
+        return StageResult(d * (1 + 0.3 * stage.number) + noise * abs(rng.normal()))
+
+    return evaluate
+
+
+def _config(**over):
+    return CalibrationConfig(**{"space": SPACE, "stages": 1, "lattice": 6, "realizations": 1,
+                                "sampler_seed": 3, "pruner_startup": 3, **over})
+
+
+def test_stand_in_optimum_found_within_the_budget(url):
+    study = open_study(url, "opt", _config(), bench_target())
+    out = run_study(study, _stand_in(), budget=40, progress=False)
+    assert out.done == 40 and not out.stopped
+    best = best_trial(study)
+    assert abs(math.log(best["params"]["k_n"] / OPT["k_n"])) < 0.35
+    assert abs(best["params"]["restitution_cube"] - OPT["restitution_cube"]) < 0.08
+    assert best["materials"]["kt_over_kn"] == 0.004  # the fixed value is part of the trial's materials
+    imp = importances(study)
+    assert set(imp) == {"k_n", "restitution_cube"}
+
+
+def test_far_trials_are_pruned_after_an_early_stage(url):
+    study = open_study(url, "prune", _config(stages=3, pruner_startup=3), bench_target())
+    calls = []
+    run_study(study, _stand_in(calls=calls), budget=16, progress=False)
+    s = study_summary(study)
+    assert s["counts"].get("pruned", 0) >= 1, s["counts"]
+    pruned = [t for t in study.trials if t.state.name == "PRUNED"]
+    # a pruned trial ran fewer stages than the last one
+    assert all(t.user_attrs["stage_reached"] < 3 for t in pruned)
+    assert {k for _, k, _ in calls} == {1, 2, 3}
+
+
+def test_a_failing_run_fails_its_trial_with_the_reason_and_the_study_goes_on(url):
+    study = open_study(url, "fails", _config(), bench_target())
+    run_study(study, _stand_in(fail_when=lambda m: m["k_n"] > 5e4), budget=8, progress=False)
+    failed = [t for t in study.trials if t.state.name == "FAIL"]
+    assert failed and all("numerical instability" in t.user_attrs["fail_reason"] for t in failed)
+    assert trials_done(study) == 8  # a failure counts against the budget: it would fail again
+    assert any(t.state.name == "COMPLETE" for t in study.trials)
+
+
+def test_ctrl_c_leaves_the_study_resumable_with_the_trial_queued_again(url):
+    study = open_study(url, "ctrlc", _config(stages=2), bench_target())
+    calls = []
+    with pytest.raises(KeyboardInterrupt):
+        run_study(study, _stand_in(interrupt_at=(2, 2), calls=calls), budget=5, progress=False)
+    interrupted = study.trials[2]
+    assert interrupted.state.name == "FAIL" and interrupted.user_attrs["interrupted"]
+    assert trials_done(study) == 2
+    resumed = open_study(url, "ctrlc")  # the settings come from the store
+    calls.clear()
+    out = run_study(resumed, _stand_in(calls=calls), budget=5, progress=False)
+    assert out.done == 5
+    retry = resumed.trials[3]
+    assert retry.user_attrs["retry_of"] == 2 and retry.params == interrupted.params
+    assert calls[0][0] == 3 and calls[0][2]["k_n"] == interrupted.params["k_n"]
+
+
+def test_a_killed_process_loses_at_most_its_running_trial(url, tmp_path):
+    """kill -9 mid-trial: the heartbeat stops; the next start fails the trial and queues it again."""
+    script = tmp_path / "child.py"
+    script.write_text(textwrap.dedent(f"""
+        import json, time
+        import server.calibrate as cal
+        cal.HEARTBEAT_S, cal.GRACE_S = 1, 2
+        from server.calibrate import StageResult, open_study, run_study, bench_target
+        config = cal.CalibrationConfig(**json.loads({json.dumps(_config().to_dict())!r}))
+        study = open_study({url!r}, "killed", config, bench_target())
+        def evaluate(ctx, stage):
+            if ctx.trial == 2:
+                print("running", flush=True)
+                time.sleep(600)
+            return StageResult(float(ctx.trial))
+        run_study(study, evaluate, budget=5, progress=False)
+        """))
+    child = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
+                             cwd=os.getcwd())
+    try:
+        assert child.stdout.readline().strip() == "running"
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(10)
+    import server.calibrate as cal
+
+    time.sleep(3.5)  # past the grace period
+    old = cal.HEARTBEAT_S, cal.GRACE_S
+    cal.HEARTBEAT_S, cal.GRACE_S = 1, 2
+    try:
+        study = open_study(url, "killed")
+        assert [t.state.name for t in study.trials] == ["COMPLETE", "COMPLETE", "RUNNING"]
+        out = run_study(study, lambda ctx, stage: StageResult(1.0), budget=5, progress=False)
+    finally:
+        cal.HEARTBEAT_S, cal.GRACE_S = old
+    states = [t.state.name for t in study.trials]
+    assert states[2] == "FAIL" and out.done == 5, states
+    retry = [t for t in study.trials if t.system_attrs.get("failed_trial") == 2]
+    assert len(retry) == 1 and retry[0].params == study.trials[2].params
+
+
+def test_bad_study_inputs(url):
+    with pytest.raises(CalibrationError, match="no calibration study named 'nope'; known: none"):
+        open_study(url, "nope")
+    open_study(url, "there", _config(), bench_target())
+    with pytest.raises(CalibrationError, match="no calibration study named 'nope'; known: there"):
+        open_study(url, "nope")
+    with pytest.raises(CalibrationError, match="exists; resume it with --resume there"):
+        open_study(url, "there", _config(), bench_target())
+    with pytest.raises(CalibrationError, match="--name"):
+        open_study(url, ".hidden", _config(), bench_target())
+    with pytest.raises(CalibrationError, match="--stages 4: allowed 1 … 3"):
+        _config(stages=4)
+    with pytest.raises(CalibrationError, match="lattice"):
+        _config(lattice=1)
+    with pytest.raises(CalibrationError, match="--budget 0"):
+        run_study(open_study(url, "there"), _stand_in(), budget=0, progress=False)
+    with pytest.raises(TrialFailed):
+        raise TrialFailed("x")
+
+
+def test_best_trial_saved_as_a_material_set(url):
+    engine = make_engine(url)
+    study = open_study(url, "save", _config(), bench_target())
+    with pytest.raises(CalibrationError, match="no completed trial"):
+        save_best(study, engine, "best-1")
+    run_study(study, _stand_in(), budget=3, progress=False)
+    saved = save_best(study, engine, "best-1")
+    assert saved["origin"]["study"] == "save" and saved["materials"]["kt_over_kn"] == 0.004
+    assert material_set(engine, "best-1") == best_trial(study)["materials"]
+    assert [s["name"] for s in material_sets(engine)] == ["best-1"]
+    with pytest.raises(CalibrationError, match="exists"):
+        save_best(study, engine, "best-1")
+    with pytest.raises(CalibrationError, match="no material set named 'other'; known: best-1"):
+        material_set(engine, "other")
