@@ -17,10 +17,12 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 from sqlalchemy import text
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server import __version__
 from server.auth import resolve_token
 from server.database import make_engine, mark_interrupted, migrate
+from server.errors import http_error
 from server.guards import MAX_BODY_BYTES, BodyLimit, brief
 from server.routes import bench, data, fits, runs, stream, sweeps
 from server.settings import Settings, get_settings
@@ -122,6 +124,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.runner = runner
     app.state.db_error = db_error
     app.state.token = resolve_token(settings)
+
+    app.add_exception_handler(StarletteHTTPException, http_error)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -243,9 +243,11 @@ class RunManager:
             run = self.store.get_run(run_id)
             extra = {}
             if run is not None and run.tau_m_s is None:
+                # unmelted: censored at the time it covered after the quench; a run that never got past
+                # its quench says nothing about τ_m and gets no bound (fits leave it out)
                 covered = (run.progress or {}).get("t_s")
-                extra = {"tau_m_censored": True,
-                         "tau_m_lower_s": max(0.0, float(covered)) if covered is not None else 0.0}
+                reached = covered is not None and math.isfinite(covered) and covered > 0
+                extra = {"tau_m_censored": reached, "tau_m_lower_s": float(covered) if reached else None}
             self._finish(act, status, error, **extra)
             partner = act.partner
             if partner is not None and not partner.twin_started:
@@ -421,6 +423,14 @@ class RunManager:
             self.store.set_run(run_id, flush_first=False, tau_m_s=float(t_s), tau_m_censored=False,
                                tau_m_lower_s=None)
         return ev
+
+    def escape_withdrawn(self, run_id: int) -> None:
+        """An operator's ``cube_escaped`` mark of a run was withdrawn (server.marks): a live run counts
+        one escape fewer from now on."""
+        with self._lock:
+            act = self._active.get(run_id)
+            if act is not None and act.n_escaped > 0:
+                act.n_escaped -= 1
 
     def _ask_operator(self, act: _Active, message: str) -> bool:
         """Block the procedure until the operator answers (``POST /api/runs/{id}/confirm``) or the run

@@ -128,6 +128,14 @@ class EventRequest(BaseModel):
     text: str = Field(default="", max_length=2000)
 
 
+class WithdrawRequest(BaseModel):
+    """Why an operator's mark is withdrawn (optional)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    reason: str = Field(default="", max_length=2000, description="why the mark no longer counts")
+
+
 class ConfirmRequest(BaseModel):
     """The operator's answer to the setting a bench run waits on."""
 

@@ -338,6 +338,15 @@ class Store:
             return None
         return float(unpack(row[0])[-1]), float(unpack(row[1])[-1])
 
+    def series_span(self, run_id: int) -> tuple[float, float] | None:
+        """The earliest and the latest time (s from the quench) of any series of a run; None before its
+        first sample."""
+        q = select(func.min(SeriesChunk.t_first), func.max(SeriesChunk.t_last)).where(
+            SeriesChunk.run_id == run_id)
+        with Session(self.engine) as s:
+            first, last = s.execute(q).one()
+        return None if first is None else (float(first), float(last))
+
     def series_names(self, run_id: int) -> list[str]:
         with Session(self.engine) as s:
             return list(s.scalars(select(SeriesChunk.name).where(SeriesChunk.run_id == run_id)

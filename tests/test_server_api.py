@@ -131,7 +131,7 @@ def test_list_filters_and_pages_newest_first(client):
 
 def test_operator_marks_count_escapes_set_tau_m_and_page_by_cursor(client):
     store = client.app.state.store
-    (run,) = store.create_runs([_row(kind="bench", role="bench")])
+    (run,) = store.create_runs([_row(kind="bench", role="bench", duration=120.0)])  # covered 0 … 120 s
     url = f"/api/runs/{run.id}/events"
     first = client.post(url, json={"kind": "cube_escaped", "t_s": 12.5}, headers=AUTH)
     assert first.status_code == 201

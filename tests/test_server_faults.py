@@ -155,3 +155,166 @@ def test_malformed_json_says_what_and_where(client):
     assert detail.startswith("body: is not valid JSON: "), detail
     assert "at character 17" in detail and "JSON decode error" not in detail
     assert reply.json()["errors"] == [{"field": "body", "message": detail.removeprefix("body: ")}]
+
+
+# -- a run that never got past its quench says nothing about τ_m; marks lie within the run ------------
+
+def _fit_rows(store):
+    """Runs a fit can identify (drawn from τ = 2.5 (Γ_f − 3.225)^−1.8), all ended after their quench."""
+    import numpy as np
+
+    from twin.fits import simulate_melting_times
+
+    grid = np.repeat([3.3, 3.35, 3.4, 3.5, 3.6, 3.8], 4)
+    g, tau, cens = simulate_melting_times(np.random.default_rng(3), grid, A=2.5, gamma_c=3.225, nu=1.8,
+                                          sigma=0.3, t_max_s=220)
+    return store.create_runs([_row(gamma_f=float(a), duration=220.0, tau_m_s=None if c else float(b),
+                                   tau_m_lower_s=float(b) if c else None)
+                              for a, b, c in zip(g, tau, cens, strict=True)])
+
+
+def test_a_run_aborted_before_its_quench_stays_out_of_the_fit_and_is_named(client):
+    pytest.importorskip("twin.fits")
+    store = client.app.state.store
+    fitted = _fit_rows(store)
+    # as the bench stored a run aborted during its preparation (bound 0), and one stored without a bound
+    early = store.create_runs([_row(kind="bench", role="bench", status="aborted", gamma_f=3.4, prep_s=5.0,
+                                    progress={"t_s": -3.2}, tau_m_lower_s=0.0),
+                               _row(kind="bench", role="bench", status="interrupted", gamma_f=3.5,
+                                    prep_s=5.0, progress={"t_s": -1.0})])
+    reply = client.get("/api/fits/melting-time")
+    assert reply.status_code == 200, reply.text
+    body = reply.json()
+    assert {p["run_id"] for p in body["points"]} == {r.id for r in fitted}
+    assert [x["run_id"] for x in body["left_out"]] == sorted((r.id for r in early), reverse=True)
+    assert all("never got past its quench" in x["why"] for x in body["left_out"])
+    from server.routes.fits import melting_points
+
+    left_out = []  # τ_{N_c}: neither is censored at a time before its quench
+    points = melting_points(store, n_c=1, left_out=left_out)
+    assert {p["run_id"] for p in points} == {r.id for r in fitted}
+    assert {x["run_id"] for x in left_out} == {r.id for r in early}
+
+
+def test_a_fit_of_only_such_runs_says_which_were_left_out(client):
+    store = client.app.state.store
+    (run,) = store.create_runs([_row(kind="bench", role="bench", status="aborted", progress={"t_s": -2.0},
+                                     tau_m_lower_s=0.0)])
+    reply = client.get("/api/fits/melting-time")
+    assert reply.status_code == 422
+    assert f"run {run.id}: it never got past its quench" in reply.json()["detail"]
+    assert reply.json()["errors"] == []
+
+
+def test_a_bench_run_aborted_before_its_quench_gets_no_bound(tmp_path):
+    pytest.importorskip("drivers.quench")
+    settings = Settings(data_dir=tmp_path, token=TOKEN, flush_interval_s=0.05)
+    with TestClient(create_app(settings)) as client:
+        body = {"kind": "bench", "gamma_f": 3.36, "prep_s": 30, "duration": 5}
+        run_id = client.post("/api/runs", json=body, headers=AUTH).json()["id"]
+        reply = client.post(f"/api/runs/{run_id}/abort", headers=AUTH)
+        assert reply.status_code == 200 and reply.json()["status"] == "aborted", reply.text
+        assert reply.json()["tau_m"] == {"value_s": None, "censored": False, "lower_bound_s": None}
+
+
+def _covered_run(store, **over):
+    """A finished bench run whose data covers −2 … 10 s."""
+    (run,) = store.create_runs([_row(kind="bench", role="bench", status="aborted", prep_s=2.0,
+                                     duration=120.0, progress={"t_s": 10.0}, tau_m_lower_s=10.0,
+                                     **over)])
+    store.set_run(run.id, tau_m_censored=True)
+    store.append_samples(run.id, "gamma", [-2.0, 0.0, 10.0], [1.68, 3.4, 3.4])
+    store.flush()
+    return run
+
+
+@pytest.mark.parametrize(("kind", "t_s", "allowed"), [
+    ("melted", -100.0, "0 < t_s ≤ 10 s"),
+    ("melted", 1e308, "0 < t_s ≤ 10 s"),
+    ("melted", -1.0, "0 < t_s ≤ 10 s"),
+    ("melted", 10.5, "0 < t_s ≤ 10 s"),
+    ("cube_escaped", -3.0, "-2 ≤ t_s ≤ 10 s"),
+    ("note", 11.0, "-2 ≤ t_s ≤ 10 s"),
+])
+def test_a_mark_outside_the_time_the_run_covered_is_refused(client, kind, t_s, allowed):
+    store = client.app.state.store
+    run = _covered_run(store)
+    reply = client.post(f"/api/runs/{run.id}/events", json={"kind": kind, "t_s": t_s}, headers=AUTH)
+    assert reply.status_code == 422, reply.text
+    body = reply.json()
+    assert body["detail"].startswith("t_s: ") and allowed in body["detail"], body["detail"]
+    assert body["errors"] == [{"field": "t_s", "message": body["detail"].removeprefix("t_s: ")}]
+    after = client.get(f"/api/runs/{run.id}").json()
+    assert after["tau_m"] == {"value_s": None, "censored": True, "lower_bound_s": 10.0}
+    assert after["n_escaped"] == 0 and client.get(f"/api/runs/{run.id}/events").json()["items"] == []
+
+
+def test_marks_within_the_run_are_taken_and_a_run_with_nothing_recorded_takes_none_with_a_time(client):
+    store = client.app.state.store
+    run = _covered_run(store)
+    for kind, t_s in (("cube_escaped", -2.0), ("note", 10.0), ("melted", 10.0), ("note", None)):
+        reply = client.post(f"/api/runs/{run.id}/events", json={"kind": kind, "t_s": t_s}, headers=AUTH)
+        assert reply.status_code == 201, reply.text
+    assert client.get(f"/api/runs/{run.id}").json()["tau_m"]["value_s"] == 10.0
+    (queued,) = store.create_runs([_row(status="queued")])
+    reply = client.post(f"/api/runs/{queued.id}/events", json={"kind": "melted", "t_s": 1.0}, headers=AUTH)
+    assert reply.status_code == 422 and "recorded nothing yet" in reply.json()["detail"]
+    assert client.post(f"/api/runs/{queued.id}/events", json={"kind": "note", "text": "lid on"},
+                       headers=AUTH).status_code == 201
+
+
+def test_a_mark_is_withdrawn_with_the_token_leaving_a_record(client):
+    store = client.app.state.store
+    run = _covered_run(store)
+    url = f"/api/runs/{run.id}/events"
+    escape = client.post(url, json={"kind": "cube_escaped", "t_s": 3.0}, headers=AUTH).json()
+    first = client.post(url, json={"kind": "melted", "t_s": 6.0}, headers=AUTH).json()
+    second = client.post(url, json={"kind": "melted", "t_s": 8.0, "text": "all liquid"}, headers=AUTH).json()
+    got = client.get(f"/api/runs/{run.id}").json()
+    assert got["tau_m"]["value_s"] == 6.0 and got["n_escaped"] == 1
+
+    withdraw = f"{url}/{first['seq']}/withdraw"
+    assert client.post(withdraw).status_code == 401
+    assert client.post(withdraw, headers={"Authorization": "Bearer wrong"}).status_code == 403
+    reply = client.post(withdraw, json={"reason": "the camera froze"}, headers=AUTH)
+    assert reply.status_code == 201, reply.text
+    record = reply.json()
+    assert record["kind"] == "withdrawn"
+    assert record["detail"] == {"seq": first["seq"], "kind": "melted", "t_s": 6.0, "text": "",
+                                "reason": "the camera froze"}
+    # τ_m goes to the mark still standing, and once that is withdrawn back to the run's bound
+    assert client.get(f"/api/runs/{run.id}").json()["tau_m"]["value_s"] == 8.0
+    assert client.post(f"{url}/{second['seq']}/withdraw", headers=AUTH).status_code == 201
+    assert client.get(f"/api/runs/{run.id}").json()["tau_m"] == {"value_s": None, "censored": True,
+                                                                 "lower_bound_s": 10.0}
+    assert client.post(f"{url}/{escape['seq']}/withdraw", headers=AUTH).status_code == 201
+    assert client.get(f"/api/runs/{run.id}").json()["n_escaped"] == 0
+    # the marks stay in the events, each followed later by its withdrawal
+    kinds = [e["kind"] for e in client.get(url).json()["items"]]
+    assert kinds == ["cube_escaped", "melted", "melted", "withdrawn", "withdrawn", "withdrawn"]
+
+    again = client.post(withdraw, headers=AUTH)
+    assert again.status_code == 409 and "withdrawn already" in again.json()["detail"]
+    assert client.post(f"{url}/{record['seq']}/withdraw", headers=AUTH).status_code == 409
+    assert client.post(f"{url}/999/withdraw", headers=AUTH).status_code == 404
+
+
+def test_a_withdrawn_escape_does_not_count_for_tau_nc(client):
+    store = client.app.state.store
+    run = _covered_run(store)
+    url = f"/api/runs/{run.id}/events"
+    mark = client.post(url, json={"kind": "cube_escaped", "t_s": 3.0}, headers=AUTH).json()
+    from server.routes.fits import melting_points
+
+    assert melting_points(store, kind="bench", n_c=1)[0]["censored"] is False
+    client.post(f"{url}/{mark['seq']}/withdraw", headers=AUTH)
+    assert melting_points(store, kind="bench", n_c=1) == [
+        {"run_id": run.id, "gamma_f": 3.5, "tau_s": 10.0, "censored": True}]
+
+
+def test_a_bench_event_cannot_be_withdrawn(client):
+    store = client.app.state.store
+    run = _covered_run(store)
+    ev = store.add_event_now(run.id, 0.0, "relay_switched", {}, "bench")
+    reply = client.post(f"/api/runs/{run.id}/events/{ev.id}/withdraw", headers=AUTH)
+    assert reply.status_code == 409 and "not an operator's mark" in reply.json()["detail"]

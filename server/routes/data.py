@@ -17,6 +17,7 @@ from server.schemas import (
     FrameOut,
     RdfList,
     SeriesOut,
+    WithdrawRequest,
     event_out,
 )
 from server.store import unpack
@@ -52,10 +53,42 @@ def events(request: Request, run_id: RunId, since: Since = 0):
 @router.post("/events", response_model=EventOut, status_code=201, dependencies=[Depends(control)],
              responses=NOT_FOUND)
 def mark(request: Request, run_id: RunId, body: EventRequest):
-    """An operator's mark: "cube_escaped", "melted" or a note, at ``t_s`` (s from the quench)."""
+    """An operator's mark: "cube_escaped", "melted" or a note, at ``t_s`` (s from the quench), which must
+    lie within the time the run covered (a "melted" mark: after the quench)."""
+    from server.marks import MarkRefused
+    from server.marks import mark as take_mark
+
     store = store_of(request)
-    run_or_404(store, run_id)
-    return event_out(runner_of(request).mark(run_id, body.kind, body.t_s, body.text))
+    run = run_or_404(store, run_id)
+    try:
+        return event_out(take_mark(store, runner_of(request), run, body.kind, body.t_s, body.text))
+    except MarkRefused as exc:
+        raise refused(exc) from None
+
+
+@router.post("/events/{seq}/withdraw", response_model=EventOut, status_code=201,
+             dependencies=[Depends(control)],
+             responses={404: {"description": "unknown run, or no such event of the run"},
+                        409: {"description": "the event is not an operator's mark, or is withdrawn already"}})
+def withdraw(request: Request, run_id: RunId, seq: int = Path(ge=1, le=ID_MAX, description="the mark's seq"),
+             body: WithdrawRequest | None = None):
+    """Withdraw an operator's mark: it stays in the events, a ``withdrawn`` event (the reply) records
+    that it no longer counts, and what it set is undone (an escape counted, τ_m)."""
+    from server.marks import MarkRefused
+    from server.marks import withdraw as take_back
+
+    store = store_of(request)
+    run = run_or_404(store, run_id)
+    try:
+        return event_out(take_back(store, runner_of(request), run, seq, body.reason if body else ""))
+    except MarkRefused as exc:
+        raise refused(exc) from None
+
+
+def refused(exc) -> HTTPException:
+    """The HTTP error of a :class:`server.marks.MarkRefused`: a 422 names its field."""
+    detail = f"{exc.field}: {exc}" if exc.status == 422 and exc.field else str(exc)
+    return HTTPException(status_code=exc.status, detail=detail)
 
 
 @router.get("/rdf", response_model=RdfList, responses=NOT_FOUND)

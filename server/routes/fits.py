@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request
@@ -15,33 +16,68 @@ router = APIRouter(prefix="/api/fits", tags=["fits"])
 FINISHED = ("completed", "aborted", "interrupted")
 
 
-def melting_points(store, *, kind=None, model=None, lattice=None, n_c=None, run_ids=None) -> list[dict]:
+def melting_points(store, *, kind=None, model=None, lattice=None, n_c=None, run_ids=None,
+                   left_out: list | None = None) -> list[dict]:
     """One point per finished run (of ``run_ids``, when given): ``tau_s`` and whether it is a lower bound.
 
     τ_m comes from the run (the twin's detector or the operator's "melted" mark). τ_{N_c=k} is the
-    time of the k-th escape event; a run with fewer escapes is censored at the last time it covered.
+    time of the k-th escape event (withdrawn marks do not count); a run with fewer escapes is censored
+    at the last time it covered. A run with no point — not over, failed, or one that never got past its
+    quench (it says nothing about τ_m) — is added to ``left_out``, when given, as ``{run_id, gamma_f,
+    why}``.
     """
     runs, _ = store.list_runs(kind=kind, model=model, lattice=lattice, limit=None)
     points = []
     for run in runs:
         if run_ids is not None and run.id not in run_ids:
             continue
-        if run.status not in FINISHED and run.tau_m_s is None:
-            continue
-        if n_c is None:
-            if run.tau_m_s is not None:
-                points.append(_point(run, run.tau_m_s, False))
-            elif run.tau_m_lower_s is not None:
-                points.append(_point(run, run.tau_m_lower_s, True))
-            continue
-        escapes = sorted(e.t_s for e in store.read_events(run.id) if e.kind == "cube_escaped"
-                         and e.t_s is not None)
-        if len(escapes) >= n_c:
-            points.append(_point(run, escapes[n_c - 1], False))
-        else:
-            covered = (run.progress or {}).get("t_s") or run.tau_m_lower_s or run.duration
-            points.append(_point(run, float(covered), True))
+        why = _add_point(store, run, n_c, points)
+        if why is not None and left_out is not None:
+            left_out.append({"run_id": run.id, "gamma_f": run.gamma_f, "why": why})
     return points
+
+
+def _add_point(store, run, n_c, points) -> str | None:
+    """Add the point of ``run`` to ``points``; or say why it has none."""
+    if run.status not in FINISHED and run.tau_m_s is None:
+        return f"{run.status}, with no τ_m" + ("" if run.status == "failed" else " yet")
+    if n_c is None:
+        if run.tau_m_s is not None:
+            if not (math.isfinite(run.tau_m_s) and run.tau_m_s > 0):
+                return f"its τ_m ({run.tau_m_s:g} s) is not a time after the quench"
+            points.append(_point(run, run.tau_m_s, False))
+        elif run.tau_m_lower_s is not None and run.tau_m_lower_s > 0:
+            points.append(_point(run, run.tau_m_lower_s, True))
+        else:
+            return NEVER_QUENCHED
+        return None
+    from server.marks import standing_events
+
+    escapes = sorted(e.t_s for e in standing_events(store.read_events(run.id))
+                     if e.kind == "cube_escaped" and e.t_s is not None)
+    if len(escapes) >= n_c:
+        points.append(_point(run, escapes[n_c - 1], False))
+        return None
+    covered = (run.progress or {}).get("t_s")
+    if covered is None:
+        covered = run.tau_m_lower_s if run.tau_m_lower_s is not None else (
+            run.duration if run.status == "completed" else None)
+    if covered is None or not covered > 0:
+        return NEVER_QUENCHED
+    points.append(_point(run, float(covered), True))
+    return None
+
+
+NEVER_QUENCHED = "it never got past its quench: it covered no time after it, so it says nothing about τ_m"
+
+
+def _said(left_out: list[dict], most: int = 5) -> str:
+    """The runs left out, in brief, for a 422 that says why nothing could be fitted."""
+    if not left_out:
+        return ""
+    shown = "; ".join(f"run {x['run_id']}: {x['why']}" for x in left_out[:most])
+    more = f"; and {len(left_out) - most} more" if len(left_out) > most else ""
+    return f" (left out: {shown}{more})"
 
 
 def _point(run, tau_s: float, censored: bool) -> dict:
@@ -68,20 +104,23 @@ def melting_time(request: Request, kind: Literal["bench", "twin", "paired"] | No
         if not run_ids:
             known = ", ".join(sweep_names(store)) or "none"
             raise HTTPException(status_code=422, detail=f"sweep: no sweep named {sweep!r}; known: {known}")
-    points = melting_points(store, kind=kind, model=model, lattice=lattice, n_c=n_c, run_ids=run_ids)
+    left_out: list[dict] = []
+    points = melting_points(store, kind=kind, model=model, lattice=lattice, n_c=n_c, run_ids=run_ids,
+                            left_out=left_out)
     try:
         from twin.fits import FitError, fit_melting_time
     except ImportError as exc:
         raise HTTPException(status_code=503, detail=f"the fit is not available: {exc}") from None
     if not points:
-        raise HTTPException(status_code=422, detail="no finished runs match the selection; "
-                                                    "run quenches at several Γ_f above Γ_c first")
+        raise HTTPException(status_code=422, detail="no finished runs match the selection; run quenches "
+                                                    f"at several Γ_f above Γ_c first{_said(left_out)}")
     try:
         result = fit_melting_time([p["gamma_f"] for p in points], [p["tau_s"] for p in points],
                                   [p["censored"] for p in points]).to_dict()
     except FitError as exc:
-        raise HTTPException(status_code=422, detail=str(exc)) from None
+        raise HTTPException(status_code=422, detail=f"{exc}{_said(left_out)}") from None
     result["points"] = points
+    result["left_out"] = left_out
     selection = {"kind": kind, "model": model, "lattice": lattice, "n_c": n_c, "sweep": sweep}
     store.save_fit(selection, result)
     return result
