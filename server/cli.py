@@ -12,7 +12,7 @@ import sys
 
 from server import __version__
 
-COMMANDS = ["serve", "quench", "sweep", "twin"]
+COMMANDS = ["serve", "quench", "sweep", "twin", "reference", "calibrate"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -251,3 +251,57 @@ def test_the_fits_leave_reference_runs_out_unless_asked(store):
     assert len(melting_points(store)) == 1  # the lab's own only
     assert len(melting_points(store, source="reference")) == n
     assert len(melting_points(store, source="all")) == n + 1
+
+
+# -- shakelab reference
+
+
+def test_cli_lists_the_pools_and_a_pools_runs(capsys):
+    from server.cli import main
+
+    assert main(["reference", "list"]) == 0
+    out = capsys.readouterr().out
+    for name, n in reference.pools().items():
+        assert re.search(rf"^\| {name} \| {n} \|", out, re.M), name
+    assert main(["reference", "list", "--runs", POOL]) == 0
+    rows = [x for x in capsys.readouterr().out.splitlines() if re.match(r"\| \d+ \|", x)]
+    assert len(rows) == reference.pools()[POOL]
+
+
+def test_cli_names_the_pools_for_an_unknown_one(capsys):
+    from server.cli import main
+
+    assert main(["reference", "fit", "no-such-pool"]) == 2
+    assert f"no pool 'no-such-pool'; the pools are {', '.join(reference.pools())}" in capsys.readouterr().err
+    assert main(["reference", "fit", POOL, "--bootstrap", "-1"]) == 2
+    assert "allowed 0 to 10000" in capsys.readouterr().err
+
+
+def test_cli_fit_prints_the_pools_fit_row(capsys):
+    from server.cli import main
+
+    assert main(["reference", "fit", POOL, "--bootstrap", "0"]) == 0
+    out = capsys.readouterr().out
+    assert reference.fit_row(POOL, reference.load(POOL), n_bootstrap=0) in out.splitlines()
+
+
+def test_cli_report_writes_the_pools_report(tmp_path, capsys):
+    from server.cli import main
+
+    out = tmp_path / "reports" / f"{POOL}.md"
+    assert main(["reference", "report", POOL, "--bootstrap", "0", "--out", str(out)]) == 0
+    assert out.read_text(encoding="utf-8") == reference.report(POOL, n_bootstrap=0)
+
+
+def test_cli_import_into_the_configured_store_is_idempotent(tmp_path, monkeypatch, capsys):
+    from server.cli import main
+
+    monkeypatch.setenv("SHAKELAB_DATA_DIR", str(tmp_path))
+    monkeypatch.delenv("SHAKELAB_DATABASE_URL", raising=False)
+    n = reference.pools()[POOL]
+    assert main(["reference", "import", "--pool", POOL]) == 0
+    assert f"{n} runs imported, 0 already in the store" in capsys.readouterr().out
+    assert main(["reference", "import", "--pool", POOL]) == 0
+    assert f"0 runs imported, {n} already in the store" in capsys.readouterr().out
+    with sqlite3.connect(tmp_path / "shakelab.db") as db:
+        assert db.execute("select count(*) from runs").fetchone()[0] == n
