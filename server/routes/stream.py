@@ -4,13 +4,22 @@ stored, resumable from a cursor so that a client that reconnects misses nothing 
 The cursor (the ``id:`` of every message) is ``"<chunk>.<event>.<rdf>.<frame>"``: the last series
 chunk, event, g(r) snapshot and frame reference sent. The stream reads only what the store has
 committed, so what it sends is what ``GET /series`` would return.
+
+All clients of a live run share one reader of it (:class:`RunFeed`): after each commit of the store
+it reads the run's new rows once, encodes them once, and appends them to a log that every client
+follows at its own pace with its own cursor. A client first reads on its own from its cursor (the
+history, or what it missed) and joins the feed once it holds everything the feed has read; a client
+that falls further behind than the log keeps (:data:`LOG_MAX_RECORDS`, :data:`LOG_MAX_BYTES`) leaves
+it, reads on its own again and rejoins. So a slow client never holds the others back, and the log
+holds only what some client has still to send; it is dropped when the run's last client leaves.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field, replace
 
 from fastapi import APIRouter, Header, HTTPException, Query, Request
 from fastapi.encoders import jsonable_encoder
@@ -28,6 +37,11 @@ router = APIRouter(prefix="/api/runs/{run_id}", tags=["stream"])
 KEEPALIVE_S = 15.0
 POLL_S = 0.05
 BATCH_LIMIT = 500
+WAKE_S = 1.0
+"""Longest a waiting client sleeps before it looks whether its connection or the service is closing."""
+LOG_MAX_RECORDS = 5000
+LOG_MAX_BYTES = 16 * 2**20
+"""A feed's log keeps at most this many records and bytes; a client further behind reads on its own."""
 
 
 @dataclass
@@ -51,12 +65,35 @@ class Cursor:
                                                         f"message, four integers 0 … {ID_MAX} joined by '.'")
         return cls(*values)
 
+    def covers(self, other: Cursor) -> bool:
+        """Whether everything up to ``other`` has been sent to whoever holds this cursor."""
+        return (self.chunk >= other.chunk and self.event >= other.event and self.rdf >= other.rdf
+                and self.frame >= other.frame)
+
     def __str__(self) -> str:
         return f"{self.chunk}.{self.event}.{self.rdf}.{self.frame}"
 
 
-def _message(kind: str, cursor: Cursor, data) -> str:
-    return f"id: {cursor}\nevent: {kind}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n"
+def _json(data) -> str:
+    return json.dumps(data, separators=(",", ":"))
+
+
+@dataclass
+class Record:
+    """One message of a run's stream, encoded once: ``kind`` its event type, ``id`` the row id it
+    carries (the last one for ``events``), ``items`` an events message's (id, JSON) per event."""
+
+    kind: str
+    data: str
+    id: int = 0
+    items: list[tuple[int, str]] | None = None
+
+    @property
+    def size(self) -> int:
+        return len(self.data) + 64
+
+
+_KEY = {"samples": "chunk", "events": "event", "rdf": "rdf", "frame": "frame"}
 
 
 def _collect(store: Store, run_id: RunId, cur: Cursor):
@@ -69,49 +106,260 @@ def _collect(store: Store, run_id: RunId, cur: Cursor):
     return run, chunks, events, rdf, frames
 
 
+def read_records(store: Store, run_id: RunId, cur: Cursor) -> tuple[list[Record], Cursor, bool]:
+    """What the store holds of a run after ``cur``, as encoded records: the run's status first, the
+    new rows, and ``end`` when the run is over and nothing is left. Returns (records, the cursor after
+    them, whether a read limit was reached so that more is waiting). Runs in a worker thread."""
+    run, chunks, events, rdf, frames = _collect(store, run_id, cur)
+    after = replace(cur)
+    records = [Record("status", _json(jsonable_encoder(run_out(run))))]
+    for c in chunks:
+        sigma = unpack(c.sigma)
+        records.append(Record("samples", _json(
+            {"series": c.name, "t": finite_list(unpack(c.t)), "v": finite_list(unpack(c.v)),
+             "sigma": None if sigma is None else finite_list(sigma)}), c.id))
+        after.chunk = c.id
+    if events:
+        items = [(e.id, _json(jsonable_encoder(event_out(e)))) for e in events]
+        records.append(Record("events", _events_data(j for _, j in items), events[-1].id, items))
+        after.event = events[-1].id
+    for s in rdf:
+        records.append(Record("rdf", _json({"t_s": s.t_s, "r": finite_list(unpack(s.r)),
+                                            "g": finite_list(unpack(s.g))}), s.id))
+        after.rdf = s.id
+    for f in frames:
+        records.append(Record("frame", _json({"k": f.k, "t_s": f.t_s}), f.id))
+        after.frame = f.id
+    full = max(len(chunks), len(events), len(rdf), len(frames)) >= BATCH_LIMIT
+    if run.status in FINAL_STATUSES and not full:
+        records.append(Record("end", _json({"status": run.status})))
+    return records, after, full
+
+
+def _events_data(items) -> str:
+    return '{"items":[' + ",".join(items) + "]}"
+
+
+@dataclass(eq=False)
+class Client:
+    """One stream's state: what it has sent (its cursor and the last status), and where it is in
+    its run's feed (``feed`` None while it reads on its own)."""
+
+    cursor: Cursor
+    last_status: str | None = None
+    feed: RunFeed | None = None
+    next_seq: int = 0
+
+    def message(self, rec: Record) -> str | None:
+        """The SSE text of ``rec`` for this client, or None when it has nothing new for it; advances
+        the cursor."""
+        cur = self.cursor
+        if rec.kind == "status":
+            if rec.data == self.last_status:
+                return None
+            self.last_status = rec.data
+            return _frame("status", cur, rec.data)
+        if rec.kind == "end":
+            return _frame("end", cur, rec.data)
+        key = _KEY[rec.kind]
+        if rec.id <= getattr(cur, key):
+            return None  # this client read it on its own before it joined the feed
+        data = rec.data
+        if rec.items is not None and rec.items[0][0] <= cur.event:
+            data = _events_data(j for i, j in rec.items if i > cur.event)
+        setattr(cur, key, rec.id)
+        return _frame(rec.kind, cur, data)
+
+
+def _frame(kind: str, cursor: Cursor, data: str) -> str:
+    return f"id: {cursor}\nevent: {kind}\ndata: {data}\n\n"
+
+
+@dataclass(eq=False)
+class RunFeed:
+    """The one reader of a live run: after each commit it reads the run's new rows once and appends
+    them, encoded, to a log its clients follow (records ``base_seq`` … ``head_seq - 1``)."""
+
+    hub: StreamHub
+    store: Store
+    run_id: int
+    cursor: Cursor
+    records: deque = field(default_factory=deque)
+    base_seq: int = 0
+    nbytes: int = 0
+    clients: set = field(default_factory=set)
+    reading: bool = False
+    done: bool = False
+    error: BaseException | None = None
+    reads: int = 0
+    changed: asyncio.Event = field(default_factory=asyncio.Event)
+    task: asyncio.Task | None = None
+
+    @property
+    def head_seq(self) -> int:
+        return self.base_seq + len(self.records)
+
+    def _notify(self) -> None:
+        changed, self.changed = self.changed, asyncio.Event()
+        changed.set()
+
+    def _append(self, records: list[Record]) -> None:
+        self.records.extend(records)
+        self.nbytes += sum(r.size for r in records)
+        # drop what every client has sent, then what exceeds the limits (clients that far behind
+        # leave the feed and read on their own)
+        floor = min((c.next_seq for c in self.clients), default=self.head_seq)
+        while self.records and (self.base_seq < floor or len(self.records) > LOG_MAX_RECORDS
+                                or self.nbytes > LOG_MAX_BYTES):
+            self.nbytes -= self.records.popleft().size
+            self.base_seq += 1
+
+    async def run(self, seen: int, stopping) -> None:
+        store = self.store
+        try:
+            while self.clients and not stopping.is_set():
+                while store.generation == seen and self.clients and not stopping.is_set():
+                    await asyncio.sleep(POLL_S)
+                if not self.clients or stopping.is_set():
+                    break
+                seen = store.generation
+                self.reading = True
+                self.reads += 1
+                try:
+                    records, self.cursor, full = await run_in_threadpool(
+                        read_records, store, self.run_id, self.cursor)
+                finally:
+                    self.reading = False
+                self._append(records)
+                self._notify()
+                if records[-1].kind == "end":
+                    break
+                if full:
+                    seen = -1  # read on at once
+        except Exception as exc:  # noqa: BLE001 - handed to the clients, whose streams end with it
+            self.error = exc
+        finally:
+            self.done = True
+            self.hub.forget(self)
+            self._notify()
+
+    def take(self, client: Client) -> list[Record] | None:
+        """The records ``client`` has not yet sent, or None when the log no longer holds them."""
+        if client.next_seq < self.base_seq:
+            return None
+        out = [self.records[i] for i in range(client.next_seq - self.base_seq, len(self.records))]
+        client.next_seq = self.head_seq
+        return out
+
+
+class StreamHub:
+    """The feeds of the live runs that have clients, one per run (and event loop)."""
+
+    def __init__(self) -> None:
+        self.feeds: dict[tuple[int, int], RunFeed] = {}
+
+    @staticmethod
+    def _key(run_id: int) -> tuple[int, int]:
+        return id(asyncio.get_running_loop()), run_id
+
+    def feed_of(self, run_id: int) -> RunFeed | None:
+        return self.feeds.get(self._key(run_id))
+
+    def join(self, store: Store, run_id: int, client: Client, seen: int, stopping) -> bool:
+        """Put ``client``, which has just read on its own everything up to its cursor (with the store
+        at generation ``seen`` or later), into the run's feed. False when it cannot yet: the feed is
+        reading (wait for it) or has read further than the client (read on its own again)."""
+        key = self._key(run_id)
+        feed = self.feeds.get(key)
+        if feed is None:
+            feed = self.feeds[key] = RunFeed(self, store, run_id, replace(client.cursor))
+            feed.clients.add(client)
+            feed.task = asyncio.get_running_loop().create_task(feed.run(seen, stopping))
+        elif feed.reading or not client.cursor.covers(feed.cursor):
+            return False
+        # records appended from now on come from reads that begin after the client's own read
+        feed.clients.add(client)
+        client.feed, client.next_seq = feed, feed.head_seq
+        return True
+
+    def leave(self, client: Client) -> None:
+        feed, client.feed = client.feed, None
+        if feed is not None:
+            feed.clients.discard(client)
+            if not feed.clients:
+                self.forget(feed)
+
+    def forget(self, feed: RunFeed) -> None:
+        key = next((k for k, f in self.feeds.items() if f is feed), None)
+        if key is not None:
+            del self.feeds[key]
+
+
+def hub_of(app) -> StreamHub:
+    hub = getattr(app.state, "stream_hub", None)
+    if hub is None:
+        hub = app.state.stream_hub = StreamHub()
+    return hub
+
+
 async def follow(request: Request, store: Store, run_id: RunId, cur: Cursor):
-    last_status = None
     # the server is stopping: end here; the client sees a dropped connection and resumes, by its
     # cursor, with the next server
     stopping = request.app.state.stopping
-    while not stopping.is_set():
-        seen = store.generation
-        run, chunks, events, rdf, frames = await run_in_threadpool(_collect, store, run_id, cur)
-        status = jsonable_encoder(run_out(run))
-        if status != last_status:
-            last_status = status
-            yield _message("status", cur, status)
-        for c in chunks:
-            cur.chunk = c.id
-            sigma = unpack(c.sigma)
-            yield _message("samples", cur, {"series": c.name, "t": finite_list(unpack(c.t)),
-                                            "v": finite_list(unpack(c.v)),
-                                            "sigma": None if sigma is None else finite_list(sigma)})
-        if events:
-            cur.event = events[-1].id
-            yield _message("events", cur, {"items": [event_out(e) for e in events]})
-        for s in rdf:
-            cur.rdf = s.id
-            yield _message("rdf", cur, {"t_s": s.t_s, "r": finite_list(unpack(s.r)),
-                                        "g": finite_list(unpack(s.g))})
-        for f in frames:
-            cur.frame = f.id
-            yield _message("frame", cur, {"k": f.k, "t_s": f.t_s})
-        full = max(len(chunks), len(events), len(rdf), len(frames)) >= BATCH_LIMIT
-        if run.status in FINAL_STATUSES and not full:
-            yield _message("end", cur, {"status": run.status})
-            return
-        if full:
-            continue
-        waited = 0.0
-        while store.generation == seen:
-            if await request.is_disconnected() or stopping.is_set():
-                return
-            await asyncio.sleep(POLL_S)
-            waited += POLL_S
-            if waited >= KEEPALIVE_S:
-                waited = 0.0
-                yield ": keep-alive\n\n"
+    hub = hub_of(request.app)
+    client = Client(cur)
+    waited = 0.0
+    try:
+        while not stopping.is_set():
+            feed = client.feed
+            if feed is None:
+                # on its own: the history, or what it missed while it was behind the feed
+                seen = store.generation
+                records, _, full = await run_in_threadpool(read_records, store, run_id, client.cursor)
+                for rec in records:
+                    text = client.message(rec)
+                    if text is not None:
+                        yield text
+                if records[-1].kind == "end":
+                    return
+                if full:
+                    continue
+                while not hub.join(store, run_id, client, seen, stopping):
+                    other = hub.feed_of(run_id)
+                    if other is None or not other.reading:
+                        break  # the feed has read further: read on its own again
+                    await other.changed.wait()
+                continue
+            changed = feed.changed
+            records = feed.take(client)
+            if records is None:
+                hub.leave(client)  # fell behind what the log keeps
+                continue
+            for rec in records:
+                text = client.message(rec)
+                if text is not None:
+                    waited = 0.0
+                    yield text
+                if rec.kind == "end":
+                    return
+            if feed.error is not None:
+                raise feed.error
+            if feed.done:
+                hub.leave(client)  # the service is stopping (or the feed failed); read on its own
+                continue
+            if records:
+                continue
+            try:
+                await asyncio.wait_for(changed.wait(), WAKE_S)
+            except TimeoutError:
+                waited += WAKE_S
+                if await request.is_disconnected():
+                    return
+                if waited >= KEEPALIVE_S:
+                    waited = 0.0
+                    yield ": keep-alive\n\n"
+    finally:
+        hub.leave(client)
 
 
 @router.get("/stream", response_class=StreamingResponse,
