@@ -1,0 +1,517 @@
+"""The bench seen from above: cubes found and tracked in camera frames, handed to twin.observables.
+
+    geo = find_box(first_image, box=(0.1515, 0.1515), side=0.005, camera_height_m=0.5)
+    va = VideoAnalyser(geo)                       # or BoxGeometry.from_corners(corners_px, ...)
+    for frame in camera_frames:                   # drivers.camera.CameraFrame, or (t_s, image)
+        res = va.update(frame.t_s, frame.image)   # res.phi_s, res.n_c, res.layer (LayerResult), ...
+    summary = va.summary(t_end_s)                 # τ_m (MeltingDetector), τ_{N_c}, series
+
+Nothing here runs the twin's engine: the tracked cubes become :class:`twin.frame.Frame` objects and the
+twin's own :class:`LayerObservables` (Φ_s, g(r)), :class:`EscapeTracker` (N_c, same escape definition)
+and :class:`MeltingDetector` (τ_m) read them — one definition for the bench and the twin.
+
+**The box** (:func:`find_box`): the walls' rim must be lighter than the floor and the walls' inner
+faces all round (a light rim on a dark box, as on the simulated bench). The rim's inner edge is the
+hole of the largest light ring in the image; each side is a line fitted to that edge, the four
+intersections are the box's inner corners at the rim's height. Otherwise the operator gives the
+corners (``BoxGeometry.from_corners``, ``--box-corners``), at the rim or at the floor
+(``corner_height_m``). From the corners, the image centre as the principal point, and the camera's
+height above the floor: a homography to box coordinates in the plane of the corners, and the camera's
+position (the homography decomposed), so that a point seen at height z is put where the ray through it
+meets that height — the layer's top faces (z = d) and those of cubes on top (z = 2 d) are corrected for
+parallax separately (at 0.5 m, a top face at the box's edge would otherwise be off by 0.15 d).
+
+**Cubes** (:meth:`VideoAnalyser.detect`): a top face is a region brighter than its surroundings
+(adaptive threshold over ~1.5 d, so uneven light cancels) and within ``peak_fraction`` (0.75) of the
+brightest pixel within d, separated from its neighbours by the face's
+darker rounded edges; pips are holes inside it, ignored by taking the region's outer contour. Centre:
+the contour's centroid (dice pip patterns are point-symmetric); in-plane angle and side lengths: the
+contour's minimum-area rectangle; tilt: arccos(short/long side) relative to an upright face.
+
+**In the layer or on top.** From above, a cube lying on the layer differs from one in it by a few %
+in apparent size and brightness — not enough to decide. What decides is overlap: a cube on top hides
+(part of) the cubes it lies over. Each cube is tracked (nearest match within ``gate`` d of its last
+position); a detected face within ``OVER`` = 0.75 d of a hidden cube's last position, or of a smaller
+face (the visible part of a cube it half hides), lies over it: it is on top, at z = 1.5 d. This is the
+escape definition's "over another cube" seen from above, so the twin's :class:`EscapeTracker` then
+counts the escape (h = 1.5 d > 1.2 d, over a cube d/2 lower) with its own hysteresis.
+
+Faults: a frame of another size or not after the previous one raises :class:`VideoAnalysisError`
+(``update``) — :func:`analyse_frames` flags and skips it; a gap in time (dropped frames, a camera
+that came back) is flagged and the tracks resume from their last positions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from twin.frame import Frame
+from twin.observables import EscapeTracker, LayerObservables, LayerResult, MeltingDetector
+
+OVER = 0.75
+"""A face closer than this (in d, floor plane) to a hidden cube or a smaller face lies over it."""
+GATE = 0.6
+"""Largest distance (in d) a tracked cube moves between frames and is still matched to its own face."""
+PARTIAL = 0.8
+"""A face with less than this fraction of the frame's median face area is a cube partly hidden."""
+FAR_GATE = 1.5
+"""Second pass: a face no track claimed goes to a free track this close (in d): a fast jump."""
+
+
+class VideoAnalysisError(ValueError):
+    """A video, frame or setting the analysis cannot use; the message says what to give instead."""
+
+
+def _to_gray(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 3:
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if image.ndim == 2:
+        return image
+    raise VideoAnalysisError(f"an image of shape {image.shape}: need (H, W) or (H, W, 3)")
+
+
+# ---------------------------------------------------------------- geometry ----------------------------
+
+
+@dataclass
+class BoxGeometry:
+    """Image ↔ box coordinates. corners_px (4, 2): the inner corners (0, 0), (L_x, 0), (L_x, L_y),
+    (0, L_y) in pixels, at height ``corner_height_m`` above the floor; camera_height_m: the camera's
+    optical centre above the floor (the homography's decomposition refines it: ``camera``)."""
+
+    corners_px: np.ndarray
+    box: tuple[float, float]
+    side: float
+    camera_height_m: float
+    corner_height_m: float
+    image_size: tuple[int, int]
+    camera: np.ndarray = field(init=False)  # (3,) optical centre in box coordinates, z from the floor
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.corners_px, float)
+        if c.shape != (4, 2) or not np.all(np.isfinite(c)):
+            raise VideoAnalysisError(f"box corners {self.corners_px!r}: need 4 (x, y) pixel pairs, in the "
+                                     "order (0, 0), (L_x, 0), (L_x, L_y), (0, L_y) of the box")
+        self.corners_px = c
+        lx, ly = self.box = (float(self.box[0]), float(self.box[1]))
+        if not self.camera_height_m > self.corner_height_m + 2 * self.side:
+            raise VideoAnalysisError(f"camera_height_m={self.camera_height_m}: the camera must be above "
+                                     f"the corners ({self.corner_height_m} m) and a stacked cube")
+        plane = np.array([[0, 0], [lx, 0], [lx, ly], [0, ly]], float)
+        area = cv2.contourArea(c.astype(np.float32))
+        if area < 0.01 * self.image_size[0] * self.image_size[1]:
+            raise VideoAnalysisError(f"box corners {c.round(1).tolist()} enclose {area:.0f} px²: not a box "
+                                     "in this image (give the inner corners in pixels)")
+        self.to_plane = cv2.getPerspectiveTransform(c.astype(np.float32), plane.astype(np.float32))
+        self.from_plane = np.linalg.inv(self.to_plane)
+        self.camera = self._camera_centre()
+
+    def _camera_centre(self) -> np.ndarray:
+        """The optical centre from the homography (principal point at the image centre, square pixels;
+        focal length from the box's apparent size at the stated camera height)."""
+        w, h = self.image_size
+        c = self.corners_px
+        side_px = 0.25 * sum(np.linalg.norm(c[(k + 1) % 4] - c[k]) for k in range(4))
+        mean_l = 0.5 * (self.box[0] + self.box[1])
+        f = side_px * (self.camera_height_m - self.corner_height_m) / mean_l
+        k = np.array([[f, 0, 0.5 * w], [0, f, 0.5 * h], [0, 0, 1.0]])
+        m = np.linalg.inv(k) @ self.from_plane
+        lam = 2.0 / (np.linalg.norm(m[:, 0]) + np.linalg.norm(m[:, 1]))
+        r1, r2, t = lam * m[:, 0], lam * m[:, 1], lam * m[:, 2]
+        if t[2] < 0:
+            r1, r2, t = -r1, -r2, -t
+        r = np.column_stack([r1, r2, np.cross(r1, r2)])
+        u, _, vt = np.linalg.svd(r)
+        r = u @ vt
+        centre = -r.T @ t  # in plane coordinates, z towards the camera or away
+        centre[2] = abs(centre[2]) + self.corner_height_m
+        return centre
+
+    @classmethod
+    def from_corners(cls, corners_px, box, side, camera_height_m, image_size, corner_height_m=None):
+        """Corners given by the operator; ``corner_height_m`` None: at the floor (0)."""
+        return cls(np.asarray(corners_px, float), box, side, camera_height_m,
+                   0.0 if corner_height_m is None else corner_height_m, image_size)
+
+    def to_box(self, px: np.ndarray, z: np.ndarray | float) -> np.ndarray:
+        """(M, 2) pixels of points at heights z (m above the floor) → (M, 2) box coordinates, m."""
+        px = np.asarray(px, float).reshape(-1, 1, 2)
+        p = cv2.perspectiveTransform(px, self.to_plane).reshape(-1, 2)
+        cxy, hc = self.camera[:2], self.camera[2]
+        scale = (hc - np.asarray(z, float)) / (hc - self.corner_height_m)
+        return cxy + (p - cxy) * np.reshape(scale, (-1, 1))
+
+    def to_image(self, xy: np.ndarray, z: np.ndarray | float) -> np.ndarray:
+        """Inverse of :meth:`to_box`."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        cxy, hc = self.camera[:2], self.camera[2]
+        scale = (hc - self.corner_height_m) / (hc - np.asarray(z, float))
+        p = cxy + (xy - cxy) * np.reshape(scale, (-1, 1))
+        return cv2.perspectiveTransform(p.reshape(-1, 1, 2), self.from_plane).reshape(-1, 2)
+
+    @property
+    def side_px(self) -> float:
+        """Apparent side of a top face in the layer, px (at the box's centre)."""
+        centre = np.array([[0.5 * self.box[0], 0.5 * self.box[1]]])
+        a = self.to_image(centre, self.side)[0]
+        b = self.to_image(centre + [self.side, 0.0], self.side)[0]
+        return float(np.linalg.norm(b - a))
+
+    def to_dict(self) -> dict:
+        return {"corners_px": self.corners_px.round(3).tolist(), "corner_height_m": self.corner_height_m,
+                "box_m": list(self.box), "side_m": self.side, "camera_height_m": self.camera_height_m,
+                "camera_centre_m": self.camera.round(5).tolist(), "image_size": list(self.image_size)}
+
+
+def _order_corners(pts: np.ndarray) -> np.ndarray:
+    """Four image points → (0, 0), (L_x, 0), (L_x, L_y), (0, L_y): bottom left, bottom right, top right,
+    top left in the image (image y runs against the box's y)."""
+    s, dif = pts.sum(1), pts[:, 0] - pts[:, 1]
+    return np.array([pts[np.argmin(dif)], pts[np.argmax(s)], pts[np.argmax(dif)], pts[np.argmin(s)]])
+
+
+def find_box(image: np.ndarray | Iterable[np.ndarray], box, side, camera_height_m,
+             rim_height_m: float | None = None) -> BoxGeometry:
+    """The box's inner corners at its rim from the first frame(s) (a list: their median); see the module
+    docstring. ``rim_height_m`` default 4 d (the simulated bench's walls). Raises
+    :class:`VideoAnalysisError` saying what to give when the box is not found."""
+    imgs = [image] if isinstance(image, np.ndarray) else list(image)
+    if not imgs:
+        raise VideoAnalysisError("no frame to find the box in")
+    gray = [_to_gray(np.asarray(im)) for im in imgs]
+    g = gray[0] if len(gray) == 1 else np.median(np.stack(gray), axis=0).astype(np.uint8)
+    hint = ("give the box's inner corners in pixels (--box-corners x0,y0,x1,y1,x2,y2,x3,y3 for the box's "
+            "(0,0), (Lx,0), (Lx,Ly), (0,Ly)) and --corner-height")
+    smooth = cv2.GaussianBlur(g, (0, 0), 1.5)
+    _, bw = cv2.threshold(smooth, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    contours, hier = cv2.findContours(bw, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    if hier is None:
+        raise VideoAnalysisError(f"the box was not found: the image has no light region; {hint}")
+    hier = hier[0]
+    best, best_area = None, 0.0
+    for hc in hier:
+        if hc[3] != -1:
+            continue  # an outer contour has no parent in RETR_CCOMP
+        child = hc[2]
+        while child != -1:
+            a = cv2.contourArea(contours[child])
+            if a > best_area:
+                best, best_area = child, a
+            child = hier[child][0]
+    h, w = g.shape
+    if best is None or best_area < 0.05 * w * h:
+        raise VideoAnalysisError("the box was not found: no light rim encloses a dark floor in the first "
+                                 f"frames (largest enclosed region {best_area:.0f} px² of {w * h}); {hint}")
+    ring = contours[best].reshape(-1, 2).astype(float)
+    edge = contours[best]
+    approx = cv2.approxPolyDP(edge, 0.02 * cv2.arcLength(edge, True), True).reshape(-1, 2)
+    if approx.shape[0] != 4:
+        raise VideoAnalysisError(f"the box was not found: the rim's inner edge has {approx.shape[0]} "
+                                 f"corners, not 4 (something lies on the rim?); {hint}")
+    rough = _order_corners(approx.astype(float))
+    lines = []
+    for k in range(4):
+        a, b = rough[k], rough[(k + 1) % 4]
+        ab = b - a
+        length = np.linalg.norm(ab)
+        t = (ring - a) @ ab / length**2
+        rel = ring - a
+        dist = np.abs(ab[0] * rel[:, 1] - ab[1] * rel[:, 0]) / length
+        sel = (t > 0.1) & (t < 0.9) & (dist < 0.02 * length)
+        if sel.sum() < 10:
+            raise VideoAnalysisError(f"the box was not found: side {k} of the rim's inner edge is not "
+                                     f"straight; {hint}")
+        vx, vy, x0, y0 = cv2.fitLine(ring[sel].astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+        lines.append((np.array([x0, y0], float), np.array([vx, vy], float)))
+    corners = []
+    for k in range(4):
+        (p1, d1), (p2, d2) = lines[k - 1], lines[k]
+        s = np.linalg.solve(np.column_stack([d1, -d2]), p2 - p1)
+        corners.append(p1 + s[0] * d1)
+    # the contour runs along the rim's inner pixels: half a pixel inside the edge
+    corners = np.array(corners)
+    centre = corners.mean(0)
+    corners = corners + 0.5 * (corners - centre) / np.linalg.norm(corners - centre, axis=1, keepdims=True)
+    rim = 4 * side if rim_height_m is None else rim_height_m
+    return BoxGeometry(corners, box, side, camera_height_m, rim, (w, h))
+
+
+# ---------------------------------------------------------------- detection and tracking --------------
+
+
+@dataclass
+class Detections:
+    """Top faces found in one image: xy (M, 2) box coordinates at z = d, m; px (M, 2) pixels;
+    angle (M,) in-plane angle in box coordinates, rad in (−π/4, π/4]; area (M,) px²;
+    aspect (M,) short/long side."""
+
+    xy: np.ndarray
+    px: np.ndarray
+    angle: np.ndarray
+    area: np.ndarray
+    aspect: np.ndarray
+
+
+@dataclass
+class VideoFrameResult:
+    """One analysed frame. positions (N, 3) and on_top (N,) of the tracked cubes, hidden (N,) not seen
+    in this frame; layer: the twin's LayerResult; n_c: distinct escapes so far; flags: "gap"."""
+
+    t_s: float
+    phi_s: float
+    n_c: int
+    n_detected: int
+    n_on_top: int
+    n_hidden: int
+    positions: np.ndarray
+    theta: np.ndarray
+    on_top: np.ndarray
+    hidden: np.ndarray
+    layer: LayerResult
+    tau_m_s: float | None
+    flags: tuple[str, ...] = ()
+
+
+def _quats(theta: np.ndarray, tilt: np.ndarray) -> np.ndarray:
+    """Rotation about z by θ, then a tilt about the cube's own x axis."""
+    cz, sz = np.cos(theta / 2), np.sin(theta / 2)
+    cx, sx = np.cos(tilt / 2), np.sin(tilt / 2)
+    # q = qz ⊗ qx
+    return np.column_stack([cz * cx, cz * sx, sz * sx, sz * cx])
+
+
+class VideoAnalyser:
+    """Frame-by-frame analysis (see the module docstring). ``n_cubes``: how many cubes the box holds
+    (default: the faces found in the first frame). Thresholds of the observables are the twin's
+    defaults (``observables`` overrides them, keyword arguments of LayerObservables)."""
+
+    def __init__(self, geometry: BoxGeometry, n_cubes: int | None = None, *, block_d: float = 1.5,
+                 contrast: float = 6.0, peak_fraction: float = 0.75, gate: float = GATE,
+                 fps: float | None = None, melting: MeltingDetector | None = None,
+                 observables: dict | None = None):
+        self.geo = geometry
+        d = geometry.side
+        self.side = d
+        self.side_px = geometry.side_px
+        self.block = max(3, int(round(block_d * self.side_px)) | 1)
+        self.contrast = float(contrast)
+        self.peak_fraction = float(peak_fraction)
+        k = max(3, int(round(self.side_px)) | 1)
+        self._kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+        self.gate = gate * d
+        self.fps = fps
+        self.n_cubes = n_cubes
+        r_max = min(10.0 * d, 0.999 * (min(geometry.box) - d))  # the twin worker's g(r) range
+        self.obs = LayerObservables(side=d, box=geometry.box, r_max=r_max,
+                                    **(observables or {}))
+        self.escapes = EscapeTracker(side=d)
+        self.melting = melting or MeltingDetector()
+        self.tau_m: float | None = None
+        self.size = None
+        self.t_last = -math.inf
+        self._roi = None
+        self.tracks: np.ndarray | None = None
+        self.theta = None
+        self.seen_at = None
+        self.tilt = None
+        self.upright_aspect = 1.0
+        self.flags: list[tuple[float, str]] = []
+
+    # -- detection ----------------------------------------------------------------------------------
+
+    def _mask_roi(self, shape) -> np.ndarray:
+        if self._roi is None:
+            inner = self.geo.to_image(np.array([[0, 0], [self.geo.box[0], 0], self.geo.box,
+                                                [0, self.geo.box[1]]], float), self.geo.corner_height_m)
+            centre = inner.mean(0)
+            reach = np.linalg.norm(inner - centre, axis=1, keepdims=True)
+            inner = centre + (inner - centre) * (1 - 0.1 * self.side_px / reach)
+            roi = np.zeros(shape, np.uint8)
+            cv2.fillConvexPoly(roi, np.round(inner).astype(np.int32), 255)
+            self._roi = roi
+        return self._roi
+
+    def detect(self, image: np.ndarray) -> Detections:
+        g = _to_gray(image)
+        bw = cv2.adaptiveThreshold(g, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, self.block,
+                                   -self.contrast)
+        # and near the brightest face around: a face's rounded edges stay out even beside a dark wall
+        peak = cv2.dilate(g, self._kernel)
+        near_peak = cv2.compare(g, cv2.multiply(peak, self.peak_fraction, dtype=cv2.CV_8U), cv2.CMP_GT)
+        cv2.bitwise_and(bw, near_peak, dst=bw)
+        cv2.bitwise_and(bw, self._mask_roi(g.shape), dst=bw)
+        contours, _ = cv2.findContours(bw, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        expect = (0.8 * self.side_px) ** 2
+        lo, hi = 0.3 * expect, 2.0 * expect
+        px, area, ang, asp = [], [], [], []
+        for c in contours:
+            m = cv2.moments(c)
+            a = m["m00"]
+            if a < lo or a > hi:
+                continue
+            (_, _), (rw, rh), deg = cv2.minAreaRect(c)
+            px.append((m["m10"] / a, m["m01"] / a))
+            area.append(a)
+            ang.append(deg)
+            asp.append(min(rw, rh) / max(rw, rh, 1e-9))
+        if not px:
+            e = np.empty((0, 2))
+            return Detections(e, e, np.empty(0), np.empty(0), np.empty(0))
+        px = np.array(px)
+        rad = np.radians(np.array(ang))
+        xy = self.geo.to_box(px, self.side)
+        step = 0.25 * self.side_px
+        tip = self.geo.to_box(px + step * np.column_stack([np.cos(rad), np.sin(rad)]), self.side)
+        theta = np.arctan2(tip[:, 1] - xy[:, 1], tip[:, 0] - xy[:, 0])
+        theta = (theta + math.pi / 4) % (math.pi / 2) - math.pi / 4
+        return Detections(xy, px, theta, np.array(area), np.array(asp))
+
+    # -- tracking -----------------------------------------------------------------------------------
+
+    def _match(self, det: Detections) -> np.ndarray:
+        """(M,) track index of each detection, −1 for none."""
+        n, m = self.tracks.shape[0], det.xy.shape[0]
+        owner = np.full(m, -1)
+        if m == 0:
+            return owner
+        taken = np.zeros(n, bool)
+        tree = cKDTree(self.tracks)
+        for gate in (self.gate, FAR_GATE * self.side):
+            free = np.flatnonzero(owner < 0)
+            if free.size == 0:
+                break
+            dist, idx = tree.query(det.xy[free], k=min(4, n), distance_upper_bound=gate)
+            dist, idx = np.atleast_2d(dist), np.atleast_2d(idx)
+            pairs = [(dist[a, b], free[a], idx[a, b]) for a in range(free.size) for b in range(dist.shape[1])
+                     if np.isfinite(dist[a, b])]
+            pairs.sort()
+            for _, j, i in pairs:
+                if owner[j] < 0 and not taken[i]:
+                    owner[j], taken[i] = i, True
+        return owner
+
+    def update(self, t_s: float, image: np.ndarray) -> VideoFrameResult:
+        """Analyse one frame at ``t_s`` (s from the quench; strictly after the previous frame)."""
+        t_s = float(t_s)
+        if not math.isfinite(t_s):
+            raise VideoAnalysisError(f"frame time {t_s!r}: must be a finite number of seconds")
+        size = image.shape[:2]
+        if self.size is None:
+            self.size = size
+            if (size[1], size[0]) != tuple(self.geo.image_size):
+                raise VideoAnalysisError(f"frames are {size[1]}×{size[0]} px, the box was found in "
+                                         f"{self.geo.image_size[0]}×{self.geo.image_size[1]} px frames")
+        elif size != self.size:
+            raise VideoAnalysisError(f"frame at t={t_s:.4f} s is {size[1]}×{size[0]} px, the video's frames "
+                                     f"{self.size[1]}×{self.size[0]} px")
+        if t_s <= self.t_last:
+            raise VideoAnalysisError(f"frame at t={t_s:.4f} s is not after the previous one at "
+                                     f"t={self.t_last:.4f} s (frames out of order)")
+        flags = []
+        if self.fps and self.t_last > -math.inf and t_s - self.t_last > 1.5 / self.fps:
+            flags.append("gap")
+            self.flags.append((t_s, "gap"))
+        self.t_last = t_s
+        det = self.detect(image)
+        d = self.side
+        if self.tracks is None:
+            if det.xy.shape[0] == 0:
+                raise VideoAnalysisError(f"no cube found in the first frame (t={t_s:.3f} s): check the box "
+                                         "corners, the camera height and the light")
+            n = self.n_cubes or det.xy.shape[0]
+            if det.xy.shape[0] < n:
+                raise VideoAnalysisError(f"the first frame shows {det.xy.shape[0]} cubes, the box holds {n}: "
+                                         "start the analysis on a frame of the whole crystal")
+            keep = np.argsort(-det.area)[:n]
+            keep = keep[np.lexsort((det.xy[keep, 0], det.xy[keep, 1]))]  # row by row from (0, 0)
+            self.tracks = det.xy[keep].copy()
+            self.theta = det.angle[keep].copy()
+            self.seen_at = np.full(n, t_s)
+            self.tilt = np.zeros(n)
+            self.upright_aspect = float(np.median(det.aspect))
+            self.n_cubes = n
+        n = self.tracks.shape[0]
+        owner = self._match(det)
+        hit = owner >= 0
+        visible = np.zeros(n, bool)
+        visible[owner[hit]] = True
+        hidden = ~visible
+        # a face much smaller than the typical one is a cube partly hidden: its centroid is not its
+        # centre, so its track keeps the last full view's position
+        partial = det.area < PARTIAL * float(np.median(det.area)) if det.xy.shape[0] else np.zeros(0, bool)
+        covered = hidden.copy()
+        covered[owner[hit & partial]] = True
+        # on top: a full face over a hidden or partly hidden cube's position
+        on_top_det = np.zeros(det.xy.shape[0], bool)
+        if covered.any() and det.xy.shape[0]:
+            cov = np.flatnonzero(covered)
+            dist, idx = cKDTree(self.tracks[cov]).query(det.xy, k=min(2, cov.size))
+            dist, idx = dist.reshape(det.xy.shape[0], -1), idx.reshape(det.xy.shape[0], -1)
+            own = owner[:, None] == cov[np.minimum(idx, cov.size - 1)]
+            on_top_det = np.any((dist < OVER * d) & ~own, axis=1) & ~partial
+        # the top faces of cubes on top are at 2 d: put them where their ray meets that height
+        if on_top_det.any():
+            det.xy[on_top_det] = self.geo.to_box(det.px[on_top_det], 2 * d)
+        full = hit & ~partial
+        ti = owner[full]
+        self.tracks[ti] = det.xy[full]
+        self.theta[ti] = det.angle[full]
+        self.seen_at[ti] = t_s
+        on_top = np.zeros(n, bool)
+        on_top[ti] = on_top_det[full]
+        ratio = np.clip(det.aspect[full] / self.upright_aspect, 0.0, 1.0)
+        self.tilt[ti] = np.arccos(ratio)
+        tilt = self.tilt
+        z = np.where(on_top, 1.5 * d, 0.5 * d)
+        pos = np.column_stack([self.tracks, z])
+        frame = Frame(t=t_s, positions=pos, orientations=_quats(self.theta, tilt), floor_z=0.0, side=d,
+                      box=self.geo.box)
+        layer = self.obs.compute(frame)
+        self.escapes.update(frame, layer)
+        tau = self.melting.update(t_s, layer.phi_s)
+        if tau is not None:
+            self.tau_m = tau
+        return VideoFrameResult(t_s, layer.phi_s, self.escapes.n_c, int(hit.sum()), int(on_top.sum()),
+                                int(hidden.sum()), pos, self.theta.copy(), on_top, hidden, layer,
+                                self.tau_m, tuple(flags))
+
+    def summary(self, t_end_s: float | None = None) -> dict:
+        """τ_m (MeltingDetector: value or censored lower bound), N_c and τ_{N_c} for every N_c reached."""
+        t_end = self.t_last if t_end_s is None else t_end_s
+        tau = self.melting.result(t_end)
+        return {"tau_m": tau.to_dict(), "n_c": self.escapes.n_c,
+                "escape_times_s": self.escapes.escape_times.tolist(), "n_cubes": self.n_cubes,
+                "gaps": [t for t, f in self.flags if f == "gap"], "box": self.geo.to_dict()}
+
+
+def draw_detections(image: np.ndarray, res: VideoFrameResult, geo: BoxGeometry) -> np.ndarray:
+    """A copy of the frame (BGR) with each tracked cube marked: green solid, orange liquid, red on top,
+    grey hidden; the box's corners in blue."""
+    out = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    d = geo.side
+    z = np.where(res.on_top, 2 * d, d)
+    px = geo.to_image(res.positions[:, :2], z)
+    r = max(2, int(0.25 * geo.side_px))
+    for k, (x, y) in enumerate(px):
+        if res.hidden[k]:
+            col = (128, 128, 128)
+        elif res.on_top[k]:
+            col = (0, 0, 255)
+        elif res.layer.solid_mask[k]:
+            col = (0, 200, 0)
+        else:
+            col = (0, 140, 255)
+        cv2.circle(out, (int(round(x)), int(round(y))), r, col, 2)
+    for x, y in geo.corners_px:
+        cv2.drawMarker(out, (int(round(x)), int(round(y))), (255, 0, 0), cv2.MARKER_CROSS, 20, 2)
+    return out
+
+
+__all__ = ["BoxGeometry", "Detections", "VideoAnalyser", "VideoAnalysisError", "VideoFrameResult",
+           "draw_detections", "find_box"]

@@ -1,0 +1,148 @@
+"""The video analysis on frames of the simulated camera, whose truth is known; the simulated camera
+through the camera driver."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drivers.camera import Camera
+from drivers.sim_camera import CameraView, SimCapture, StaticPoses, lattice_poses, render
+from drivers.video_analysis import BoxGeometry, VideoAnalyser, VideoAnalysisError, find_box
+from twin.frame import Frame
+from twin.observables import LayerObservables
+
+BOX, D = (0.1515, 0.1515), 0.005
+HARD = dict(noise=3.0, blur_px=1.0, uneven=0.3, tilt_deg=(1.0, -0.5))
+
+
+def _scene(seed=1):
+    """A 30 × 30 crystal with 60 cubes turned, 3 of them lying on top of the layer, 5 tilted."""
+    pos, q = lattice_poses(BOX, D, 30)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(900, 60, replace=False)
+    th = rng.uniform(-0.6, 0.6, 60)
+    q[idx] = np.c_[np.cos(th / 2), np.zeros(60), np.zeros(60), np.sin(th / 2)]
+    top = idx[:3]
+    pos[top, 2] = 1.5 * D
+    pos[top, :2] += 0.5 * D
+    tilted = idx[3:8]
+    q[tilted] = [math.cos(0.15), math.sin(0.15), 0, 0]
+    pos[tilted, 2] = 0.6 * D
+    return pos, q, top
+
+
+def _truth(pos, q):
+    obs = LayerObservables(side=D, box=BOX, r_max=10 * D)
+    return obs.compute(Frame(t=0.0, positions=pos, orientations=q, floor_z=0.0, side=D, box=BOX))
+
+
+@pytest.fixture(scope="module", params=["clean", "noise, blur, uneven light, tilted camera"])
+def analysed(request):
+    opts = {} if request.param == "clean" else HARD
+    view = CameraView(box=BOX, side=D, **opts)
+    p0, q0 = lattice_poses(BOX, D, 30)
+    first = render(view, positions=p0, orientations=q0)
+    geo = find_box(first, BOX, D, camera_height_m=view.height_m)
+    va = VideoAnalyser(geo, fps=30)
+    r0 = va.update(0.0, first)
+    pos, q, top = _scene()
+    r1 = va.update(1 / 30, render(view, positions=pos, orientations=q))
+    return request.param, view, geo, p0, r0, pos, q, top, r1
+
+
+def test_the_box_corners_are_found_to_a_pixel(analysed):
+    name, view, geo, *_ = analysed
+    err = np.abs(geo.corners_px - view.box_corners_px()).max()
+    assert err < (0.5 if name == "clean" else 1.5), err
+    assert abs(geo.camera[2] - view.height_m) < 0.01
+    assert np.linalg.norm(geo.camera[:2] - view.centre[:2]) < 0.01
+
+
+def test_the_crystal_is_found_cube_by_cube(analysed):
+    name, view, geo, p0, r0, *_ = analysed
+    assert r0.n_detected == 900
+    err = np.linalg.norm(r0.positions[:, None, :2] - p0[None, :, :2], axis=2).min(axis=1) / D
+    assert err.max() < (0.05 if name == "clean" else 0.15), err.max()
+    assert np.median(err) < 0.05
+    assert np.abs(np.degrees(r0.theta)).max() < 4.0
+    assert r0.phi_s >= 0.99 and r0.n_c == 0
+
+
+def test_cubes_on_top_are_told_from_the_layer(analysed):
+    name, view, geo, p0, r0, pos, q, top, r1 = analysed
+    found = r1.positions[r1.on_top, :2]
+    assert found.shape[0] == 3
+    for i in top:
+        assert np.linalg.norm(found - pos[i, :2], axis=1).min() < 0.15 * D
+    truth = _truth(pos, q)
+    assert truth.n_above == 3 and r1.n_c == 3
+    assert abs(r1.phi_s - truth.phi_s) <= 0.02, (r1.phi_s, truth.phi_s)
+    # the turned cubes' angles: each visible turned cube is matched by a track with its angle
+    turned = np.flatnonzero(np.abs(truth.theta) > math.radians(5))
+    seen = ~r1.hidden & ~r1.on_top
+    near = np.linalg.norm(r1.positions[None, seen, :2] - pos[turned, None, :2], axis=2)
+    j = near.argmin(axis=1)
+    ok = near[np.arange(turned.size), j] < 0.15 * D
+    dth = (r1.theta[seen][j[ok]] - truth.theta[turned[ok]] + math.pi / 4) % (math.pi / 2) - math.pi / 4
+    err = np.degrees(np.abs(dth))
+    assert ok.mean() > 0.9 and np.percentile(err, 90) < 6.0 and np.median(err) < 2.0, err
+
+
+def test_frames_of_another_size_or_out_of_order_are_refused(analysed):
+    _, view, geo, *_ = analysed
+    va = VideoAnalyser(geo)
+    img = render(view, positions=lattice_poses(BOX, D, 30)[0], orientations=lattice_poses(BOX, D, 30)[1])
+    va.update(0.0, img)
+    with pytest.raises(VideoAnalysisError, match="out of order"):
+        va.update(0.0, img)
+    with pytest.raises(VideoAnalysisError, match="px"):
+        va.update(0.1, img[:500])
+
+
+def test_a_box_that_cannot_be_found_says_what_to_give():
+    with pytest.raises(VideoAnalysisError, match="--box-corners"):
+        find_box(np.full((1024, 1280), 40, np.uint8), BOX, D, camera_height_m=0.5)
+    with pytest.raises(VideoAnalysisError, match="not a box"):
+        BoxGeometry.from_corners([[0, 0], [3, 0], [3, 3], [0, 3]], BOX, D, 0.5, (1280, 1024))
+
+
+def test_corners_given_at_the_floor_place_the_cubes_as_well():
+    view = CameraView(box=BOX, side=D)
+    p0, q0 = lattice_poses(BOX, D, 30)
+    img = render(view, positions=p0, orientations=q0)
+    geo = BoxGeometry.from_corners(view.box_corners_px(0.0), BOX, D, view.height_m, (view.width, view.height))
+    r = VideoAnalyser(geo).update(0.0, img)
+    err = np.linalg.norm(r.positions[:, None, :2] - p0[None, :, :2], axis=2).min(axis=1) / D
+    assert err.max() < 0.05
+
+
+class StepClock:
+    speed = 1.0
+
+    def __init__(self):
+        self.t = 0.0
+
+    def now(self):
+        return self.t
+
+    def sleep(self, s):
+        self.t += s
+
+
+def test_the_simulated_camera_through_the_driver_gives_frames_on_the_bench_clock():
+    clock = StepClock()
+    view = CameraView(box=BOX, side=D, width=320, height=256)
+    cap = SimCapture(view, StaticPoses(box=BOX, side=D, n=30), clock, fps=30.0, drop_after=0.1,
+                     back_after=0.2)
+    cam = Camera("sim", clock, capture=cap)
+    got = [cam.read() for _ in range(3)]
+    assert np.allclose([f.t_s for f in got], [0.0, 1 / 30, 2 / 30])
+    assert got[0].image.shape == (256, 320, 3)
+    assert cam.read() is None and cam.error  # unplugged at 0.1 s
+    clock.t = 0.25
+    assert cam.reconnect()
+    back = cam.read()
+    assert back.t_s >= 0.25 and "after_gap" in back.flags and "dropped" in back.flags
