@@ -18,6 +18,13 @@ With ``open_bench("sim")`` every port is a simulated one on a fresh :class:`SimB
 :class:`SimClock` of ``config.speed``; ``config.faults`` adds URL query options per instrument
 ("relay", "accelerometer", "generator 1", "generator 2"), e.g. ``{"accelerometer": "drop_after=3"}``.
 Manual generators on the simulated bench are turned by a simulated operator.
+
+The camera above the box (``BenchConfig.camera``: an index, a device path, a stream URL, or "none";
+None means the simulated camera on the simulated bench and no camera on the real one) is
+``bench.camera`` (a :class:`drivers.camera.Camera`, or None), read by whoever records and analyses the
+run; it is never needed for the quench, and a camera that fails mid-run leaves the bench running.
+On the simulated bench it renders the 30 × 30 crystal at rest, or replays a twin run's frame file
+(``camera_replay``); ``faults["camera"]`` = "drop_after=S&back_after=S" unplugs it for a while.
 """
 
 from __future__ import annotations
@@ -55,7 +62,15 @@ class BenchConfig:
     limits: GeneratorLimits = field(default_factory=GeneratorLimits)
     gamma_max: float = 6.0
     timeout_s: float = 0.5
+    camera: str | int | None = None
+    camera_width: int | None = None
+    camera_height: int | None = None
+    camera_fps: float = 30.0
+    camera_exposure: float | None = None
+    camera_height_m: float = 0.5
+    """The camera's optical centre above the box's floor, m (for the video analysis's parallax)."""
     # simulated bench only
+    camera_replay: str | None = None
     speed: float = 1.0
     faults: dict[str, str] = field(default_factory=dict)
     shaker: ShakerParams | None = None
@@ -68,13 +83,21 @@ class BenchConfig:
             raise SetpointError("bench", f"scpi_dialect={self.scpi_dialect!r}: allowed keysight, rigol")
         if not 0 < self.gamma_max <= 10:
             raise SetpointError("bench", f"gamma_max={self.gamma_max}: allowed 0 < Γ_max <= 10")
-        unknown = set(self.faults) - {"relay", "accelerometer", "generator 1", "generator 2"}
+        unknown = set(self.faults) - {"relay", "accelerometer", "generator 1", "generator 2", "camera"}
         if unknown:
             raise SetpointError(
                 "bench",
                 f"faults for unknown instruments {sorted(unknown)}: allowed relay, "
-                "accelerometer, generator 1, generator 2",
+                "accelerometer, generator 1, generator 2, camera",
             )
+        if self.camera is not None and self.camera != "none":
+            from drivers.camera import parse_source
+
+            parse_source(self.camera)
+        if not 0 < self.camera_fps <= 1000:
+            raise SetpointError("bench", f"camera_fps={self.camera_fps}: allowed 0 < fps <= 1000")
+        if not 0.05 <= self.camera_height_m <= 10:
+            raise SetpointError("bench", f"camera_height_m={self.camera_height_m}: allowed 0.05..10 m")
 
 
 class _SetpointSelector:
@@ -144,10 +167,12 @@ class Bench:
         sim: simbench.SimBench | None = None,
         selector: _SetpointSelector | None = None,
         closers=(),
+        camera=None,
     ):
         self.config, self.clock = config, clock
         self.generators = {1: generators[0], 2: generators[1]}
         self.relay, self.accelerometer, self.sim = relay, accelerometer, sim
+        self.camera = camera
         self._selector = selector
         self._closers = list(closers)
         self._lock = threading.RLock()
@@ -190,6 +215,7 @@ class Bench:
             ("generator 2", self.generators[2]),
             ("relay", self.relay),
             ("accelerometer", self.accelerometer),
+            ("camera", self.camera),
         ):
             if inst is None:
                 out[key] = None
@@ -225,7 +251,7 @@ class Bench:
         if self.closed:
             return
         self.safe()
-        for c in [self.accelerometer, self.relay, *self._closers]:
+        for c in [self.accelerometer, self.relay, self.camera, *self._closers]:
             if c is not None:
                 try:
                     c.close()
@@ -340,15 +366,51 @@ def open_bench(kind: str = "sim", config: BenchConfig | None = None) -> Bench:
         accel = Adxl345(accel_url, clock=clock, timeout_s=cfg.timeout_s)
         opened.append(accel)
         accel.bring_up(cfg.odr_hz, cfg.range_g)
-        bench = Bench(cfg, clock, gens, relay, accel, sim=sim, selector=selector, closers=closers)
+        camera = _open_camera(cfg, clock, sim is not None)
+        opened.append(camera)
+        bench = Bench(cfg, clock, gens, relay, accel, sim=sim, selector=selector, closers=closers,
+                      camera=camera)
         bench.safe()
         return bench
     except InstrumentError:
         for o in opened:
             try:
-                o.close()
+                if o is not None:
+                    o.close()
             except Exception:
                 pass
         if sim is not None:
             simbench.unregister(sim.name)
         raise
+
+
+def _open_camera(cfg: BenchConfig, clock, simulated: bool):
+    """The bench's camera (see the module docstring), or None."""
+    source = cfg.camera
+    if source == "none" or (source is None and not simulated):
+        return None
+    from drivers.camera import Camera
+
+    if source is None or source == "sim":
+        if not simulated:
+            raise SetpointError("bench", "camera='sim' needs the simulated bench")
+        from drivers import sim_camera
+
+        fault = dict(kv.split("=", 1) for kv in cfg.faults.get("camera", "").split("&") if "=" in kv)
+        bad = set(fault) - {"drop_after", "back_after"}
+        if bad:
+            raise SetpointError("bench", f"camera faults {sorted(bad)}: allowed drop_after, back_after")
+        if cfg.camera_replay:
+            from twin.frames import read_frames
+
+            poses = sim_camera.FramePoses(read_frames(cfg.camera_replay))
+        else:
+            poses = sim_camera.StaticPoses()
+        view = sim_camera.CameraView(box=poses.box, side=poses.side, width=cfg.camera_width or 1280,
+                                     height=cfg.camera_height or 1024, height_m=cfg.camera_height_m)
+        cap = sim_camera.SimCapture(view, poses, clock, fps=cfg.camera_fps,
+                                    drop_after=float(fault["drop_after"]) if "drop_after" in fault else None,
+                                    back_after=float(fault["back_after"]) if "back_after" in fault else None)
+        return Camera("sim", clock, fps=cfg.camera_fps, capture=cap)
+    return Camera(source, clock, width=cfg.camera_width, height=cfg.camera_height, fps=cfg.camera_fps,
+                  exposure=cfg.camera_exposure)

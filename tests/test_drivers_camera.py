@@ -155,3 +155,28 @@ def test_a_camera_that_stops_leaves_a_flagged_gap_and_the_stream_resumes(tmp_pat
 def test_recorder_refuses_an_unknown_container(tmp_path):
     with pytest.raises(SetpointError, match="allowed video suffixes"):
         VideoRecorder(tmp_path / "x.gif", fps=30, size=(64, 48))
+
+
+def test_the_simulated_bench_has_a_camera_among_its_identities():
+    from drivers.bench import BenchConfig, open_bench
+
+    with open_bench("sim", BenchConfig(speed=5.0, camera_width=320, camera_height=256)) as bench:
+        ids = bench.identities()
+        assert ids["camera"]["connected"] and ids["camera"]["kind"] == "sim"
+        assert ids["camera"]["settings"]["width"] == 320
+        frame = bench.camera.read()
+        assert frame.image.shape == (256, 320, 3)
+        assert 0 <= frame.t_s <= bench.clock.now()  # stamped on the bench's clock
+    with open_bench("sim", BenchConfig(speed=5.0, camera="none")) as bench:
+        assert bench.camera is None and bench.identities()["camera"] is None
+
+
+def test_camera_settings_and_faults_are_checked_in_the_bench_config():
+    from drivers.bench import BenchConfig, open_bench
+
+    with pytest.raises(SetpointError, match="camera_fps"):
+        BenchConfig(camera_fps=0)
+    with pytest.raises(SetpointError, match="source"):
+        BenchConfig(camera="")
+    with pytest.raises(SetpointError, match="allowed drop_after, back_after"):
+        open_bench("sim", BenchConfig(faults={"camera": "explode=1"}))
