@@ -5,7 +5,7 @@ towards melting.
         0.6:0.235 0.9:0.235 --seeds 0 --duration 10
     .venv/bin/python benchmarks/calibration_probe.py --lattice 30 --duration 6   # the study's 30 × 30
     .venv/bin/python benchmarks/calibration_probe.py --table     # the table of the results so far
-    .venv/bin/python benchmarks/calibration_probe.py --markdown  # the same for docs/calibration.md
+    .venv/bin/python benchmarks/calibration_probe.py --markdown  # the same as a Markdown table
     .venv/bin/python benchmarks/calibration_probe.py --lattice 16 --duration 8 --prep-s 5   # Γ₀ first
     .venv/bin/python benchmarks/calibration_probe.py --lattice 16 --duration 8 --margin 0.16  # 98 % full
 
@@ -30,13 +30,11 @@ censored lower bound, τ_{N_c} for N_c = 1 … 6, wall time and the settings. Th
 mean Φ_s over the last 2 s of the run, a number that still moves when τ_m is censored.
 
 Results: benchmarks/results/calibration_probe.jsonl (one line per run, appended; a rerun skips the
-points already there, keyed by every setting). calibration_probe_s6.jsonl, _s7.jsonl and _s8.jsonl hold
-sessions 6, 7 and 8's runs (``--runs``; docs/calibration.md has their commands). calibration_probe_v2.jsonl
-holds session 3's runs, on the engine before the spring's onset was averaged over the step
-(twin.kernels.contacts.onset_spring). calibration_probe_v1.jsonl
-holds the first runs, read with the observables before the local layer base and the "over another
-cube" escape test (twin/observables.py): their N_c counts cubes that jumped in place and regions of
-the layer in flight; ``--runs benchmarks/results/calibration_probe_v1.jsonl --markdown`` shows them.
+points already there, keyed by every setting); ``--runs FILE`` reads another results file of the same
+form. The files calibration_probe_v1.jsonl and _v2.jsonl beside it come from older versions of the
+observables and of the engine (an N_c that counted cubes jumping in place and layer regions in flight;
+a tangential spring without its averaged onset, twin.kernels.contacts.onset_spring) and are not
+comparable with current runs.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ created before keeps its revision there; :func:`migrate` moves it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Collection
 from datetime import UTC, datetime
 from pathlib import Path
@@ -16,9 +17,9 @@ from pathlib import Path
 from alembic import command
 from alembic.config import Config
 from alembic.script import ScriptDirectory
-from sqlalchemy import Engine, create_engine, event, inspect, text, update
+from sqlalchemy import Engine, create_engine, event, func, inspect, select, text, update
 
-from server.tables import ACTIVE_STATUSES, Run
+from server.tables import ACTIVE_STATUSES, Event, Run, SeriesChunk
 
 MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
 
@@ -114,16 +115,30 @@ def mark_interrupted(engine: Engine, running_elsewhere: Callable[[list[int]], Co
                      ) -> list[int]:
     """Runs left queued or running by a previous process become ``interrupted``; returns their ids.
 
+    Each ends when its data last reached the store (``ended_at``: the run's ``last_data_at``, else its
+    newest event's time, else now), and one not melted is censored at the time it covered after its
+    quench (its progress or newest sample; none if it never got past the quench).
+
     ``running_elsewhere(active ids)`` names the active runs another live process is running now (a sweep
     started from the command line); those are left as they are."""
     now = utcnow()
     with engine.begin() as conn:
-        ids = [row[0] for row in conn.execute(
-            Run.__table__.select().with_only_columns(Run.id).where(Run.status.in_(ACTIVE_STATUSES)))]
-        if ids and running_elsewhere is not None:
-            alive = set(running_elsewhere(ids))
-            ids = [i for i in ids if i not in alive]
-        if ids:
-            conn.execute(update(Run).where(Run.id.in_(ids)).values(
-                status="interrupted", ended_at=now, error=INTERRUPTED_ERROR))
-    return ids
+        rows = conn.execute(select(Run.id, Run.progress, Run.tau_m_s, Run.last_data_at)
+                            .where(Run.status.in_(ACTIVE_STATUSES))).all()
+        if rows and running_elsewhere is not None:
+            alive = set(running_elsewhere([r.id for r in rows]))
+            rows = [r for r in rows if r.id not in alive]
+        for row in rows:
+            last_event = conn.scalar(select(func.max(Event.created_at)).where(Event.run_id == row.id))
+            last_sample = conn.scalar(select(func.max(SeriesChunk.t_last))
+                                      .where(SeriesChunk.run_id == row.id))
+            ended = row.last_data_at or last_event or now
+            values = {"status": "interrupted", "ended_at": ended, "error": INTERRUPTED_ERROR}
+            if row.tau_m_s is None:
+                reached = [x for x in ((row.progress or {}).get("t_s"), last_sample)
+                           if x is not None and math.isfinite(x)]
+                covered = max(reached) if reached else None
+                bounded = covered is not None and covered > 0
+                values.update(tau_m_censored=bounded, tau_m_lower_s=float(covered) if bounded else None)
+            conn.execute(update(Run).where(Run.id == row.id).values(**values))
+    return [r.id for r in rows]

@@ -174,6 +174,37 @@ class RunManager:
                              "drivers.bench.BenchConfig") from None
         return open_bench(self.settings.bench, config)
 
+    def safe_after_restart(self, run_ids) -> list[int]:
+        """Runs a previous process left active (``run_ids``, marked interrupted at start-up): when any of
+        them drove the bench, open the bench, call its safe path (outputs off, relay released) and close
+        it, and record a ``safe`` event on each such run (``detail: {problems, status, when}``; problems
+        empty: safe). Returns the ids of those runs."""
+        runs = [r for r in (self.store.get_run(i) for i in run_ids) if r is not None and r.role == "bench"]
+        if not runs:
+            return []
+        try:
+            bench = self._open_bench()
+        except Exception as exc:  # noqa: BLE001 - recorded on the runs, and logged
+            problems = [f"the bench could not be opened to make it safe: {type(exc).__name__}: {exc}"]
+        else:
+            try:
+                problems = list(bench.safe() or [])
+            finally:
+                try:
+                    bench.close()
+                except Exception as exc:  # noqa: BLE001 - recorded with the rest
+                    problems.append(f"bench close: {type(exc).__name__}: {exc}")
+        for run in runs:
+            self.store.add_event_now(run.id, None, "safe", {"problems": problems, "status": "interrupted",
+                                                            "when": "start-up"}, "service")
+        if problems:
+            log.error("runs %s drove the bench when the service stopped; it may not be safe: %s",
+                      [r.id for r in runs], "; ".join(problems))
+        else:
+            log.warning("runs %s drove the bench when the service stopped: the bench was made safe",
+                        [r.id for r in runs])
+        return [r.id for r in runs]
+
     def _run_bench(self, act: _Active, protocol: QuenchProtocol) -> None:
         run_id = act.run_id
         bench = None

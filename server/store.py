@@ -154,6 +154,10 @@ class Store:
                 s.add(FrameRef(run_id=run_id, k=k, t_s=t_s, path=path))
             for run_id, values in batch.run_updates.items():
                 s.execute(update(Run).where(Run.id == run_id).values(**values))
+            with_data = ({run_id for run_id, _ in batch.samples} | {e[0] for e in batch.events}
+                         | {r[0] for r in batch.rdf} | {f[0] for f in batch.frames})
+            if with_data:
+                s.execute(update(Run).where(Run.id.in_(with_data)).values(last_data_at=utcnow()))
 
     def _submit(self, fill) -> None:
         with self._lock:

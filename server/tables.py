@@ -72,6 +72,9 @@ class Run(Base):
     tau_m_lower_s: Mapped[float | None] = mapped_column(Float, nullable=True)
     n_escaped: Mapped[int] = mapped_column(Integer, default=0)
     frames_path: Mapped[str | None] = mapped_column(Text, nullable=True)
+    # when the store last committed data of the run (samples, events, g(r), frames): where a run a crash
+    # left active ended
+    last_data_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
 
 
 class SeriesChunk(Base):

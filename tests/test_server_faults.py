@@ -149,7 +149,8 @@ def test_refused_input_is_not_echoed_at_length(client, path, body, field):
 
 
 def test_malformed_json_says_what_and_where(client):
-    reply = client.post("/api/runs", content=b'{"kind": "twin", ', headers={**AUTH, "Content-Type": "application/json"})
+    reply = client.post("/api/runs", content=b'{"kind": "twin", ',
+                        headers={**AUTH, "Content-Type": "application/json"})
     assert reply.status_code == 422
     detail = reply.json()["detail"]
     assert detail.startswith("body: is not valid JSON: "), detail
@@ -308,8 +309,8 @@ def test_a_withdrawn_escape_does_not_count_for_tau_nc(client):
 
     assert melting_points(store, kind="bench", n_c=1)[0]["censored"] is False
     client.post(f"{url}/{mark['seq']}/withdraw", headers=AUTH)
-    assert melting_points(store, kind="bench", n_c=1) == [
-        {"run_id": run.id, "gamma_f": 3.5, "tau_s": 10.0, "censored": True}]
+    (point,) = melting_points(store, kind="bench", n_c=1)
+    assert (point["run_id"], point["tau_s"], point["censored"]) == (run.id, 10.0, True)
 
 
 def test_a_bench_event_cannot_be_withdrawn(client):
@@ -318,3 +319,89 @@ def test_a_bench_event_cannot_be_withdrawn(client):
     ev = store.add_event_now(run.id, 0.0, "relay_switched", {}, "bench")
     reply = client.post(f"/api/runs/{run.id}/events/{ev.id}/withdraw", headers=AUTH)
     assert reply.status_code == 409 and "not an operator's mark" in reply.json()["detail"]
+
+
+# -- the bench after a crash ---------------------------------------------------------------------------
+
+def _left_active(tmp_path):
+    """A store as a kill -9 leaves it: a bench run and a twin run 'running', their last data committed."""
+    import time
+
+    from server.database import make_engine, migrate
+    from server.store import Store
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'shakelab.db'}")
+    migrate(engine)
+    store = Store(engine)
+    bench, twin, early = store.create_runs([
+        _row(kind="bench", role="bench", status="running", prep_s=5.0, duration=120.0),
+        _row(status="running", duration=20.0), _row(kind="bench", role="bench", status="queued")])
+    store.update_run_batched(bench.id, progress={"t_s": 12.0})
+    store.append_samples(bench.id, "gamma", [-5.0, 0.0, 12.5], [1.68, 3.4, 3.4])
+    store.append_samples(twin.id, "phi_s", [0.0, 3.0], [1.0, 0.9])
+    store.flush()
+    last = {r.id: store.get_run(r.id).last_data_at for r in (bench, twin)}
+    engine.dispose()
+    time.sleep(0.05)  # the restart comes later than the last data
+    return bench.id, twin.id, early.id, last
+
+
+def test_runs_left_active_are_made_safe_bounded_and_end_at_their_last_data(tmp_path, monkeypatch):
+    pytest.importorskip("drivers.bench")
+    import drivers.bench
+
+    bench_id, twin_id, early_id, last = _left_active(tmp_path)
+    opened = []
+    real_open = drivers.bench.open_bench
+
+    def watched_open(kind, config=None):
+        bench = real_open(kind, config)
+        real_safe = bench.safe
+        bench.safe = lambda: opened.append(kind) or real_safe()
+        return bench
+
+    monkeypatch.setattr(drivers.bench, "open_bench", watched_open)
+    with TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN))) as client:
+        assert opened and opened[0] == "sim"  # the bench was opened and its safe path called
+        runs = {i: client.get(f"/api/runs/{i}").json() for i in (bench_id, twin_id, early_id)}
+        events = {i: client.get(f"/api/runs/{i}/events").json()["items"] for i in runs}
+    assert all(r["status"] == "interrupted" for r in runs.values())
+    assert runs[bench_id]["tau_m"] == {"value_s": None, "censored": True, "lower_bound_s": 12.5}
+    assert runs[twin_id]["tau_m"] == {"value_s": None, "censored": True, "lower_bound_s": 3.0}
+    assert runs[early_id]["tau_m"] == {"value_s": None, "censored": False, "lower_bound_s": None}
+    from datetime import UTC, datetime
+
+    for i in (bench_id, twin_id):
+        ended = datetime.fromisoformat(runs[i]["ended_at"])
+        assert ended == last[i].replace(tzinfo=UTC), (ended, last[i])
+    safe = [e for e in events[bench_id] if e["kind"] == "safe"]
+    assert safe == [{"seq": safe[0]["seq"], "t_s": None, "kind": "safe",
+                     "detail": {"problems": [], "status": "interrupted", "when": "start-up"}}]
+    assert [e for e in events[early_id] if e["kind"] == "safe"]  # it held the bench too (queued)
+    assert not [e for e in events[twin_id] if e["kind"] == "safe"]  # a twin run drives no bench
+
+
+def test_a_bench_that_cannot_be_opened_after_a_crash_is_recorded_so(tmp_path, monkeypatch):
+    pytest.importorskip("drivers.bench")
+    import drivers.bench
+
+    bench_id, *_ = _left_active(tmp_path)
+
+    def broken(kind, config=None):
+        raise OSError("no such port /dev/ttyUSB0")
+
+    monkeypatch.setattr(drivers.bench, "open_bench", broken)
+    with TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN))) as client:
+        events = client.get(f"/api/runs/{bench_id}/events").json()["items"]
+    (safe,) = [e for e in events if e["kind"] == "safe"]
+    assert "could not be opened" in safe["detail"]["problems"][0]
+    assert "/dev/ttyUSB0" in safe["detail"]["problems"][0]
+
+
+def test_a_clean_start_opens_no_bench(tmp_path, monkeypatch):
+    pytest.importorskip("drivers.bench")
+    import drivers.bench
+
+    monkeypatch.setattr(drivers.bench, "open_bench", lambda *a, **k: pytest.fail("the bench was opened"))
+    with TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN))) as client:
+        assert client.get("/api/health").status_code == 200

@@ -37,7 +37,7 @@ def store(tmp_path):
 def test_schema_is_migrated_with_wal_and_foreign_keys(tmp_path, store):
     db = sqlite3.connect(tmp_path / "runs.db")
     assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchone()[0] == "0002"
+    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchone()[0] == "0003"
     tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {"runs", "series_chunks", "events", "rdf_snapshots", "frames", "fits"} <= tables
     with store.engine.begin() as conn:
@@ -58,13 +58,14 @@ def test_a_store_with_its_revision_in_alembic_version_gets_it_moved(tmp_path):
     with engine.begin() as conn:  # the layout of a store of revision 0001 before the move
         conn.execute(text("DROP TABLE shakelab_schema_version"))
         conn.execute(text("DROP TABLE material_sets"))
+        conn.execute(text("ALTER TABLE runs DROP COLUMN last_data_at"))
         conn.execute(text("CREATE TABLE alembic_version (version_num VARCHAR(32) NOT NULL PRIMARY KEY)"))
         conn.execute(text("INSERT INTO alembic_version VALUES ('0001')"))
     migrate(engine)
     db = sqlite3.connect(tmp_path / "old.db")
     tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert "alembic_version" not in tables and "material_sets" in tables
-    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchall() == [("0002",)]
+    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchall() == [("0003",)]
 
 
 def test_writer_batches_samples_into_few_commits(tmp_path, store):

@@ -18,13 +18,11 @@ Each preset carries the errors measured for it on the single-cube reference scen
 (``REFERENCE``), and its cost; ``stated_errors`` are those measurements × 1.25 rounded up to
 1, 1.5, 2, 3 or 5 × 10ⁿ (floors: 10⁻³ for the dimensionless ones, 10⁻⁶ m/s for the creep, 10⁻⁴ for
 the sliding acceleration, which all presets get exactly), which tests/test_presets_errors.py
-re-measures. The hop-height errors (``hop_mean``, ``hop_ks``) take the largest of the measurements on
-four engine versions (before and after commit c433060, which changed the half kicks, after the
-spring's onset was averaged over the kick's window, and after its closing rate took all of a pair's
-forces, a4da9fd) and are sampling-limited: the cube's hopping at
-Γ = 3.5 is chaotic, every change of dt or of the integrator gives another orbit, and ~60 hops from
-two starts do not resolve the presets (the reference preset's hop error went from 0.57 to 0.05 with
-that commit, and back to 0.46 with the onset); they bound the scatter, not a bias. The figures
+re-measures. The hop-height errors (``hop_mean``, ``hop_ks``) are sampling-limited: the cube's
+hopping at Γ = 3.5 is chaotic, every change of dt or of the integrator gives another orbit, and ~60
+hops from two starts do not resolve the presets (a change of the integrator's details alone moves the
+reference preset's hop error between 0.05 and 0.57), so their stated errors bound the scatter, not a
+bias, and take the largest measured on several versions of the integrator. The figures
 come from ``.venv/bin/python benchmarks/speed_accuracy.py presets`` (benchmarks/results/presets.json).
 """
 

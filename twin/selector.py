@@ -40,12 +40,11 @@ FINITE_SIZE: dict[int, dict[str, float]] = {
 """Lattice side N → relative difference of an observable from the 30 × 30 lattice (the bench's).
 Measured by benchmarks/finite_size.py, standard preset:
 
-- Φ_s (0.2 s running mean) 1 s after a quench to Γ = 4.25, 2 seeds per lattice (session 4): 0.9915,
-  0.9938, 0.9925, 0.9964 for N = 10, 16, 20, 30; the seeds of one lattice differ by up to 0.003, so
-  these differences are at the seed scatter. (The first table, 0.77–0.94, was read with the
-  observables before session 2's fixes, which counted crystal regions in flight as out of the layer.)
+- Φ_s (0.2 s running mean) 1 s after a quench to Γ = 4.25, 2 seeds per lattice: 0.9915, 0.9938,
+  0.9925, 0.9964 for N = 10, 16, 20, 30; the seeds of one lattice differ by up to 0.003, so these
+  differences are at the seed scatter.
 - τ_m (MeltingDetector, hold 0.5 s) after a quench to Γ_f = 8, where the default materials melt
-  (they do not at 4.25), 3 seeds per lattice (session 5): 2.10 ± 0.12, 2.93 ± 0.38, 2.87 ± 0.47,
+  (they do not at 4.25), 3 seeds per lattice: 2.10 ± 0.12, 2.93 ± 0.38, 2.87 ± 0.47,
   3.69 ± 0.02 s for N = 10, 16, 20, 30 (mean ± standard error). Smaller layers melt sooner; the 16
   and 20 entries carry a sampling error of about ±0.12 of their own."""
 
