@@ -48,6 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="base seed of the realizations (default 0)")
     p.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a twin.scene.Materials field, e.g. friction_cube=0.235 (repeatable)")
+    p.add_argument("--material-set", metavar="NAME",
+                   help="start from the named material set NAME (shakelab calibrate --save-as); --material "
+                        "items override its fields")
     p.add_argument("--stop-when-melted", action="store_true",
                    help="end each run once its τ_m is confirmed (Φ_s ≤ 0.2 held 2 s) instead of running the "
                         "whole --duration (default: the whole duration, as the study)")
@@ -108,6 +111,19 @@ def parse_materials(items: list[str], exclude: tuple[str, ...] = ()) -> dict:
         except ValueError:
             raise ValueError(f"--material {item!r}: VALUE must be a number") from None
     return out
+
+
+def _materials(engine, set_name: str | None, items: list[str]) -> dict:
+    """The named material set (if any) with the ``--material`` overrides on top."""
+    base = {}
+    if set_name:
+        from server.calibrate import CalibrationError, material_set
+
+        try:
+            base = material_set(engine, set_name)
+        except CalibrationError as exc:
+            raise ValueError(f"--material-set: {exc}") from None
+    return {**base, **parse_materials(items)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -178,7 +194,8 @@ def run(args: argparse.Namespace) -> int:
                 spec = SweepSpec(gamma_f=parse_gamma_f(args.gamma_f), realizations=args.realizations,
                                  lattice=args.lattice, model=args.model, preset=args.preset,
                                  duration_s=args.duration, f_hz=args.f, gamma0=args.gamma0, f0_hz=args.f0,
-                                 prep_s=args.prep, seed=args.seed, materials=parse_materials(args.material),
+                                 prep_s=args.prep, seed=args.seed,
+                                 materials=_materials(engine, args.material_set, args.material),
                                  stop_when_melted=args.stop_when_melted,
                                  after_melted_s=args.after_melted, margin=args.margin,
                                  name=args.name)

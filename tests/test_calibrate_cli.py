@@ -1,0 +1,100 @@
+"""``shakelab calibrate`` for real, CI-sized: a 6 × 6 lattice, one stage, one realization, runs of a
+fraction of a second on one LocalCluster worker. Its trials land in Optuna's tables of the store's
+SQLite file, its runs are the store's runs tagged with study and trial, a resume adds the trials the
+budget asks for, and the best trial becomes a named material set that a sweep runs by name. Bad input is
+one line naming what to change."""
+
+import sqlite3
+
+import pytest
+
+from server.cli import main
+
+SPACE = """
+[parameters.k_n]
+low = 1.2e4
+high = 9.6e4
+scale = "log"
+
+[parameters.restitution_cube]
+low = 0.5
+high = 0.99
+
+[fixed]
+kt_over_kn = 0.004
+"""
+CI = ["--lattice", "6", "--stages", "1", "--workers", "1", "--realizations", "1", "--duration-scale", "0.1",
+      "--no-progress"]
+
+
+@pytest.fixture
+def data(tmp_path, monkeypatch):
+    monkeypatch.setenv("SHAKELAB_DATA_DIR", str(tmp_path / "data"))
+    monkeypatch.delenv("SHAKELAB_DATABASE_URL", raising=False)
+    (tmp_path / "space.toml").write_text(SPACE)
+    return tmp_path
+
+
+@pytest.mark.slow
+def test_ci_study_stores_trials_resumes_and_saves_the_best(data, capsys):
+    space = str(data / "space.toml")
+    assert main(["calibrate", "--name", "ci", "--space", space, "--budget", "1", *CI]) == 0
+    assert main(["calibrate", "--name", "ci", "--resume", "--budget", "2", "--workers", "1", "--no-progress",
+                 "--save-as", "ci-best"]) == 0
+    out = capsys.readouterr().out
+    assert "ci: 2/2 trials, best loss" in out and "as material set 'ci-best'" in out
+    db = sqlite3.connect(data / "data" / "shakelab.db")
+    assert db.execute("SELECT study_name FROM studies").fetchall() == [("ci",)]
+    assert db.execute("SELECT number, state FROM trials ORDER BY number").fetchall() == [(0, "COMPLETE"),
+                                                                                         (1, "COMPLETE")]
+    # every trial's stage 1 is a sweep at Γ_f 3.9 and 4.2, its runs tagged with the study and the trial
+    runs = db.execute("SELECT r.gamma_f, r.status, e.detail FROM runs r JOIN events e ON e.run_id = r.id "
+                      "WHERE e.kind = 'calibration' ORDER BY r.id").fetchall()
+    assert [(g, s) for g, s, _ in runs] == [(3.9, "completed"), (4.2, "completed")] * 2
+    assert [d for _, _, d in runs] == ['{"study": "ci", "trial": 0, "stage": 1}'] * 2 + \
+        ['{"study": "ci", "trial": 1, "stage": 1}'] * 2
+    assert db.execute("SELECT name FROM material_sets").fetchall() == [("ci-best",)]
+    # --list names the study; a sweep runs the saved set by name
+    assert main(["calibrate", "--list"]) == 0
+    assert capsys.readouterr().out.startswith("ci: complete 2; best ")
+    assert main(["sweep", "--gamma-f", "4.0", "--realizations", "1", "--lattice", "6", "--duration", "0.1",
+                 "--material-set", "ci-best", "--plan-only"]) == 0
+    assert '"run_ids"' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--name", "x", "--resume", "--budget", "2"], "--resume x: no calibration study named 'x'; known: none"),
+    (["--name", "x", "--budget", "2"], "--space FILE: a new study needs its search space"),
+    (["--name", "x", "--space", "{space}", "--budget", "2", "--stages", "5"], "--stages 5: allowed 1 … 3"),
+    (["--name", "x", "--space", "{bad}", "--budget", "2"],
+     "'k_x' is not a twin.scene.Materials field; known:"),
+    (["--name", "x", "--space", "{space}", "--budget", "2", "--target", "store:none"],
+     "--target store:none: no sweep named 'none' in the store; known: none"),
+    (["--name", "x", "--space", "{space}", "--budget", "2", "--target", "lab"],
+     "--target 'lab': allowed bench"),
+    (["--name", "x", "--space", "{space}", "--budget", "2", "--workers", "1", "--scheduler", "tcp://h:1"],
+     "not both"),
+    (["--name", "x", "--space", "{space}"], "give --budget N"),
+    (["--budget", "2"], "give --name NAME"),
+])
+def test_bad_input_is_one_line(data, capsys, argv, message):
+    (data / "bad.toml").write_text("[parameters.k_x]\nlow = 1\nhigh = 2\n")
+    argv = [a.format(space=data / "space.toml", bad=data / "bad.toml") for a in argv]
+    assert main(["calibrate", *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+
+
+def test_resume_refuses_new_settings(data, capsys):
+    from server.calibrate import CalibrationConfig, bench_target, load_space, open_study
+    from server.database import make_engine, migrate
+
+    url = f"sqlite:///{data / 'data' / 'shakelab.db'}"
+    (data / "data").mkdir()
+    migrate(make_engine(url))
+    config = CalibrationConfig(space=load_space(data / "space.toml").to_dict())
+    open_study(url, "kept", config, bench_target())
+    assert main(["calibrate", "--name", "kept", "--resume", "--budget", "3", "--lattice", "8"]) == 2
+    assert "keeps the settings it was created with; drop --lattice" in capsys.readouterr().err
+    assert main(["calibrate", "--name", "kept", "--space", str(data / "space.toml"), "--budget", "3"]) == 2
+    assert "a study of that name exists; resume it with --resume kept" in capsys.readouterr().err
