@@ -26,6 +26,7 @@ import multiprocessing as mp
 import os
 import queue
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,6 +83,7 @@ class _Active:
     n_escaped: int = 0
     partner: _Active | None = None
     twin_started: bool = False
+    clock: tuple[float, float] | None = None  # (t_s, wall s) of a twin's first progress report
     pending: dict | None = None  # the operator's confirmation the procedure waits for
 
     def signal_stop(self) -> None:
@@ -106,7 +108,8 @@ class RunManager:
         self._lock = threading.Lock()
         self._active: dict[int, _Active] = {}
         self._bench_run: int | None = None
-        self._bench_ids: dict | None = None
+        # the bench as last seen (a run or the start-up opened it): what GET /api/bench reports
+        self._bench_seen: dict = {"connected": None, "identities": None, "error": None, "checked_at": None}
         self._twin_slots = threading.Semaphore(settings.max_twin_workers)
         self._shutting_down = False
         self._mp = mp.get_context("spawn")
@@ -185,8 +188,10 @@ class RunManager:
         try:
             bench = self._open_bench()
         except Exception as exc:  # noqa: BLE001 - recorded on the runs, and logged
+            self._saw_bench(None, f"{type(exc).__name__}: {exc}")
             problems = [f"the bench could not be opened to make it safe: {type(exc).__name__}: {exc}"]
         else:
+            self._saw_bench(bench.identities(), None)
             try:
                 problems = list(bench.safe() or [])
             finally:
@@ -213,9 +218,13 @@ class RunManager:
         try:
             from drivers.quench import QuenchProcedure
 
-            bench = self._open_bench()
+            try:
+                bench = self._open_bench()
+            except Exception as exc:
+                self._saw_bench(None, f"{type(exc).__name__}: {exc}")
+                raise
             ids = bench.identities()
-            self._bench_ids = ids
+            self._saw_bench(ids, None)
             self.store.set_run(run_id, flush_first=False, status="running", started_at=utcnow(),
                                instruments=ids)
 
@@ -404,9 +413,20 @@ class RunManager:
         elif kind == "frame":
             _, k, t_s = msg
             self.store.add_frame(run_id, k, t_s, spec["frames_path"])
+        elif kind == "compiling":
+            self.store.update_run_batched(run_id, progress={"t_s": None, "t_end_s": None, "rtf": None,
+                                                            "eta_s": None, "message": msg[1],
+                                                            "compiling": True})
         elif kind == "progress":
             _, t_s, t_end_s, rtf = msg
-            eta = max(0.0, (t_end_s - t_s) / rtf) if rtf and rtf > 0 else None
+            now = time.monotonic()
+            if act.clock is None:
+                act.clock = (t_s, now)
+            # the rate since the first report: the kernels' compilation, before it, does not count
+            t_a, wall_a = act.clock
+            if now - wall_a > 0.5 and t_s > t_a:
+                rtf = (t_s - t_a) / (now - wall_a)
+            eta = max(0.0, (t_end_s - t_s) / rtf) if rtf and rtf > 0 and t_s > t_a else None
             self.store.update_run_batched(run_id, progress={"t_s": t_s, "t_end_s": t_end_s, "rtf": rtf,
                                                             "eta_s": eta})
 
@@ -496,24 +516,21 @@ class RunManager:
         pending["answer"].set()
         return ev
 
+    def _saw_bench(self, identities: dict | None, error: str | None) -> None:
+        self._bench_seen = {"connected": error is None, "identities": identities, "error": error,
+                            "checked_at": utcnow()}
+
     def bench_status(self) -> dict:
-        """Instrument identities and connection state (the bench in use, or opened briefly)."""
+        """The bench as last seen, without opening it: opening the bench here (and closing it, which
+        makes it safe) could switch off the outputs of a run starting at that moment. ``connected`` is
+        True while a run holds it or when it last opened, False when it last failed to open (``error``
+        says why), None when it was not opened since the service started; ``checked_at`` says when."""
         with self._lock:
             busy = self._bench_run
-        status = {"kind": self.settings.bench, "connected": False, "busy_run_id": busy,
-                  "identities": None, "error": None}
-        if busy is not None:
-            status.update(connected=True, identities=self._bench_ids)
-            return status
-        try:
-            bench = self._open_bench()
-            try:
-                status.update(connected=True, identities=bench.identities())
-            finally:
-                bench.close()
-        except Exception as exc:  # noqa: BLE001 - reported as the connection state
-            status["error"] = f"{type(exc).__name__}: {exc}"
-        return status
+            seen = dict(self._bench_seen)
+        if busy is not None and seen["connected"] is None:
+            seen["connected"] = True  # the run holding it is opening it now
+        return {"kind": self.settings.bench, "busy_run_id": busy, **seen}
 
     def shutdown(self, wait_s: float = 10.0) -> None:
         """Stop every active run (they end ``interrupted``, bench left safe)."""
@@ -535,8 +552,6 @@ def warm_twin_kernels() -> float:
     """Compile (or load) the twin's numba kernels and the observables' for a small one-thread scene in
     this process, so that worker processes started later find them in numba's on-disk cache.
     Returns the seconds it took (long only on a cold cache)."""
-    import time
-
     from server.twin_worker import rdf_range
     from twin.engine import Simulation
     from twin.observables import EscapeTracker, LayerObservables
@@ -545,8 +560,10 @@ def warm_twin_kernels() -> float:
     t0 = time.perf_counter()
     protocol = QuenchProtocol.quench(1.68, 3.5, prep_s=0.0, f_hz=60.0, duration_s=0.002)
     frames = []
-    Simulation(Scene(lattice=(3, 3)), protocol, seed=0, frame_interval_s=0.001, on_frame=frames.append,
-               threads=1).run()
+    sim = Simulation(Scene(lattice=(3, 3)), protocol, seed=0, frame_interval_s=0.001, on_frame=frames.append,
+                     threads=1)
+    sim.run()
+    sim._new_pairs()  # the neighbour list's rebuild (carry_history), which a run this short never reaches
     first = frames[0]
     obs = LayerObservables(side=first.side, box=first.box, r_max=rdf_range(first.side, first.box))
     tracker = EscapeTracker(side=first.side)

@@ -150,6 +150,8 @@ class Progress(BaseModel):
     rtf: float | None = None
     eta_s: float | None = None
     message: str | None = None
+    compiling: bool | None = None
+    """True while a twin's worker compiles the kernels (``message`` says so); no simulated time yet."""
     awaiting_operator: str | None = None
 
 
@@ -261,7 +263,7 @@ def run_out(run) -> dict:
         "ended_at": _utc(run.ended_at),
         "error": run.error, "linked_run_id": run.linked_run_id,
         "progress": {k: progress.get(k) for k in ("t_s", "t_end_s", "rtf", "eta_s", "message",
-                                                   "awaiting_operator")},
+                                                   "compiling", "awaiting_operator")},
         "tau_m": {"value_s": run.tau_m_s, "censored": bool(run.tau_m_censored),
                   "lower_bound_s": run.tau_m_lower_s},
         "n_escaped": run.n_escaped or 0,

@@ -9,6 +9,8 @@ sends through a queue; the worker never touches the database. Messages (tuples):
     ("rdf", t_s, r [m], g)                 a g(r) snapshot (every ``rdf_every`` frames)
     ("frame", k, t_s)                      frame k is in the run's frame file
     ("progress", t_s, t_end_s, rtf)        simulated time, its end, real-time factor
+    ("compiling", message)                 numba compiles the kernels before the run starts (a cold
+                                           cache: the first run on a machine, twin.numba_cache)
     ("done", status, error, tau_m)         status "completed" | "aborted" | "failed"; tau_m as a dict
 
 The worker stops when the manager sets ``stop`` or when its parent process has died (a killed
@@ -65,6 +67,7 @@ def run_twin(spec: dict, out, stop) -> None:
         out.put(("done", "failed", f"the twin is not installed: {exc}", None))
         return
 
+    _say_compiling(out)
     protocol = QuenchProtocol.from_dict(spec["protocol"])
     if spec.get("needs") and not (spec.get("resume") and os.path.exists(spec.get("checkpoint_path") or "")):
         try:
@@ -130,6 +133,19 @@ def run_twin(spec: dict, out, stop) -> None:
         return
     status = "aborted" if stopped() else "completed"
     out.put(("done", status, None, _tau(state, protocol)))
+
+
+def _say_compiling(out) -> None:
+    """Send ``("compiling", message)`` when numba's cache lacks the twin's kernels: the first progress
+    report then comes only after their compilation (minutes)."""
+    from twin.numba_cache import COMPILING_MESSAGE, uncompiled_kernels
+
+    try:
+        missing = uncompiled_kernels()
+    except Exception:  # noqa: BLE001 - the message is a courtesy; the run itself reports real failures
+        return
+    if missing:
+        out.put(("compiling", COMPILING_MESSAGE))
 
 
 def _selected(spec: dict, out) -> dict | None:

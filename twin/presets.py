@@ -155,4 +155,41 @@ def apply_preset(name: str, scene: Scene) -> Applied:
     return Applied(name, out, s.dt_for(out.materials))
 
 
-__all__ = ["PRESETS", "REFERENCE", "Applied", "Preset", "Settings", "apply_preset", "get"]
+@dataclass(frozen=True)
+class RunPreset:
+    """A whole twin run by name (the new-quench page's choices, ``shakelab twin --preset NAME``): the
+    quench, the lattice and the accuracy preset, beside what it was measured to do. The new-quench
+    page carries the same values (web/quench.html, tests/test_web_newcomer.py holds them equal)."""
+
+    name: str
+    gamma_f: float
+    lattice: int
+    duration: float
+    """Simulated time after the quench, s."""
+    preset: str
+    purpose: str
+    measured: str
+    """What the run did on the development machine (τ_m, wall time), and the command that shows it."""
+
+    def fields(self) -> dict:
+        """The run's fields under the REST and command-line names (a twin started at Γ_f, 60 Hz)."""
+        return {"gamma_f": self.gamma_f, "lattice": self.lattice, "duration": self.duration,
+                "prep_s": 0.0, "f_hz": 60.0}
+
+
+RUN_PRESETS: dict[str, RunPreset] = {
+    "demo": RunPreset(
+        "demo", gamma_f=6.0, lattice=6, duration=30.0, preset="draft",
+        purpose="a first look: a small layer that melts within a minute or two of wall time, so that "
+                "τ_m, the JMAK fit and the melting-time page have something to show",
+        measured="seeds 0-3 melt at τ_m = 11.0, 4.0, 12.6 and 11.5 s, confirmed 18-24 s of wall time "
+                 "after the start on the shared 2-core development machine (real-time factor 0.4-0.7; the "
+                 "whole 30 s run about a minute); 4 × 4 and 5 × 5 at Γ_f 4.2-5 and 8 × 8 at 4.5 did not "
+                 "melt in 15-20 s (each run through server.twin_worker.run_twin, one thread, stopped once "
+                 "τ_m was confirmed)"),
+}
+"""Name → RunPreset."""
+
+
+__all__ = ["PRESETS", "REFERENCE", "RUN_PRESETS", "Applied", "Preset", "RunPreset", "Settings",
+           "apply_preset", "get"]

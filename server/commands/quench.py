@@ -1,8 +1,12 @@
 """``shakelab quench``: run the Γ₀ → Γ_f quench on the bench from the command line.
 
     shakelab quench --gamma0 1.68 --gamma-f 3.36 --duration 120 --bench sim
+    shakelab quench --gamma-f 3.36 --f0-hz 125 --f-hz 78 --prep-s 5 --out run1.csv
 
-Shows a progress bar with the live Γ and writes the Γ log as CSV (see drivers/gamma_csv.py).
+Shows a progress bar with the live Γ and writes the Γ log as CSV (see drivers/gamma_csv.py) into the
+data folder's ``quench/`` (SHAKELAB_DATA_DIR, default ./data), or to ``--out``; the path is printed
+at the start and the end. The flags are the REST fields' names, as for ``twin`` and ``sweep``;
+``--f0``, ``--f`` and ``--prep`` are the same flags.
 Ctrl-C or SIGTERM aborts the run: the bench is left safe and the log so far is kept.
 """
 
@@ -18,9 +22,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("quench", help="run a Γ₀ → Γ_f quench on the bench and log Γ(t) to CSV")
     p.add_argument("--gamma0", type=float, default=1.68, help="preparation Γ₀ (default 1.68)")
     p.add_argument("--gamma-f", type=float, required=True, help="quench target Γ_f")
-    p.add_argument("--f0", type=float, default=125.0, help="generator 1 frequency, Hz (default 125)")
-    p.add_argument("--f", type=float, default=78.0, help="generator 2 frequency, Hz (default 78)")
-    p.add_argument("--prep", type=float, default=5.0, help="shaking at Γ₀ once steady, s (default 5)")
+    p.add_argument("--f0-hz", "--f0", dest="f0_hz", type=float, default=125.0,
+                   help="generator 1 (preparation) frequency, Hz (default 125)")
+    p.add_argument("--f-hz", "--f", dest="f_hz", type=float, default=78.0,
+                   help="generator 2 (quench) frequency, Hz (default 78)")
+    p.add_argument("--prep-s", "--prep", dest="prep_s", type=float, default=5.0,
+                   help="shaking at Γ₀ once steady, s (default 5)")
     p.add_argument("--duration", type=float, default=120.0, help="logging after the quench, s (default 120)")
     p.add_argument("--bench", choices=("sim", "real"), default="sim", help="simulated or real bench")
     p.add_argument(
@@ -41,8 +48,21 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="simulated bench only: simulated seconds per real second (default 1: real time)",
     )
     p.add_argument("--tolerance", type=float, default=0.05, help="Γ tolerance (default 0.05)")
-    p.add_argument("--out", help="CSV path (default quench-<UTC time>.csv)")
+    p.add_argument("--out", help="CSV path (default <data folder>/quench/quench-<UTC time>.csv; the data "
+                                 "folder is SHAKELAB_DATA_DIR, default ./data)")
     p.set_defaults(func=run)
+
+
+def default_csv_path() -> str:
+    """``<data folder>/quench/quench-<UTC time>.csv``, the folder created (SettingsError if it cannot
+    be: the data folder is not writable)."""
+    from server.settings import load_settings
+
+    settings = load_settings()
+    settings.check_writable()
+    folder = settings.data_dir / "quench"
+    folder.mkdir(parents=True, exist_ok=True)
+    return str(folder / f"quench-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}.csv")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,13 +73,15 @@ def run(args: argparse.Namespace) -> int:
     from drivers.gamma_csv import GammaCsv
     from drivers.protocol import ProtocolError, QuenchProtocol
     from drivers.quench import QuenchError, QuenchProcedure
+    from server.settings import SettingsError
 
     try:
         protocol = QuenchProtocol.quench(
-            args.gamma0, args.gamma_f, f0_hz=args.f0, f_hz=args.f, prep_s=args.prep, duration_s=args.duration
+            args.gamma0, args.gamma_f, f0_hz=args.f0_hz, f_hz=args.f_hz, prep_s=args.prep_s,
+            duration_s=args.duration
         )
-        if not args.prep > 0:
-            raise ProtocolError(f"--prep={args.prep}: the bench needs a preparation time > 0 s")
+        if not args.prep_s > 0:
+            raise ProtocolError(f"--prep-s={args.prep_s}: the bench needs a preparation time > 0 s")
         ports = (args.generator_port + [None, None])[:2]
         config = BenchConfig(
             generators=args.generators,
@@ -73,7 +95,13 @@ def run(args: argparse.Namespace) -> int:
     except (ProtocolError, InstrumentError, ValueError) as exc:
         print(f"shakelab: {exc}", file=sys.stderr)
         return 2
-    path = args.out or f"quench-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}.csv"
+    try:
+        path = args.out or default_csv_path()
+    except SettingsError as exc:
+        print(f"shakelab: {exc}; or give the CSV's path with --out", file=sys.stderr)
+        bench.close()
+        return 2
+    print(f"shakelab: logging Γ to {path}", flush=True)
     log = GammaCsv(path, protocol, bench.identities())
     bar = tqdm(
         total=round(protocol.t_end - protocol.t_start, 1),

@@ -40,11 +40,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="standard", help="the twin's accuracy preset (default standard)")
     p.add_argument("--duration", type=float, default=220.0,
                    help="simulated time after the quench, s (default 220, the study's t_max)")
-    p.add_argument("--f", type=float, default=60.0, help="shaking frequency, Hz (default 60, the study's)")
-    p.add_argument("--prep", type=float, default=0.0,
+    p.add_argument("--f-hz", "--f", dest="f_hz", type=float, default=60.0,
+                   help="shaking frequency, Hz (default 60, the study's)")
+    p.add_argument("--prep-s", "--prep", dest="prep_s", type=float, default=0.0,
                    help="preparation at Γ₀ before the quench, s (default 0: start at Γ_f, as the study)")
     p.add_argument("--gamma0", type=float, default=1.68, help="preparation Γ₀ (default 1.68)")
-    p.add_argument("--f0", type=float, default=125.0, help="preparation frequency, Hz (default 125)")
+    p.add_argument("--f0-hz", "--f0", dest="f0_hz", type=float, default=125.0,
+                   help="preparation frequency, Hz (default 125)")
     p.add_argument("--seed", type=int, default=0, help="base seed of the realizations (default 0)")
     p.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a twin.scene.Materials field, e.g. friction_cube=0.235 (repeatable)")
@@ -193,8 +195,8 @@ def run(args: argparse.Namespace) -> int:
             elif args.gamma_f:
                 spec = SweepSpec(gamma_f=parse_gamma_f(args.gamma_f), realizations=args.realizations,
                                  lattice=args.lattice, model=args.model, preset=args.preset,
-                                 duration_s=args.duration, f_hz=args.f, gamma0=args.gamma0, f0_hz=args.f0,
-                                 prep_s=args.prep, seed=args.seed,
+                                 duration_s=args.duration, f_hz=args.f_hz, gamma0=args.gamma0,
+                                 f0_hz=args.f0_hz, prep_s=args.prep_s, seed=args.seed,
                                  materials=_materials(engine, args.material_set, args.material),
                                  stop_when_melted=args.stop_when_melted,
                                  after_melted_s=args.after_melted, margin=args.margin,

@@ -2,10 +2,16 @@
 
     shakelab twin --gamma-f 3.5 --duration 20 --lattice 10
     shakelab twin --gamma-f 3.5 --gamma0 1.68 --prep-s 2 --f0-hz 125 --f-hz 78 --model wireframe
+    shakelab twin --preset demo                    # a small run that melts within a minute or two
+    shakelab twin --gamma-f 3.5 --preset draft --material friction_cube=0.235
     shakelab twin --resume data/twin.ckpt          # continue a stopped run where its checkpoint left it
 
-Shows a progress bar (simulated time, real-time factor, ETA) and writes the frames (twin.frames) and
-a checkpoint; Ctrl-C stops cleanly after the current chunk, leaving a checkpoint to resume from.
+Shows a progress bar (simulated time, real-time factor, ETA from the simulated progress) and writes
+the frames (twin.frames) and a checkpoint; Ctrl-C stops cleanly after the current chunk, leaving a
+checkpoint to resume from. A first run on a machine compiles the kernels first (numba, about two
+minutes; said on the terminal), kept in numba's cache folder for every later run
+(twin.numba_cache). The flags are the REST fields' names (``--f0-hz``, ``--f-hz``, ``--prep-s``),
+as for ``quench`` and ``sweep``; ``--f0``, ``--f`` and ``--prep`` are the same flags.
 """
 
 from __future__ import annotations
@@ -18,15 +24,23 @@ from pathlib import Path
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("twin", help="run the twin (rigid-cube MD) on a quench protocol")
-    p.add_argument("--gamma-f", type=float, help="Γ after the quench (required unless --resume)")
-    p.add_argument("--gamma0", type=float, default=1.68, help="Γ of the preparation (default 1.68)")
-    p.add_argument("--f0-hz", type=float, default=125.0, help="preparation frequency, Hz (default 125)")
-    p.add_argument("--f-hz", type=float, default=60.0, help="frequency after the quench, Hz (default 60)")
-    p.add_argument("--prep-s", type=float, default=0.0,
+    p.add_argument("--gamma-f", type=float,
+                   help="Γ after the quench (required unless --resume or a --run-preset gives it)")
+    p.add_argument("--gamma0", type=float, default=None, help="Γ of the preparation (default 1.68)")
+    p.add_argument("--f0-hz", "--f0", dest="f0_hz", type=float, default=None,
+                   help="preparation frequency, Hz (default 125)")
+    p.add_argument("--f-hz", "--f", dest="f_hz", type=float, default=None,
+                   help="frequency after the quench, Hz (default 60)")
+    p.add_argument("--prep-s", "--prep", dest="prep_s", type=float, default=None,
                    help="preparation time before the quench, s (default 0: start at Γ_f, as the study)")
-    p.add_argument("--duration", type=float, default=5.0, help="time after the quench, s (default 5)")
-    p.add_argument("--lattice", type=int, default=10, help="cubes per side (default 10)")
-    p.add_argument("--model", default="spherocube", help="spherocube (default) or wireframe")
+    p.add_argument("--duration", type=float, default=None, help="time after the quench, s (default 5)")
+    p.add_argument("--lattice", type=int, default=None, help="cubes per side (default 10)")
+    p.add_argument("--model", default=None, help="spherocube (default) or wireframe")
+    p.add_argument("--preset", default=None,
+                   help="accuracy preset (twin.presets: draft, standard, reference; default standard), or "
+                        "a run preset (demo) that also sets Γ_f, the lattice and the duration")
+    p.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a twin.scene.Materials field, e.g. friction_cube=0.235 (repeatable)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial velocities (default 0)")
     p.add_argument("--dt", type=float, default=None, help="time step, s (default: the recommended one)")
     p.add_argument("--force-dt", action="store_true",
@@ -41,31 +55,66 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+DEFAULTS = {"gamma0": 1.68, "f0_hz": 125.0, "f_hz": 60.0, "prep_s": 0.0, "duration": 5.0, "lattice": 10,
+            "model": "spherocube"}
+"""What a flag left out means (a run preset, --preset demo, sets some of them instead)."""
+
+
+def resolved(args: argparse.Namespace) -> tuple[dict, str]:
+    """The run's parameters (DEFAULTS, under a run preset's values, under the flags given) and the
+    accuracy preset; ValueError names a preset that does not exist."""
+    from twin.presets import PRESETS, RUN_PRESETS
+
+    values = dict(DEFAULTS)
+    accuracy = "standard"
+    if args.preset in RUN_PRESETS:
+        run_preset = RUN_PRESETS[args.preset]
+        values.update(run_preset.fields())
+        accuracy = run_preset.preset
+    elif args.preset is not None:
+        if args.preset not in PRESETS:
+            raise ValueError(f"--preset {args.preset!r}: allowed {', '.join([*PRESETS, *RUN_PRESETS])}")
+        accuracy = args.preset
+    for name in ("gamma_f", *DEFAULTS):
+        if getattr(args, name) is not None:
+            values[name] = getattr(args, name)
+    return values, accuracy
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from drivers.protocol import ProtocolError, QuenchProtocol
+    from server.commands.sweep import parse_materials
     from twin.engine import NumericalInstability, Simulation, StepTooLarge
     from twin.frames import FrameFileError
-    from twin.scene import Scene
+    from twin.numba_cache import COMPILING_MESSAGE, uncompiled_kernels
+    from twin.presets import apply_preset
+    from twin.scene import Materials, Scene
 
+    if uncompiled_kernels():  # before the Simulation: setting it up calls (compiles) kernels already
+        print(f"shakelab twin: {COMPILING_MESSAGE}, about two minutes", flush=True)
     try:
         if args.resume is not None:
             frames = args.frames or args.resume.with_suffix(".frames")
             sim = Simulation.resume(args.resume, frames_path=frames, threads=args.threads)
             ckpt = args.resume
         else:
-            if args.gamma_f is None:
-                print("shakelab twin: --gamma-f is required (Γ after the quench, e.g. 3.5)",
+            v, accuracy = resolved(args)
+            if v.get("gamma_f") is None:
+                print("shakelab twin: --gamma-f is required (Γ after the quench, e.g. 3.5), or --preset demo",
                       file=sys.stderr)
                 return 2
-            protocol = QuenchProtocol.quench(args.gamma0, args.gamma_f, f0_hz=args.f0_hz,
-                                             f_hz=args.f_hz, prep_s=args.prep_s,
-                                             duration_s=args.duration)
-            scene = Scene(lattice=(args.lattice, args.lattice), model=args.model)
-            frames = args.frames or Path("data") / f"twin-g{args.gamma_f:g}-s{args.seed}.frames"
+            protocol = QuenchProtocol.quench(v["gamma0"], v["gamma_f"], f0_hz=v["f0_hz"], f_hz=v["f_hz"],
+                                             prep_s=v["prep_s"], duration_s=v["duration"])
+            materials = parse_materials(args.material)
+            scene = Scene(lattice=(v["lattice"], v["lattice"]), model=v["model"],
+                          **({"materials": Materials(**materials)} if materials else {}))
+            applied = apply_preset(accuracy, scene)
+            frames = args.frames or Path("data") / f"twin-g{v['gamma_f']:g}-s{args.seed}.frames"
             ckpt = args.checkpoint or frames.with_suffix(".ckpt")
-            sim = Simulation(scene, protocol, seed=args.seed, dt=args.dt,
+            sim = Simulation(applied.scene, protocol, seed=args.seed,
+                             dt=args.dt if args.dt is not None else applied.dt,
                              frame_interval_s=args.frame_interval, frames_path=frames,
                              checkpoint_path=ckpt, threads=args.threads, force_dt=args.force_dt)
     except (ValueError, ProtocolError, StepTooLarge, FrameFileError, TypeError) as exc:
@@ -78,12 +127,17 @@ def run(args: argparse.Namespace) -> int:
     bar = tqdm(total=round(t1 - t0, 6), unit="s", unit_scale=False, dynamic_ncols=True,
                bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s sim [{elapsed}<{remaining}] {postfix}")
     interrupted = []
+    first = []
 
     def progress(t: float, t_end: float, rtf: float) -> None:
         bar.n = round(t - t0, 6)
+        if not first:
+            # the first report comes after the compilation, if any: the bar's rate (and so its
+            # remaining time) counts from here, on simulated progress alone
+            first.append(bar.n)
+            bar.initial, bar.start_t = bar.n, bar._time()
         bar.set_postfix_str(f"real-time factor {rtf:.3g}", refresh=False)
         bar.refresh()
-
     # Ctrl-C only raises a flag: the run stops between chunks with a consistent state and checkpoint
     previous = signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
     try:
