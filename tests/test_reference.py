@@ -305,3 +305,116 @@ def test_cli_import_into_the_configured_store_is_idempotent(tmp_path, monkeypatc
     assert f"0 runs imported, {n} already in the store" in capsys.readouterr().out
     with sqlite3.connect(tmp_path / "shakelab.db") as db:
         assert db.execute("select count(*) from runs").fetchone()[0] == n
+
+
+# -- REST
+
+
+@pytest.fixture
+def client(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from server.app import create_app
+    from server.settings import Settings
+
+    with TestClient(create_app(Settings(data_dir=tmp_path, token="t", flush_interval_s=0.05))) as c:
+        yield c
+
+
+def test_rest_lists_the_pools_and_gives_a_pools_points_and_fit(client):
+    listed = client.get("/api/reference").json()
+    assert {p["name"]: p["runs"] for p in listed["pools"]} == reference.pools()
+    assert listed["runs"] == len(reference.load())
+    reply = client.get("/api/reference/points", params={"pool": POOL})
+    assert reply.status_code == 200, reply.text
+    body = reply.json()
+    runs = reference.load(POOL)
+    assert sorted(p["reference_id"] for p in body["points"]) == sorted(r.id for r in runs)
+    assert not any(p["censored"] for p in body["points"])
+    g = np.array([p["gamma_f"] for p in body["points"]])
+    tau = np.array([p["tau_s"] for p in body["points"]])
+    gamma_c, nu, a = _independent_fit(g, tau)
+    assert body["fit"]["gamma_c"] == pytest.approx(gamma_c, abs=2e-3)
+    assert body["fit"]["nu"] == pytest.approx(nu, rel=5e-3)
+    assert body["fit"]["A"] == pytest.approx(a, rel=1e-2)
+    k6 = client.get("/api/reference/points", params={"pool": POOL, "n_c": 6}).json()
+    assert all(p["tau_s"] > 0 for p in k6["points"]) and k6["n_c"] == 6
+
+
+def test_rest_names_the_pools_for_an_unknown_one(client):
+    reply = client.get("/api/reference/points", params={"pool": "no-such-pool"})
+    assert reply.status_code == 404
+    assert f"the pools are {', '.join(reference.pools())}" in reply.json()["detail"]
+    assert client.get("/api/reference/points").status_code == 422  # pool is required
+
+
+def test_rest_fits_choose_the_lab_the_reference_runs_or_both(client):
+    from server.reference_import import import_reference
+
+    store = client.app.state.store
+    assert client.get("/api/fits/melting-time").status_code == 422  # a fresh store: no runs of its own
+    import_reference(store, POOL)
+    n = reference.pools()[POOL]
+    lab = client.get("/api/fits/melting-time")
+    assert lab.status_code == 422 and "no finished runs" in lab.json()["detail"], lab.text
+    ref = client.get("/api/fits/melting-time", params={"source": "reference"})
+    assert ref.status_code == 200, ref.text
+    assert len(ref.json()["points"]) == n
+    both = client.get("/api/fits/melting-time", params={"source": "all"}).json()
+    assert len(both["points"]) == n
+    bad = client.get("/api/fits/melting-time", params={"source": "bench"})
+    assert bad.status_code == 422 and "reference" in bad.text
+
+
+# -- the melting-time page
+
+
+@pytest.mark.browser
+def test_the_melting_page_of_a_fresh_service_shows_the_reference_runs_apart_from_the_labs(tmp_path):
+    web = pytest.importorskip("test_web_dashboards")
+    if not __import__("os").path.exists(web.CHROMIUM):
+        pytest.skip(f"{web.CHROMIUM} is missing: ./dev test installs Debian's chromium")
+    from playwright.sync_api import sync_playwright
+
+    pools = reference.pools()
+    first, other = list(pools)[0], POOL
+    errors: list[str] = []
+    with web._running_service(tmp_path) as base, sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=web.CHROMIUM, headless=True, args=web.CHROMIUM_ARGS)
+        try:
+            pg = b.new_page(viewport={"width": 1400, "height": 1000})
+            pg.on("pageerror", lambda exc: errors.append(str(exc)))
+            pg.set_default_timeout(60_000)
+            pg.goto(f"{base}/web/melting.html")
+            # no runs of its own: the page opens on the first pool of reference twin runs
+            pg.wait_for_function(f"document.body.dataset.referencePoints === '{pools[first]}'")
+            assert pg.locator('select[name="reference"]').input_value() == first
+            assert pg.locator('select[name="reference"] option').count() == len(pools) + 1
+            assert document_points(pg) == "0", "the lab's own set holds no run"
+            summary = pg.locator("#fit-summary")
+            assert summary.locator(f'[data-set="reference twin runs ({first})"]').count() == 1
+            assert "no finished runs" in summary.inner_text()
+            legend = pg.locator("#plot-linear .legend").text_content()
+            assert f"reference twin runs ({first})" in legend
+            pg.select_option('select[name="reference"]', other)
+            pg.wait_for_function(f"document.body.dataset.referencePoints === '{pools[other]}'")
+            assert f"reference={other}" in pg.url
+            shown = summary.locator(f'[data-set="reference twin runs ({other})"] [data-role="gamma-c"]')
+            gamma_c = float(shown.inner_text())
+            assert gamma_c == pytest.approx(_independent_fit(*_pool_rows(other))[0], abs=6e-3)
+            web._shot(pg, "melting-reference")
+            pg.select_option('select[name="reference"]', "")
+            pg.wait_for_function("document.body.dataset.referencePoints === ''")
+        finally:
+            b.close()
+    assert not errors, f"script errors in the page: {errors}"
+
+
+def document_points(pg) -> str:
+    return pg.evaluate("document.body.dataset.points")
+
+
+def _pool_rows(pool):
+    rows = _rows("select r.gamma_f, r.tau_m_s from runs r join pool_runs p on p.run_id = r.id "
+                 "where p.pool = ?", pool)
+    return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])

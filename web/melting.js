@@ -2,6 +2,7 @@
 // the service's censored power-law fit with its band, Γ_c and ν with intervals, the alternative law
 // and AIC, over all runs or one sweep's. Data: GET /api/fits/melting-time; when the fit is not
 // identifiable (422) the points still come from GET /api/runs so the operator sees what there is.
+// Beside them, one pool of the reference twin runs shipped with the package (GET /api/reference/points).
 "use strict";
 
 (() => {
@@ -30,7 +31,8 @@
     const f = Object.fromEntries([...form.elements].filter((e) => e.name).map((e) => [e.name, e.value]));
     form.querySelector('[data-role="k-label"]').hidden = f.n_c !== "custom";
     const n_c = f.n_c === "custom" ? f.k : f.n_c;
-    return { kind: f.kind, model: f.model, lattice: f.lattice, n_c, sweep: f.sweep, compare: f.compare };
+    return { kind: f.kind, model: f.model, lattice: f.lattice, n_c, sweep: f.sweep, compare: f.compare,
+      reference: f.reference };
   }
 
   async function pointsFromRuns(sel) {
@@ -45,7 +47,8 @@
     const pts = [];
     const members = sel.sweep
       ? new Set((await S.get(`/api/sweeps/${encodeURIComponent(sel.sweep)}`)).runs.map((r) => r.run_id)) : null;
-    const chosen = items.filter((r) => (!sel.model || r.model === sel.model)
+    // reference twin runs imported into the store are not the lab's (the service's fit leaves them out too)
+    const chosen = items.filter((r) => !(r.protocol && r.protocol.reference) && (!sel.model || r.model === sel.model)
       && (!sel.lattice || String(r.lattice) === String(sel.lattice)) && (!members || members.has(r.id)));
     if (sel.n_c) {
       const k = +sel.n_c;
@@ -104,6 +107,7 @@
       [...form.elements].filter((e) => e.name && e.value && !e.disabled).map((e) => [e.name, e.value])))}`);
     const sets = [await fitted(sel, sel.sweep, STYLES[0])];
     if (sel.compare && sel.compare !== sel.sweep) sets.push(await fitted(sel, sel.compare, STYLES[1]));
+    if (sel.reference) sets.push(await referenceSet(sel));
     const key = JSON.stringify([sel, sets]);
     if (key === lastKey) return;   // nothing new: keep the user's zoom and hover
     lastKey = key;
@@ -117,13 +121,33 @@
   /** One set of runs (all, or one sweep's): the service's fit and its points, or why there is none. */
   async function fitted(sel, sweep, style) {
     const one = { ...sel, sweep, compare: undefined };  // S.query leaves out what is undefined
-    const label = sweep || "all runs";
+    const label = sweep || "the lab's runs";
     try {
       const fit = await S.get(`/api/fits/melting-time${S.query(one)}`);
       return { label, style, fit, points: fit.points, why: null };
     } catch (e) {
       const why = e.detail && typeof e.detail === "string" ? e.detail : e.message;
       return { label, style, fit: null, points: await pointsFromRuns(one).catch(() => []), why };
+    }
+  }
+
+  // The reference twin runs of one pool (GET /api/reference/points: read from the dataset shipped with
+  // the package, whether or not they were imported), with their own fit, in their own grey.
+  const REFERENCE_STYLE = { point: "#667085", bound: "#475467", line: "#344054", band: "rgba(52,64,84,.12)" };
+
+  async function referenceOptions() {
+    const list = await S.get("/api/reference").catch(() => ({ pools: [] }));
+    for (const p of list.pools) form.elements.reference.add(new Option(`${p.name} (${p.runs} runs: ${p.setting})`, p.name));
+    return list.pools;
+  }
+
+  async function referenceSet(sel) {
+    const label = `reference twin runs (${sel.reference})`;
+    try {
+      const r = await S.get(`/api/reference/points${S.query({ pool: sel.reference, n_c: sel.n_c })}`);
+      return { label, style: REFERENCE_STYLE, fit: r.fit, points: r.points, why: r.why, reference: true };
+    } catch (e) {
+      return { label, style: REFERENCE_STYLE, fit: null, points: [], why: e.message, reference: true };
     }
   }
 
@@ -137,7 +161,9 @@
 
   function render(sel, sets) {
     const what = sel.n_c ? `τ_{N_c=${sel.n_c}}` : "τ_m";
-    const [first, second] = sets;
+    const [first, second] = sets.filter((set) => !set.reference);
+    const ref = sets.find((set) => set.reference);
+    document.body.dataset.referencePoints = ref ? String(ref.points.length) : "";
     document.body.dataset.points = String(first.points.length);
     document.body.dataset.censored = String(first.points.filter((p) => p.censored).length);
     document.body.dataset.comparePoints = second ? String(second.points.length) : "";
@@ -266,7 +292,9 @@
     });
   }
   form.addEventListener("input", () => { lastSignature = ""; refresh(); });
-  sweepOptions().then(() => {
+  Promise.all([sweepOptions(), referenceOptions(), S.get("/api/runs?limit=1").catch(() => ({ total: 1 }))]).then(([, pools, runs]) => {
+    // a service with no runs of its own shows a pool of the reference twin runs until one is chosen
+    if (!params.has("reference") && !runs.total && pools.length) form.elements.reference.value = pools[0].name;
     // the address's filters, the sweep among them, once its options exist
     for (const el of form.elements) if (el.name && params.has(el.name)) el.value = params.get(el.name);
     refresh();

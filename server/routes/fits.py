@@ -17,8 +17,10 @@ FINISHED = ("completed", "aborted", "interrupted")
 
 
 def melting_points(store, *, kind=None, model=None, lattice=None, n_c=None, run_ids=None,
-                   left_out: list | None = None) -> list[dict]:
+                   source="lab", left_out: list | None = None) -> list[dict]:
     """One point per finished run (of ``run_ids``, when given): ``tau_s`` and whether it is a lower bound.
+    ``source``: "lab" the lab's own runs, "reference" the reference twin runs imported into the store
+    (server.reference_import), "all" both.
 
     τ_m comes from the run (the twin's detector or the operator's "melted" mark). τ_{N_c=k} is the
     time of the k-th escape event (withdrawn marks do not count); a run with fewer escapes is censored
@@ -26,10 +28,14 @@ def melting_points(store, *, kind=None, model=None, lattice=None, n_c=None, run_
     quench (it says nothing about τ_m) — is added to ``left_out``, when given, as ``{run_id, gamma_f,
     why}``.
     """
+    from server.reference_import import reference_of
+
     runs, _ = store.list_runs(kind=kind, model=model, lattice=lattice, limit=None)
     points = []
     for run in runs:
         if run_ids is not None and run.id not in run_ids:
+            continue
+        if source != "all" and (reference_of(run) is not None) != (source == "reference"):
             continue
         why = _add_point(store, run, n_c, points)
         if why is not None and left_out is not None:
@@ -92,7 +98,10 @@ def melting_time(request: Request, kind: Literal["bench", "twin", "paired"] | No
                  n_c: int | None = Query(None, ge=1, le=10000,
                                          description="absent: τ_m; k: time of the k-th escape"),
                  sweep: str | None = Query(None, min_length=1, max_length=64, pattern=SWEEP_NAME_PATTERN,
-                                           description="only the runs of this sweep (one set of materials)")
+                                           description="only the runs of this sweep (one set of materials)"),
+                 source: Literal["lab", "reference", "all"] = Query(
+                     "lab", description="the lab's own runs, the reference twin runs imported into the store "
+                                        "(shakelab reference import), or both")
                  ) -> dict:
     """τ = A (Γ_f − Γ_c)^(−ν) by censored maximum likelihood over the selected runs."""
     store = store_of(request)
@@ -106,7 +115,7 @@ def melting_time(request: Request, kind: Literal["bench", "twin", "paired"] | No
             raise HTTPException(status_code=422, detail=f"sweep: no sweep named {sweep!r}; known: {known}")
     left_out: list[dict] = []
     points = melting_points(store, kind=kind, model=model, lattice=lattice, n_c=n_c, run_ids=run_ids,
-                            left_out=left_out)
+                            source=source, left_out=left_out)
     try:
         from twin.fits import FitError, fit_melting_time
     except ImportError as exc:
@@ -121,6 +130,7 @@ def melting_time(request: Request, kind: Literal["bench", "twin", "paired"] | No
         raise HTTPException(status_code=422, detail=f"{exc}{_said(left_out)}") from None
     result["points"] = points
     result["left_out"] = left_out
-    selection = {"kind": kind, "model": model, "lattice": lattice, "n_c": n_c, "sweep": sweep}
+    selection = {"kind": kind, "model": model, "lattice": lattice, "n_c": n_c, "sweep": sweep,
+                 "source": source}
     store.save_fit(selection, result)
     return result
