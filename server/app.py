@@ -24,7 +24,7 @@ from server.auth import resolve_token
 from server.database import make_engine, mark_interrupted, migrate
 from server.errors import http_error
 from server.guards import MAX_BODY_BYTES, BodyLimit, brief
-from server.routes import bench, data, fits, reference, runs, stream, sweeps
+from server.routes import bench, calibrate, data, fits, reference, runs, stream, sweeps
 from server.settings import Settings, get_settings
 from server.store import Store
 from web import WEB_DIR
@@ -145,7 +145,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 "database": db_ok, "bench": settings.bench,
                 "database_error": app.state.db_error, "last_write_error": write_error}
 
-    for module in (runs, data, stream, fits, bench, sweeps, reference):
+    for module in (runs, data, stream, fits, bench, sweeps, reference, calibrate):
         app.include_router(module.router)
 
     @app.get("/", include_in_schema=False)

@@ -269,7 +269,7 @@ const shakelab = (() => {
     const link = (href, name, label) => `<a href="${href}"${name === active ? ' class="active"' : ""}>${label}</a>`;
     el.innerHTML = `<span class="brand">shakelab</span>
       <nav>${link("/", "runs", "Runs")} ${link("/web/melting.html", "melting", "Melting time")}
-        ${link("/web/sweeps.html", "sweeps", "Sweeps")}
+        ${link("/web/sweeps.html", "sweeps", "Sweeps")} ${link("/web/calibrate.html", "calibrate", "Calibration")}
         ${link("/web/quench.html", "quench", "New quench")} ${link("/web/speed_accuracy.html", "speed", "Speed vs accuracy")} <a href="/docs">API</a></nav>
       <span class="token-state"></span>`;
     const ts = el.querySelector(".token-state");
