@@ -198,6 +198,9 @@ class Simulation:
         prm[K.P_KT_WALL] = m.k_t_wall
         prm[K.P_GT_WALL] = m.damping_t_wall
         prm[K.P_MU_WALL] = m.friction_wall
+        if m.shared_contacts:
+            prm[K.P_SHARE_CUBE] = m.cube_contacts_face
+            prm[K.P_SHARE_WALL] = m.wall_contacts_flat
         prm[K.P_MASS] = m.mass_kg
         prm[K.P_INERTIA] = m.inertia
         prm[K.P_LX], prm[K.P_LY] = sc.box

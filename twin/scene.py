@@ -91,6 +91,12 @@ class Materials:
     """Contacts in parallel for the wall-damping calibration (a cube flat on the floor: 4 vertices)."""
     cube_contacts_face: int = 8
     """Contacts in parallel for the cube–cube calibration (face to face: 4 + 4 vertices)."""
+    shared_contacts: bool = False
+    """Share the dashpots among the sub-contacts that carry one contact (docs/contact_law.md): the
+    vertex terms touching one plane, or all the terms of a cube pair, together keep the damping ratio
+    of the restitution set, so that a cube landing flat, on an edge or on a vertex rebounds with it.
+    Off: each dashpot is fixed for the flat configuration (``wall_contacts_flat``,
+    ``cube_contacts_face``), and a landing on fewer contacts is less damped."""
 
     def __post_init__(self) -> None:
         positive = ("side_m", "mass_kg", "k_n", "kt_over_kn", "kt_over_kn_wall")
@@ -110,6 +116,8 @@ class Materials:
             v = getattr(self, name)
             if not 0.0 <= v <= 5.0:
                 raise ValueError(f"Materials.{name}={v}: allowed 0 ≤ μ ≤ 5")
+        if not isinstance(self.shared_contacts, bool):
+            raise ValueError(f"Materials.shared_contacts={self.shared_contacts!r}: must be true or false")
         for name in ("wall_contacts_flat", "cube_contacts_face"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"Materials.{name}: must be ≥ 1")

@@ -98,7 +98,8 @@ P_MASS, P_INERTIA, P_LX, P_LY = 10, 11, 12, 13
 P_GX, P_GY, P_GZ, P_WALLS, P_MODEL = 14, 15, 16, 17, 18
 P_REBUILD, P_VLIM, P_FADE0, P_FADE1, P_OVLIM = 19, 20, 21, 22, 23
 P_KT_WALL = 24
-N_PRM = 25
+P_SHARE_CUBE, P_SHARE_WALL = 25, 26
+N_PRM = 27
 
 EDGE_SLOTS = 12
 """History slots per cube pair for edge–edge crossings (a face-to-face pair twisted by 45° needs 8)."""

@@ -66,6 +66,8 @@ from twin.kernels import (
     P_MU_CUBE,
     P_MU_WALL,
     P_RS,
+    P_SHARE_CUBE,
+    P_SHARE_WALL,
     P_VLIM,
     P_WALLS,
     VERTEX_SLOTS,
@@ -186,20 +188,20 @@ def contact_force(nx, ny, nz, cx, cy, cz, delta, w,
     return fn * nx + fx, fn * ny + fy, fn * nz + fz, energy, pot, fn, vn
 
 
-WINDOW_FIELDS = 11
+WINDOW_FIELDS = 12
 """What window_record keeps of a contact: normal (3), point (3, m), δ (m), weight, normal force (N),
-normal velocity (m/s) and which body the force acts on (+1: the pair's second cube or the wall's
-cube, -1: the pair's first)."""
+normal velocity (m/s), which body the force acts on (+1: the pair's second cube or the wall's
+cube, -1: the pair's first) and its dashpot (N s/m; shared contacts make it depend on the partners)."""
 
 
 @numba.njit(cache=True)
-def window_record(win, k, nx, ny, nz, cx, cy, cz, delta, w, fn, vn, flip):
+def window_record(win, k, nx, ny, nz, cx, cy, cz, delta, w, fn, vn, flip, gn):
     """Keep contact k (near enough to contact for its onset window to matter) for window_change;
     returns the next free row."""
     win[k, 0], win[k, 1], win[k, 2] = nx, ny, nz
     win[k, 3], win[k, 4], win[k, 5] = cx, cy, cz
     win[k, 6], win[k, 7], win[k, 8] = delta, w, fn
-    win[k, 9], win[k, 10] = vn, flip
+    win[k, 9], win[k, 10], win[k, 11] = vn, flip, gn
     return k + 1
 
 
@@ -219,7 +221,7 @@ def point_accel_n(f0, f1, f2, t0, t1, t2, r0, r1, r2, nx, ny, nz, inv_m, inv_i):
 
 
 @numba.njit(cache=True)
-def window_change(win, k, accel_n, kn, gn, dt, smax):
+def window_change(win, k, accel_n, kn, dt, smax):
     """Change (N, along the recorded normal) of recorded contact k's normal force when its onset window
     uses the closing rate advanced by half a step of accel_n (m/s², the bodies' relative acceleration
     along n under all the forces of their first pass) instead of by its own force alone. Where
@@ -228,7 +230,7 @@ def window_change(win, k, accel_n, kn, gn, dt, smax):
     (−8e-4 over 1 s of the energy test's scene, 4 of 12 states above 1e-3); with the total, the error
     is ~3× smaller and random in sign, like the oracle that recomputes every force with the predicted
     velocities (benchmarks/energy_drift.py)."""
-    delta, w, fn_old, vn = win[k, 6], win[k, 7], win[k, 8], win[k, 9]
+    delta, w, fn_old, vn, gn = win[k, 6], win[k, 7], win[k, 8], win[k, 9], win[k, 11]
     g, _, phi = onset_spring(delta, -vn - 0.5 * dt * accel_n, dt, smax)
     return max(w * (kn * g - gn * vn * phi), 0.0) - fn_old
 
@@ -359,6 +361,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     # bloc the vertices of j in i's frame
     pm = np.empty(15)
     bloc = np.empty((8, 3))
+    vcand = np.empty((VERTEX_SLOTS, 5))  # touching vertex terms: slot, unit normal (i's or j's frame), distance
     win = np.empty((VERTEX_SLOTS + EDGE_SLOTS, WINDOW_FIELDS))
     h = prm[P_H]
     rs = prm[P_RS]
@@ -367,6 +370,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     model = int(prm[P_MODEL])
     kn, kt = prm[P_KN], prm[P_KT]
     gn, gt, mu = prm[P_GN_CUBE], prm[P_GT_CUBE], prm[P_MU_CUBE]
+    n_flat = prm[P_SHARE_CUBE]  # 0: dashpots fixed for a face-to-face contact
     for p in range(p_lo, p_hi):
         i = pairs[p, 0]
         j = pairs[p, 1]
@@ -435,6 +439,10 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         code_lim = h + reach
         codes_a = 0  # 6-bit outcodes of i's vertices in j's frame, packed
         codes_b = 0  # of j's vertices in i's frame
+        # vertex terms in two passes: the geometry of all 16 first (vcand), so that with shared
+        # contacts the dashpots know how many vertices of the pair touch before any force is made
+        nvc = 0
+        touching_now = 0
         for side in range(2):
             # side 0: vertices of j on i's shape (frame of i); side 1: vertices of i on j's shape
             for k in range(8):
@@ -473,51 +481,72 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     ovmax = max(ovmax, two_rs)
                     continue
                 dist = math.sqrt(d2)
-                delta = two_rs - dist
-                ovmax = max(ovmax, delta)
-                lx, ly, lz = dx / dist, dy / dist, dz / dist
-                if side == 0:
-                    # normal from i's shape to j's vertex, in the lab frame; force on j
-                    nx = R[i, 0, 0] * lx + R[i, 0, 1] * ly + R[i, 0, 2] * lz
-                    ny = R[i, 1, 0] * lx + R[i, 1, 1] * ly + R[i, 1, 2] * lz
-                    nz = R[i, 2, 0] * lx + R[i, 2, 1] * ly + R[i, 2, 2] * lz
-                    wx, wy, wz = vertex_lab(j, k, pos, R, h)
-                    cx = wx - 0.5 * dist * nx
-                    cy = wy - 0.5 * dist * ny
-                    cz = wz - 0.5 * dist * nz
-                    fx, fy, fz, en, pot, fn, vn = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
-                                                   xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
-                                                   xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
-                                                   kn, gn, kt, gt, mu, dt, vhist, p, slot,
-                                                   inv_m, inv_i, inv_m, inv_i, smax_p)
-                    fx, fy, fz = -fx, -fy, -fz  # on i
-                else:
-                    nx = R[j, 0, 0] * lx + R[j, 0, 1] * ly + R[j, 0, 2] * lz
-                    ny = R[j, 1, 0] * lx + R[j, 1, 1] * ly + R[j, 1, 2] * lz
-                    nz = R[j, 2, 0] * lx + R[j, 2, 1] * ly + R[j, 2, 2] * lz
-                    wx, wy, wz = vertex_lab(i, k, pos, R, h)
-                    cx = wx - 0.5 * dist * nx
-                    cy = wy - 0.5 * dist * ny
-                    cz = wz - 0.5 * dist * nz
-                    fx, fy, fz, en, pot, fn, vn = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
-                                                   xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
-                                                   xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
-                                                   kn, gn, kt, gt, mu, dt, vhist, p, slot,
-                                                   inv_m, inv_i, inv_m, inv_i, smax_p)
-                if pot == 0.0:
-                    continue  # within reach but not closing fast enough to feel the spring
-                if delta < smax_p:
-                    nwin = window_record(win, nwin, nx, ny, nz, cx, cy, cz, delta, 1.0, fn, vn,
-                                         1.0 if side == 0 else -1.0)
-                active |= 1 << slot
-                energy += en
-                fi0 += fx
-                fi1 += fy
-                fi2 += fz
-                ri0, ri1, ri2 = cx - xi0, cy - xi1, cz - xi2
-                rj0, rj1, rj2 = cx - xj0, cy - xj1, cz - xj2
-                ti0, ti1, ti2 = moment(ti0, ti1, ti2, ri0, ri1, ri2, fx, fy, fz)
-                tj0, tj1, tj2 = moment(tj0, tj1, tj2, rj0, rj1, rj2, -fx, -fy, -fz)
+                vcand[nvc, 0] = slot
+                vcand[nvc, 1] = dx / dist
+                vcand[nvc, 2] = dy / dist
+                vcand[nvc, 3] = dz / dist
+                vcand[nvc, 4] = dist
+                nvc += 1
+                if dist < two_rs + smax_p:  # in contact or within its onset window
+                    touching_now += 1
+        gn_p, gt_p = gn, gt
+        if n_flat > 0.0:
+            # shared contacts: the pair's dashpots in parallel keep the damping ratio of one contact,
+            # whatever the number touching (the vertices now, the edge crossings of the last step)
+            for sl in range(EDGE_SLOTS):
+                if ekey[p, sl] >= 0:
+                    touching_now += 1
+            share = math.sqrt(n_flat / max(touching_now, 1))
+            gn_p, gt_p = gn * share, gt * share
+        for c in range(nvc):
+            slot = int(vcand[c, 0])
+            side = slot // 8
+            k = slot % 8
+            lx, ly, lz, dist = vcand[c, 1], vcand[c, 2], vcand[c, 3], vcand[c, 4]
+            delta = two_rs - dist
+            ovmax = max(ovmax, delta)
+            if side == 0:
+                # normal from i's shape to j's vertex, in the lab frame; force on j
+                nx = R[i, 0, 0] * lx + R[i, 0, 1] * ly + R[i, 0, 2] * lz
+                ny = R[i, 1, 0] * lx + R[i, 1, 1] * ly + R[i, 1, 2] * lz
+                nz = R[i, 2, 0] * lx + R[i, 2, 1] * ly + R[i, 2, 2] * lz
+                wx, wy, wz = vertex_lab(j, k, pos, R, h)
+                cx = wx - 0.5 * dist * nx
+                cy = wy - 0.5 * dist * ny
+                cz = wz - 0.5 * dist * nz
+                fx, fy, fz, en, pot, fn, vn = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                                               xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
+                                               xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
+                                               kn, gn_p, kt, gt_p, mu, dt, vhist, p, slot,
+                                               inv_m, inv_i, inv_m, inv_i, smax_p)
+                fx, fy, fz = -fx, -fy, -fz  # on i
+            else:
+                nx = R[j, 0, 0] * lx + R[j, 0, 1] * ly + R[j, 0, 2] * lz
+                ny = R[j, 1, 0] * lx + R[j, 1, 1] * ly + R[j, 1, 2] * lz
+                nz = R[j, 2, 0] * lx + R[j, 2, 1] * ly + R[j, 2, 2] * lz
+                wx, wy, wz = vertex_lab(i, k, pos, R, h)
+                cx = wx - 0.5 * dist * nx
+                cy = wy - 0.5 * dist * ny
+                cz = wz - 0.5 * dist * nz
+                fx, fy, fz, en, pot, fn, vn = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
+                                               xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
+                                               xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
+                                               kn, gn_p, kt, gt_p, mu, dt, vhist, p, slot,
+                                               inv_m, inv_i, inv_m, inv_i, smax_p)
+            if pot == 0.0:
+                continue  # within reach but not closing fast enough to feel the spring
+            if delta < smax_p:
+                nwin = window_record(win, nwin, nx, ny, nz, cx, cy, cz, delta, 1.0, fn, vn,
+                                     1.0 if side == 0 else -1.0, gn_p)
+            active |= 1 << slot
+            energy += en
+            fi0 += fx
+            fi1 += fy
+            fi2 += fz
+            ri0, ri1, ri2 = cx - xi0, cy - xi1, cz - xi2
+            rj0, rj1, rj2 = cx - xj0, cy - xj1, cz - xj2
+            ti0, ti1, ti2 = moment(ti0, ti1, ti2, ri0, ri1, ri2, fx, fy, fz)
+            tj0, tj1, tj2 = moment(tj0, tj1, tj2, rj0, rj1, rj2, -fx, -fy, -fz)
 
         # edge–edge crossings, in i's frame (its edges are axis-aligned there)
         u0, u1 = prm[P_FADE0], prm[P_FADE1]
@@ -648,12 +677,12 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 fx, fy, fz, en, pot, fn, vn = contact_force(nx, ny, nz, cx, cy, cz, delta, w,
                                                     xi0, xi1, xi2, vi0, vi1, vi2, wi0, wi1, wi2,
                                                     xj0, xj1, xj2, vj0, vj1, vj2, wj0, wj1, wj2,
-                                                    kn, gn, kt, gt, mu, dt, ehist, p, slot,
+                                                    kn, gn_p, kt, gt_p, mu, dt, ehist, p, slot,
                                                     inv_m, inv_i, inv_m, inv_i, smax_p)
                 if pot == 0.0:
                     continue
                 if delta < smax_p:
-                    nwin = window_record(win, nwin, nx, ny, nz, cx, cy, cz, delta, w, fn, vn, 1.0)
+                    nwin = window_record(win, nwin, nx, ny, nz, cx, cy, cz, delta, w, fn, vn, 1.0, gn_p)
                 fx, fy, fz = -fx, -fy, -fz
                 energy += en
                 fi0 += fx
@@ -752,7 +781,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                                               nx, ny, nz, inv_m, inv_i)
                                 - point_accel_n(fa0, fa1, fa2, ta0, ta1, ta2, ri0, ri1, ri2,
                                                 nx, ny, nz, inv_m, inv_i))
-                d = -flip * window_change(win, k, accel, kn, gn, dt, smax_p)
+                d = -flip * window_change(win, k, accel, kn, dt, smax_p)
                 fx, fy, fz = d * nx, d * ny, d * nz  # on i
                 fi0 += fx
                 fi1 += fy
@@ -782,6 +811,9 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
     smax, inv_m, inv_i, r_far = onset_limits(prm, dt)
     mg0, mg1, mg2 = prm[P_MASS] * prm[P_GX], prm[P_MASS] * prm[P_GY], prm[P_MASS] * prm[P_GZ]
     win = np.empty((WALL_SLOTS, WINDOW_FIELDS))
+    n_flat = prm[P_SHARE_WALL]  # 0: dashpots fixed for a cube flat on a plane
+    share = np.ones(5)  # per plane: the dashpot scale of shared contacts
+    touching = np.zeros(5)
     for i in range(c_lo, c_hi):
         x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
         v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
@@ -821,6 +853,25 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
             trq[i, 0] = trq[i, 1] = trq[i, 2] = 0.0
             wen[i] = 0.0
             continue
+        if n_flat > 0.0:
+            # shared contacts: count each plane's touching vertices first, so that their dashpots in
+            # parallel keep the damping ratio of one contact, flat, on an edge or on a vertex
+            touching[:] = 0.0
+            for k in range(8):
+                px, py, pz = vertex_lab(i, k, pos, R, h)
+                if (reach & 1) and pz - zf < rs + smax_c:
+                    touching[0] += 1.0
+                if walls:
+                    if (reach >> 1) & 1 and px < rs + smax_c:
+                        touching[1] += 1.0
+                    if (reach >> 2) & 1 and lx - px < rs + smax_c:
+                        touching[2] += 1.0
+                    if (reach >> 3) & 1 and py < rs + smax_c:
+                        touching[3] += 1.0
+                    if (reach >> 4) & 1 and ly - py < rs + smax_c:
+                        touching[4] += 1.0
+            for plane in range(5):
+                share[plane] = math.sqrt(n_flat / max(touching[plane], 1.0))
         for k in range(8):
             px, py, pz = vertex_lab(i, k, pos, R, h)
             for plane in range(5):
@@ -867,12 +918,13 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
                 fx, fy, fz, en, pot, fn, vn = contact_force(nx, ny, nz, cx, cy, cz, delta, 1.0,
                                                     cx, cy, cz, 0.0, 0.0, pv, 0.0, 0.0, 0.0,
                                                     x0, x1, x2, v0, v1, v2, w0, w1, w2,
-                                                    kn, gn, kt, gt, mu, dt, whist, i, slot,
-                                                    0.0, 0.0, inv_m, inv_i, smax_c)
+                                                    kn, gn * share[plane], kt, gt * share[plane], mu,
+                                                    dt, whist, i, slot, 0.0, 0.0, inv_m, inv_i, smax_c)
                 if pot == 0.0:
                     continue
                 if delta < smax_c:
-                    nwin = window_record(win, nwin, nx, ny, nz, cx, cy, cz, delta, 1.0, fn, vn, 1.0)
+                    nwin = window_record(win, nwin, nx, ny, nz, cx, cy, cz, delta, 1.0, fn, vn, 1.0,
+                                         gn * share[plane])
                 active |= 1 << slot
                 energy += en
                 f0 += fx
@@ -889,7 +941,7 @@ def wall_block(c_lo, c_hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, 
                 r0, r1, r2 = win[k, 3] - x0, win[k, 4] - x1, win[k, 5] - x2
                 accel = point_accel_n(fa0, fa1, fa2, ta0, ta1, ta2, r0, r1, r2, nx, ny, nz,
                                       inv_m, inv_i)
-                d = window_change(win, k, accel, kn, gn, dt, smax_c)
+                d = window_change(win, k, accel, kn, dt, smax_c)
                 fx, fy, fz = d * nx, d * ny, d * nz
                 f0 += fx
                 f1 += fy
