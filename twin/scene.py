@@ -71,9 +71,8 @@ class Materials:
     """Normal stiffness of one contact, N/m (same for cube–cube and cube–wall)."""
     kt_over_kn: float = 2.0 / 7.0
     """Tangential stiffness k_t / k_n (2/7 makes the tangential and normal periods of a sphere match).
-    A soft k_t makes impacts nearly frictionless and leaves lasting contacts their full static friction.
-    The calibration of session 8 (docs/calibration.md): 0.003 for the cube–cube contacts with
-    restitution_cube 0.9 and the planes kept at 2/7 (``kt_over_kn_wall``)."""
+    Elasticity puts it between 2/7 and 1. A soft k_t makes impacts nearly frictionless and leaves
+    lasting contacts their full static friction."""
     kt_over_kn_wall: float | None = None
     """k_t / k_n of the floor and wall contacts; None: the cube–cube ``kt_over_kn``. The study gives the
     planes only ε_w and μ_w, so a cube–cube calibration of k_t may leave the planes at the default 2/7
