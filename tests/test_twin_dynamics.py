@@ -2,6 +2,7 @@
 stability bound, and the dense lattice at Γ = 2. Each assertion can fail."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ import pytest
 from drivers.protocol import QuenchProtocol, Segment
 from twin.accuracy_scenes import tumbling_box
 from twin.engine import NumericalInstability, Simulation, StepTooLarge
-from twin.scene import Scene, cubes_at
+from twin.scene import Materials, Scene, cubes_at
 
 D = 5e-3
 
@@ -18,8 +19,9 @@ def still(duration: float) -> QuenchProtocol:
     return QuenchProtocol((Segment(0.0, 60.0, duration),), quench_index=0)
 
 
-@pytest.mark.parametrize(("divisor", "seed"), [(1, 3), (4, 3), (1, 10)])
-def test_energy_is_conserved_without_damping_and_friction(divisor, seed):
+@pytest.mark.parametrize(("divisor", "seed", "shared"), [(1, 3, False), (4, 3, False), (1, 10, False),
+                                                         (1, 3, True)])
+def test_energy_is_conserved_without_damping_and_friction(divisor, seed, shared):
     """ε = 1 and μ = 0 everywhere: 4 tumbling cubes in a small box under gravity keep their energy
     (kinetic + gravitational + elastic) within 1e-3 over more than 100 collisions, at the recommended
     step and at a quarter of it. (Over 12 starting states at the recommended step the worst error in
@@ -28,6 +30,7 @@ def test_energy_is_conserved_without_damping_and_friction(divisor, seed):
     onset averaged over the kick's window, twin.kernels.contacts.onset_spring, median 5e-3. State 10
     is the one that failed with the own-force advance: 1.2e-3.)"""
     scene, state = tumbling_box(seed)
+    scene = replace(scene, materials=replace(scene.materials, shared_contacts=shared))
     dt = Simulation(scene, still(1.0), initial=state).dt / divisor
     sim = Simulation(scene, still(1.0), initial=state, dt=dt, frame_interval_s=1e-4)
     onsets = []
@@ -188,13 +191,15 @@ def test_no_cube_of_the_dense_lattice_at_gamma_2_rotates_more_than_10_degrees(la
         assert rotation.max() < 10.0
 
 
-@pytest.mark.parametrize("model", ["spherocube", "wireframe"])
-def test_cube_resting_on_a_cube_face_stays_put(model):
+@pytest.mark.parametrize(("model", "shared"), [("spherocube", False), ("wireframe", False),
+                                               ("spherocube", True)])
+def test_cube_resting_on_a_cube_face_stays_put(model, shared):
     """Face on face. Aligned, the contact is 4 coincident corners seen from both cubes (8 springs): the
     top cube sinks by mg/(8 k_n). Shifted by a quarter side, it is carried by the 4 corners of the
     overlap rectangle (spheres on spheres, and on edge cylinders for the wireframe): it rests level
     without tipping or sliding off."""
-    scene = Scene(lattice=(2, 1), model=model, box_m=(0.05, 0.05), walls=False)
+    scene = Scene(lattice=(2, 1), model=model, box_m=(0.05, 0.05), walls=False,
+                  materials=Materials(shared_contacts=shared))
     mat = scene.materials
     w = mat.mass_kg * 9.80665
     bottom = 0.5 * D - 2 * w / (4 * mat.k_n)

@@ -7,7 +7,7 @@ from drivers.protocol import QuenchProtocol
 from server.cli import main
 from twin.engine import Simulation
 from twin.frames import FrameFileError, read_frames
-from twin.scene import Scene
+from twin.scene import Materials, Scene
 
 PROTO = QuenchProtocol.quench(1.68, 3.5, prep_s=0.02, f0_hz=125, f_hz=60, duration_s=0.06)
 
@@ -37,8 +37,9 @@ def test_frames_file_holds_every_frame_with_random_access(tmp_path):
         read_frames(tmp_path / "bad.frames")
 
 
-def test_same_seed_same_run_and_threads_do_not_change_it():
-    scene = Scene(lattice=(8, 8))  # 64 cubes: the parallel kernels
+@pytest.mark.parametrize("shared", [False, True])
+def test_same_seed_same_run_and_threads_do_not_change_it(shared):
+    scene = Scene(lattice=(8, 8), materials=Materials(shared_contacts=shared))  # 64 cubes: parallel kernels
     a = Simulation(scene, PROTO, seed=5, threads=1)
     a.run()
     b = Simulation(scene, PROTO, seed=5, threads=2)
@@ -50,8 +51,9 @@ def test_same_seed_same_run_and_threads_do_not_change_it():
     assert not np.array_equal(state(a), state(c))
 
 
-def test_stopped_and_resumed_run_continues_the_identical_trajectory(tmp_path):
-    scene = Scene(lattice=(6, 6))
+@pytest.mark.parametrize("shared", [False, True])
+def test_stopped_and_resumed_run_continues_the_identical_trajectory(tmp_path, shared):
+    scene = Scene(lattice=(6, 6), materials=Materials(shared_contacts=shared))
     full = Simulation(scene, PROTO, seed=2, frame_interval_s=0.01)
     full.run()
     part = Simulation(scene, PROTO, seed=2, frame_interval_s=0.01, frames_path=tmp_path / "r.frames",
@@ -61,6 +63,7 @@ def test_stopped_and_resumed_run_continues_the_identical_trajectory(tmp_path):
     assert 0.02 <= part.t < 0.06
     resumed = Simulation.resume(tmp_path / "r.ckpt", frames_path=tmp_path / "r.frames")
     assert resumed.t == part.t
+    assert resumed.materials.shared_contacts is shared  # the checkpoint keeps the law
     resumed.run()
     assert np.array_equal(state(resumed), state(full))
     times = read_frames(tmp_path / "r.frames").times()
