@@ -27,6 +27,7 @@ def client(tmp_path):
     ({"gamma_f": "3.5", "lattice": 1}, "lattice"),
     ({"gamma_f": "3.5", "preset": "turbo"}, "preset"),
     ({"gamma_f": "3.5", "materials": {"stiffness": 1.0}}, "stiffness"),
+    ({"gamma_f": "3.5", "materials": {"shared_contacts": 1.0}}, "shared_contacts"),
     ({"gamma_f": "3.5", "scheduler": "localhost:8786"}, "tcp://"),
     ({"gamma_f": "3.5", "speed": 2}, "not a field"),
     ({"gamma_f": "3.5", "after_melted_s": 8.0}, "only with stop_when_melted"),

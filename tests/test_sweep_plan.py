@@ -674,13 +674,14 @@ def test_material_overrides_name_what_is_wrong_and_what_is_allowed():
     from server.commands.sweep import parse_materials
 
     assert parse_materials(["friction_cube=0.235", "k_n=3e4"]) == {"friction_cube": 0.235, "k_n": 30000.0}
+    assert parse_materials(["shared_contacts=true"]) == {"shared_contacts": True}
     with pytest.raises(ValueError, match=r"'speed' is not a twin.scene.Materials field.*allowed: .*friction"):
         parse_materials(["speed=2"])
     with pytest.raises(ValueError, match=r"'k_n' is not .*allowed: (?!.*k_n)"):
         parse_materials(["k_n=3e4"], exclude=("k_n",))
     with pytest.raises(ValueError, match="FIELD=VALUE"):
         parse_materials(["friction_cube"])
-    with pytest.raises(ValueError, match="must be a number"):
+    with pytest.raises(ValueError, match="must be a number, or true/false"):
         parse_materials(["friction_cube=low"])
 
 

@@ -61,8 +61,9 @@ class SweepRequest(BaseModel):
     f_hz: float = Field(default=60.0, ge=F_MIN_HZ, le=F_MAX_HZ, allow_inf_nan=False,
                         description="shaking frequency, Hz")
     seed: int = Field(default=0, ge=0, le=2**31 - 1, description="base seed of the realizations")
-    materials: dict[str, float] = Field(default_factory=dict,
-                                        description="overrides of twin.scene.Materials fields")
+    materials: dict[str, bool | float] = Field(
+        default_factory=dict, description="overrides of twin.scene.Materials fields, e.g. "
+                                          '{"shared_contacts": true, "friction_wall": 0.3}')
     stop_when_melted: bool = Field(default=False, description="end each run once its τ_m is confirmed "
                                                                "instead of running the whole duration")
     after_melted_s: float = Field(default=0.0, ge=0.0, allow_inf_nan=False,

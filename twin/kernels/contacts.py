@@ -361,7 +361,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     # bloc the vertices of j in i's frame
     pm = np.empty(15)
     bloc = np.empty((8, 3))
-    vcand = np.empty((VERTEX_SLOTS, 5))  # touching vertex terms: slot, unit normal (i's or j's frame), distance
+    vcand = np.empty((VERTEX_SLOTS, 5))  # vertex terms in reach: slot, unit normal (body frame), distance
     win = np.empty((VERTEX_SLOTS + EDGE_SLOTS, WINDOW_FIELDS))
     h = prm[P_H]
     rs = prm[P_RS]
