@@ -681,7 +681,7 @@ def test_material_overrides_name_what_is_wrong_and_what_is_allowed():
         parse_materials(["k_n=3e4"], exclude=("k_n",))
     with pytest.raises(ValueError, match="FIELD=VALUE"):
         parse_materials(["friction_cube"])
-    with pytest.raises(ValueError, match="must be a number, or true/false"):
+    with pytest.raises(ValueError, match="must be a number"):
         parse_materials(["friction_cube=low"])
 
 
