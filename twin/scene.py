@@ -71,9 +71,8 @@ class Materials:
     """Normal stiffness of one contact, N/m (same for cube–cube and cube–wall)."""
     kt_over_kn: float = 2.0 / 7.0
     """Tangential stiffness k_t / k_n (2/7 makes the tangential and normal periods of a sphere match).
-    A soft k_t makes impacts nearly frictionless and leaves lasting contacts their full static friction.
-    The calibration of session 8 (docs/calibration.md): 0.003 for the cube–cube contacts with
-    restitution_cube 0.9 and the planes kept at 2/7 (``kt_over_kn_wall``)."""
+    Elasticity puts it between 2/7 and 1. A soft k_t makes impacts nearly frictionless and leaves
+    lasting contacts their full static friction."""
     kt_over_kn_wall: float | None = None
     """k_t / k_n of the floor and wall contacts; None: the cube–cube ``kt_over_kn``. The study gives the
     planes only ε_w and μ_w, so a cube–cube calibration of k_t may leave the planes at the default 2/7
@@ -91,6 +90,12 @@ class Materials:
     """Contacts in parallel for the wall-damping calibration (a cube flat on the floor: 4 vertices)."""
     cube_contacts_face: int = 8
     """Contacts in parallel for the cube–cube calibration (face to face: 4 + 4 vertices)."""
+    shared_contacts: bool = False
+    """Share the dashpots among the sub-contacts that carry one contact (docs/contact_law.md): the
+    vertex terms touching one plane, or all the terms of a cube pair, together keep the damping ratio
+    of the restitution set, so that a cube landing flat, on an edge or on a vertex rebounds with it.
+    Off: each dashpot is fixed for the flat configuration (``wall_contacts_flat``,
+    ``cube_contacts_face``), and a landing on fewer contacts is less damped."""
 
     def __post_init__(self) -> None:
         positive = ("side_m", "mass_kg", "k_n", "kt_over_kn", "kt_over_kn_wall")
@@ -110,6 +115,8 @@ class Materials:
             v = getattr(self, name)
             if not 0.0 <= v <= 5.0:
                 raise ValueError(f"Materials.{name}={v}: allowed 0 ≤ μ ≤ 5")
+        if not isinstance(self.shared_contacts, bool):
+            raise ValueError(f"Materials.shared_contacts={self.shared_contacts!r}: must be true or false")
         for name in ("wall_contacts_flat", "cube_contacts_face"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"Materials.{name}: must be ≥ 1")
