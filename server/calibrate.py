@@ -827,6 +827,8 @@ class SweepEvaluator:
 
     def __call__(self, ctx: TrialContext, stage: Stage) -> StageResult:
         t0 = time.perf_counter()
+        if stage.number == 1:  # a new trial: the points of the others are not needed again
+            self.points = {k: v for k, v in self.points.items() if k[0] == ctx.trial}
         points = []
         sweep = None
         run_ids: list[int] = []
