@@ -1,7 +1,9 @@
 """The FastAPI application: routes grouped by resource, the dashboard pages from ``web/``.
 
 At start-up the store's schema is migrated to the newest revision (Alembic) and runs a crash left
-active are marked ``interrupted``; the control token is resolved (see :mod:`server.auth`).
+active are marked ``interrupted`` (ended when their data last came, censored at the time they covered);
+before the first request the bench is opened and made safe when one of them drove it. The control token
+is resolved (see :mod:`server.auth`).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from server import __version__
 from server.auth import resolve_token
 from server.database import make_engine, mark_interrupted, migrate
 from server.errors import http_error
-from server.guards import MAX_BODY_BYTES, BodyLimit, brief
+from server.guards import MAX_BODY_BYTES, BodyLimit, HostCheck, allowed_host_names, brief
 from server.routes import bench, calibrate, data, fits, reference, runs, stream, sweeps
 from server.settings import Settings, get_settings
 from server.store import Store
@@ -75,6 +77,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     engine = make_engine(settings.resolved_database_url)
     store = Store(engine, flush_interval_s=settings.flush_interval_s, sample_trace=settings.sample_trace)
     db_error = None
+    interrupted: list[int] = []
     try:
         migrate(engine)
         interrupted = mark_interrupted(
@@ -92,6 +95,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI):
+        # before any request: a bench a crash left driven is switched off before a run can start
+        runner.safe_after_restart(interrupted)
         yield
         runner.shutdown()
         store.close()
@@ -155,4 +160,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
     # outside everything else: a body over the limit is refused before it is read or a token checked
     app.add_middleware(BodyLimit, limit=MAX_BODY_BYTES)
+    # outermost: a request to a host name the service does not have (DNS rebinding) is served nothing
+    app.add_middleware(HostCheck, names=allowed_host_names(settings.host, settings.allowed_host_names))
     return app

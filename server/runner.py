@@ -108,7 +108,8 @@ class RunManager:
         self._lock = threading.Lock()
         self._active: dict[int, _Active] = {}
         self._bench_run: int | None = None
-        self._bench_ids: dict | None = None
+        # the bench as last seen (a run or the start-up opened it): what GET /api/bench reports
+        self._bench_seen: dict = {"connected": None, "identities": None, "error": None, "checked_at": None}
         self._twin_slots = threading.Semaphore(settings.max_twin_workers)
         self._shutting_down = False
         self._mp = mp.get_context("spawn")
@@ -187,8 +188,10 @@ class RunManager:
         try:
             bench = self._open_bench()
         except Exception as exc:  # noqa: BLE001 - recorded on the runs, and logged
+            self._saw_bench(None, f"{type(exc).__name__}: {exc}")
             problems = [f"the bench could not be opened to make it safe: {type(exc).__name__}: {exc}"]
         else:
+            self._saw_bench(bench.identities(), None)
             try:
                 problems = list(bench.safe() or [])
             finally:
@@ -215,9 +218,13 @@ class RunManager:
         try:
             from drivers.quench import QuenchProcedure
 
-            bench = self._open_bench()
+            try:
+                bench = self._open_bench()
+            except Exception as exc:
+                self._saw_bench(None, f"{type(exc).__name__}: {exc}")
+                raise
             ids = bench.identities()
-            self._bench_ids = ids
+            self._saw_bench(ids, None)
             self.store.set_run(run_id, flush_first=False, status="running", started_at=utcnow(),
                                instruments=ids)
 
@@ -509,24 +516,21 @@ class RunManager:
         pending["answer"].set()
         return ev
 
+    def _saw_bench(self, identities: dict | None, error: str | None) -> None:
+        self._bench_seen = {"connected": error is None, "identities": identities, "error": error,
+                            "checked_at": utcnow()}
+
     def bench_status(self) -> dict:
-        """Instrument identities and connection state (the bench in use, or opened briefly)."""
+        """The bench as last seen, without opening it: opening the bench here (and closing it, which
+        makes it safe) could switch off the outputs of a run starting at that moment. ``connected`` is
+        True while a run holds it or when it last opened, False when it last failed to open (``error``
+        says why), None when it was not opened since the service started; ``checked_at`` says when."""
         with self._lock:
             busy = self._bench_run
-        status = {"kind": self.settings.bench, "connected": False, "busy_run_id": busy,
-                  "identities": None, "error": None}
-        if busy is not None:
-            status.update(connected=True, identities=self._bench_ids)
-            return status
-        try:
-            bench = self._open_bench()
-            try:
-                status.update(connected=True, identities=bench.identities())
-            finally:
-                bench.close()
-        except Exception as exc:  # noqa: BLE001 - reported as the connection state
-            status["error"] = f"{type(exc).__name__}: {exc}"
-        return status
+            seen = dict(self._bench_seen)
+        if busy is not None and seen["connected"] is None:
+            seen["connected"] = True  # the run holding it is opening it now
+        return {"kind": self.settings.bench, "busy_run_id": busy, **seen}
 
     def shutdown(self, wait_s: float = 10.0) -> None:
         """Stop every active run (they end ``interrupted``, bench left safe)."""

@@ -30,6 +30,9 @@ class Settings(BaseSettings):
     )
     host: str = Field(default="127.0.0.1", description="address the service binds")
     port: int = Field(default=8000, ge=1, le=65535, description="TCP port of the service")
+    allowed_hosts: str = Field(
+        default="", description="host names the service answers to besides localhost, its bind address, this "
+                                "machine's names and IP addresses: comma-separated, e.g. lab-pc.example.org")
     bench: Literal["sim", "real"] = Field(default="sim", description="simulated or real bench")
     token: str = Field(default="", description="bearer token for control endpoints; generated if empty")
     data_dir: Path = Field(default=Path("./data"), description="folder for the database, frames, token")
@@ -56,6 +59,31 @@ class Settings(BaseSettings):
         if not value.strip():
             raise ValueError("must be a host name or IP address, e.g. 127.0.0.1")
         return value
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _host_names(cls, value: str) -> str:
+        for name in (n.strip() for n in value.split(",")):
+            if name and not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9.\-]*[A-Za-z0-9])?\.?", name):
+                raise ValueError(f"{name!r} is not a host name; allowed: names such as lab-pc.example.org, "
+                                 "comma-separated (no ports, no wildcards)")
+        return value
+
+    @property
+    def allowed_host_names(self) -> tuple[str, ...]:
+        """``allowed_hosts`` as a list of names."""
+        return tuple(n.strip() for n in self.allowed_hosts.split(",") if n.strip())
+
+    @property
+    def database_url_shown(self) -> str:
+        """The database URL for a log line: a password in it is written ``***``."""
+        from sqlalchemy.engine import make_url
+        from sqlalchemy.exc import ArgumentError
+
+        try:
+            return make_url(self.resolved_database_url).render_as_string(hide_password=True)
+        except ArgumentError:
+            return re.sub(r"//([^:/@]*):[^@/]*@", r"//\1:***@", self.resolved_database_url)
 
     @property
     def resolved_database_url(self) -> str:

@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".cache" / "numba"))
+# starlette's TestClient sends "Host: testserver": the tests' service answers to that name as well
+os.environ.setdefault("SHAKELAB_ALLOWED_HOSTS", "testserver")
 
 
 @pytest.fixture(scope="session")

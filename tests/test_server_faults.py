@@ -405,3 +405,107 @@ def test_a_clean_start_opens_no_bench(tmp_path, monkeypatch):
     monkeypatch.setattr(drivers.bench, "open_bench", lambda *a, **k: pytest.fail("the bench was opened"))
     with TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN))) as client:
         assert client.get("/api/health").status_code == 200
+
+
+# -- the bench's state without opening it; the database password; Host headers -----------------------
+
+def test_the_bench_state_is_reported_without_opening_the_bench(client, monkeypatch):
+    pytest.importorskip("drivers.bench")
+    import drivers.bench
+
+    opened = []
+    monkeypatch.setattr(drivers.bench, "open_bench",
+                        lambda *a, **k: opened.append(a) or pytest.fail("the bench was opened"))
+    for _ in range(3):
+        reply = client.get("/api/bench")
+        assert reply.status_code == 200, reply.text
+    assert opened == []
+    assert reply.json() == {"kind": "sim", "busy_run_id": None, "connected": None, "identities": None,
+                            "error": None, "checked_at": None}
+
+
+def test_the_bench_state_is_what_the_start_up_saw(tmp_path):
+    pytest.importorskip("drivers.bench")
+    _left_active(tmp_path)
+    with TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN))) as client:
+        state = client.get("/api/bench").json()
+    assert state["connected"] is True and state["identities"]["relay"]["model"]
+    assert state["checked_at"] is not None and state["error"] is None
+
+
+def test_the_start_up_line_does_not_print_the_database_password(tmp_path, monkeypatch, capsys):
+    import types
+
+    import uvicorn
+
+    import server.app
+    from server.commands import serve
+
+    url = "postgresql+psycopg://lab:s3cr%40t-pw@db.example.org:5432/shakelab"
+    monkeypatch.setenv("SHAKELAB_DATABASE_URL", url)
+    monkeypatch.setenv("SHAKELAB_DATA_DIR", str(tmp_path))
+    monkeypatch.setattr(server.app, "create_app",
+                        lambda settings: types.SimpleNamespace(state=types.SimpleNamespace()))
+    monkeypatch.setattr(uvicorn.Server, "run", lambda self, *a, **k: None)
+    assert serve.run(types.SimpleNamespace(host=None, port=None)) == 0
+    out = capsys.readouterr()
+    assert "s3cr" not in out.out + out.err
+    assert "postgresql+psycopg://lab:***@db.example.org:5432/shakelab" in out.out
+
+
+@pytest.fixture
+def named(tmp_path):
+    settings = Settings(data_dir=tmp_path, token=TOKEN, host="shakelab-box",
+                        allowed_hosts="lab-pc.example.org, Other.Example")
+    with TestClient(create_app(settings)) as c:
+        yield c
+
+
+@pytest.mark.parametrize("host", ["evil.example", "evil.example:8000", "lab-pc.example.org.evil.example",
+                                  "localhost.evil.example", "127.0.0.1.nip.io"])
+def test_a_host_name_the_service_does_not_have_gets_400(named, host):
+    for method, path in (("get", "/api/runs"), ("get", "/api/health"), ("get", "/"), ("post", "/api/runs")):
+        reply = getattr(named, method)(path, headers={"Host": host, **AUTH})
+        assert reply.status_code == 400, (path, reply.text)
+        detail = reply.json()["detail"]
+        assert "is not a name of this service" in detail and "SHAKELAB_ALLOWED_HOSTS" in detail
+    assert named.get("/api/runs", headers={"Host": "localhost"}).json()["total"] == 0  # nothing was made
+
+
+@pytest.mark.parametrize("host", ["localhost", "localhost:8000", "127.0.0.1", "127.0.0.1:8000", "[::1]:8000",
+                                  "shakelab-box", "shakelab-box:8000", "lab-pc.example.org",
+                                  "LAB-PC.example.org:80", "other.example", "192.168.1.20:8000"])
+def test_local_names_addresses_the_bind_host_and_configured_names_are_served(named, host):
+    reply = named.get("/api/health", headers={"Host": host})
+    assert reply.status_code == 200, reply.text
+
+
+def test_a_request_without_host_is_refused(named):
+    import asyncio
+
+    sent = []
+
+    async def call():
+        scope = {"type": "http", "method": "GET", "path": "/api/health", "raw_path": b"/api/health",
+                 "query_string": b"", "headers": [], "http_version": "1.1", "scheme": "http",
+                 "server": ("127.0.0.1", 8000), "client": ("127.0.0.1", 5000), "root_path": ""}
+
+        async def receive():
+            return {"type": "http.request", "body": b"", "more_body": False}
+
+        async def send(message):
+            sent.append(message)
+
+        await named.app(scope, receive, send)
+
+    asyncio.run(call())
+    assert sent[0]["status"] == 400
+
+
+def test_a_malformed_allowed_hosts_setting_stops_start_up(monkeypatch):
+    from server.settings import SettingsError, load_settings
+
+    monkeypatch.setenv("SHAKELAB_ALLOWED_HOSTS", "lab-pc, *.example.org")
+    with pytest.raises(SettingsError,
+                       match=r"SHAKELAB_ALLOWED_HOSTS=lab-pc, \*\.example\.org: .*not a host name"):
+        load_settings()

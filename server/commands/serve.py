@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
 
     app = create_app(settings)
     print(f"shakelab: serving on http://{settings.host}:{settings.port} (bench: {settings.bench}, "
-          f"database: {settings.resolved_database_url})", flush=True)
+          f"database: {settings.database_url_shown})", flush=True)
     class Server(uvicorn.Server):
         def handle_exit(self, sig, frame):
             # Live streams never end by themselves, and the server waits for open responses before
