@@ -328,3 +328,73 @@ def test_best_trial_saved_as_a_material_set(url):
         save_best(study, engine, "best-1")
     with pytest.raises(CalibrationError, match="no material set named 'other'; known: best-1"):
         material_set(engine, "other")
+
+
+# ------------------------------------------------------------------ the sweep evaluator, on the store
+
+
+@pytest.fixture
+def store(url):
+    from server.store import Store
+
+    s = Store(make_engine(url), flush_interval_s=0.05)
+    s.start()
+    yield s
+    s.close()
+
+
+def _finish(store, spec, escapes_by_gamma, status="completed", error=None):
+    """Give the planned runs of ``spec`` an end: escape events at the given times, then ``status``."""
+    from server.sweep import plan_sweep
+
+    for run in plan_sweep(store, spec):
+        for t in escapes_by_gamma.get(run.gamma_f, []):
+            store.add_event(run.run_id, t, "cube_escaped", {"cube": 0}, "twin")
+        store.set_run(run.run_id, status=status, error=error, progress={"t_s": spec.duration_s},
+                      tau_m_censored=True, tau_m_lower_s=spec.duration_s)
+    store.flush()
+
+
+def test_sweep_evaluator_measures_the_stored_runs(store, tmp_path):
+    """A stage whose sweep is done already: the evaluator reads its runs' escapes and censoring from the
+    store (no cluster needed), tags them with the study and trial, and computes the terms."""
+    from server.calibrate import SweepEvaluator, TrialContext
+
+    config = _config()
+    target = bench_target()
+    (stage,) = plan_stages(target, 1, config.duration_scale)
+    ev = SweepEvaluator(store, tmp_path, None, config, target)
+    ctx = TrialContext("st", 0, {"k_n": 2e4, "restitution_cube": 0.7, "kt_over_kn": 0.004})
+    spec = ev.spec(ctx, stage)
+    assert spec.sweep_name.startswith("cal-st-s1-") and spec.duration_s == stage.duration_s
+    # at 4.2 six escapes, the first at 1.49 s (the bench's τ_1) and the sixth at 3.84 s (2 × its τ_6);
+    # at 3.9 one escape only: τ_6 is a bound at the run's end
+    tau1_42, tau6_42 = 1.4 * 0.955 ** -1.35, 1.8 * 0.96 ** -1.6
+    _finish(store, spec, {4.2: [tau1_42, 2.0, 2.1, 2.2, 2.3, 2 * tau6_42], 3.9: [0.5]})
+    result = ev(ctx, stage)
+    assert result.failure is None and len(result.runs) == 2
+    by = {(t["observable"], t["gamma_f"]): t for t in result.terms}
+    assert by[("tau_1", 4.2)]["term"] == pytest.approx(0.0, abs=1e-6)
+    assert by[("tau_6", 4.2)]["term"] == pytest.approx(math.log(2.0) ** 2)
+    assert by[("tau_6", 3.9)]["trial"]["hi"] is None  # a lower bound, not a value
+    assert by[("tau_1", 3.9)]["term"] == pytest.approx(math.log(1.4 * 0.655 ** -1.35 / 0.5) ** 2)
+    assert result.loss == pytest.approx(sum(t["term"] for t in result.terms) / 4)
+    tags = [e.detail for r in result.runs for e in store.read_events(r) if e.kind == "calibration"]
+    assert tags == [{"study": "st", "trial": 0, "stage": 1}] * 2
+    ev(ctx, stage)  # evaluated again: tagged once
+    assert sum(e.kind == "calibration" for r in result.runs for e in store.read_events(r)) == 2
+
+
+def test_sweep_evaluator_fails_the_trial_with_the_runs_reason(store, tmp_path):
+    from server.calibrate import SweepEvaluator, TrialContext
+
+    config = _config()
+    (stage,) = plan_stages(bench_target(), 1, config.duration_scale)
+    ev = SweepEvaluator(store, tmp_path, None, config, bench_target())
+    ctx = TrialContext("st", 3, {"k_n": 9e4, "restitution_cube": 0.9, "kt_over_kn": 0.004})
+    _finish(store, ev.spec(ctx, stage), {}, status="failed",
+            error="numerical instability: a cube left the box at t = 0.41 s\nmore")
+    result = ev(ctx, stage)
+    assert result.loss is None
+    assert "(Γ_f 3.9): numerical instability: a cube left the box at t = 0.41 s" in result.failure
+    assert "more" not in result.failure
