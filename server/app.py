@@ -24,7 +24,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from server import __version__
 from server.auth import resolve_token
 from server.database import make_engine, mark_interrupted, migrate
-from server.errors import http_error
+from server.errors import declare_errors, http_error
 from server.guards import MAX_BODY_BYTES, BodyLimit, HostCheck, allowed_host_names, brief
 from server.routes import bench, calibrate, data, fits, reference, runs, stream, sweeps
 from server.settings import Settings, get_settings
@@ -131,6 +131,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.token = resolve_token(settings)
 
     app.add_exception_handler(StarletteHTTPException, http_error)
+    declare_errors(app)  # the OpenAPI says what these handlers and the guards reply
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_request: Request, exc: RequestValidationError) -> JSONResponse:

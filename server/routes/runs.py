@@ -8,6 +8,7 @@ from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse
 
 from server.auth import control
+from server.errors import BusyReply
 from server.routes.common import ID_MAX, RunId, run_or_404, runner_of, store_of
 from server.schemas import TWIN_GAMMA_MAX, ConfirmRequest, RunList, RunOut, RunRequest, run_out
 
@@ -18,7 +19,7 @@ Status = Literal["queued", "running", "completed", "failed", "aborted", "interru
 
 
 @router.post("", status_code=201, response_model=RunOut, dependencies=[Depends(control)],
-             responses={409: {"description": "a bench run is active; `run_id` names it"}})
+             responses={409: {"model": BusyReply, "description": "a bench run is active; `run_id` names it"}})
 def start_run(body: RunRequest, request: Request):
     """Start a bench, twin or paired quench. For ``paired`` the reply is the bench run, whose
     ``linked_run_id`` is the twin run."""
