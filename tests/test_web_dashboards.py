@@ -190,7 +190,7 @@ def test_invalid_form_shows_the_services_message_next_to_the_field(service, page
     assert "2" in page.inner_text('[data-error-for="lattice"]')
     assert page.get_attribute('[name="gamma_f"]', "aria-invalid") == "true"
     assert page.inner_text('[data-error-for="duration"]') == ""
-    assert page.evaluate("sessionStorage.getItem('shakelab.token')") == TOKEN
+    assert page.evaluate("localStorage.getItem('shakelab.token')") == TOKEN
     _shot(page, "quench-form-invalid")
     # kept for the session: a second submission does not ask again
     page.fill('[name="gamma_f"]', "14")
@@ -202,7 +202,7 @@ def test_invalid_form_shows_the_services_message_next_to_the_field(service, page
 
 def test_twin_run_from_the_form_streams_live_completes_and_is_tabled_and_fitted(service, page):
     page.goto(f"{service}/web/quench.html")
-    page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+    page.evaluate(f"localStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
     _fill_quench(page, "twin", {k: v for k, v in LIVE_RUN.items() if v})
     page.click("#start")
     page.wait_for_url("**/web/run.html?id=*")
@@ -262,7 +262,7 @@ def test_abort_a_running_run(service, page):
     assert reply.status_code == 201, reply.text
     run_id = reply.json()["id"]
     page.goto(f"{service}/web/run.html?id={run_id}")
-    page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+    page.evaluate(f"localStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
     page.wait_for_selector('[data-status="running"]', timeout=30_000)
     # a runs table opened while the run goes must follow it without being reloaded (opened before the
     # clicks: the first click arms the button for 4 s only, and a busy machine can take that long to
@@ -300,7 +300,7 @@ def test_live_jmak_overlay_recovers_a_known_decay(service, page):
 
 def test_bench_run_from_the_form_streams_gamma_and_takes_by_eye_marks(service, page):
     page.goto(f"{service}/web/quench.html")
-    page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+    page.evaluate(f"localStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
     _fill_quench(page, "bench", BENCH_RUN)
     page.click("#start")
     page.wait_for_url("**/web/run.html?id=*")
@@ -444,7 +444,7 @@ def test_bench_waiting_for_the_operator_shows_the_instruction_and_takes_the_answ
         assert reply.status_code == 201, reply.text
         run_id = reply.json()["id"]
         page.goto(f"{base}/web/run.html?id={run_id}")
-        page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+        page.evaluate(f"localStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
         banner = page.locator('[data-role="operator"]')
         banner.wait_for(state="visible", timeout=30_000)
         asked = page.text_content('[data-role="operator-text"]')
@@ -508,7 +508,7 @@ def _sweep_state(service, name: str) -> dict:
 
 def test_sweeps_page_starts_follows_stops_and_resumes_a_sweep(service, page):
     page.goto(f"{service}/web/sweeps.html")
-    page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+    page.evaluate(f"localStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
     page.click("#new-sweep summary")
     # what the page refuses itself, and what the service refuses, each next to its field
     page.fill('#sweep-form [name="gamma_f"]', "4:3:0.1")
@@ -634,7 +634,7 @@ def test_sweeps_page_stops_a_sweep_started_from_a_terminal(tmp_path, page):
             cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
         try:
             page.goto(f"{base}/web/sweeps.html?name=terminal")
-            page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+            page.evaluate(f"localStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
             page.wait_for_selector('#sweep-runs tr[data-status="running"]', timeout=COLD_START_S * 1000)
             page.wait_for_function(f"""() => document.querySelector('[data-role="done-text"]').textContent
                 .includes('running in process {terminal.pid}, started elsewhere')""")
@@ -659,7 +659,7 @@ def test_sweeps_page_stops_a_sweep_started_from_a_terminal(tmp_path, page):
     other.mkdir()
     with _running_service(other) as base:
         page.goto(f"{base}/web/sweeps.html")
-        page.evaluate(f"sessionStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
+        page.evaluate(f"localStorage.setItem('shakelab.token', {json.dumps(TOKEN)})")
         page.click("#import-sweep summary")
         page.fill('#import-form [name="name"]', "terminal")
         page.fill('#import-form [name="source"]', str(tmp_path / "nowhere"))

@@ -24,13 +24,17 @@ const shakelab = (() => {
     }
   }
 
-  // The token lives in sessionStorage: asked once per browser session, gone when the tab closes.
-  function token() { return sessionStorage.getItem(TOKEN_KEY) || ""; }
+  // The token lives in localStorage: asked once per browser (every tab of this service reads it), kept
+  // until "forget" or a refusal by the service; another tab's change reaches this one's header.
+  function token() { return localStorage.getItem(TOKEN_KEY) || ""; }
   function setToken(value) {
-    if (value) sessionStorage.setItem(TOKEN_KEY, value);
-    else sessionStorage.removeItem(TOKEN_KEY);
+    if (value) localStorage.setItem(TOKEN_KEY, value);
+    else localStorage.removeItem(TOKEN_KEY);
     document.dispatchEvent(new CustomEvent("shakelab:token"));
   }
+  window.addEventListener("storage", (ev) => {
+    if (ev.key === TOKEN_KEY || ev.key === null) document.dispatchEvent(new CustomEvent("shakelab:token"));
+  });
 
   /** Ask for the token in the page's <dialog id="token-dialog"> (see tokenDialogHtml); resolves to it or "". */
   function askToken(reason) {
@@ -58,7 +62,7 @@ const shakelab = (() => {
         <p class="token-reason"></p>
         <label>Token <input name="token" type="password" autocomplete="off" size="40"></label>
         <p class="hint">Printed by <code>shakelab serve</code> at start-up, or SHAKELAB_TOKEN.
-          Kept in this browser tab only.</p>
+          Kept in this browser, for every tab, until you forget it.</p>
         <menu><button value="cancel" formnovalidate>Cancel</button> <button value="ok" id="token-ok">Use token</button></menu>
       </form>`;
     document.body.appendChild(dlg);
@@ -198,6 +202,38 @@ const shakelab = (() => {
     }
     return "–";
   }
+  // Names of the event details' keys; the others are shown as they are, a unit suffix (_s, _hz) as a unit.
+  const DETAIL_LABELS = { tau_m_s: "τ_m", confirmed_at_s: "confirmed at", n_c: "N_c", vpp: "Vpp", k_n: "k_n",
+    dt_s: "dt", window_s: "window", gamma0: "Γ₀", gamma_f: "Γ_f", gamma: "Γ", f_hz: "f", waiting_for: "waiting for" };
+  const UNITS = { _s: "s", _hz: "Hz" };
+  /** One value of an event's detail as text: numbers rounded to 4 digits, lists and objects flattened. */
+  function detailValue(v) {
+    if (typeof v === "number") return num(v, 4);
+    if (Array.isArray(v)) return `[${v.map(detailValue).join(", ")}]`;
+    if (v && typeof v === "object") return Object.entries(v).map(([k, x]) => `${k} ${detailValue(x)}`).join(", ");
+    return String(v ?? "–");
+  }
+  /** An event's detail as "label value unit · …" instead of JSON. */
+  function detailText(d) {
+    if (d == null) return "";
+    if (typeof d !== "object") return String(d);
+    return Object.entries(d).map(([k, v]) => {
+      const unit = Object.keys(UNITS).find((u) => k.endsWith(u));
+      const label = DETAIL_LABELS[k] || (unit ? k.slice(0, -unit.length) : k).replace(/_/g, " ");
+      const suffix = unit && (typeof v === "number" || Array.isArray(v)) ? ` ${UNITS[unit]}` : "";
+      return `${label}: ${detailValue(v)}${suffix}`;
+    }).join(" · ");
+  }
+
+  /** Γ of a run as text: "Γ₀ → Γ_f" with a preparation, Γ_f alone without one (a twin started at Γ_f). */
+  function gammaText(run) {
+    return run.prep_s > 0 ? `${num(run.gamma0)} → ${num(run.gamma_f)}` : num(run.gamma_f);
+  }
+  /** The frequencies as text, the preparation's only with a preparation. */
+  function freqText(run) {
+    return run.prep_s > 0 ? `${num(run.f0_hz)} → ${num(run.f_hz)}` : num(run.f_hz);
+  }
+  /** Wall-clock seconds from a run's start to its end (or now). */
   function durationOf(run) {
     if (!run.started_at) return null;
     const end = run.ended_at ? new Date(run.ended_at) : new Date();
@@ -287,5 +323,5 @@ const shakelab = (() => {
   }
 
   return { ApiError, token, setToken, askToken, request, get, post, query, follow, num, seconds, when,
-    given, materialsText, tauText, durationOf, ACTIVE, esc, fieldErrors, header };
+    given, materialsText, tauText, gammaText, freqText, detailText, durationOf, ACTIVE, esc, fieldErrors, header };
 })();

@@ -56,10 +56,10 @@
       const lists = await Promise.all(finished.map((r) => S.get(`/api/runs/${r.id}/events`).catch(() => ({ items: [] }))));
       finished.forEach((r, i) => {
         const esc = lists[i].items.filter((e) => e.kind === "cube_escaped" && e.t_s != null).map((e) => e.t_s).sort((a, b) => a - b);
-        if (esc.length >= k) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: esc[k - 1], censored: false });
+        if (esc.length >= k) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: esc[k - 1], censored: false, role: roleOf(r) });
         else {
           const covered = (r.progress && r.progress.t_s) || (r.tau_m && r.tau_m.lower_bound_s) || r.duration;
-          pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: covered, censored: true });
+          pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: covered, censored: true, role: roleOf(r) });
         }
       });
       return pts;
@@ -67,8 +67,8 @@
     for (const r of chosen) {
       const tau = r.tau_m || {};
       if (!FINISHED.has(r.status) && tau.value_s == null) continue;
-      if (tau.value_s != null) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: tau.value_s, censored: false });
-      else if (tau.lower_bound_s != null) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: tau.lower_bound_s, censored: true });
+      if (tau.value_s != null) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: tau.value_s, censored: false, role: roleOf(r) });
+      else if (tau.lower_bound_s != null) pts.push({ run_id: r.id, gamma_f: r.gamma_f, tau_s: tau.lower_bound_s, censored: true, role: roleOf(r) });
     }
     return pts;
   }
@@ -195,17 +195,28 @@
       <br><span class="hint">${points.length} run${points.length === 1 ? "" : "s"} shown, ${nCens} censored</span></p>`;
   }
 
+  // bench and twin runs by marker: the twin's melted runs are circles, the bench's diamonds; their
+  // lower bounds an arrow with a bar (twin) or without (bench)
+  const MARKERS = { twin: { melted: "circle", bound: "arrow-bar-up" }, bench: { melted: "diamond", bound: "arrow-up" } };
+  function roleOf(r) { return r.role || (r.kind === "twin" ? "twin" : "bench"); }
+
   function pointTraces(points, xOf, style = STYLES[0], prefix = "") {
-    const melted = points.filter((p) => !p.censored), cens = points.filter((p) => p.censored);
-    const hover = (p) => `run ${p.run_id}<br>Γ_f = ${S.num(p.gamma_f, 4)}<br>τ ${p.censored ? "≥" : "="} ${S.seconds(p.tau_s)}`;
-    return [
-      { x: melted.map(xOf), y: melted.map((p) => p.tau_s), mode: "markers", name: `${prefix}melted (${melted.length})`,
-        marker: { size: 8, color: style.point }, text: melted.map(hover), hoverinfo: "text",
-        customdata: melted.map((p) => p.run_id) },
-      { x: cens.map(xOf), y: cens.map((p) => p.tau_s), mode: "markers", name: `${prefix}not melted: lower bound (${cens.length})`,
-        marker: { size: 14, symbol: "arrow-bar-up", color: style.bound, line: { width: 1.5, color: style.bound } },
-        text: cens.map(hover), hoverinfo: "text", customdata: cens.map((p) => p.run_id) },
-    ];
+    const hover = (p) => `run ${p.run_id} (${p.role || "run"})<br>Γ_f = ${S.num(p.gamma_f, 4)}<br>τ ${p.censored ? "≥" : "="} ${S.seconds(p.tau_s)}`;
+    const traces = [];
+    for (const role of ["twin", "bench"]) {
+      const mine = points.filter((p) => (p.role || "twin") === role);
+      if (!mine.length) continue;
+      const melted = mine.filter((p) => !p.censored), cens = mine.filter((p) => p.censored);
+      const m = MARKERS[role];
+      traces.push(
+        { x: melted.map(xOf), y: melted.map((p) => p.tau_s), mode: "markers", name: `${prefix}${role}: melted (${melted.length})`,
+          marker: { size: role === "bench" ? 10 : 8, symbol: m.melted, color: style.point }, text: melted.map(hover), hoverinfo: "text",
+          customdata: melted.map((p) => p.run_id), meta: { role, censored: false } },
+        { x: cens.map(xOf), y: cens.map((p) => p.tau_s), mode: "markers", name: `${prefix}${role}: not melted, lower bound (${cens.length})`,
+          marker: { size: 14, symbol: m.bound, color: style.bound, line: { width: 1.5, color: style.bound } },
+          text: cens.map(hover), hoverinfo: "text", customdata: cens.map((p) => p.run_id), meta: { role, censored: true } });
+    }
+    return traces;
   }
 
   function fitTraces(fit, xOf, keep = () => true, style = STYLES[0], prefix = "") {

@@ -41,6 +41,18 @@
     return out;
   }
 
+  // the demo: a small twin run that melts quickly (twin.presets.RUN_PRESETS["demo"]); the other fields emptied
+  document.getElementById("demo").addEventListener("click", (ev) => {
+    const fields = JSON.parse(ev.currentTarget.dataset.fields);
+    errors.clear();
+    for (const name of FIELDS) {
+      if (name === "kind") continue;
+      const el = form.elements[name];
+      el.value = fields[name] === undefined ? "" : String(fields[name]);
+    }
+    form.querySelector(`input[name="kind"][value="${fields.kind}"]`).checked = true;
+    showKindDefaults();
+  });
   form.addEventListener("change", (ev) => { if (ev.target.name === "kind") showKindDefaults(); });
   form.addEventListener("submit", async (ev) => {
     ev.preventDefault();

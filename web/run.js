@@ -12,7 +12,7 @@
   const FIT_MS = 2000;         // the JMAK overlay is refitted at most every 2 s
   const SERIES = ["gamma", "phi_s", "n_c", "gamma_flags"];
   // bits of the bench's gamma_flags series (server.runner.GAMMA_FLAGS, docs/api.md)
-  const GAMMA_FLAGS = ["gap", "overflow", "clipped", "aliasing", "too_few_samples"];
+  const GAMMA_FLAGS = ["gap", "overflow", "clipped", "aliasing", "too_few_samples", null, null, "f_mismatch"];
   const LEGEND = { orientation: "h", x: 1, xanchor: "right", y: 1.02, yanchor: "bottom", font: { size: 11 } };
   const { SeriesStore, decimate } = liveSeries;
   const PLOT_CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ["select2d", "lasso2d"] };
@@ -119,6 +119,7 @@
             <button type="button" class="danger" data-role="abort" hidden>abort run</button>
             <span class="error" data-role="error"></span>
           </div>
+          <p class="hint expect" data-role="expect" hidden></p>
         </section>
         ${this.isBench ? `<section class="card operator" data-role="operator" hidden>
           <h2>The bench waits for you</h2>
@@ -279,9 +280,10 @@
       st.className = `status ${r.status}`;
       this.el.dataset.status = r.status;
       const twin = this.isTwin;
+      const prep = r.prep_s > 0;  // a twin started at Γ_f has no Γ₀ to show
       const parts = [
-        ["Γ₀ → Γ_f", `${S.num(r.gamma0)} → ${S.num(r.gamma_f)}`],
-        ["f₀ → f", `${S.num(r.f0_hz)} → ${S.num(r.f_hz)} Hz`],
+        [prep ? "Γ₀ → Γ_f" : "Γ_f", S.gammaText(r)],
+        [prep ? "f₀ → f" : "f", `${S.freqText(r)} Hz`],
         ["prep", S.seconds(r.prep_s)], ["duration", S.seconds(r.duration)],
       ];
       if (twin) parts.push(["lattice", `${r.lattice}²`], ["model", r.model], ["preset", r.preset], ["seed", r.seed]);
@@ -291,7 +293,9 @@
       const p = r.progress || {};
       const frac = p.t_end_s ? Math.max(0, Math.min(1, (p.t_s ?? 0) / p.t_end_s)) : (S.ACTIVE.has(r.status) ? 0 : 1);
       this.q("progress").value = frac;
-      const bits = [`t = ${S.seconds(p.t_s)} of ${S.seconds(p.t_end_s ?? r.duration)}`];
+      const compiling = S.ACTIVE.has(r.status) && p.compiling;
+      this.q("progress-text").dataset.compiling = String(Boolean(compiling));
+      const bits = compiling ? [] : [`t = ${S.seconds(p.t_s)} of ${S.seconds(p.t_end_s ?? r.duration)}`];
       if (p.rtf !== undefined && p.rtf !== null) bits.push(`real-time factor ${S.num(p.rtf)}`);
       if (p.eta_s !== undefined && p.eta_s !== null && S.ACTIVE.has(r.status)) bits.push(`ETA ${S.seconds(p.eta_s)}`);
       this.q("progress-text").textContent = bits.join(" · ");
@@ -305,7 +309,7 @@
         this.q("operator").hidden = !ask;
         this.q("operator-text").textContent = ask || "";
       }
-      if (p.message && S.ACTIVE.has(r.status)) this.q("progress-text").textContent += ` · ${p.message}`;
+      if (p.message && S.ACTIVE.has(r.status)) this.q("progress-text").textContent = [...bits, p.message].join(" · ");
     }
 
     // ---- data in ----------------------------------------------------------------------------
@@ -335,6 +339,34 @@
       for (const [type, data] of held) this.onStream(type, data);
       this.dirty.add("gamma").add("phi_s").add("n_c").add("rdf");
       await this.redraw();
+      await this.expectation();
+    }
+
+    /**
+     * What the fit of the stored runs like this one (same kind; a twin's model and lattice) expects:
+     * said on the page when it expects no melting within the run's duration. Quiet when there is no fit.
+     */
+    async expectation() {
+      const r = this.run, el = this.q("expect");
+      const like = this.isTwin ? { kind: r.kind === "paired" ? "paired" : "twin", model: r.model, lattice: r.lattice }
+        : { kind: r.kind };
+      let fit;
+      try { fit = await S.get(`/api/fits/melting-time${S.query(like)}`); } catch { return; }
+      if (!fit || fit.gamma_c == null || fit.A == null || fit.nu == null) return;
+      const which = this.isTwin ? `${like.kind} runs of ${r.lattice}² ${r.model}` : `${like.kind} runs`;
+      const basis = `the fit of the ${fit.n_runs} stored ${which} (Γ_c = ${S.num(fit.gamma_c, 4)}, ν = ${S.num(fit.nu)})`;
+      let text = "";
+      if (r.gamma_f <= fit.gamma_c) {
+        text = `Not expected to melt: Γ_f = ${S.num(r.gamma_f)} is at or below Γ_c in ${basis}.`;
+      } else {
+        const tau = fit.A * Math.pow(r.gamma_f - fit.gamma_c, -fit.nu);
+        if (tau > r.duration) {
+          text = `Not expected to melt within its ${S.seconds(r.duration)}: ${basis} expects τ_m ≈ ${S.seconds(tau)} at Γ_f = ${S.num(r.gamma_f)}.`;
+        }
+        el.dataset.expectedTauS = String(tau);
+      }
+      el.textContent = text;
+      el.hidden = !text;
     }
 
     onStream(type, data) {
@@ -359,7 +391,7 @@
       this.markDirty("gamma", "phi_s", "n_c");
       const all = [...this.events.values()].sort((a, b) => a.seq - b.seq);
       this.q("events-count").textContent = `(${all.length})`;
-      const detail = (d) => (d == null ? "" : d.text !== undefined && Object.keys(d).length === 1 ? d.text : JSON.stringify(d));
+      const detail = (d) => (d == null ? "" : d.text !== undefined && Object.keys(d).length === 1 ? d.text : S.detailText(d));
       this.q("events").innerHTML = all.map((e) => `<tr data-kind="${S.esc(e.kind)}"><td>${e.t_s == null ? "–" : S.num(e.t_s, 4)}</td>
         <td>${S.esc(e.kind)}</td><td>${S.esc(detail(e.detail))}</td></tr>`).join("");
     }
@@ -501,7 +533,7 @@
         const yOf = (e, i) => (e.detail && Number.isFinite(e.detail.n_c) ? e.detail.n_c : i + 1);
         traces.push({ x: escapes.map((e) => e.t_s), y: escapes.map(yOf), mode: "markers", name: `escape events (${escapes.length})`,
           marker: { symbol: "x", size: 8, color: "#d92d20" },
-          text: escapes.map((e) => (typeof e.detail === "string" ? e.detail : JSON.stringify(e.detail ?? ""))), hoverinfo: "x+y+text" });
+          text: escapes.map((e) => (typeof e.detail === "string" ? e.detail : S.detailText(e.detail))), hoverinfo: "x+y+text" });
       }
       this.plotDiv("n_c").dataset.points = String(s.t.length);
       return Plotly.react(this.plotDiv("n_c"), traces, baseLayout("N_c(t): cubes that left the layer", "N_c", this.axes,
@@ -527,11 +559,15 @@
       const annotations = [];
       if (this.side) {
         // the square lattice's shells: a crystal peaks here, a liquid's peaks wash out beyond the first
-        for (const [m, label] of [[1, "d"], [Math.SQRT2, "√2 d"], [2, "2d"], [Math.sqrt(5), "√5 d"]]) {
+        // neighbouring shells (2d, √5 d) sit close: the labels alternate between two rows, and each
+        // is anchored to the side away from its neighbour
+        const guides = [[1, "d", "center"], [Math.SQRT2, "√2 d", "center"], [2, "2d", "right"], [Math.sqrt(5), "√5 d", "left"]];
+        guides.forEach(([m, label, anchor], i) => {
           const x = m * this.side * 1e3;
           shapes.push({ type: "line", xref: "x", yref: "paper", x0: x, x1: x, y0: 0, y1: 1, line: { color: "#d0d5dd", width: 1 } });
-          annotations.push({ x, y: 1, xref: "x", yref: "paper", text: label, showarrow: false, yanchor: "bottom", font: { size: 10 } });
-        }
+          annotations.push({ x, y: i % 2 ? 0.97 : 1, xref: "x", yref: "paper", text: label, showarrow: false,
+            yanchor: i % 2 ? "top" : "bottom", xanchor: anchor, font: { size: 10 }, bgcolor: "rgba(255,255,255,.85)" });
+        });
       }
       this.q("rdf-t").textContent = `t = ${S.num(cur.t_s)} s (${i + 1}/${this.rdf.length})`;
       return Plotly.react(this.plotDiv("rdf"), traces, {

@@ -74,19 +74,22 @@
     const twin = (r.role || (r.kind === "twin" ? "twin" : "bench")) === "twin" || r.kind === "paired";
     const p = r.progress || {};
     const frac = p.t_end_s ? Math.max(0, Math.min(1, (p.t_s ?? 0) / p.t_end_s)) : null;
-    const prog = S.ACTIVE.has(r.status) && frac !== null
-      ? `<progress max="1" value="${frac}"></progress> ${S.seconds(p.t_s)}` : (frac !== null ? `${Math.round(frac * 100)} %` : "–");
+    const compiling = S.ACTIVE.has(r.status) && p.compiling;
+    const prog = compiling ? `<span class="compiling">${S.esc(p.message)}</span>`
+      : S.ACTIVE.has(r.status) && frac !== null
+        ? `<progress max="1" value="${frac}"></progress> ${S.seconds(p.t_s)}` : (frac !== null ? `${Math.round(frac * 100)} %` : "–");
     return `<td><a href="/web/run.html?id=${encodeURIComponent(r.id)}">${S.esc(r.id)}</a></td>
       <td>${S.esc(r.kind)}${r.linked_run_id ? ` <span class="muted">+${S.esc(r.linked_run_id)}</span>` : ""}</td>
       <td><span class="status ${S.esc(r.status)}">${S.esc(r.status)}</span>${r.error ? ` <span class="error" title="${S.esc(r.error)}">!</span>` : ""}</td>
-      <td>${S.num(r.gamma0)} → ${S.num(r.gamma_f)}</td>
-      <td>${S.num(r.f0_hz)} → ${S.num(r.f_hz)}</td>
+      <td>${S.esc(S.gammaText(r))}</td>
+      <td>${S.esc(S.freqText(r))}</td>
       <td>${twin ? `${S.esc(r.lattice)}² · ${S.esc(r.model)}` : "–"}</td>
       <td class="tau">${S.esc(S.tauText(r))}</td>
       <td>${r.n_escaped ?? "–"}</td>
       <td>${prog}</td>
       <td>${S.esc(S.when(r.started_at))}</td>
-      <td>${S.esc(S.seconds(S.durationOf(r)))}</td>`;
+      <td class="duration">${S.esc(S.seconds(r.duration))}</td>
+      <td class="wall">${S.esc(S.seconds(S.durationOf(r)))}</td>`;
   }
 
   function renderRow(r) {

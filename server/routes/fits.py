@@ -87,7 +87,8 @@ def _said(left_out: list[dict], most: int = 5) -> str:
 
 
 def _point(run, tau_s: float, censored: bool) -> dict:
-    return {"run_id": run.id, "gamma_f": run.gamma_f, "tau_s": float(tau_s), "censored": censored}
+    return {"run_id": run.id, "gamma_f": run.gamma_f, "tau_s": float(tau_s), "censored": censored,
+            "role": run.role}
 
 
 @router.get("/melting-time", responses={422: {"description": "the data cannot identify the fit"},
