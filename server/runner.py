@@ -573,8 +573,9 @@ def warm_twin_kernels() -> float:
 
 
 GAMMA_FLAGS = ("gap", "overflow", "clipped", "aliasing", "too_few_samples")
-"""Bits of the ``gamma_flags`` series (bit i set: flag GAMMA_FLAGS[i]; bit 7: a flag not listed).
-The series holds only windows with at least one flag; see drivers.gamma for their meaning."""
+"""Bits of the ``gamma_flags`` series (bit i set: flag GAMMA_FLAGS[i]; bit 7: ``f_mismatch``, the
+fitted frequency off the commanded one, or any other flag not listed here). The series holds only
+windows with at least one flag; see drivers.gamma for their meaning (docs/api.md)."""
 
 
 def flag_bits(flags) -> int:

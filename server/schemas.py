@@ -20,7 +20,8 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from server.guards import brief
 
@@ -92,21 +93,20 @@ class RunRequest(BaseModel):
             raise ValueError(f"unknown preset {brief(value)}; allowed: {', '.join(allowed)}")
         return value
 
-    @model_validator(mode="after")
-    def _bench_can_run_it(self) -> RunRequest:
-        # "<field>: <message>" lets the 422 handler name the field (see server.app.explain_validation)
-        if self.kind in ("bench", "paired"):
-            if self.prep_s is not None and self.prep_s <= 0:
-                raise ValueError("prep_s: must be > 0 for bench and paired runs (the bench prepares at Γ₀ "
-                                 f"before the quench); allowed 0 < prep_s ≤ {PREP_MAX_S:g} s")
-            for name in ("gamma0", "gamma_f"):
-                if getattr(self, name) <= 0:
-                    raise ValueError(f"{name}: must be > 0 for bench and paired runs (a generator cannot be "
-                                     f"tuned to Γ = 0); allowed 0 < Γ ≤ {GAMMA_MAX:g}")
-                if getattr(self, name) > GAMMA_MAX:
-                    raise ValueError(f"{name}: above the bench's safety ceiling for bench and paired runs; "
-                                     f"allowed 0 < Γ ≤ {GAMMA_MAX:g} (twin runs: ≤ {TWIN_GAMMA_MAX:g})")
-        return self
+    @model_validator(mode="wrap")
+    @classmethod
+    def _bench_can_run_it(cls, data, handler):
+        # every problem at once: the fields' own and the bench's limits (a twin request's are all fields)
+        problems = bench_problems(data) if isinstance(data, dict) else []
+        try:
+            request = handler(data)
+        except ValidationError as exc:
+            if not problems:
+                raise
+            raise ValidationError.from_exception_data(cls.__name__, [*_again(exc), *problems]) from None
+        if problems:
+            raise ValidationError.from_exception_data(cls.__name__, problems)
+        return request
 
     def resolved(self) -> dict:
         """The request with the kind's defaults filled in."""
@@ -115,6 +115,43 @@ class RunRequest(BaseModel):
             if values[key] is None:
                 values[key] = default
         return values
+
+
+def bench_problems(data: dict) -> list[dict]:
+    """What a bench or paired request asks that the bench cannot run, one error per field (pydantic's
+    line errors); only the values that are numbers are judged, the fields' own checks say the rest."""
+    if data.get("kind") not in ("bench", "paired"):
+        return []
+
+    def number(name):
+        v = data.get(name)
+        return v if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+    out = []
+
+    def problem(name, message):
+        out.append({"type": PydanticCustomError("bench_limit", message), "loc": (name,),
+                    "input": data.get(name)})
+
+    prep = number("prep_s")
+    if prep is not None and prep <= 0:
+        problem("prep_s", "must be > 0 for bench and paired runs (the bench prepares at Γ₀ before the "
+                          f"quench); allowed 0 < prep_s ≤ {PREP_MAX_S:g} s")
+    for name in ("gamma0", "gamma_f"):
+        g = number(name)
+        if g is not None and g <= 0:
+            problem(name, "must be > 0 for bench and paired runs (a generator cannot be tuned to Γ = 0); "
+                          f"allowed 0 < Γ ≤ {GAMMA_MAX:g}")
+        elif g is not None and GAMMA_MAX < g <= TWIN_GAMMA_MAX:
+            problem(name, "above the bench's safety ceiling for bench and paired runs; "
+                          f"allowed 0 < Γ ≤ {GAMMA_MAX:g} (twin runs: ≤ {TWIN_GAMMA_MAX:g})")
+    return out
+
+
+def _again(exc: ValidationError) -> list[dict]:
+    """A ValidationError's line errors, to be raised again beside others."""
+    return [{"type": e["type"], "loc": e["loc"], "input": e.get("input"),
+             **({"ctx": e["ctx"]} if "ctx" in e else {})} for e in exc.errors()]
 
 
 class EventRequest(BaseModel):

@@ -26,15 +26,27 @@ router = APIRouter(prefix="/api/runs/{run_id}", tags=["data"])
 
 NOT_FOUND = {404: {"description": "unknown run"}}
 
+SERIES = ("gamma", "phi_s", "n_c", "gamma_flags")
+"""The series the service records (a run may not have all: a bench run has no Φ_s)."""
 
-@router.get("/series/{name}", response_model=SeriesOut, responses=NOT_FOUND)
+
+@router.get("/series/{name}", response_model=SeriesOut,
+            responses={404: {"description": "unknown run, or a series name the service does not know"}})
 def series(request: Request, run_id: RunId,
            name: str = Path(pattern=r"^[a-z][a-z0-9_]{0,31}$",
-                            description="gamma, phi_s, n_c, or another series the run records"),
+                            description="gamma, phi_s, n_c, gamma_flags, or another series the run records"),
            since: Since = 0):
-    """Samples of one series newer than ``since``; ``cursor`` is what the next call passes."""
+    """Samples of one series newer than ``since``; ``cursor`` is what the next call passes. A series the
+    service records but this run has no samples of (yet) is empty; any other name is a 404 naming the
+    known ones."""
     store = store_of(request)
     run_or_404(store, run_id)
+    if name not in SERIES:
+        recorded = store.series_names(run_id)
+        if name not in recorded:
+            known = [*SERIES, *sorted(set(recorded) - set(SERIES))]
+            raise HTTPException(status_code=404, detail=f"run {run_id} has no series {name!r}; known: "
+                                                        f"{', '.join(known)}")
     sl = store.read_series(run_id, name, since)
     body = {"name": name, "t": finite_list(sl.t), "v": finite_list(sl.v),
             "sigma": None if sl.sigma is None else finite_list(sl.sigma), "cursor": sl.cursor}

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Literal
 
 from fastapi import APIRouter, Depends, Query, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
 from server.auth import control
@@ -47,6 +49,32 @@ def list_runs(request: Request, kind: Kind | None = None, status: Status | None 
 @router.get("/{run_id}", response_model=RunOut, responses={404: {"description": "unknown run"}})
 def get_run(run_id: RunId, request: Request):
     return run_out(run_or_404(store_of(request), run_id))
+
+
+ACTIVE = ("queued", "running")
+WAIT_MAX_S = 60.0
+WAIT_POLL_S = 0.2
+
+
+@router.get("/{run_id}/wait", response_model=RunOut, responses={404: {"description": "unknown run"}})
+async def wait_for_end(run_id: RunId, request: Request,
+                       timeout_s: float = Query(30.0, gt=0.0, le=WAIT_MAX_S,
+                                                description=f"the longest wait, s (≤ {WAIT_MAX_S:g})")):
+    """Long-poll: the run once it is over (its status no longer ``queued`` or ``running``), or as it is
+    after ``timeout_s``; ask again while ``status`` is active. A run already over answers at once."""
+    store = store_of(request)
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    seen = None
+    while True:
+        if seen != store.generation:  # something was committed: read the run again
+            seen = store.generation
+            run = await run_in_threadpool(run_or_404, store, run_id)
+            if run.status not in ACTIVE:
+                return run_out(run)
+        if loop.time() >= deadline or await request.is_disconnected():
+            return run_out(run)
+        await asyncio.sleep(min(WAIT_POLL_S, max(0.0, deadline - loop.time())))
 
 
 @router.post("/{run_id}/abort", response_model=RunOut, dependencies=[Depends(control)],
