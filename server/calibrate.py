@@ -867,7 +867,7 @@ class SweepEvaluator:
     def _tag(self, run_id: int, ctx: TrialContext, stage: Stage) -> None:
         detail = {"study": ctx.study, "trial": ctx.trial, "stage": stage.number}
         if not any(e.kind == "calibration" and e.detail == detail for e in self.store.read_events(run_id)):
-            self.store.add_event(run_id, None, "calibration", detail, "calibrate")
+            self.store.add_event_now(run_id, None, "calibration", detail, "calibrate")  # read back at once
 
     @staticmethod
     def _fit(points: list[dict]) -> dict | None:

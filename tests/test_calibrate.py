@@ -2,7 +2,6 @@
 the stages on the bench's grid, an optimum found within the budget, pruning, a trial whose run fails,
 Ctrl-C and a killed process leaving the study resumable, and named material sets."""
 
-import dataclasses
 import json
 import math
 import os
@@ -127,16 +126,10 @@ def test_every_physical_range_is_one_materials_accepts():
             Materials(**{name: v})
 
 
-def test_a_boolean_field_is_chosen_or_fixed(monkeypatch):
-    """A Materials field the ranges table does not know (a contact-law switch) is handled by its type:
-    a boolean is chosen among true/false or fixed; a range for it is refused."""
-    import twin.scene
-
-    @dataclasses.dataclass(frozen=True)
-    class WithSwitch(twin.scene.Materials):
-        shared_contacts: bool = False
-
-    monkeypatch.setattr(twin.scene, "Materials", WithSwitch)
+def test_a_boolean_field_is_chosen_or_fixed():
+    """A Materials field the ranges table does not know (the contact law's switch shared_contacts) is
+    handled by its type: a boolean is chosen among true/false or fixed; a range for it is refused."""
+    assert "shared_contacts" not in PHYSICAL_RANGES
     space = parse_space({"parameters": {"shared_contacts": {"choices": [True, False]},
                                         "k_n": {"low": 1e4, "high": 2e4}}})
     assert space.params[0].choices == (True, False)
@@ -145,6 +138,8 @@ def test_a_boolean_field_is_chosen_or_fixed(monkeypatch):
         parse_space({"parameters": {"shared_contacts": {"low": 0, "high": 1}}})
     with pytest.raises(CalibrationError, match="must be true or false"):
         parse_space({**SPACE, "fixed": {"shared_contacts": 1}})
+    with pytest.raises(CalibrationError, match="choices must be true/false"):
+        parse_space({"parameters": {"shared_contacts": {"choices": [0, 1]}}})
 
 
 # ------------------------------------------------------------------ the stages ----------------------

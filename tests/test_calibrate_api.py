@@ -170,3 +170,19 @@ def test_calibration_page_draws_a_study_and_saves_its_best(tmp_path, page):  # n
         _shot(page, "calibrate")
         reply = httpx.get(f"{base}/api/material-sets/from-page", timeout=10)
         assert reply.status_code == 200 and reply.json()["materials"]["kt_over_kn"] == 0.004
+
+
+def test_a_sweep_started_from_a_named_material_set(client, tmp_path):
+    from server.calibrate import save_material_set
+    from server.database import make_engine
+
+    save_material_set(make_engine(f"sqlite:///{tmp_path / 'shakelab.db'}"), "soft",
+                      {"k_n": 1.2e4, "restitution_cube": 0.9, "shared_contacts": True})
+    body = {"gamma_f": "4.0", "realizations": 1, "lattice": 6, "duration": 0.5, "name": "from-set",
+            "material_set": "soft", "materials": {"restitution_cube": 0.8}}
+    reply = client.post("/api/sweeps", json=body, headers=AUTH)
+    assert reply.status_code == 202, reply.text
+    spec = client.get("/api/sweeps/from-set").json()["spec"]
+    assert spec["materials"] == {"k_n": 1.2e4, "restitution_cube": 0.8, "shared_contacts": True}
+    reply = client.post("/api/sweeps", json={**body, "material_set": "hard", "name": "x"}, headers=AUTH)
+    assert reply.status_code == 422 and "no material set named 'hard'; known: soft" in reply.json()["detail"]

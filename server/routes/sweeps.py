@@ -64,6 +64,9 @@ class SweepRequest(BaseModel):
     materials: dict[str, bool | float] = Field(
         default_factory=dict, description="overrides of twin.scene.Materials fields, e.g. "
                                           '{"shared_contacts": true, "friction_wall": 0.3}')
+    material_set: str | None = Field(default=None, min_length=1, max_length=64, pattern=SWEEP_NAME_PATTERN,
+                                     description="start from this named material set (GET "
+                                                 "/api/material-sets); ``materials`` override its fields")
     stop_when_melted: bool = Field(default=False, description="end each run once its τ_m is confirmed "
                                                                "instead of running the whole duration")
     after_melted_s: float = Field(default=0.0, ge=0.0, allow_inf_nan=False,
@@ -144,11 +147,19 @@ def start_sweep(body: SweepRequest, request: Request) -> dict:
     from server.sweep import SweepError, SweepSpec, check_gamma_f, check_scheduler, parse_gamma_f, plan_sweep
 
     store = store_of(request)
+    materials = dict(body.materials)
+    if body.material_set is not None:
+        from server.calibrate import CalibrationError, material_set
+
+        try:
+            materials = {**material_set(request.app.state.engine, body.material_set), **materials}
+        except CalibrationError as exc:
+            raise HTTPException(status_code=422, detail=f"material_set: {exc}") from None
     try:
         gammas = parse_gamma_f(body.gamma_f) if isinstance(body.gamma_f, str) else check_gamma_f(body.gamma_f)
         spec = SweepSpec(gamma_f=gammas, realizations=body.realizations, lattice=body.lattice,
                          model=body.model, preset=body.preset, duration_s=body.duration, f_hz=body.f_hz,
-                         seed=body.seed, materials=body.materials, stop_when_melted=body.stop_when_melted,
+                         seed=body.seed, materials=materials, stop_when_melted=body.stop_when_melted,
                          after_melted_s=body.after_melted_s, margin=body.margin, name=body.name)
         check_scheduler(body.scheduler)
     except SweepError as exc:
