@@ -184,7 +184,7 @@ class SweepSpec:
     stop_when_melted   end each run once its τ_m is confirmed (Φ_s ≤ 0.2 held 2 s) instead of running
                        the whole duration: near Γ_c most of a long run comes after the melting
     after_melted_s     with stop_when_melted: go on this long after τ_m's confirmation, s (default 0), to
-                       see the liquid settle (docs/liquid_tail.py times when Φ_s reaches its liquid level)
+                       see the liquid settle (twin.reference.settling times when Φ_s reaches its level)
     margin             λ / d, the box's slack: the box is N d + λ wide (the study: 0.3 at N = 30, which fills
                        98 % of the floor; the same λ fills only 96 % at N = 16, 0.16 d fills 98 %)
     name               the sweep's name; None: derived from the identity

@@ -6,7 +6,7 @@ session — so its finished runs end up in several stores. :func:`import_sweep` 
 ``name`` that another folder's store holds into this one (``shakelab sweep --import NAME --from DIR``):
 their columns (status, τ_m, escapes, progress, wall times), series, events and g(r) snapshots, and the
 checkpoint of a run not done, so that ``--resume NAME`` continues it here. The service's dashboards, the
-melting-time fit by sweep and ``docs/melting_report.py`` then see every run of the sweep in one place.
+melting-time fit by sweep and ``tools/melting_report.py`` then see every run of the sweep in one place.
 
 Which copy of a run wins: runs are matched by their point (Γ_f, realization); the same sweep name with
 the same parameters has the same seeds everywhere (``SweepSpec.run_seed``). A run is copied when this

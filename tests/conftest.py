@@ -1,5 +1,5 @@
 """Shared test set-up: numba's on-disk cache in the repo's ignored .cache/ so runs do not recompile,
-and a loader for the report scripts in docs/."""
+and a loader for the scripts in tools/."""
 
 import importlib.util
 import os
@@ -13,11 +13,11 @@ os.environ.setdefault("SHAKELAB_ALLOWED_HOSTS", "testserver")
 
 
 @pytest.fixture(scope="session")
-def docs_script():
-    """Loads docs/<name>.py, a script of the reports (not a package module)."""
+def tool_script():
+    """Loads tools/<name>.py, a script run from the repository (not a package module)."""
 
     def load(name: str):
-        path = Path(__file__).resolve().parents[1] / "docs" / f"{name}.py"
+        path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
         spec = importlib.util.spec_from_file_location(name, path)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)

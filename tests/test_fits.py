@@ -297,8 +297,8 @@ def test_synthetic_runs_are_censored_each_at_its_own_horizon():
         simulate_melting_times(np.random.default_rng(1), g, 2.5, 3.225, 1.8, 0.8, horizon[:3])
 
 
-def test_report_states_both_held_tests_or_why_they_cannot_hold(docs_script):
-    report = docs_script("melting_report")
+def test_report_states_both_held_tests_or_why_they_cannot_hold(tool_script):
+    report = tool_script("melting_report")
     fit = fit_melting_time(*runs(13, reps=4, levels=TWIN_LEVELS), compute_ci=())
     shape, target = report.bench_held_lines(fit, 220.0, n_bootstrap=9)
     assert shape.startswith("- τ_m with the bench's Γ_c = 3.225 and ν = 1.8 held, A free: A = ")
@@ -313,63 +313,3 @@ def test_report_states_both_held_tests_or_why_they_cannot_hold(docs_script):
     for line in lines:
         assert "**impossible**" in line and "Γ_f = 3.2, at or below the held Γ_c = 3.225" in line
     assert report.bench_held_lines(None, 220.0) == []
-
-
-def test_a_median_with_a_bound_among_its_middle_values_is_a_bound(docs_script):
-    ratio = docs_script("bench_ratio_from_reports")
-    median = ratio.censored_median
-    assert median([3.0, 1.0, 2.0], [False, False, False]) == (2.0, False)
-    assert median([1.0, 2.0, 9.0], [False, False, True]) == (2.0, False)  # the bound above cannot move it
-    assert median([1.0, 2.0, 3.0, 9.0], [False, False, True, False]) == (2.5, True)  # upper middle value
-    assert median([1.0, 2.0, 3.0, 9.0], [True, False, False, False]) == (2.5, True)  # below: may pass it
-    assert median([1.0, 2.0, 3.0, 9.0], [False, False, False, True]) == (2.5, False)
-    with pytest.raises(ValueError, match="one censored flag per"):
-        median([1.0, 2.0], [False])
-    with pytest.raises(ValueError, match="at least one run"):
-        median([], [])
-
-
-def test_the_exponent_through_a_point_of_the_bench_law_is_the_bench_exponent(docs_script):
-    ratio = docs_script("bench_ratio_from_reports")
-    for gamma_f in (3.3, 3.45, 3.9, 4.6):
-        assert ratio.exponent_through(gamma_f, ratio.bench_law_s(gamma_f)) == pytest.approx(1.8)
-    assert ratio.exponent_through(3.45, 2 * ratio.bench_law_s(3.45)) > 1.8  # slower near Γ_c: steeper
-    assert ratio.bench_law_s(3.225) == float("inf") and ratio.exponent_through(3.2, 100.0) is None
-    assert ratio.exponent_through(4.225, 2.5) is None  # τ = A there for every ν: no exponent to tell
-
-
-def test_the_bench_shape_script_refuses_a_delay_that_is_not_a_time(docs_script):
-    shape = docs_script("bench_shape_from_reports")
-    with pytest.raises(SystemExit, match="--later S: S must be a number of seconds"):
-        shape.main(["--later", "soon", "@e099-kn24k"])
-    with pytest.raises(SystemExit, match="allowed 0 ≤ S < 1000 s"):
-        shape.main(["--later", "-1", "@e099-kn24k"])
-
-
-def test_the_first_escape_ratio_reads_a_reports_run_table(docs_script, tmp_path, capsys):
-    ratio = docs_script("first_escape_ratio")
-    report = tmp_path / "melting_x.md"
-    report.write_text(
-        "- Lattice **30 × 30** (900 cubes)\n\n"
-        "| Γ_f | μ_m | run | real. | seed | τ_{N_c=1}, s | τ_{N_c=6}, s | N_c at end | τ_m, s |\n"
-        "|---|---|---|---|---|---|---|---|---|\n"
-        "| 3.6 | 0.47 | 1 | 0 | 11 | 0.20 | 2.10 | 370 | 20.00 |\n"
-        "| 3.6 | 0.47 | 2 | 1 | 12 | 0.60 | 1.77 | 357 | 10.00 |\n"
-        "| 3.6 | 0.47 | 3 | 2 | 13 | 0.30 | 1.77 | 357 | > 220.00 |\n"  # not melted: no ratio
-        "| 3.6 | 0.235 | 4 | 0 | 11 | — | — | 0 | 30.00 |\n"  # no escape: no ratio
-        "| 3.2 | 0.47 | 5 | 0 | 14 | 9.00 | 20.00 | 40 | 200.00 |\n",  # below the bench's γ: no law
-        encoding="utf-8")
-    assert ratio.runs(report) == [
-        (3.6, "0.47", 0.20, 20.0), (3.6, "0.47", 0.60, 10.0), (3.2, "0.47", 9.0, 200.0)]
-    assert ratio.main([str(report)]) == 0
-    rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| melting_x.md")]
-    assert len(rows) == 1, rows
-    cells = [c.strip() for c in rows[0].strip("|").split("|")]
-    law_1 = 1.4 * (3.6 - 3.245) ** -1.35
-    assert cells[:5] == ["melting_x.md", "30", "3.6", "0.47", "2"]
-    assert float(cells[5]) == pytest.approx((0.01 + 0.06) / 2, abs=5e-4)  # the median of 0.2/20 and 0.6/10
-    assert float(cells[6]) == pytest.approx(0.4 / law_1, abs=5e-4)
-    assert float(cells[7]) == pytest.approx(law_1 / (2.5 * (3.6 - 3.225) ** -1.8), abs=5e-4)
-    (tmp_path / "melting_y.md").write_text("# a report without a run-by-run table\n", encoding="utf-8")
-    with pytest.raises(SystemExit, match="melting_y.md has no run table"):
-        ratio.main([str(tmp_path / "melting_y.md")])

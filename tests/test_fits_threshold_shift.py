@@ -78,21 +78,3 @@ def test_bad_groups_are_refused_with_a_reason(group, match):
     cens = np.array([True, True] + [False] * 8 + [True, True])
     with pytest.raises(FitError, match=match):
         fit_threshold_shift(g, tau, cens, group)
-
-
-def test_a_reports_halved_friction_table_is_read_as_two_groups(tmp_path, docs_script):
-    report = tmp_path / "melting_x.md"
-    report.write_text("\n".join([
-        "## Halved cube–cube friction", "",
-        "| Γ_f | μ_m | run | real. | seed | τ_{N_c=1}, s | τ_{N_c=6}, s | N_c at end | τ_m, s |",
-        "|---|---|---|---|---|---|---|---|---|",
-        "| 3.3 | 0.47 | 1 | 0 | 920617563 | 0.70 | 70.06 | 154 | > 219.98 |",
-        "| 3.3 | 0.235 | 13 | 0 | 920617563 | 2.30 | > 220 | 5 | 154.05 |",
-        "| 3.45 | 0.47 | 3 | 0 | 769981697 | 1.17 | 15.13 | 131 | 69.56 |",
-        "", "![N_c(t)](figures/melting_friction.png)", "| 9 | 0.47 | 9 | 0 | 1 | 1 | 1 | 1 | 1 |",
-    ]))
-    runs = docs_script("threshold_shift_from_reports").friction_table_runs(report)
-    assert list(runs) == ["μ_m 0.47", "μ_m 0.235"]
-    g, tau, cens = runs["μ_m 0.47"]
-    assert g.tolist() == [3.3, 3.45] and tau.tolist() == [219.98, 69.56] and cens.tolist() == [True, False]
-    assert runs["μ_m 0.235"][2].tolist() == [False]

@@ -413,74 +413,18 @@ def test_a_cube_thrown_up_above_its_own_site_has_not_escaped():
     assert EscapeTracker(side=D).update(frame) == []
 
 
-def test_a_decay_to_its_level_settles_where_the_running_mean_enters_the_band(docs_script):
-    tail = docs_script("liquid_tail")
-    t = np.arange(0, 12, 1 / 30)
-    # the 1 s running mean of 0.95 e^(−kt) is within 0.05 of 0 from t = ln(19 (1 − e^−k) / k) = 2.49 s
-    k = 1.0  # /s
-    phi = 0.05 + 0.95 * np.exp(-k * t) + 0.01 * np.random.default_rng(0).standard_normal(t.size)
-    level, settle = tail.settling(t, phi)
-    assert level == pytest.approx(0.05, abs=0.005)
-    assert settle == pytest.approx(np.log(19 * (1 - np.exp(-1))), abs=0.1)
-    # a brief return of the crystal after the decay: settled only after it
-    back = phi.copy()
-    back[(t > 6) & (t < 7)] = 0.5
-    assert tail.settling(t, back)[1] > 7.0 - 1.0
-    # a layer still melting at the run's end has no level to settle to yet
-    assert tail.settling(t, 1.0 - t / 12)[1] is None
-    with pytest.raises(ValueError, match="spanning more than 3"):
-        tail.settling(t[:60], phi[:60])
-
-
-def test_the_criterion_at_a_lower_level_fires_later(docs_script):
-    tail = docs_script("liquid_tail")
-    t = np.arange(0, 12, 1 / 30)
-    # crosses 0.2 at 2 ln(0.98 / 0.18) = 3.39 s, 0.1 at 2 ln(0.98 / 0.08) = 5.01 s
-    phi = 0.02 + 0.98 * np.exp(-t / 2)
-    assert tail.first_held(t, phi, 0.2) == pytest.approx(3.39, abs=0.04)
-    assert tail.first_held(t, phi, 0.1) == pytest.approx(5.01, abs=0.04)
-    assert tail.first_held(t, phi, 0.01) is None  # never that low
-
-
-def test_a_pool_run_repeated_counts_settled_and_the_others_as_bounds_at_their_tau_m(tmp_path, docs_script):
-    tail = docs_script("liquid_tail")
-    report = tmp_path / "melting_x.md"
-    report.write_text(
-        "| 1 | 4.2 | 0 | 11 | 30 | standard | 220 (ended at 3.5, melted) | completed | 1.50 | 400 |\n"
-        "| 2 | 3.9 | 0 | 12 | 30 | standard | 220 (ended at 5.0, melted) | completed | 3.00 | 400 |\n"
-        "| 3 | 3.3 | 0 | 13 | 30 | standard | 220 | completed | > 220.00 (censored) | 9 |\n")
-    t = np.arange(0, 12, 1 / 30)
-    phi = 0.05 + 0.95 * np.exp(-t)  # settles at 2.49 s (the test above)
-    run = {"id": 7, "gamma_f": 4.2, "seed": 11, "tau_m": 1.50, "t": t, "phi": phi}
-    g, tau, cens, horizon, repeated = tail.settled_pool(str(report), [run])
-    assert list(repeated) == [True, False, False] and list(cens) == [False, True, True]
-    assert tau[0] == pytest.approx(2.49, abs=0.1) and tau[1] == 3.0 and tau[2] == 220.0
-    assert horizon[1] == 3.0  # watched, for the settled time, only up to where it is known to lie beyond
-    with pytest.raises(SystemExit, match="not the same trajectory"):
-        tail.settled_pool(str(report), [{**run, "tau_m": 1.8}])
-
-
-def test_a_run_read_as_if_it_had_gone_on_only_so_long_after_melting(docs_script):
-    tail = docs_script("liquid_tail")
-    t = np.arange(0, 12, 1 / 30)
-    run = {"tau_m": 3.0, "t": t, "phi": np.exp(-t)}
-    cut_t, cut_phi = tail.series(run, 1.0)  # τ_m + the 2 s hold + 1 s
-    assert cut_t[-1] <= 6.0 < cut_t[-1] + 1 / 30 and cut_phi.size == cut_t.size
-    assert tail.series(run)[0].size == t.size and tail.series({**run, "tau_m": None}, 1.0)[0].size == t.size
-
-
-def test_escape_stays_tells_a_cube_that_dropped_back_from_one_still_on_top(docs_script):
-    """docs/escape_stays.py: the distinct escapes (the twin's τ_{N_c}) beside the cubes out at once."""
+def test_escape_stays_tells_a_cube_that_dropped_back_from_one_still_on_top(tool_script):
+    """tools/escape_stays.py: the distinct escapes (the twin's τ_{N_c}) beside the cubes out at once."""
     xy = lattice_xy()
     xy[[3, 5]] += 0.5 * D  # over hollows of the layer when lifted
     heights = {0.0: {}, 1.0: {3: 1.5}, 2.0: {3: 1.3}, 2.5: {3: 0.5}, 3.0: {5: 1.3}, 4.0: {3: 1.5, 5: 1.3},
                5.0: {3: 1.5, 5: 1.4}}
     frames = lifted_frames(xy, heights)
-    got = docs_script("escape_stays").stays(frames)
+    got = tool_script("escape_stays").stays(frames)
     assert got["distinct"] == [1.0, 3.0] and got["t_end_s"] == 5.0
     # one out from 1 s, none at 2.5 s, one again at 3 s, two at once only from 4 s (cube 3 again)
     assert got["at_once"] == [1.0, 4.0, None, None, None, None]
     assert list(got["stays"]) == [1.5], "cube 3's first stay: 1 s to its drop below 0.8 d at 2.5 s"
     assert list(got["open"]) == [2.0], "cube 5 is still on top at the last frame, 2 s after it escaped"
     with pytest.raises(ValueError, match="no frames to replay"):
-        docs_script("escape_stays").stays([])
+        tool_script("escape_stays").stays([])

@@ -133,20 +133,24 @@ def test_the_bench_ratio_is_the_median_of_the_rows_over_the_bench_law():
 
 
 def test_a_median_with_a_bound_among_its_middle_values_is_a_bound():
-    assert reference.censored_median([10.0, 20.0, 30.0], [False, False, True]) == (20.0, False)
-    assert reference.censored_median([10.0, 20.0, 30.0], [False, True, False]) == (20.0, True)
-    assert reference.censored_median([10.0, 20.0, 30.0, 40.0], [False, False, True, False]) == (25.0, True)
-    assert reference.censored_median([10.0, 20.0, 30.0, 40.0], [False, False, False, True]) == (25.0, False)
+    median = reference.censored_median
+    assert median([3.0, 1.0, 2.0], [False, False, False]) == (2.0, False)
+    assert median([1.0, 2.0, 9.0], [False, False, True]) == (2.0, False)  # the bound above cannot move it
+    assert median([1.0, 2.0, 3.0, 9.0], [False, False, True, False]) == (2.5, True)  # upper middle value
+    assert median([1.0, 2.0, 3.0, 9.0], [True, False, False, False]) == (2.5, True)  # below: may pass it
+    assert median([1.0, 2.0, 3.0, 9.0], [False, False, False, True]) == (2.5, False)
     with pytest.raises(ValueError, match="one censored flag per"):
-        reference.censored_median([1.0], [True, False])
+        median([1.0, 2.0], [False])
+    with pytest.raises(ValueError, match="at least one run"):
+        median([], [])
 
 
 def test_the_exponent_through_a_point_of_the_bench_law_is_the_bench_exponent():
-    for g in (3.3, 3.6, 4.5):
-        assert reference.exponent_through(g, reference.bench_law_s(g)) == pytest.approx(1.8)
-    assert reference.exponent_through(3.225 + 1.0, 2.5) is None  # Γ_c + 1: the law is A whatever ν is
-    assert reference.exponent_through(3.2, 10.0) is None
-    assert reference.bench_law_s(3.2) == float("inf")
+    for gamma_f in (3.3, 3.45, 3.9, 4.6):
+        assert reference.exponent_through(gamma_f, reference.bench_law_s(gamma_f)) == pytest.approx(1.8)
+    assert reference.exponent_through(3.45, 2 * reference.bench_law_s(3.45)) > 1.8  # slower near Γ_c: steeper
+    assert reference.bench_law_s(3.225) == float("inf") and reference.exponent_through(3.2, 100.0) is None
+    assert reference.exponent_through(4.225, 2.5) is None  # τ = A there for every ν: no exponent to tell
 
 
 def test_fit_row_refuses_a_delay_that_is_not_a_time():
@@ -175,17 +179,67 @@ def test_same_seed_pairs_are_matched_by_gamma_and_seed():
     assert "none" in reference.same_seed_signs(base, [])
 
 
-def test_settling_finds_where_a_decay_enters_its_band_for_good():
-    t = np.arange(0.0, 30.0, 0.5)
-    phi = 0.05 + 0.9 * np.exp(-t / 2.0)
+def test_a_decay_to_its_level_settles_where_the_running_mean_enters_the_band():
+    t = np.arange(0, 12, 1 / 30)
+    # the 1 s running mean of 0.95 e^(−kt) is within 0.05 of 0 from t = ln(19 (1 − e^−k) / k) = 2.49 s
+    k = 1.0  # /s
+    phi = 0.05 + 0.95 * np.exp(-k * t) + 0.01 * np.random.default_rng(0).standard_normal(t.size)
     level, settle = reference.settling(t, phi)
-    assert level == pytest.approx(0.05, abs=1e-3)
-    # the 1 s running mean from t covers t … t + 1: within 0.05 of the level once 0.9 e^{−t/2} ≲ 0.05
-    assert 4.5 <= settle <= 6.0
-    assert reference.settling(t, 1.0 - t / 30.0)[1] is None  # still falling at its end: no level
-    with pytest.raises(ValueError, match="spanning more than"):
-        reference.settling(t[:4], phi[:4])
-    assert reference.first_held(t, phi, 0.1) > reference.first_held(t, phi, 0.2)
+    assert level == pytest.approx(0.05, abs=0.005)
+    assert settle == pytest.approx(np.log(19 * (1 - np.exp(-1))), abs=0.1)
+    # a brief return of the crystal after the decay: settled only after it
+    back = phi.copy()
+    back[(t > 6) & (t < 7)] = 0.5
+    assert reference.settling(t, back)[1] > 7.0 - 1.0
+    # a layer still melting at the run's end has no level to settle to yet
+    assert reference.settling(t, 1.0 - t / 12)[1] is None
+    with pytest.raises(ValueError, match="spanning more than 3"):
+        reference.settling(t[:60], phi[:60])
+
+
+def test_the_criterion_at_a_lower_level_fires_later():
+    t = np.arange(0, 12, 1 / 30)
+    # crosses 0.2 at 2 ln(0.98 / 0.18) = 3.39 s, 0.1 at 2 ln(0.98 / 0.08) = 5.01 s
+    phi = 0.02 + 0.98 * np.exp(-t / 2)
+    assert reference.first_held(t, phi, 0.2) == pytest.approx(3.39, abs=0.04)
+    assert reference.first_held(t, phi, 0.1) == pytest.approx(5.01, abs=0.04)
+    assert reference.first_held(t, phi, 0.01) is None  # never that low
+
+
+def _tiny_dataset(path):
+    """A dataset of three runs of one setting, the first with Φ_s(t) kept past its τ_m."""
+    st = {"lattice": 30, "margin_d": 0.3, "model": "spherocube", "preset": "standard", "dt_s": 5e-6,
+          "f_hz": 60.0, "prep_s": 0.0, "materials": {"friction_cube": 0.47}}
+    key = reference.setting_key(st)
+    with sqlite3.connect(path) as db:
+        db.executescript(reference.SCHEMA)
+        db.execute("insert into settings (key, lattice, margin_d, model, preset, dt_s, f_hz, prep_s,"
+                   " materials, overrides)"
+                   " values (?, 30, 0.3, 'spherocube', 'standard', 5e-6, 60, 0, ?, '{}')",
+                   (key, '{"friction_cube": 0.47}'))
+        for i, (g, tau, bound, to) in enumerate([(4.2, 1.5, None, 12.0), (3.9, 3.0, None, None),
+                                                 (3.3, None, 220.0, None)], start=1):
+            db.execute("insert into runs (id, setting, sweep, report, store_run_id, gamma_f, realization,"
+                       " seed, duration_s, status, covered_s, counted, tau_m_s, tau_m_bound_s, n_c_end,"
+                       " wall_parts,"
+                       " series_to_s) values (?, ?, 's', 'r.md', ?, ?, 0, ?, 220, 'completed', 220, 1, ?, ?,"
+                       " 10, 1, ?)", (i, key, i, g, 10 + i, tau, bound, to))
+            db.execute("insert into pool_runs values ('p', ?)", (i,))
+        t = np.arange(0, 12, 1 / 30)
+        db.executemany("insert into samples values (1, 'phi_s', ?, ?)",
+                       [(float(a), float(0.05 + 0.95 * np.exp(-a))) for a in t])  # settles at 2.49 s
+
+
+def test_a_run_kept_past_melting_counts_its_settled_time_and_the_others_bounds_at_their_tau_m(tmp_path):
+    path = tmp_path / "tiny.sqlite"
+    _tiny_dataset(path)
+    runs = reference.load("p", path=path)
+    g, tau, cens, horizon = reference.settled_points(runs, path)
+    assert g.tolist() == [4.2, 3.9, 3.3] and cens.tolist() == [False, True, True]
+    assert tau[0] == pytest.approx(2.49, abs=0.1) and tau[1] == 3.0 and tau[2] == 220.0
+    assert horizon[1] == 3.0  # watched, for the settled time, only up to where it is known to lie beyond
+    (row,) = reference.liquid_tail_rows(runs, path)
+    assert row.startswith("| 1 | 4.2 | 0 | 11 | 12.0 | 1.50 |")
 
 
 def test_common_threshold_pools_groups_with_their_own_time_scales():

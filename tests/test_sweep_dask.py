@@ -6,7 +6,7 @@ stored series and escapes are those of the frame file's trajectory, every frame 
 the checkpoint, computed live after it), and equal to those of an uninterrupted run of the same seed;
 carried to another data folder without its frame file, it resumes from the checkpoint's observer state;
 imported into another store under a new id, it resumes there.
-docs/melting_report.py turns the stored sweep into its report."""
+tools/melting_report.py turns the stored sweep into its report."""
 
 import re
 import threading
@@ -154,7 +154,7 @@ def _stopped_mid_run(store, folder, client, resumable):
     return run_id, live
 
 
-def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
+def test_stopped_sweep_resumes_from_its_checkpoint(client, world, tool_script):
     store, folder = world
     ref = _uninterrupted(store, folder, client)
     resumable = _long("stop-and-resume")  # same parameters, another name: the same seed
@@ -173,7 +173,7 @@ def test_stopped_sweep_resumes_from_its_checkpoint(client, world, docs_script):
     assert len(notes) == 2 and notes[1] == f"resumed from its checkpoint at t = {reached:.4f} s"
     assert re.fullmatch(rf"stopped at t = {reached:.4f} s after [\d.]+ s of wall time", notes[0]), notes[0]
     # the report reads them back: the run's wall time is that of its two parts
-    report = docs_script("melting_report")
+    report = tool_script("melting_report")
     (resumed,), (whole,) = report.load(store, "stop-and-resume")[1], report.load(store, "uninterrupted")[1]
     assert resumed["resumed_from_s"] == pytest.approx(reached, abs=1e-4) and resumed["parts"] == 2
     run = store.get_run(run_id)
@@ -310,12 +310,12 @@ def test_a_stopped_run_imported_into_another_store_resumes_there_under_its_new_i
     assert store.get_run(run_id).status == "interrupted", "the folder gathered from is left as it was"
 
 
-def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path, docs_script):
+def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path, tool_script):
     from server.sweep import plan_sweep
 
     store, folder = world
     spec, outcome = ci_sweep
-    report = docs_script("melting_report")
+    report = tool_script("melting_report")
     url = f"sqlite:///{folder / 'shakelab.db'}"
     out, figures = tmp_path / "melting.md", tmp_path / "figures"
     assert report.main(["--sweep", spec.sweep_name, "--database-url", url, "--out", str(out),
@@ -327,12 +327,6 @@ def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path
     assert {float(g) for _, g in rows} == set(CI["gamma_f"])
     links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
     assert links and all((out.parent / link).is_file() for link in links), links
-    # docs/reports_index.py reads the report back: what was run, and how many runs melted or are bounds
-    row = docs_script("reports_index").describe(out)
-    assert (row["sweeps"], row["lattice"], row["setting"], row["box"], row["drive"]) == (
-        spec.sweep_name, 6, "defaults", "0.3 d", "60 Hz")
-    assert [float(g) for g in row["gamma_f"].split(", ")] == sorted(CI["gamma_f"])
-    assert (row["runs"], row["melted"], row["bounds"]) == (len(outcome.finished), 0, len(outcome.finished))
     # a curve is one lattice, model, preset and material set: a sweep that differs is refused by name
     plan_sweep(store, SweepSpec(gamma_f=(4.0,), realizations=1, lattice=8, duration_s=DURATION_S,
                                 name="other-lattice"))
@@ -341,10 +335,10 @@ def test_the_report_is_generated_from_the_stored_sweep(ci_sweep, world, tmp_path
                      "--out", str(tmp_path / "refused.md"), "--figures", str(figures)])
 
 
-def test_sweep_frames_replays_a_run_as_the_worker_stored_it(ci_sweep, world, docs_script):
+def test_sweep_frames_replays_a_run_as_the_worker_stored_it(ci_sweep, world, tool_script):
     store, folder = world
     spec, outcome = ci_sweep
-    replay = docs_script("sweep_frames").replay
+    replay = tool_script("sweep_frames").replay
     for run_id in outcome.finished:
         got = replay(run_files(folder, spec.sweep_name, run_id)[0])
         t, phi = _series(store, run_id, "phi_s")
@@ -354,10 +348,10 @@ def test_sweep_frames_replays_a_run_as_the_worker_stored_it(ci_sweep, world, doc
         assert got["first_s"] == escapes[:6]
 
 
-def test_escape_sites_rings_count_the_lattice_from_its_walls(docs_script):
+def test_escape_sites_rings_count_the_lattice_from_its_walls(tool_script):
     from collections import Counter
 
-    module = docs_script("escape_sites")
+    module = tool_script("escape_sites")
     n = 16
     rings = Counter(module.ring(c, n) for c in range(n * n))
     assert rings == {k: 4 * (n - 2 * k - 1) for k in range(n // 2)}, "ring k holds 4 (N − 2k − 1) sites"
@@ -365,8 +359,8 @@ def test_escape_sites_rings_count_the_lattice_from_its_walls(docs_script):
     assert module.ring(n + 1, n) == 1 and module.ring(7 * n + 7, n) == 7
 
 
-def test_the_report_counts_a_stopped_run_as_censored_where_it_stopped(docs_script):
-    report = docs_script("melting_report")
+def test_the_report_counts_a_stopped_run_as_censored_where_it_stopped(tool_script):
+    report = tool_script("melting_report")
 
     def run(status, phi, escapes=(), tau_m=None):
         t = np.arange(len(phi)) * 0.5

@@ -574,8 +574,8 @@ class FixedShapeFit:
                  under the held Γ_c and A, None on a side that does not close; else None
     p_value      likelihood-ratio test of the held values against the free fit, asymptotic χ² with 2
                  degrees of freedom: small means the runs' τ_m(Γ_f) cannot have them. With few runs it
-                 is too small (the 10 runs of docs/melting_kt0004_e098_m016.md: 0.012 against a
-                 bootstrap p of 0.05); use p_bootstrap there
+                 is too small (10 runs of one 16 × 16 setting of the reference twin runs: 0.012
+                 against a bootstrap p of 0.05); use p_bootstrap there
     p_bootstrap  the same test calibrated by a parametric bootstrap (runs drawn from the held law with
                  the fitted parameters, censored at t_max_s), or None when not asked for
     n_bootstrap  bootstrap data sets that could be fitted (those with too few melted runs are left out)
@@ -870,7 +870,7 @@ class ThresholdShiftFit:
     p_same_nu        likelihood ratio of the shared ν and σ against each group's own
                      :func:`fit_melting_time` (χ² with 2 (K − 1) degrees of freedom): small means the
                      exponents (or scatters) differ; None where a group cannot be fitted alone. Both are
-                     asymptotic and reject too often with ten runs a group: docs/threshold_shift_size.py,
+                     asymptotic and reject too often with ten runs a group: tools/threshold_shift_size.py,
                      40 data sets from one law, 5 Γ_f × 2 runs a sweep, gives p of no shift < 0.05 in
                      10 % (the interval misses 0 as often) and p of a shared ν < 0.05 in 20 %, < 0.01 in 8 %
     """

@@ -325,7 +325,7 @@ class ImportRequest(BaseModel):
     """Where to gather a sweep's runs from; matches ``shakelab sweep --import NAME --from DIR``."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={
-        "examples": [{"source": "docs/carried/kn96k-30x30-s33b"}]})
+        "examples": [{"source": "carried/kn96k-30x30"}]})
 
     source: str = Field(min_length=1, max_length=1000,
                         description="a data folder on the service's machine (its shakelab.db and sweeps/): "
