@@ -98,3 +98,80 @@ def test_resume_refuses_new_settings(data, capsys):
     assert "keeps the settings it was created with; drop --lattice" in capsys.readouterr().err
     assert main(["calibrate", "--name", "kept", "--space", str(data / "space.toml"), "--budget", "3"]) == 2
     assert "a study of that name exists; resume it with --resume kept" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_stopped_study_resumes_its_trial_from_the_sweeps_checkpoints(tmp_path):
+    """CalibrationControl.stop (what the REST stop and SIGTERM do) in the middle of a real trial: its runs
+    checkpoint, the trial is failed "interrupted" and queued again; the next start runs the same
+    parameters, finds the same sweep and continues its runs from their checkpoints."""
+    import threading
+    import time
+
+    from server.calibrate import (
+        CalibrationConfig,
+        CalibrationControl,
+        SweepEvaluator,
+        bench_target,
+        open_study,
+        run_study,
+    )
+    from server.database import make_engine, migrate
+    from server.store import Store
+    from server.sweep import close_client, sweep_client, sweep_runs
+
+    url = f"sqlite:///{tmp_path / 'shakelab.db'}"
+    engine = make_engine(url)
+    migrate(engine)
+    store = Store(engine, flush_interval_s=0.05)
+    store.start()
+    client = sweep_client(workers=1)
+    try:
+        config = CalibrationConfig(space={"parameters": {"k_n": {"low": 2e4, "high": 3e4}}}, stages=1,
+                                   lattice=6, realizations=1, duration_scale=1.0, sampler_seed=0)
+        target = bench_target()
+        study = open_study(url, "stop", config, target)
+        control = CalibrationControl()
+        evaluator = SweepEvaluator(store, tmp_path, client, config, target, control=control)
+        done = {}
+
+        def go():
+            done["out"] = run_study(study, evaluator, 1, control=control, progress=False)
+
+        worker = threading.Thread(target=go)
+        worker.start()
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:  # stop once a run has got somewhere
+            runs = [r for name in _sweeps(store) for r, _ in sweep_runs(store, name)]
+            if any((r.progress or {}).get("t_s", 0) > 0.3 for r in runs):
+                break
+            time.sleep(0.2)
+        control.stop()
+        worker.join(120)
+        assert done["out"].stopped and done["out"].done == 0
+        first, queued = study.trials
+        assert first.state.name == "FAIL" and first.user_attrs["interrupted"]
+        assert queued.state.name == "WAITING" and queued.user_attrs["retry_of"] == 0
+        (sweep,) = _sweeps(store)
+        assert {r.status for r, _ in sweep_runs(store, sweep)} <= {"interrupted", "completed"}
+        assert "interrupted" in {r.status for r, _ in sweep_runs(store, sweep)}
+
+        resumed = open_study(url, "stop")
+        evaluator = SweepEvaluator(store, tmp_path, client, config, target)
+        out = run_study(resumed, evaluator, 1, progress=False)
+        assert out.done == 1
+        retry = resumed.trials[1]
+        assert retry.state.name == "COMPLETE" and retry.params == first.params
+        assert retry.user_attrs["stage_1"]["sweep"] == sweep  # the same sweep, continued
+        notes = [e.detail["text"] for r, _ in sweep_runs(store, sweep) for e in store.read_events(r.id)
+                 if e.kind == "note"]
+        assert any(n.startswith("resumed from its checkpoint") for n in notes), notes
+    finally:
+        close_client(client)
+        store.close()
+
+
+def _sweeps(store):
+    from server.sweep import sweep_names
+
+    return [n for n in sweep_names(store) if n.startswith("cal-stop-")]
