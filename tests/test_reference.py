@@ -347,6 +347,17 @@ def test_cli_report_writes_the_pools_report(tmp_path, capsys):
     assert out.read_text(encoding="utf-8") == reference.report(POOL, n_bootstrap=0)
 
 
+def test_cli_report_links_its_figure_relative_to_the_report(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    from server.cli import main
+
+    out, fig = tmp_path / "r" / "pool.md", tmp_path / "figs" / "pool.png"
+    args = ["reference", "report", POOL, "--bootstrap", "0", "--out", str(out), "--figure", str(fig)]
+    assert main(args) == 0
+    (link,) = re.findall(r"!\[[^]]*\]\(([^)]+)\)", out.read_text(encoding="utf-8"))
+    assert (out.parent / link).resolve() == fig.resolve() and fig.stat().st_size > 10_000
+
+
 def test_cli_import_into_the_configured_store_is_idempotent(tmp_path, monkeypatch, capsys):
     from server.cli import main
 

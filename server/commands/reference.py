@@ -11,6 +11,7 @@ into the service's store.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -141,7 +142,8 @@ def run_report(args: argparse.Namespace) -> int:
         if args.figure:
             reference.plot_pools(args.figure, {args.pool: _load(args, args.pool)},
                                  title=f"reference twin runs, pool {args.pool}")
-            text += f"\n![τ_m(Γ_f) of pool {args.pool}]({args.figure.name})\n"
+            where = os.path.relpath(args.figure.resolve(), (args.out or Path("report.md")).resolve().parent)
+            text += f"\n![τ_m(Γ_f) of pool {args.pool}]({Path(where).as_posix()})\n"
     except KeyError as exc:
         return _fail(exc.args[0])
     except (LookupError, ValueError, FileNotFoundError) as exc:
