@@ -111,7 +111,7 @@ def parse_materials(items: list[str], exclude: tuple[str, ...] = ()) -> dict:
         try:
             out[key.strip()] = json.loads(value)
         except ValueError:
-            raise ValueError(f"--material {item!r}: VALUE must be a number") from None
+            raise ValueError(f"--material {item!r}: VALUE must be a number, or true/false") from None
     return out
 
 
