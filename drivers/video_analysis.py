@@ -26,13 +26,16 @@ parallax separately (at 0.5 m, a top face at the box's edge would otherwise be o
 brightest pixel within d, separated from its neighbours by the face's
 darker rounded edges; pips are holes inside it, ignored by taking the region's outer contour. Centre:
 the contour's centroid (dice pip patterns are point-symmetric); in-plane angle and side lengths: the
-contour's minimum-area rectangle; tilt: arccos(short/long side) relative to an upright face.
+contour's minimum-area rectangle; tilt: arccos(short/long side) relative to an upright face, when
+that ratio is below ``TILT_RATIO``.
 
 **In the layer or on top.** From above, a cube lying on the layer differs from one in it by a few %
 in apparent size and brightness — not enough to decide. What decides is overlap: a cube on top hides
 (part of) the cubes it lies over. Each cube is tracked (nearest match within ``gate`` d of its last
-position); a detected face within ``OVER`` = 0.75 d of a hidden cube's last position, or of a smaller
-face (the visible part of a cube it half hides), lies over it: it is on top, at z = 1.5 d. This is the
+position); a detected face within ``OVER`` = 0.75 d of the last position of a cube hidden or seen
+only in part (a face smaller than ``PARTIAL`` of the median, whose centroid is not its centre), lies
+over it; if it is seen whole and flat (``FLAT`` of the median area: a cube leaning over its neighbour
+in the layer shows less) and so in two frames running, it is on top, at z = 1.5 d. This is the
 escape definition's "over another cube" seen from above, so the twin's :class:`EscapeTracker` then
 counts the escape (h = 1.5 d > 1.2 d, over a cube d/2 lower) with its own hysteresis.
 
@@ -54,12 +57,35 @@ from scipy.spatial import cKDTree
 from twin.frame import Frame
 from twin.observables import EscapeTracker, LayerObservables, LayerResult, MeltingDetector
 
-OVER = 0.75
-"""A face closer than this (in d, floor plane) to a hidden cube or a smaller face lies over it."""
+OVER = 0.62
+"""A face closer than this (in d, floor plane) to a hidden or partly hidden cube's last position lies
+over it. The escape definition's radius is 0.75 d, but a cube tilted in the layer, leaning over its
+neighbour, shows its face's centre 0.2 d towards it, 0.66–0.75 d from it; a cube lying on the layer
+between two cubes is 0.5 d from each (rendered melts: 0.27–0.59 d). A cube lying in the hollow of
+four (0.71 d from each) counts once it hides one of them more."""
 GATE = 0.6
 """Largest distance (in d) a tracked cube moves between frames and is still matched to its own face."""
-PARTIAL = 0.8
+PARTIAL = 0.88
 """A face with less than this fraction of the frame's median face area is a cube partly hidden."""
+HOLLOW = 0.75
+"""A whole face within this distance (in d) of two or more cubes seen only in part lies over their
+corners (a cube in the hollow of four); a cube leaning in the layer hides part of one."""
+ANCHOR = 0.95
+"""The over test measures from where each cube was last seen whole (at least this fraction of the
+median face area): a neighbour's face half in the shadow of a cube that has jumped, or partly hidden
+by it, has its centroid off by 0.1 d and more."""
+COVERED = 0.7
+"""A cube seen with less than this fraction of the median face area is covered (by a cube on top)."""
+FLAT = 0.93
+"""A face on top is seen whole and flat: at least this fraction of the median face area (a cube tilted
+by 25°, leaning over its neighbour in the layer, shows 0.9 of it; one lying on the layer 1.02)."""
+MERGED = 1.6
+"""A region larger than this many median faces, or longer than 1.25 × its width, is two faces run
+together (never a cube on top)."""
+TILT_RATIO = 0.85
+"""A face whose short/long side ratio (relative to an upright face's) is below this is tilted by
+arccos(ratio); above it the cube counts as upright (the ratio of an upright face scatters by a few %
+in noisy, compressed frames, and arccos turns 0.94 into 20°, the solid test's limit)."""
 FAR_GATE = 1.5
 """Second pass: a face no track claimed goes to a free track this close (in d): a fast jump."""
 
@@ -431,9 +457,12 @@ class VideoAnalyser:
             keep = np.argsort(-det.area)[:n]
             keep = keep[np.lexsort((det.xy[keep, 0], det.xy[keep, 1]))]  # row by row from (0, 0)
             self.tracks = det.xy[keep].copy()
+            self.anchor = self.tracks.copy()
             self.theta = det.angle[keep].copy()
             self.seen_at = np.full(n, t_s)
             self.tilt = np.zeros(n)
+            self._candidate = np.zeros(n, bool)
+            self._on_top = np.zeros(n, bool)
             self.upright_aspect = float(np.median(det.aspect))
             self.n_cubes = n
         n = self.tracks.shape[0]
@@ -444,29 +473,47 @@ class VideoAnalyser:
         hidden = ~visible
         # a face much smaller than the typical one is a cube partly hidden: its centroid is not its
         # centre, so its track keeps the last full view's position
-        partial = det.area < PARTIAL * float(np.median(det.area)) if det.xy.shape[0] else np.zeros(0, bool)
+        med = float(np.median(det.area)) if det.xy.shape[0] else 0.0
+        partial = det.area < PARTIAL * med
         covered = hidden.copy()
-        covered[owner[hit & partial]] = True
-        # on top: a full face over a hidden or partly hidden cube's position
+        covered[owner[hit & (det.area < COVERED * med)]] = True
+        shaded = hidden.copy()
+        shaded[owner[hit & partial]] = True
+        # on top: a whole face over a hidden or mostly hidden cube, or over the corners of two or more
         on_top_det = np.zeros(det.xy.shape[0], bool)
-        if covered.any() and det.xy.shape[0]:
-            cov = np.flatnonzero(covered)
-            dist, idx = cKDTree(self.tracks[cov]).query(det.xy, k=min(2, cov.size))
-            dist, idx = dist.reshape(det.xy.shape[0], -1), idx.reshape(det.xy.shape[0], -1)
-            own = owner[:, None] == cov[np.minimum(idx, cov.size - 1)]
-            on_top_det = np.any((dist < OVER * d) & ~own, axis=1) & ~partial
+        if shaded.any() and det.xy.shape[0]:
+            # a face on top is at 2 d: test where it would be then (0.1 d off at the box's edge else)
+            high = self.geo.to_box(det.px, 2 * d)
+            whole = (det.area >= FLAT * med) & (det.area <= MERGED * med) & (det.aspect >= 0.8)
+            tree = cKDTree(high)
+            over_one = np.zeros(det.xy.shape[0], bool)
+            over_corners = np.zeros(det.xy.shape[0], np.int64)
+            for j in np.flatnonzero(shaded):
+                for k in tree.query_ball_point(self.anchor[j], HOLLOW * d):
+                    if owner[k] == j:
+                        continue
+                    over_corners[k] += 1
+                    if covered[j] and np.hypot(*(high[k] - self.anchor[j])) < OVER * d:
+                        over_one[k] = True
+            on_top_det = whole & (over_one | (over_corners >= 2))
         # the top faces of cubes on top are at 2 d: put them where their ray meets that height
         if on_top_det.any():
             det.xy[on_top_det] = self.geo.to_box(det.px[on_top_det], 2 * d)
         full = hit & ~partial
         ti = owner[full]
         self.tracks[ti] = det.xy[full]
-        self.theta[ti] = det.angle[full]
+        self.theta[owner[hit]] = det.angle[hit]  # a face seen in part still shows its edges' direction
+        clear = hit & (det.area >= ANCHOR * med) & ~on_top_det
+        self.anchor[owner[clear]] = det.xy[clear]
         self.seen_at[ti] = t_s
-        on_top = np.zeros(n, bool)
-        on_top[ti] = on_top_det[full]
+        candidate = np.zeros(n, bool)
+        candidate[ti] = on_top_det[full]
+        # on top once seen so in two frames running: a face that overlaps a neighbour's last position
+        # for one frame only is a cube sliding or tilting in the layer
+        on_top = candidate & (self._candidate | self._on_top)
+        self._candidate, self._on_top = candidate, on_top
         ratio = np.clip(det.aspect[full] / self.upright_aspect, 0.0, 1.0)
-        self.tilt[ti] = np.arccos(ratio)
+        self.tilt[ti] = np.where(ratio < TILT_RATIO, np.arccos(ratio), 0.0)
         tilt = self.tilt
         z = np.where(on_top, 1.5 * d, 0.5 * d)
         pos = np.column_stack([self.tracks, z])
@@ -513,5 +560,83 @@ def draw_detections(image: np.ndarray, res: VideoFrameResult, geo: BoxGeometry) 
     return out
 
 
+
+
+# ---------------------------------------------------------------- a whole video ------------------------
+
+BOX_FRAMES = 5
+"""Frames whose median image the box is found in."""
+
+
+def analyse_video(source, *, box, side, camera_height_m, corners_px=None, corner_height_m=None,
+                  rim_height_m=None, fps=None, t0_s=0.0, n_cubes=None, rdf_every=10, on_result=None,
+                  camera=None) -> dict:
+    """Analyse a recorded video (a file, or any :class:`drivers.camera.Camera`) from start to end.
+
+    box, side, camera_height_m   the box's inner size (m), the cube side d (m), the camera's height (m)
+    corners_px          the box's inner corners in pixels (4 × 2), else found (:func:`find_box`) in the
+                        median of the first frames; corner_height_m: their height (default the floor)
+    fps                 the frame rate, when the file's is wrong; t0_s: the time of the file's first
+                        frame relative to the quench (e.g. −5 for a recording started 5 s before it)
+    rdf_every           keep g(r) of every k-th frame
+    on_result           called with each VideoFrameResult (and its image)
+
+    Returns a JSON-able dict: series ``t``, ``phi_s``, ``n_c``, ``n_on_top``, ``n_hidden``; ``rdf`` (list
+    of {t, r, g}); ``summary`` (:meth:`VideoAnalyser.summary`, τ_m and τ_{N_c}); ``flags`` (gaps, refused
+    frames with their reason); ``frames`` analysed."""
+    from drivers.camera import Camera
+
+    cam = camera if camera is not None else Camera(source, fps=fps, t0_s=t0_s)
+    try:
+        first = []
+        while len(first) < BOX_FRAMES:
+            f = cam.read()
+            if f is None:
+                break
+            first.append(f)
+        if not first:
+            raise VideoAnalysisError(f"{source}: the video holds no frame")
+        h, w = first[0].image.shape[:2]
+        if corners_px is not None:
+            geo = BoxGeometry.from_corners(corners_px, box, side, camera_height_m, (w, h), corner_height_m)
+        else:
+            geo = find_box([f.image for f in first], box, side, camera_height_m, rim_height_m)
+        va = VideoAnalyser(geo, n_cubes=n_cubes, fps=cam.fps)
+        out = {"t": [], "phi_s": [], "n_c": [], "n_on_top": [], "n_hidden": [], "rdf": [], "flags": []}
+
+        def feed(f):
+            try:
+                res = va.update(f.t_s, f.image)
+            except VideoAnalysisError as exc:
+                if va.tracks is None:
+                    raise
+                out["flags"].append({"t_s": f.t_s, "flag": "refused", "reason": str(exc)})
+                return
+            for key, v in (("t", res.t_s), ("phi_s", res.phi_s), ("n_c", res.n_c),
+                           ("n_on_top", res.n_on_top), ("n_hidden", res.n_hidden)):
+                out[key].append(v)
+            if "gap" in res.flags or "dropped" in f.flags:
+                out["flags"].append({"t_s": f.t_s, "flag": "gap", "dropped_before": f.dropped_before})
+            if rdf_every and (len(out["t"]) - 1) % rdf_every == 0:
+                lay = res.layer
+                out["rdf"].append({"t": res.t_s, "r": lay.rdf_r.tolist(), "g": lay.rdf_g.tolist()})
+            if on_result is not None:
+                on_result(res, f.image)
+
+        for f in first:
+            feed(f)
+        while (f := cam.read()) is not None:
+            feed(f)
+        if cam.bad_frames:
+            out["flags"].append({"flag": "refused", "count": cam.bad_frames, "reason": cam.last_flag})
+        out["summary"] = va.summary()
+        out["frames"] = len(out["t"])
+        out["fps"] = cam.fps
+        return out
+    finally:
+        if camera is None:
+            cam.close()
+
+
 __all__ = ["BoxGeometry", "Detections", "VideoAnalyser", "VideoAnalysisError", "VideoFrameResult",
-           "draw_detections", "find_box"]
+           "analyse_video", "draw_detections", "find_box"]

@@ -27,7 +27,7 @@ def _scene(seed=1):
     q[idx] = np.c_[np.cos(th / 2), np.zeros(60), np.zeros(60), np.sin(th / 2)]
     top = idx[:3]
     pos[top, 2] = 1.5 * D
-    pos[top, :2] += 0.5 * D
+    pos[top, :2] += np.array([[0.5, 0.0], [0.0, -0.55], [0.15, 0.5]]) * D  # over a neighbour
     tilted = idx[3:8]
     q[tilted] = [math.cos(0.15), math.sin(0.15), 0, 0]
     pos[tilted, 2] = 0.6 * D
@@ -49,7 +49,18 @@ def analysed(request):
     va = VideoAnalyser(geo, fps=30)
     r0 = va.update(0.0, first)
     pos, q, top = _scene()
-    r1 = va.update(1 / 30, render(view, positions=pos, orientations=q))
+    # over four frames the cubes turn and tilt, and those escaping jump up, then slide over the layer
+    for k in (1, 2, 3):
+        s = k / 4
+        qk = q0 * (1 - s) + q * s
+        pk = p0 * (1 - s) + pos * s
+        pk[top, 2] = pos[top, 2]
+        pk[top, :2] = p0[top, :2] + (pos[top, :2] - p0[top, :2]) * max(0.0, 2 * s - 1)
+        qk /= np.linalg.norm(qk, axis=1, keepdims=True)
+        va.update(k / 30, render(view, positions=pk, orientations=qk))
+    image = render(view, positions=pos, orientations=q)
+    va.update(4 / 30, image)
+    r1 = va.update(5 / 30, image)  # on top: seen so in two frames running
     return request.param, view, geo, p0, r0, pos, q, top, r1
 
 
