@@ -498,6 +498,7 @@ class _Collector:
         self.progress: dict | None = None
         self._last_sent = 0.0
         self._sent: dict[str, int] = {}
+        self._first: tuple[float, float] | None = None  # (t_s, wall s) of the first progress report
 
     def put(self, msg: tuple) -> None:
         kind = msg[0]
@@ -505,11 +506,21 @@ class _Collector:
             self.parts[f"samples:{msg[1]}"].extend(zip(msg[2], msg[3], strict=True))
         elif kind in _PART_OF:
             self.parts[_PART_OF[kind]].append(msg[1:])
+        elif kind == "compiling":  # the worker compiles the kernels first: no simulated time yet
+            if self.publish is not None:
+                self.publish({"run_id": self.spec["run_id"], "sweep": self.spec["sweep"], "t_s": None,
+                              "message": msg[1], "compiling": True})
         elif kind == "progress":
             _, t_s, t_end_s, rtf = msg
-            self.progress = {"t_s": t_s, "t_end_s": t_end_s, "rtf": rtf,
-                             "eta_s": (t_end_s - t_s) / rtf if rtf > 0 else None}
             now = time.monotonic()
+            if self._first is None:
+                self._first = (t_s, now)
+            # the rate since the first report, so that a compilation before it is not in the ETA
+            t_a, wall_a = self._first
+            if now - wall_a > 0.5 and t_s > t_a:
+                rtf = (t_s - t_a) / (now - wall_a)
+            self.progress = {"t_s": t_s, "t_end_s": t_end_s, "rtf": rtf,
+                             "eta_s": (t_end_s - t_s) / rtf if rtf > 0 and t_s > t_a else None}
             if self.publish is not None and (now - self._last_sent >= 1.0 or t_s >= t_end_s):
                 self._last_sent = now
                 self.publish({"run_id": self.spec["run_id"], "sweep": self.spec["sweep"], **self.progress,
@@ -907,6 +918,11 @@ def _execute(store, spec, data_dir, client, todo, outcome, progress, control, on
                 started.add(run_id)
                 store.set_run(run_id, flush_first=False, status="running", started_at=utcnow())
             t_s = msg.get("t_s")
+            if msg.get("compiling"):
+                store.update_run_batched(run_id, progress={"t_s": None, "t_end_s": None, "rtf": None,
+                                                           "eta_s": None, "message": msg.get("message"),
+                                                           "compiling": True})
+                return
             if t_s is None:
                 return
             gain = max(0.0, t_s - reached[run_id])

@@ -41,3 +41,19 @@ def test_compiling_then_an_eta_from_simulated_progress(manager, monkeypatch):
     assert m.store.progress[-1]["eta_s"] == pytest.approx(290.0)
     m._twin_message(act, {}, ("progress", 3.1, 30.1, 3.1 / 140))  # 3 s in 20 s
     assert m.store.progress[-1]["eta_s"] == pytest.approx(27.0 / 0.15)
+
+
+def test_a_sweeps_task_publishes_the_compiling_message_and_the_same_eta(monkeypatch):
+    import server.sweep as sweep
+
+    sent = []
+    out = sweep._Collector({"run_id": 7, "sweep": "s"}, sent.append)
+    clock = iter([100.0, 110.0])
+    monkeypatch.setattr(sweep.time, "monotonic", lambda: next(clock))
+    out.put(("compiling", COMPILING_MESSAGE))
+    assert sent[-1] == {"run_id": 7, "sweep": "s", "t_s": None, "message": COMPILING_MESSAGE,
+                        "compiling": True}
+    out.put(("progress", 0.1, 30.1, 0.1 / 120))
+    assert out.progress["eta_s"] is None
+    out.put(("progress", 1.1, 30.1, 1.1 / 130))
+    assert out.progress["rtf"] == pytest.approx(0.1) and out.progress["eta_s"] == pytest.approx(290.0)

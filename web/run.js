@@ -344,10 +344,13 @@
 
     /**
      * What the fit of the stored runs like this one (same kind; a twin's model and lattice) expects:
-     * said on the page when it expects no melting within the run's duration. Quiet when there is no fit.
+     * said on the page when it expects no melting within the run's duration. Quiet when there is no fit,
+     * and for a run that has melted.
      */
     async expectation() {
       const r = this.run, el = this.q("expect");
+      // a run that melted needs no forecast; the fit costs the service seconds, so it is not asked for
+      if (r.tau_m && r.tau_m.value_s != null && !r.tau_m.censored) return;
       const like = this.isTwin ? { kind: r.kind === "paired" ? "paired" : "twin", model: r.model, lattice: r.lattice }
         : { kind: r.kind };
       let fit;
