@@ -1,11 +1,16 @@
-"""A bounded schemathesis run over the service's OpenAPI: generated requests to every operation must
-never produce a server error (5xx). Control endpoints are exercised without and with the token;
-with it, POST /api/runs is limited to refused bodies by the run manager double below, so the fuzzing
-starts no quench processes."""
+"""A bounded schemathesis run over the service's OpenAPI, with the checks that found GET /api/runs'
+offset overflow: generated requests to every operation (valid and invalid, a fixed seed) never
+produce a server error (5xx), and every reply's status and body are those the document declares for
+that operation (not_a_server_error, status_code_conformance, response_schema_conformance). Control
+endpoints are called with the token; POST /api/runs then reaches the run manager double below, and
+sweeps and calibrations are planned but not launched, so the fuzzing starts no process."""
 
 import pytest
 import schemathesis
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, settings
+from schemathesis.checks import not_a_server_error
+from schemathesis.generation.hypothesis.builder import HypothesisTestConfig, HypothesisTestMode, create_test
+from schemathesis.specs.openapi.checks import response_schema_conformance, status_code_conformance
 
 from server.app import create_app
 from server.settings import Settings
@@ -47,23 +52,45 @@ def app(tmp_path_factory):
     return app
 
 
-def test_no_server_errors(app):
+CHECKS = [not_a_server_error, status_code_conformance, response_schema_conformance]
+EXAMPLES = 4
+"""Generated requests per operation, beside the coverage phase's boundary cases: the whole run stays
+well under a minute."""
+
+
+def test_generated_requests_get_declared_replies_and_no_server_error(app):
+    """Schemathesis' coverage phase (each parameter at its declared bounds and just beyond, valid and
+    invalid: a bound larger than SQLite's integer gives a 500 there) and its fuzzing phase (valid and
+    invalid requests, a fixed seed)."""
     schema = schemathesis.openapi.from_asgi("/openapi.json", app)
     operations = [result.ok() for result in schema.get_all_operations()]
     assert len(operations) >= 12
-    seen = []
+    seen = {}
     auth = {"Authorization": f"Bearer {TOKEN}"}
+    config = HypothesisTestConfig(
+        project=schema.config, modes=[HypothesisTestMode.COVERAGE, HypothesisTestMode.FUZZING], seed=49,
+        settings=settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=True,
+                          suppress_health_check=list(HealthCheck)))
     for op in operations:
 
-        @given(case=op.as_strategy())
-        @settings(max_examples=8, deadline=None, database=None, derandomize=True,
-                  suppress_health_check=list(HealthCheck))
         def check(case):
-            response = case.call(headers=auth if case.method.upper() == "POST" else None)
-            seen.append(response.status_code)
-            assert response.status_code < 500, (
-                f"{case.method} {case.formatted_path} -> {response.status_code}: {response.text[:300]}")
+            headers = auth if case.method.upper() != "GET" else None
+            response = case.call(headers=headers)
+            seen.setdefault(case.operation.label, []).append(response.status_code)
+            case.validate_response(response, checks=CHECKS, headers=headers)
 
-        check()
-    assert len(seen) >= 3 * len(operations)
-    assert any(200 <= code < 300 for code in seen) and any(code == 422 for code in seen)
+        create_test(operation=op, test_func=check, config=config)()
+    codes = [c for cs in seen.values() for c in cs]
+    assert len(seen) == len(operations) and len(codes) >= 5 * len(operations)
+    assert any(200 <= c < 300 for c in codes) and any(c == 422 for c in codes)
+    # the coverage phase asked for offsets beyond the largest one the database holds
+    assert 422 in seen["GET /api/runs"]
+
+
+def test_the_offset_that_overflowed_sqlite_is_refused_as_declared(app):
+    schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+    op = schema["/api/runs"]["GET"]
+    case = op.Case(query={"offset": 9223372036854775808})
+    response = case.call()
+    assert response.status_code == 422
+    case.validate_response(response, checks=CHECKS)
