@@ -807,7 +807,9 @@ class SweepEvaluator:
     """Evaluates a stage with a sweep of the existing sweep runner on a Dask ``client``."""
 
     def __init__(self, store, data_dir, client, config: CalibrationConfig, target: Mapping, *,
-                 control: CalibrationControl | None = None):
+                 control: CalibrationControl | None = None, progress: bool = False):
+        self.progress = progress
+        """Show each stage's sweep bar (simulated seconds, with its ETA) under the study's trial bar."""
         self.store = store
         self.data_dir = data_dir
         self.client = client
@@ -818,9 +820,11 @@ class SweepEvaluator:
         """(trial, stage) → the stage's run points (for a stage's pooled measurements)."""
 
     def spec(self, ctx: TrialContext, stage: Stage) -> SweepSpec:
+        """The stage's sweep. Each stage has its own base seed: a Γ_f that two stages run gets independent
+        realizations (the same seed would repeat the earlier stage's trajectory), pooled in the loss."""
         c = self.config
         base = dict(gamma_f=stage.gamma_f, realizations=c.realizations, lattice=c.lattice, model=c.model,
-                    preset=c.preset, duration_s=stage.duration_s, seed=c.seed,
+                    preset=c.preset, duration_s=stage.duration_s, seed=c.seed + stage.number - 1,
                     materials=dict(sorted(ctx.materials.items())), stop_when_melted=stage.until_melted)
         ident = SweepSpec(**base).identity()
         return SweepSpec(**base, name=_sweep_name(ctx.study, stage, ident))
@@ -835,7 +839,7 @@ class SweepEvaluator:
         if stage.gamma_f:
             spec = self.spec(ctx, stage)
             sweep = spec.sweep_name
-            outcome = run_sweep(self.store, spec, self.data_dir, self.client, progress=False,
+            outcome = run_sweep(self.store, spec, self.data_dir, self.client, progress=self.progress,
                                 control=self.control.sweep)
             if self.control.stopped.is_set():
                 raise StudyStopped("the study was stopped")

@@ -393,3 +393,17 @@ def test_sweep_evaluator_fails_the_trial_with_the_runs_reason(store, tmp_path):
     assert result.loss is None
     assert "(Γ_f 3.9): numerical instability: a cube left the box at t = 0.41 s" in result.failure
     assert "more" not in result.failure
+
+
+def test_each_stage_runs_its_own_realizations(tmp_path):
+    """The runs of a Γ_f two stages share are independent (own seeds), not the earlier trajectories
+    again, so pooling them in the loss adds realizations."""
+    from server.calibrate import SweepEvaluator, TrialContext
+
+    config = _config(stages=2)
+    s1, s2 = plan_stages(bench_target(), 2, config.duration_scale)
+    ev = SweepEvaluator(None, tmp_path, None, config, bench_target())
+    ctx = TrialContext("st", 0, {"k_n": 2e4, "restitution_cube": 0.7, "kt_over_kn": 0.004})
+    a, b = ev.spec(ctx, s1), ev.spec(ctx, s2)
+    assert a.run_seed(4.2, 0) != b.run_seed(4.2, 0) and a.sweep_name != b.sweep_name
+    assert b.stop_when_melted and not a.stop_when_melted

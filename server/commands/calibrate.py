@@ -132,7 +132,8 @@ def run(args: argparse.Namespace) -> int:
         except (CalibrationError, SweepError, ValueError) as exc:
             return fail(str(exc))
         control = CalibrationControl()
-        evaluator = SweepEvaluator(store, settings.data_dir, client, config, target, control=control)
+        evaluator = SweepEvaluator(store, settings.data_dir, client, config, target, control=control,
+                                   progress=not args.no_progress)
 
         def on_term(_signo, _frame):
             signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the stop waits for the checkpoints
