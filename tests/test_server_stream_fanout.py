@@ -59,16 +59,17 @@ async def _client(app, run_id, out: dict, delay_s: float = 0.0):
     """Follow one stream to its end; ``out`` gets the sample times, event seqs and message ids."""
     out.update(t=[], seqs=[], ids=[], kinds=[])
     async for text in follow(Request(app), app.state.store, run_id, Cursor()):
-        if text.startswith(":"):
-            continue
-        fields = dict(line.split(": ", 1) for line in text.strip().split("\n"))
-        out["ids"].append(fields["id"])
-        out["kinds"].append(fields["event"])
-        data = json.loads(fields["data"])
-        if fields["event"] == "samples":
-            out["t"].extend(data["t"])
-        elif fields["event"] == "events":
-            out["seqs"].extend(e["seq"] for e in data["items"])
+        for message in text.split("\n\n")[:-1]:
+            if message.startswith(":"):
+                continue
+            fields = dict(line.split(": ", 1) for line in message.split("\n"))
+            out["ids"].append(fields["id"])
+            out["kinds"].append(fields["event"])
+            data = json.loads(fields["data"])
+            if fields["event"] == "samples":
+                out["t"].extend(data["t"])
+            elif fields["event"] == "events":
+                out["seqs"].extend(e["seq"] for e in data["items"])
         if delay_s:
             await asyncio.sleep(delay_s)
 
@@ -195,3 +196,33 @@ def test_the_feed_and_its_log_go_when_the_last_client_leaves(app):
 
     feed = asyncio.run(main())
     assert feed.done and feed.error is None
+
+
+def test_a_client_joining_the_feed_sends_no_status_older_than_its_own_and_nothing_twice():
+    from server.routes.stream import Batch, Client, Record
+
+    def samples(i):
+        return Record("samples", json.dumps({"series": "gamma", "t": [i], "v": [1.0], "sigma": None}), i)
+
+    # the client read chunks up to 6 and status "t_s 2" on its own, in a read that ended at 10.0
+    client = Client(Cursor(6, 0, 0, 0), last_status='{"t_s":2}', read_done=10.0)
+    # the feed's read of chunks 5…7 began at 9.0, before the client's read ended: its status is older
+    older = Batch(0, Cursor(4, 0, 0, 0), 9.0, 10.5, [Record("status", '{"t_s":1}'), samples(5), samples(6),
+                                                     samples(7)], 0)
+    text, ended = older.send(client)
+    assert text == f"id: 7.0.0.0\nevent: samples\ndata: {samples(7).data}\n\n" and not ended
+    # the next read began after: its status is sent, and the run's end with it
+    newer = Batch(1, Cursor(7, 0, 0, 0), 10.6, 11.0, [Record("status", '{"t_s":3}'), samples(8)], 0)
+    text, _ = newer.send(client)
+    assert text.startswith('id: 7.0.0.0\nevent: status\ndata: {"t_s":3}\n\n') and "id: 8.0.0.0" in text
+    # a batch that ends the stream sends its (final) status even from a read that began earlier
+    late = Client(Cursor(8, 0, 0, 0), last_status='{"t_s":3}', read_done=20.0)
+    last = Batch(2, Cursor(8, 0, 0, 0), 19.0, 21.0, [Record("status", '{"status":"completed"}'),
+                                                    Record("end", '{"status":"completed"}')], 0)
+    text, ended = last.send(late)
+    assert ended and text.count("event: status") == 1 and text.endswith(
+        'event: end\ndata: {"status":"completed"}\n\n')
+    # clients in the same place share the batch's text, made once
+    twin = Client(Cursor(7, 0, 0, 0), last_status='{"t_s":2}', read_done=10.5)
+    assert newer.send(twin)[0] is newer.send(Client(Cursor(7, 0, 0, 0), '{"t_s":2}', read_done=10.5))[0]
+    assert twin.cursor == Cursor(8, 0, 0, 0)

@@ -6,12 +6,14 @@ chunk, event, g(r) snapshot and frame reference sent. The stream reads only what
 committed, so what it sends is what ``GET /series`` would return.
 
 All clients of a live run share one reader of it (:class:`RunFeed`): after each commit of the store
-it reads the run's new rows once, encodes them once, and appends them to a log that every client
-follows at its own pace with its own cursor. A client first reads on its own from its cursor (the
-history, or what it missed) and joins the feed once it holds everything the feed has read; a client
-that falls further behind than the log keeps (:data:`LOG_MAX_RECORDS`, :data:`LOG_MAX_BYTES`) leaves
-it, reads on its own again and rejoins. So a slow client never holds the others back, and the log
-holds only what some client has still to send; it is dropped when the run's last client leaves.
+it reads the run's new rows once, encodes them once, and appends them as a batch to a log that every
+client follows at its own pace with its own cursor (clients in step share each batch's text too). A
+client first reads on its own from its cursor (the history, or what it missed; clients that come from
+the same cursor together share that read) and then joins the feed at the latest batch its cursor
+covers; a client that falls further behind than the log keeps (:data:`LOG_MAX_RECORDS`,
+:data:`LOG_MAX_BYTES`) leaves it, reads on its own again and rejoins. So a slow client never holds
+the others back, and the log holds what some client has still to send and the last
+:data:`LOG_KEEP_S`; it goes when the run's last client leaves.
 """
 
 from __future__ import annotations
@@ -39,6 +41,11 @@ POLL_S = 0.05
 BATCH_LIMIT = 500
 WAKE_S = 1.0
 """Longest a waiting client sleeps before it looks whether its connection or the service is closing."""
+LOG_KEEP_S = 10.0
+"""A feed's log keeps its batches this long after they are read, so that a client that has just read
+on its own finds in it the point its cursor has reached."""
+READ_KEEP_S = 5.0
+"""How long a client's read of the history is kept for other clients that come from the same cursor."""
 LOG_MAX_RECORDS = 5000
 LOG_MAX_BYTES = 16 * 2**20
 """A feed's log keeps at most this many records and bytes; a client further behind reads on its own."""
@@ -143,19 +150,23 @@ def _events_data(items) -> str:
 @dataclass(eq=False)
 class Client:
     """One stream's state: what it has sent (its cursor and the last status), and where it is in
-    its run's feed (``feed`` None while it reads on its own)."""
+    its run's feed (``feed`` None while it reads on its own; ``next_batch`` the first batch it has not
+    sent; ``read_done`` the time, on the event loop's clock, by which everything it sent had been
+    read)."""
 
     cursor: Cursor
     last_status: str | None = None
     feed: RunFeed | None = None
-    next_seq: int = 0
+    next_batch: int = 0
+    read_done: float = 0.0
 
-    def message(self, rec: Record) -> str | None:
+    def message(self, rec: Record, stale: bool = False) -> str | None:
         """The SSE text of ``rec`` for this client, or None when it has nothing new for it; advances
-        the cursor."""
+        the cursor. ``stale``: ``rec`` comes from a read that began before the client's own last read
+        ended, so a status in it may be older than the one the client sent (then it is left out)."""
         cur = self.cursor
         if rec.kind == "status":
-            if rec.data == self.last_status:
+            if rec.data == self.last_status or stale:
                 return None
             self.last_status = rec.data
             return _frame("status", cur, rec.data)
@@ -176,46 +187,87 @@ def _frame(kind: str, cursor: Cursor, data: str) -> str:
 
 
 @dataclass(eq=False)
+class Batch:
+    """The records of one read of the feed: ``before`` the cursor it read from, ``started`` when the
+    read began and ``appended`` when it was added to the log (event loop's clock)."""
+
+    seq: int
+    before: Cursor
+    started: float
+    appended: float
+    records: list[Record]
+    nbytes: int
+    texts: dict = field(default_factory=dict)
+
+    @property
+    def final(self) -> bool:
+        return self.records[-1].kind == "end"
+
+    def send(self, client: Client) -> tuple[str, bool]:
+        """What ``client`` sends of this batch, as one text (empty: nothing), and whether it ends the
+        stream; advances the client. Clients in the same place (most: they follow the feed in step)
+        share the text, made once. The batch's status is left out when its read began before the
+        client's own last read ended (it may be older than the status the client sent), unless the
+        batch ends the stream."""
+        stale = self.started < client.read_done and not self.final
+        client.read_done = max(client.read_done, self.appended)
+        key = (str(client.cursor), client.last_status, stale)
+        made = self.texts.get(key)
+        if made is None:
+            probe = Client(replace(client.cursor), client.last_status)
+            texts = [probe.message(rec, stale) for rec in self.records]
+            made = self.texts[key] = ("".join(t for t in texts if t is not None), probe.cursor,
+                                      probe.last_status, self.final)
+        text, cursor, client.last_status, ended = made
+        client.cursor = replace(cursor)
+        return text, ended
+
+
+@dataclass(eq=False)
 class RunFeed:
     """The one reader of a live run: after each commit it reads the run's new rows once and appends
-    them, encoded, to a log its clients follow (records ``base_seq`` … ``head_seq - 1``)."""
+    them, encoded, as a batch to a log its clients follow (batches ``base`` … ``head - 1``)."""
 
     hub: StreamHub
     store: Store
     run_id: int
     cursor: Cursor
-    records: deque = field(default_factory=deque)
-    base_seq: int = 0
+    batches: deque = field(default_factory=deque)
+    base: int = 0
+    nrecords: int = 0
     nbytes: int = 0
     clients: set = field(default_factory=set)
-    reading: bool = False
     done: bool = False
     error: BaseException | None = None
-    reads: int = 0
     changed: asyncio.Event = field(default_factory=asyncio.Event)
     task: asyncio.Task | None = None
 
     @property
-    def head_seq(self) -> int:
-        return self.base_seq + len(self.records)
+    def head(self) -> int:
+        return self.base + len(self.batches)
 
     def _notify(self) -> None:
         changed, self.changed = self.changed, asyncio.Event()
         changed.set()
 
-    def _append(self, records: list[Record]) -> None:
-        self.records.extend(records)
-        self.nbytes += sum(r.size for r in records)
-        # drop what every client has sent, then what exceeds the limits (clients that far behind
-        # leave the feed and read on their own)
-        floor = min((c.next_seq for c in self.clients), default=self.head_seq)
-        while self.records and (self.base_seq < floor or len(self.records) > LOG_MAX_RECORDS
-                                or self.nbytes > LOG_MAX_BYTES):
-            self.nbytes -= self.records.popleft().size
-            self.base_seq += 1
+    def _append(self, batch: Batch) -> None:
+        self.batches.append(batch)
+        self.nrecords += len(batch.records)
+        self.nbytes += batch.nbytes
+        # drop what every client has sent once it is older than LOG_KEEP_S (a client that has just
+        # read on its own joins at a batch it covers), and whatever exceeds the limits (a client that
+        # far behind leaves the feed and reads on its own)
+        floor = min((c.next_batch for c in self.clients), default=self.head)
+        old = batch.appended - LOG_KEEP_S
+        while self.batches and ((self.base < floor and self.batches[0].appended < old)
+                                or self.nrecords > LOG_MAX_RECORDS or self.nbytes > LOG_MAX_BYTES):
+            gone = self.batches.popleft()
+            self.nrecords -= len(gone.records)
+            self.nbytes -= gone.nbytes
+            self.base += 1
 
     async def run(self, seen: int, stopping) -> None:
-        store = self.store
+        store, loop = self.store, asyncio.get_running_loop()
         try:
             while self.clients and not stopping.is_set():
                 while store.generation == seen and self.clients and not stopping.is_set():
@@ -223,14 +275,11 @@ class RunFeed:
                 if not self.clients or stopping.is_set():
                     break
                 seen = store.generation
-                self.reading = True
-                self.reads += 1
-                try:
-                    records, self.cursor, full = await run_in_threadpool(
-                        read_records, store, self.run_id, self.cursor)
-                finally:
-                    self.reading = False
-                self._append(records)
+                before, started = self.cursor, loop.time()
+                records, self.cursor, full = await run_in_threadpool(read_records, store, self.run_id,
+                                                                     before)
+                self._append(Batch(self.head, before, started, loop.time(), records,
+                                   sum(r.size for r in records)))
                 self._notify()
                 if records[-1].kind == "end":
                     break
@@ -243,13 +292,34 @@ class RunFeed:
             self.hub.forget(self)
             self._notify()
 
-    def take(self, client: Client) -> list[Record] | None:
-        """The records ``client`` has not yet sent, or None when the log no longer holds them."""
-        if client.next_seq < self.base_seq:
+    def take(self, client: Client) -> list[Batch] | None:
+        """The batches ``client`` has not yet sent, or None when the log no longer holds them."""
+        if client.next_batch < self.base:
             return None
-        out = [self.records[i] for i in range(client.next_seq - self.base_seq, len(self.records))]
-        client.next_seq = self.head_seq
+        out = [self.batches[i] for i in range(client.next_batch - self.base, len(self.batches))]
+        client.next_batch = self.head
         return out
+
+    def place(self, cur: Cursor) -> int | None:
+        """The latest batch from which a client holding ``cur`` can follow the log (everything after
+        ``cur`` is in it or still to come), or None when the log no longer goes back that far."""
+        if cur.covers(self.cursor):
+            return self.head
+        for batch in reversed(self.batches):
+            if cur.covers(batch.before):
+                return batch.seq
+        return None
+
+
+@dataclass(eq=False)
+class _Read:
+    """A read from one cursor that clients share: when it began and ended, the store's generation
+    before it."""
+
+    started: float
+    seen: int
+    ended: float | None = None
+    task: asyncio.Task | None = None
 
 
 class StreamHub:
@@ -257,6 +327,38 @@ class StreamHub:
 
     def __init__(self) -> None:
         self.feeds: dict[tuple[int, int], RunFeed] = {}
+        self.reads: dict[tuple[int, int, str], _Read] = {}
+
+    async def read(self, store: Store, run_id: int, client: Client) -> tuple[list[Record], bool, int]:
+        """A read on the client's own, from its cursor: (records, whether more is waiting, the store's
+        generation before the read). Clients that read from the same cursor about the same time (they
+        connect together, or page through the history together) share one read: one in progress, or
+        one done less than READ_KEEP_S ago, when it began after every status the client has sent
+        was read (or the client has sent nothing yet)."""
+        loop = asyncio.get_running_loop()
+        key = (id(loop), run_id, str(client.cursor))
+        shared = self.reads.get(key)
+        if shared is None or (client.last_status is not None and shared.started <= client.read_done):
+            shared = _Read(loop.time(), store.generation)
+            shared.task = loop.create_task(run_in_threadpool(read_records, store, run_id,
+                                                             replace(client.cursor)))
+            self.reads[key] = shared
+
+            def forget(key=key, shared=shared):
+                if self.reads.get(key) is shared:
+                    del self.reads[key]
+
+            def done(task, shared=shared):
+                shared.ended = loop.time()
+                if task.cancelled() or task.exception() is not None:
+                    forget()  # the next client tries again
+                else:
+                    loop.call_later(READ_KEEP_S, forget)
+
+            shared.task.add_done_callback(done)
+        records, _, full = await asyncio.shield(shared.task)
+        client.read_done = max(client.read_done, shared.ended or loop.time())
+        return records, full, shared.seen
 
     @staticmethod
     def _key(run_id: int) -> tuple[int, int]:
@@ -267,19 +369,19 @@ class StreamHub:
 
     def join(self, store: Store, run_id: int, client: Client, seen: int, stopping) -> bool:
         """Put ``client``, which has just read on its own everything up to its cursor (with the store
-        at generation ``seen`` or later), into the run's feed. False when it cannot yet: the feed is
-        reading (wait for it) or has read further than the client (read on its own again)."""
+        at generation ``seen`` or later), into the run's feed, starting one if there is none. False
+        when the feed's log no longer goes back to the client's cursor: it reads on its own again."""
         key = self._key(run_id)
         feed = self.feeds.get(key)
         if feed is None:
             feed = self.feeds[key] = RunFeed(self, store, run_id, replace(client.cursor))
             feed.clients.add(client)
             feed.task = asyncio.get_running_loop().create_task(feed.run(seen, stopping))
-        elif feed.reading or not client.cursor.covers(feed.cursor):
+        at = feed.place(client.cursor)
+        if at is None:
             return False
-        # records appended from now on come from reads that begin after the client's own read
         feed.clients.add(client)
-        client.feed, client.next_seq = feed, feed.head_seq
+        client.feed, client.next_batch = feed, at
         return True
 
     def leave(self, client: Client) -> None:
@@ -314,40 +416,33 @@ async def follow(request: Request, store: Store, run_id: RunId, cur: Cursor):
             feed = client.feed
             if feed is None:
                 # on its own: the history, or what it missed while it was behind the feed
-                seen = store.generation
-                records, _, full = await run_in_threadpool(read_records, store, run_id, client.cursor)
-                for rec in records:
-                    text = client.message(rec)
-                    if text is not None:
-                        yield text
+                records, full, seen = await hub.read(store, run_id, client)
+                text = "".join(t for t in map(client.message, records) if t is not None)
+                if text:
+                    yield text
                 if records[-1].kind == "end":
                     return
-                if full:
-                    continue
-                while not hub.join(store, run_id, client, seen, stopping):
-                    other = hub.feed_of(run_id)
-                    if other is None or not other.reading:
-                        break  # the feed has read further: read on its own again
-                    await other.changed.wait()
+                if not full:
+                    hub.join(store, run_id, client, seen, stopping)
                 continue
             changed = feed.changed
-            records = feed.take(client)
-            if records is None:
+            batches = feed.take(client)
+            if batches is None:
                 hub.leave(client)  # fell behind what the log keeps
                 continue
-            for rec in records:
-                text = client.message(rec)
-                if text is not None:
+            for batch in batches:
+                text, ended = batch.send(client)
+                if text:
                     waited = 0.0
                     yield text
-                if rec.kind == "end":
+                if ended:
                     return
             if feed.error is not None:
                 raise feed.error
             if feed.done:
                 hub.leave(client)  # the service is stopping (or the feed failed); read on its own
                 continue
-            if records:
+            if batches:
                 continue
             try:
                 await asyncio.wait_for(changed.wait(), WAKE_S)
