@@ -26,7 +26,7 @@ from server.auth import resolve_token
 from server.database import make_engine, mark_interrupted, migrate
 from server.errors import declare_errors, http_error
 from server.guards import MAX_BODY_BYTES, BodyLimit, HostCheck, allowed_host_names, brief
-from server.routes import bench, calibrate, data, fits, reference, runs, stream, sweeps
+from server.routes import bench, calibrate, data, fits, reference, runs, stream, sweeps, video
 from server.settings import Settings, get_settings
 from server.store import Store
 from web import WEB_DIR
@@ -151,7 +151,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 "database": db_ok, "bench": settings.bench,
                 "database_error": app.state.db_error, "last_write_error": write_error}
 
-    for module in (runs, data, stream, fits, bench, sweeps, reference, calibrate):
+    for module in (runs, data, stream, fits, bench, sweeps, reference, calibrate, video):
         app.include_router(module.router)
 
     @app.get("/", include_in_schema=False)

@@ -12,7 +12,7 @@ import sys
 
 from server import __version__
 
-COMMANDS = ["serve", "quench", "sweep", "twin", "reference", "calibrate"]
+COMMANDS = ["serve", "quench", "sweep", "twin", "reference", "calibrate", "video"]
 
 
 def build_parser() -> argparse.ArgumentParser:
