@@ -890,6 +890,48 @@ class SweepEvaluator:
                 "n_runs": int(f.gamma_f.size), "n_melted": f.n_melted, "gamma_c_at_bound": f.gamma_c_at_bound}
 
 
+# ------------------------------------------------------------------ the processes of a study ---------
+
+def _pid_folder(data_dir, name: str) -> Path:
+    return Path(data_dir) / "calibrations" / name / "processes"
+
+
+def claim_process(data_dir, name: str) -> int:
+    """Record this process as one running study ``name`` on this data folder: a file named by its pid,
+    flock-ed while it lives (released when it ends, even by kill -9). Returns the descriptor to close."""
+    import fcntl
+    import os
+
+    folder = _pid_folder(data_dir, name)
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / f"{os.getpid()}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    return fd
+
+
+def study_processes(data_dir, name: str) -> list[int]:
+    """The pids of the live processes that run study ``name`` on this data folder (their claims held);
+    the files of those that ended are removed."""
+    import fcntl
+    import os
+
+    folder = _pid_folder(data_dir, name)
+    pids = []
+    for path in sorted(folder.glob("*.lock")) if folder.is_dir() else []:
+        if not path.stem.isdigit():
+            continue
+        fd = os.open(path, os.O_RDWR)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            pids.append(int(path.stem))  # held: that process lives
+        else:
+            path.unlink(missing_ok=True)
+        finally:
+            os.close(fd)
+    return pids
+
+
 # ------------------------------------------------------------------ reading a study -------------------
 
 def trial_row(t) -> dict:

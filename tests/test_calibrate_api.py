@@ -11,6 +11,7 @@ from fastapi.testclient import TestClient
 from test_web_dashboards import _give_token, _running_service, _shot, browser, page  # noqa: F401
 
 from server.app import create_app
+from server.calibrate import bench_target
 from server.settings import Settings
 
 TOKEN = "calibrate-token"
@@ -186,3 +187,36 @@ def test_a_sweep_started_from_a_named_material_set(client, tmp_path):
     assert spec["materials"] == {"k_n": 1.2e4, "restitution_cube": 0.8, "shared_contacts": True}
     reply = client.post("/api/sweeps", json={**body, "material_set": "hard", "name": "x"}, headers=AUTH)
     assert reply.status_code == 422 and "no material set named 'hard'; known: soft" in reply.json()["detail"]
+
+
+HOLDER = """
+import signal, sys, time
+from server.calibrate import claim_process
+claim_process(sys.argv[1], "held")
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+print("held", flush=True)
+time.sleep(120)
+"""
+
+
+def test_stop_reaches_a_study_started_from_a_terminal(client, tmp_path):
+    """A ``shakelab calibrate`` on the service's data folder that the service did not start: its claim
+    names its pid, the study shows it, and the stop sends it SIGTERM and waits for it to end."""
+    import subprocess
+    import sys
+
+    from server.calibrate import CalibrationConfig, open_study
+
+    open_study(f"sqlite:///{tmp_path / 'shakelab.db'}", "held", CalibrationConfig(space=SPACE, lattice=6),
+               bench_target())
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(tmp_path)], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert client.get("/api/calibrations/held").json()["processes"] == [holder.pid]
+        reply = client.post("/api/calibrations/held/stop", headers=AUTH)
+        assert reply.status_code == 200 and reply.json()["processes"] == []
+        assert holder.wait(10) == 0
+    finally:
+        if holder.poll() is None:
+            holder.kill()

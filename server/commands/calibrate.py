@@ -53,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         CalibrationControl,
         CalibrationError,
         SweepEvaluator,
+        claim_process,
         load_space,
         open_study,
         resolve_target,
@@ -100,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         return fail("give --workers (a LocalCluster) or --scheduler (an existing cluster), not both")
     store = Store(engine)
     store.start()
-    client = None
+    client = claim = None
     try:
         try:
             st = storage(url)
@@ -131,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
             client = sweep_client(args.scheduler, args.workers)
         except (CalibrationError, SweepError, ValueError) as exc:
             return fail(str(exc))
+        claim = claim_process(settings.data_dir, args.name)  # so that the service's stop finds this process
         control = CalibrationControl()
         evaluator = SweepEvaluator(store, settings.data_dir, client, config, target, control=control,
                                    progress=not args.no_progress)
@@ -161,6 +163,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if client is not None:
             close_client(client)
+        if claim is not None:
+            import os
+
+            os.close(claim)
         store.close()
 
 

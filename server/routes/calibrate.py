@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -168,6 +169,8 @@ def resume_calibration(name: StudyName, body: ResumeRequest, request: Request) -
 def stop_calibration(name: StudyName, request: Request) -> dict:
     """Stop the study's process (SIGTERM): its sweep checkpoints, the running trial is queued again for
     the next start. Waits up to 90 s for the process to end."""
+    from server.calibrate import study_processes
+
     study = _study(request, name)
     proc = _processes(request).get(name)
     if proc is not None and proc.poll() is None:
@@ -177,14 +180,38 @@ def stop_calibration(name: StudyName, request: Request) -> dict:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=10)
+    data_dir = request.app.state.settings.data_dir
+    others = [pid for pid in study_processes(data_dir, name) if pid != os.getpid() and _is_calibrate(pid)]
+    for pid in others:  # a terminal's shakelab calibrate on this data folder
+        try:
+            os.kill(pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+    deadline = time.monotonic() + 90
+    while others and time.monotonic() < deadline:
+        time.sleep(0.2)
+        others = [pid for pid in study_processes(data_dir, name) if pid in others]
     return _summary(request, study)
 
 
+def _is_calibrate(pid: int) -> bool:
+    """Whether ``pid`` still runs ``shakelab calibrate``: a guard before a signal goes to a pid read from
+    a file name (where /proc is missing, the file's word is taken)."""
+    proc = Path("/proc")
+    if not proc.is_dir():
+        return True
+    try:
+        return b"calibrate" in (proc / str(pid) / "cmdline").read_bytes()
+    except OSError:
+        return False
+
+
 def _summary(request: Request, study) -> dict:
-    from server.calibrate import study_summary
+    from server.calibrate import study_processes, study_summary
 
     out = study_summary(study)
     out["running_here"] = _running(request, study.study_name)
+    out["processes"] = study_processes(request.app.state.settings.data_dir, study.study_name)
     return out
 
 
