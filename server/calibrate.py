@@ -667,10 +667,9 @@ def _retried(study) -> set[int]:
     """Numbers of the failed trials that were queued again (interrupted, or stale after a kill)."""
     out = set()
     for t in study.get_trials(deepcopy=False):
-        for key in ("retry_of",):
-            if key in t.user_attrs:
-                out.add(int(t.user_attrs[key]))
-        if "failed_trial" in t.system_attrs:
+        if "retry_of" in t.user_attrs:  # queued again after Ctrl-C or a stop
+            out.add(int(t.user_attrs["retry_of"]))
+        if "failed_trial" in t.system_attrs:  # queued again by the heartbeat's retry callback
             out.add(int(t.system_attrs["failed_trial"]))
     return out
 
@@ -1073,6 +1072,7 @@ __all__ = [
     "TrialFailed",
     "bench_target",
     "best_trial",
+    "claim_process",
     "importances",
     "load_space",
     "make_objective",
@@ -1089,6 +1089,8 @@ __all__ = [
     "save_material_set",
     "storage",
     "study_names",
+    "study_processes",
     "study_summary",
+    "trial_row",
     "trials_done",
 ]
