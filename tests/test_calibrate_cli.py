@@ -175,3 +175,39 @@ def _sweeps(store):
     from server.sweep import sweep_names
 
     return [n for n in sweep_names(store) if n.startswith("cal-stop-")]
+
+
+@pytest.mark.slow
+def test_a_real_two_stage_study_prunes_by_its_first_stage(tmp_path):
+    """Two real trials of two stages (a soft and a stiff k_n): the second is pruned after stage 1 exactly
+    when its stage-1 loss is above the first trial's (the median pruner after one complete trial), and
+    otherwise runs stage 2 with the τ_6/τ_m terms."""
+    from server.calibrate import CalibrationConfig, SweepEvaluator, bench_target, open_study, run_study
+    from server.database import make_engine, migrate
+    from server.store import Store
+    from server.sweep import close_client, sweep_client
+
+    url = f"sqlite:///{tmp_path / 'shakelab.db'}"
+    engine = make_engine(url)
+    migrate(engine)
+    store = Store(engine, flush_interval_s=0.05)
+    store.start()
+    client = sweep_client(workers=2)
+    try:
+        config = CalibrationConfig(space={"parameters": {"k_n": {"low": 1.2e4, "high": 9.6e4}}}, stages=2,
+                                   lattice=6, realizations=1, duration_scale=0.05, pruner_startup=1)
+        target = bench_target()
+        study = open_study(url, "prune", config, target)
+        study.enqueue_trial({"k_n": 1.2e4})
+        study.enqueue_trial({"k_n": 9.6e4})
+        run_study(study, SweepEvaluator(store, tmp_path, client, config, target), 2, progress=False)
+        first, second = study.trials
+        assert first.state.name == "COMPLETE" and first.user_attrs["stage_reached"] == 2
+        assert any(t["observable"] == "ratio_6m" for t in first.user_attrs["stage_2"]["terms"])
+        worse = second.intermediate_values[1] > first.intermediate_values[1]
+        assert second.state.name == ("PRUNED" if worse else "COMPLETE"), (first.intermediate_values,
+                                                                          second.intermediate_values)
+        assert second.user_attrs["stage_reached"] == (1 if worse else 2)
+    finally:
+        close_client(client)
+        store.close()
