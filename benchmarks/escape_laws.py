@@ -3,13 +3,16 @@
     .venv/bin/python benchmarks/escape_laws.py                       # the bench's protocol, both laws
     .venv/bin/python benchmarks/escape_laws.py --protocol study60    # the study's 60 Hz, no preparation
     .venv/bin/python benchmarks/escape_laws.py --laws shared --gamma-f 4.2 --seeds 0 1
+    .venv/bin/python benchmarks/escape_laws.py --laws shared --material restitution_cube=0.9
 
 The cheapest observable that tells contact laws apart is the time of the first and the sixth escape
 (τ_1, τ_6: seconds of simulated time), not the melting time (minutes near the threshold). Each run is
 the lattice (``--lattice``, 30) with the standard preset in the study's box (λ = 0.3 d), under a law:
 
 - ``fixed``: each dashpot set for the flat configuration (Materials.shared_contacts False);
-- ``shared``: the dashpots shared among the sub-contacts of one contact (shared_contacts True).
+- ``shared``: the dashpots shared among the sub-contacts of one contact (shared_contacts True);
+
+with any other twin.scene.Materials field set by ``--material NAME=VALUE`` (part of the run's key).
 
 Protocols: ``bench`` prepares 5 s at Γ₀ = 1.68 and 125 Hz, then quenches to Γ_f at 78 Hz (the bench's
 own); the preparation is run once per law and seed and every Γ_f continues from its checkpoint.
@@ -38,13 +41,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from drivers.protocol import QuenchProtocol  # noqa: E402
+from server.commands.sweep import parse_materials  # noqa: E402
 from twin.engine import NumericalInstability, Simulation  # noqa: E402
 from twin.observables import EscapeTracker, LayerObservables  # noqa: E402
 from twin.presets import apply_preset  # noqa: E402
 from twin.scene import Materials, Scene  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "escape_laws.jsonl"
-SUMMARY = ROOT / "benchmarks" / "results" / "escape_laws.json"
 LAWS = {"fixed": False, "shared": True}
 PROTOCOLS = {"bench": {"gamma_0": 1.68, "f0_hz": 125.0, "f_hz": 78.0, "prep_s": 5.0},
              "study60": {"gamma_0": 1.68, "f0_hz": 60.0, "f_hz": 60.0, "prep_s": 0.0}}
@@ -59,13 +62,15 @@ def bench_tau_nc(k: int, gamma_f: float) -> float:
     return a * (gamma_f - gamma) ** -nu if gamma_f > gamma else float("inf")
 
 
-def key_of(law: str, protocol: str, lattice: int, gamma_f: float, seed: int, duration_s: float) -> str:
-    return f"{law}:{protocol}:L{lattice}:G{gamma_f:g}:s{seed}:d{duration_s:g}"
+def key_of(law: str, protocol: str, lattice: int, gamma_f: float, seed: int, duration_s: float,
+           materials: dict) -> str:
+    others = "".join(f":{k}={v:g}" for k, v in sorted(materials.items()))
+    return f"{law}:{protocol}:L{lattice}:G{gamma_f:g}:s{seed}:d{duration_s:g}{others}"
 
 
-def scene_for(law: str, lattice: int):
+def scene_for(law: str, lattice: int, materials: dict):
     applied = apply_preset("standard", Scene(lattice=(lattice, lattice),
-                                             materials=Materials(shared_contacts=LAWS[law])))
+                                             materials=Materials(shared_contacts=LAWS[law], **materials)))
     return applied.scene, applied.dt
 
 
@@ -86,12 +91,12 @@ def escapes_after(sim: Simulation, scene: Scene, duration_s: float) -> tuple[dic
 
 
 def run_law(law: str, protocol: str, lattice: int, gammas: list[float], seed: int, duration_s: float,
-            done: set[str], out) -> None:
-    todo = [g for g in gammas if key_of(law, protocol, lattice, g, seed, duration_s) not in done]
+            materials: dict, done: set[str], out) -> None:
+    todo = [g for g in gammas if key_of(law, protocol, lattice, g, seed, duration_s, materials) not in done]
     if not todo:
         return
     p = PROTOCOLS[protocol]
-    scene, dt = scene_for(law, lattice)
+    scene, dt = scene_for(law, lattice, materials)
 
     def protocol_to(gamma_f):
         return QuenchProtocol.quench(p["gamma_0"], gamma_f, f0_hz=p["f0_hz"], f_hz=p["f_hz"],
@@ -110,8 +115,9 @@ def run_law(law: str, protocol: str, lattice: int, gammas: list[float], seed: in
             sim = Simulation.resume(prepared, protocol=protocol_to(gamma_f), threads=THREADS,
                                     new_checkpoint_path=Path(tmp) / "run.npz")
             w0 = time.perf_counter()
-            row = {"key": key_of(law, protocol, lattice, gamma_f, seed, duration_s), "law": law,
-                   "shared_contacts": LAWS[law], "protocol": protocol, **p, "lattice": lattice,
+            row = {"key": key_of(law, protocol, lattice, gamma_f, seed, duration_s, materials), "law": law,
+                   "shared_contacts": LAWS[law], "materials": materials, "protocol": protocol, **p,
+                   "lattice": lattice,
                    "gamma_f": gamma_f, "seed": seed, "duration_s": duration_s, "dt": dt, "threads": THREADS,
                    "prep_wall_s": round(prep_wall, 1)}
             try:
@@ -129,9 +135,10 @@ def summary(rows: list[dict]) -> list[dict]:
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         if "failed" not in r:
-            groups.setdefault((r["protocol"], r["lattice"], r["gamma_f"], r["law"]), []).append(r)
+            others = json.dumps(r.get("materials", {}), sort_keys=True)
+            groups.setdefault((r["protocol"], r["lattice"], r["gamma_f"], r["law"], others), []).append(r)
     out = []
-    for (protocol, lattice, gamma_f, law), rs in sorted(groups.items()):
+    for (protocol, lattice, gamma_f, law, others), rs in sorted(groups.items()):
         for k in (1, 6):
             times = [(r["tau_nc"][str(k)], r["t_end_s"]) for r in rs]
             median = statistics.median(t if t is not None else end for t, end in times)
@@ -139,16 +146,17 @@ def summary(rows: list[dict]) -> list[dict]:
             out.append({"gamma_f": gamma_f, "f_hz": rs[0]["f_hz"], "protocol": protocol, "lattice": lattice,
                         "law": law, "n_c": k, "median_s": median, "bench_law_s": bench_tau_nc(k, gamma_f),
                         "runs": len(rs), "censored": censored,
-                        "materials": {"shared_contacts": rs[0]["shared_contacts"]}})
+                        "materials": {"shared_contacts": rs[0]["shared_contacts"], **json.loads(others)}})
     return out
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["protocol  L   Γ_f   law     N_c  runs  median, s   bench, s"]
+    lines = ["protocol  L   Γ_f   law     N_c  runs  median, s   bench, s  materials"]
     for s in rows:
         shown = ("≥ " if s["censored"] else "") + f"{s['median_s']:.2f}"
+        others = ", ".join(f"{k} {v:g}" for k, v in s["materials"].items() if k != "shared_contacts")
         lines.append(f"{s['protocol']:9} {s['lattice']:<3} {s['gamma_f']:<5g} {s['law']:7} {s['n_c']:<4} "
-                     f"{s['runs']:<5} {shown:>10}  {s['bench_law_s']:8.2f}")
+                     f"{s['runs']:<5} {shown:>10}  {s['bench_law_s']:8.2f}  {others}")
     return "\n".join(lines)
 
 
@@ -160,19 +168,28 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--lattice", type=int, default=30)
     ap.add_argument("--duration", type=float, default=6.0, help="s after the quench at most")
+    ap.add_argument("--material", action="append", default=[], metavar="NAME=VALUE",
+                    help="a twin.scene.Materials field for every run (repeatable)")
+    ap.add_argument("--runs", type=Path, default=RESULTS, help="the runs file (the summary beside it, .json)")
     ap.add_argument("--table", action="store_true", help="print the table of the rows so far and stop")
     args = ap.parse_args(argv)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    rows = [json.loads(line) for line in RESULTS.read_text().splitlines()] if RESULTS.exists() else []
+    try:
+        materials = parse_materials(args.material, exclude=("shared_contacts",))
+    except ValueError as exc:
+        ap.error(str(exc))
+    runs_path = args.runs
+    runs_path.parent.mkdir(parents=True, exist_ok=True)
+    rows = [json.loads(line) for line in runs_path.read_text().splitlines()] if runs_path.exists() else []
     if not args.table:
         done = {r["key"] for r in rows}
-        with RESULTS.open("a") as out:
+        with runs_path.open("a") as out:
             for seed in args.seeds:
                 for law in args.laws:
-                    run_law(law, args.protocol, args.lattice, args.gamma_f, seed, args.duration, done, out)
-        rows = [json.loads(line) for line in RESULTS.read_text().splitlines()]
+                    run_law(law, args.protocol, args.lattice, args.gamma_f, seed, args.duration, materials,
+                            done, out)
+        rows = [json.loads(line) for line in runs_path.read_text().splitlines()]
     rows = summary(rows)
-    SUMMARY.write_text(json.dumps(rows, indent=1) + "\n")
+    runs_path.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
     print(table(rows))
     return 0
 
