@@ -407,3 +407,11 @@ def test_each_stage_runs_its_own_realizations(tmp_path):
     a, b = ev.spec(ctx, s1), ev.spec(ctx, s2)
     assert a.run_seed(4.2, 0) != b.run_seed(4.2, 0) and a.sweep_name != b.sweep_name
     assert b.stop_when_melted and not a.stop_when_melted
+
+
+def test_the_example_space_loads():
+    from pathlib import Path
+
+    space = load_space(Path(__file__).resolve().parents[1] / "examples" / "calibrate_space.toml")
+    assert {p.name for p in space.params} == {"k_n", "kt_over_kn", "restitution_cube", "friction_cube"}
+    assert space.fixed["shared_contacts"] is True
