@@ -18,17 +18,28 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-_FIELD = re.compile(r"^([a-z_][a-z0-9_.]*): (.+)$", re.S)
+# "field: message", or "field=value: message" (the value possibly quoted, with colons inside)
+_FIELD = re.compile(r"""^([a-z_][a-z0-9_.]*)(=(?:'[^']*'|"[^"]*"|[^\s:]*))?: (.+)$""", re.S)
+
+
+NOT_FIELDS = frozenset({"allowed", "known", "expected", "got", "see"})
+"""Words that begin the continuation of a message (``…; allowed: a, b``), not a field."""
 
 
 def field_errors(detail: str) -> list[dict]:
-    """``[{field, message}]`` of a detail written ``field: message[; field: message]``, else ``[]``."""
-    errors = []
+    """``[{field, message}]`` of a detail written ``field: message[; field: message]`` (or
+    ``field=value: message``, kept whole); a part that names no field (``allowed: …``) belongs to the one
+    before. ``[]`` when the detail does not begin with a field."""
+    errors: list[dict] = []
     for part in detail.split("; ") if isinstance(detail, str) else ():
         named = _FIELD.match(part)
-        if named is None:
+        if named is not None and named.group(1) not in NOT_FIELDS:
+            field, valued, message = named.groups()
+            errors.append({"field": field, "message": part if valued else message})
+        elif errors:
+            errors[-1]["message"] += f"; {part}"
+        else:
             return []
-        errors.append({"field": named.group(1), "message": named.group(2)})
     return errors
 
 

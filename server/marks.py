@@ -2,8 +2,10 @@
 must lie within, and the withdrawal of a mark, which leaves a ``withdrawn`` event as its record.
 
 - **Time covered**: from the run's start (``-prep_s``, or its earliest sample if earlier) to the latest
-  time it reached: its progress, its newest sample, its τ_m bound, and for a completed run its duration.
-  A run that recorded nothing covered no time.
+  time it reached: its progress, its newest sample, its τ_m bound, and for a completed run its duration;
+  a run still active has gone on since its last data reached the store, at its pace (``progress.rtf``),
+  up to its duration (a by-eye mark is taken at the run's time now). A run that recorded nothing
+  covered no time.
 - A mark with a time must lie in that span; a ``melted`` mark must also lie after the quench (t > 0),
   since τ_m is a time after it.
 - **Withdrawal** (``POST /api/runs/{id}/events/{seq}/withdraw``): only an operator's mark, once. The mark
@@ -17,7 +19,9 @@ from __future__ import annotations
 
 import math
 import threading
+from datetime import UTC
 
+from server.database import utcnow
 from server.store import Store
 from server.tables import ACTIVE_STATUSES
 
@@ -50,6 +54,12 @@ def time_covered(store: Store, run) -> tuple[float, float] | None:
         return None
     last = max(reached)
     first = min(-float(run.prep_s or 0.0), span[0] if span is not None else last, last)
+    if run.status in ACTIVE_STATUSES and run.last_data_at is not None:
+        # a live run is further on than its last committed batch: by the time since, at its pace
+        at = run.last_data_at if run.last_data_at.tzinfo else run.last_data_at.replace(tzinfo=UTC)
+        rtf = (run.progress or {}).get("rtf") or 1.0
+        ahead = max(0.0, (utcnow() - at).total_seconds()) * float(rtf)
+        last = max(last, min(last + ahead, float(run.duration)))
     return first, last
 
 

@@ -188,3 +188,18 @@ def test_refusals_the_routes_raise_are_what_they_declare(client, schema):
         runner._bench_run = None
     assert reply.status_code == 409 and reply.json()["run_id"] == run.id
     _check(schema, "/api/runs", "post", reply)
+
+
+@pytest.mark.parametrize(("detail", "errors"), [
+    ("t_s: must lie within 0 … 10 s; allowed: marks of the run", [
+        {"field": "t_s", "message": "must lie within 0 … 10 s; allowed: marks of the run"}]),
+    ("gamma_f='4:3:0.1': stop must not be below start",
+     [{"field": "gamma_f", "message": "gamma_f='4:3:0.1': stop must not be below start"}]),
+    ("sweep: no sweep named 'x'; known: a, b",
+     [{"field": "sweep", "message": "no sweep named 'x'; known: a, b"}]),
+    ("no finished runs match the selection; run quenches first", []),
+])
+def test_a_refusal_a_route_raises_is_spread_over_its_fields(detail, errors):
+    from server.errors import field_errors
+
+    assert field_errors(detail) == errors

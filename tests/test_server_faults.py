@@ -264,6 +264,21 @@ def test_marks_within_the_run_are_taken_and_a_run_with_nothing_recorded_takes_no
                        headers=AUTH).status_code == 201
 
 
+def test_a_live_run_takes_a_mark_at_its_time_now_not_only_at_its_last_data(client):
+    from datetime import timedelta
+
+    from server.database import utcnow
+
+    store = client.app.state.store
+    (run,) = store.create_runs([_row(kind="bench", role="bench", status="running", prep_s=2.0, duration=120.0,
+                                     progress={"t_s": 5.0, "rtf": 1.0})])
+    store.set_run(run.id, last_data_at=utcnow() - timedelta(seconds=2))  # its data came 2 s ago
+    url = f"/api/runs/{run.id}/events"
+    assert client.post(url, json={"kind": "cube_escaped", "t_s": 6.5}, headers=AUTH).status_code == 201
+    reply = client.post(url, json={"kind": "melted", "t_s": 60.0}, headers=AUTH)
+    assert reply.status_code == 422 and "0 < t_s ≤ 7" in reply.json()["detail"], reply.text
+
+
 def test_a_mark_is_withdrawn_with_the_token_leaving_a_record(client):
     store = client.app.state.store
     run = _covered_run(store)

@@ -247,7 +247,8 @@ const shakelab = (() => {
   /**
    * Errors of a form's fields: each shown in the form's `[data-error-for=FIELD]` slot (its input marked
    * invalid), anything else in `formError`. `showValidation` spreads a 422 reply over the fields: the
-   * service sends `errors: [{field, message}]` beside its one-line `detail`; FastAPI's own list (`loc`,
+   * service sends `errors: [{field, message}]` (empty when no one field is refused) beside its one-line
+   * `detail`; FastAPI's own list (`loc`,
    * `msg`) and a bare string are read too, a string being split at "; " and each part placed by the
    * field name it starts with.
    */
@@ -267,7 +268,8 @@ const shakelab = (() => {
     }
 
     function showValidation(reply) {
-      const errors = reply && Array.isArray(reply.errors) ? reply.errors : null;
+      // an empty list: the refusal names no one field, and the detail is read as below
+      const errors = reply && Array.isArray(reply.errors) && reply.errors.length ? reply.errors : null;
       const detail = reply ? reply.detail : null;
       if (errors) {
         for (const e of errors) {
