@@ -169,6 +169,14 @@ def test_calibration_page_draws_a_study_and_saves_its_best(tmp_path, page):  # n
         page.wait_for_function("document.querySelector('[data-role=\"save-note\"]').textContent"
                                ".includes('as from-page')")
         _shot(page, "calibrate")
+        # the new-study form: the service's refusal of a space shown as it says it
+        page.click("#new-study summary")
+        page.fill("#c-name", "bad-space")
+        page.fill("#c-space", '{"parameters": {"k_x": {"low": 1, "high": 2}}}')
+        page.click('#study-form button[type="submit"]')
+        page.wait_for_function("document.getElementById('study-form-error').textContent"
+                               ".includes(\"'k_x' is not a twin.scene.Materials field\")")
+        assert httpx.get(f"{base}/api/calibrations", timeout=10).json()["items"][0]["name"] == "page-study"
         reply = httpx.get(f"{base}/api/material-sets/from-page", timeout=10)
         assert reply.status_code == 200 and reply.json()["materials"]["kt_over_kn"] == 0.004
 

@@ -140,6 +140,28 @@
     return "stopped; resume continues the stopped trial";
   }));
 
+  const form = document.getElementById("study-form");
+  form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const out = document.getElementById("study-form-error");
+    const body = {};
+    for (const [k, v] of new FormData(form).entries()) {
+      if (v === "") continue;
+      if (k === "space") {
+        try { body.space = JSON.parse(v); } catch (err) { out.textContent = `space: not JSON (${err.message})`; return; }
+      } else body[k] = ["name", "target"].includes(k) ? v.trim() : +v;
+    }
+    try {
+      await S.post("/api/calibrations", body);
+      out.textContent = "";
+      chosen = body.name;
+      history.replaceState(null, "", `?name=${encodeURIComponent(chosen)}`);
+      await refresh();
+    } catch (err) {
+      out.textContent = String(err.message || err);
+    }
+  });
+
   refresh();
   setInterval(refresh, POLL_MS);
 })();
