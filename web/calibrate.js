@@ -18,7 +18,7 @@
   const countsText = (counts) => Object.entries(counts).map(([k, n]) =>
     `<span class="status ${S.esc(k === "complete" ? "completed" : k === "fail" ? "failed" : k)}">${S.esc(k)} ${n}</span>`).join(" ");
   const paramsText = (p) => Object.entries(p || {}).map(([k, v]) =>
-    `${k} ${typeof v === "number" ? S.num(v, 4) : v}`).join(", ");
+    `${k} ${typeof v === "number" ? String(Number(v.toPrecision(4))) : v}`).join(", ");
 
   function listRow(item) {
     const c = item.config;
