@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 from collections import defaultdict
+from datetime import datetime
 from pathlib import Path
 
 import httpx
@@ -155,6 +156,14 @@ def test_sigkill_during_runs_loses_at_most_one_batch(tmp_path):
             run = client.get(f"/api/runs/{run_id}").json()
             assert run["status"] == "interrupted"
             assert "stopped" in run["error"]
+            # it ended with its last data, before the kill, and is censored at the time it covered
+            ended = datetime.fromisoformat(run["ended_at"]).timestamp()
+            assert swap_times[0] - 1 < ended <= t_kill, (ended, t_kill)
+            assert run["tau_m"]["censored"] and run["tau_m"]["lower_bound_s"] > 0, run["tau_m"]
+        # the bench the run drove was made safe at the start, and the run says so
+        safe = [e for e in client.get(f"/api/runs/{bench}/events").json()["items"] if e["kind"] == "safe"]
+        assert safe[-1]["detail"] == {"problems": [], "status": "interrupted", "when": "start-up"}, safe
+        assert client.get("/api/bench").json()["connected"] is True
         checked = set()
         for key, total in produced.items():
             run_id, name = key
