@@ -69,6 +69,9 @@ class BenchConfig:
     camera_exposure: float | None = None
     camera_height_m: float = 0.5
     """The camera's optical centre above the box's floor, m (for the video analysis's parallax)."""
+    video_rate_hz: float = 1.0
+    """Frames per second of real time the run manager records and analyses during a bench run (0: none;
+    server/video_feed.py)."""
     # simulated bench only
     camera_replay: str | None = None
     speed: float = 1.0
@@ -96,6 +99,8 @@ class BenchConfig:
             parse_source(self.camera)
         if not 0 < self.camera_fps <= 1000:
             raise SetpointError("bench", f"camera_fps={self.camera_fps}: allowed 0 < fps <= 1000")
+        if not 0 <= self.video_rate_hz <= 1000:
+            raise SetpointError("bench", f"video_rate_hz={self.video_rate_hz}: allowed 0..1000 (0: no video)")
         if not 0.05 <= self.camera_height_m <= 10:
             raise SetpointError("bench", f"camera_height_m={self.camera_height_m}: allowed 0.05..10 m")
 

@@ -212,7 +212,7 @@ class RunManager:
 
     def _run_bench(self, act: _Active, protocol: QuenchProtocol) -> None:
         run_id = act.run_id
-        bench = None
+        bench = feed = None
         status, error = "failed", None
         measured: list[tuple[np.ndarray, np.ndarray]] = []
         try:
@@ -259,6 +259,7 @@ class RunManager:
             proc = QuenchProcedure(bench, protocol, on_samples=on_samples, on_event=on_event,
                                    on_progress=on_progress, confirm=confirm)
             act.proc = proc
+            feed = self._video_feed(bench, run_id, proc)
             if act.abort.is_set():
                 proc.abort()
             result = proc.run()
@@ -269,6 +270,8 @@ class RunManager:
             status = "aborted" if act.abort.is_set() else "failed"
             error = None if status == "aborted" else f"{type(exc).__name__}: {exc}"
         finally:
+            if feed is not None:
+                feed.stop()
             if bench is not None:
                 for step in (bench.safe, bench.close):
                     try:
@@ -292,6 +295,19 @@ class RunManager:
             partner = act.partner
             if partner is not None and not partner.twin_started:
                 self._maybe_start_paired_twin(act, protocol, measured, ended=True)
+
+    def _video_feed(self, bench, run_id: int, proc):
+        """The camera's recording and analysis during the run (server/video_feed.py), or None."""
+        rate = getattr(bench.config, "video_rate_hz", 0.0)
+        if getattr(bench, "camera", None) is None or not rate:
+            return None
+        from server.video_feed import VideoFeed
+
+        feed = VideoFeed(bench, self.store, run_id, self.settings.data_dir,
+                         t_quench=lambda: getattr(proc, "_t_quench", None), rate_hz=rate,
+                         camera_height_m=bench.config.camera_height_m)
+        feed.start()
+        return feed
 
     def _maybe_start_paired_twin(self, act: _Active, protocol: QuenchProtocol, measured, ended: bool):
         twin = act.partner
