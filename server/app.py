@@ -19,7 +19,9 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 from sqlalchemy import text
+from starlette.datastructures import MutableHeaders
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server import __version__
 from server.auth import resolve_token
@@ -72,6 +74,27 @@ def _held_by_sweeps(store: Store, data_dir, run_ids: list[int]) -> set[int]:
     return held
 
 
+class PagePolicy:
+    """A Content-Security-Policy header on the replies to ``paths``. Plain ASGI: an ``@app.middleware``
+    function would pass every reply, each live stream's messages among them, through a memory stream
+    and a task of its own."""
+
+    def __init__(self, app: ASGIApp, paths: set[str], policy: str):
+        self.app, self.paths, self.policy = app, paths, policy
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] not in self.paths:
+            await self.app(scope, receive, send)
+            return
+
+        async def with_policy(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                MutableHeaders(scope=message)["Content-Security-Policy"] = self.policy
+            await send(message)
+
+        await self.app(scope, receive, with_policy)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
     engine = make_engine(settings.resolved_database_url)
@@ -109,16 +132,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          swagger_ui_parameters={"validatorUrl": None})
     # ReDoc's bundle draws its sidebar logo from cdn.redoc.ly whatever its options: the API pages tell
     # the browser to load from this service only, so nothing leaves the lab (the logo is then left out)
-    api_pages = {"/docs", "/redoc"}
-
-    @app.middleware("http")
-    async def _api_pages_load_from_here(request: Request, call_next):
-        response = await call_next(request)
-        if request.url.path in api_pages:
-            response.headers["Content-Security-Policy"] = (
-                "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; "
-                "img-src 'self' data:; worker-src 'self' blob:; font-src 'self' data:")
-        return response
+    app.add_middleware(PagePolicy, paths={"/docs", "/redoc"}, policy=(
+        "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; "
+        "img-src 'self' data:; worker-src 'self' blob:; font-src 'self' data:"))
 
     app.state.settings = settings
     # set when the server begins to stop (server.commands.serve): live streams end on it, since
