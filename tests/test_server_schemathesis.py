@@ -94,3 +94,17 @@ def test_the_offset_that_overflowed_sqlite_is_refused_as_declared(app):
     response = case.call()
     assert response.status_code == 422
     case.validate_response(response, checks=CHECKS)
+
+
+@pytest.mark.parametrize("path", ["0" * 1000, "clip\x00.avi"])
+def test_a_video_path_the_file_system_cannot_look_up_is_refused_as_declared(app, path):
+    """What the run above found: a file name longer than the file system's limit (or with a NUL byte)
+    made the lookup raise, a 500; it is a 422 naming the path in brief."""
+    schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+    case = schema["/api/runs/{run_id}/video"]["POST"].Case(path_parameters={"run_id": 1}, body={"path": path})
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    response = case.call(headers=auth)
+    assert response.status_code == 422, response.text
+    detail = response.json()["detail"]
+    assert "not a file name this file system can look up" in detail and len(detail) < 300
+    case.validate_response(response, checks=CHECKS, headers=auth)

@@ -16,6 +16,7 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 from pydantic import BaseModel, Field
 
 from server.auth import control
+from server.guards import brief
 from server.routes.common import RunId, run_or_404, store_of
 
 log = logging.getLogger("shakelab.video")
@@ -48,11 +49,18 @@ class VideoAccepted(BaseModel):
 
 def _resolve(data_dir: FsPath, path: str) -> FsPath:
     root = FsPath(data_dir).resolve()
-    p = (root / path).resolve()
-    if root != p and root not in p.parents:
-        raise HTTPException(status_code=422, detail=f"path {path!r}: must lie inside the data folder")
-    if not p.is_file():
-        raise HTTPException(status_code=422, detail=f"path {path!r}: no such file in the data folder")
+    try:
+        p = (root / path).resolve()
+        inside = root == p or root in p.parents
+        found = inside and p.is_file()
+    except (OSError, ValueError) as exc:  # a name longer than the file system allows, a NUL byte
+        why = getattr(exc, "strerror", None) or str(exc)
+        raise HTTPException(status_code=422, detail=f"path {brief(path)}: not a file name this file system "
+                                                    f"can look up ({why})") from None
+    if not inside:
+        raise HTTPException(status_code=422, detail=f"path {brief(path)}: must lie inside the data folder")
+    if not found:
+        raise HTTPException(status_code=422, detail=f"path {brief(path)}: no such file in the data folder")
     return p
 
 
