@@ -14,11 +14,15 @@ The poses. No twin run of 30 × 30 cubes through its melt is stored with the rep
 stay in the data folder), and one takes hours here (900 cubes run at ~0.006 × real time on this
 machine, τ_m is tens of seconds), so the default videos replay a *synthetic melt*: the crystal
 rattles (±0.03 d, ±2°), a liquid region grows from a random point from t = 1 s and covers the box by
-t ≈ 4.5 s; inside it cubes turn by up to ±40°, wander ±0.2 d (pushed apart where they would overlap)
-and some tilt by up to 30°; 25 cubes climb onto the layer at random times in 0.5–6 s (up by d in two
-frames, then three frames sliding over a neighbour, tilting, then lying half over their neighbours,
-drifting), leaving a vacancy. ``--frames``
-replays stored twin runs instead (twin/frames.py files; any lattice).
+t ≈ 4.5 s; inside it cubes turn to random angles (±45°), wander ±0.25 d (their centres pushed
+apart to 1.02 d: turned cubes still overlap their neighbours in the image, as tilted ones do in a
+dense liquid) and some tilt by up to 30°; 25 cubes climb onto the layer at random times in 0.5–6 s
+(up by d in two frames, then three frames sliding over a neighbour, tilting, then lying half over
+their neighbours, drifting), leaving a vacancy. ``--frames``
+replays stored twin runs instead (twin/frames.py files; any lattice):
+results/video_accuracy_twin.json replays a short one made for it, 0.4 s of a 30 × 30 crystal shaken at
+Γ_f = 4 (``shakelab twin --gamma-f 4 --duration 0.4 --lattice 30 --preset draft --frame-interval
+0.0333 --frames F``, 75 s here): real poses of a flying, rattling layer, but no melt.
 
 Numbers (benchmarks/results/video_accuracy.json): ``max_abs_nc_error`` (frames where the truth has
 N_c ≤ 20), ``max_abs_phi_s_error``, ``max_abs_tau_m_error_s``, and ``frames_per_s``: the analysis
@@ -80,7 +84,7 @@ def synthetic_melt(seed: int, duration_s: float, n: int = 30, escapes: int = 25)
     tilt = np.zeros(N)
     tilt_axis = rng.uniform(0, 2 * np.pi, N)
     tilt_target = np.where(rng.random(N) < 0.15, rng.uniform(0.15, 0.5, N), 0.0)
-    theta_target = rng.uniform(-0.7, 0.7, N)
+    theta_target = rng.uniform(-np.pi / 4, np.pi / 4, N)
     climb = {}
     frames = []
     k_total = int(round(duration_s * FPS))
@@ -101,7 +105,7 @@ def synthetic_melt(seed: int, duration_s: float, n: int = 30, escapes: int = 25)
             dirs.append(ang)
             climb[i] = (k, ang)
         # the layer: rattle in the crystal, disorder in the liquid
-        amp = np.where(liquid, 0.2 * D, 0.03 * D)
+        amp = np.where(liquid, 0.25 * D, 0.03 * D)
         offsets += rng.normal(0, 0.02 * D, (N, 2))
         offsets = np.clip(offsets, -amp[:, None], amp[:, None])
         theta = np.where(liquid, theta + 0.08 * (theta_target - theta) + rng.normal(0, 0.02, N),

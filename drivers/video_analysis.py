@@ -74,6 +74,9 @@ ANCHOR = 0.95
 """The over test measures from where each cube was last seen whole (at least this fraction of the
 median face area): a neighbour's face half in the shadow of a cube that has jumped, or partly hidden
 by it, has its centroid off by 0.1 d and more."""
+ANCHOR_AGE_S = 2.0
+"""An anchor older than this (s) is not measured from: a cube not seen whole for that long is partly
+hidden by its neighbours in a dense liquid, and where it was is no longer where it is."""
 COVERED = 0.7
 """A cube seen with less than this fraction of the median face area is covered (by a cube on top)."""
 FLAT = 0.93
@@ -458,6 +461,7 @@ class VideoAnalyser:
             keep = keep[np.lexsort((det.xy[keep, 0], det.xy[keep, 1]))]  # row by row from (0, 0)
             self.tracks = det.xy[keep].copy()
             self.anchor = self.tracks.copy()
+            self.anchor_t = np.full(n, t_s)
             self.theta = det.angle[keep].copy()
             self.seen_at = np.full(n, t_s)
             self.tilt = np.zeros(n)
@@ -488,7 +492,8 @@ class VideoAnalyser:
             tree = cKDTree(high)
             over_one = np.zeros(det.xy.shape[0], bool)
             over_corners = np.zeros(det.xy.shape[0], np.int64)
-            for j in np.flatnonzero(shaded):
+            fresh = t_s - self.anchor_t <= ANCHOR_AGE_S
+            for j in np.flatnonzero(shaded & fresh):
                 for k in tree.query_ball_point(self.anchor[j], HOLLOW * d):
                     if owner[k] == j:
                         continue
@@ -499,12 +504,16 @@ class VideoAnalyser:
         # the top faces of cubes on top are at 2 d: put them where their ray meets that height
         if on_top_det.any():
             det.xy[on_top_det] = self.geo.to_box(det.px[on_top_det], 2 * d)
+        # every face seen moves its track (in a dense liquid most faces are partly hidden by a tilted
+        # neighbour, and a position kept from the crystal would keep it ordered); the over test above
+        # measures from the anchors, where each cube was last seen whole
         full = hit & ~partial
         ti = owner[full]
-        self.tracks[ti] = det.xy[full]
+        self.tracks[owner[hit]] = det.xy[hit]
         self.theta[owner[hit]] = det.angle[hit]  # a face seen in part still shows its edges' direction
         clear = hit & (det.area >= ANCHOR * med) & ~on_top_det
         self.anchor[owner[clear]] = det.xy[clear]
+        self.anchor_t[owner[clear]] = t_s
         self.seen_at[ti] = t_s
         candidate = np.zeros(n, bool)
         candidate[ti] = on_top_det[full]
@@ -512,6 +521,15 @@ class VideoAnalyser:
         # for one frame only is a cube sliding or tilting in the layer
         on_top = candidate & (self._candidate | self._on_top)
         self._candidate, self._on_top = candidate, on_top
+        if on_top.any() and shaded.any():
+            # the cubes a cube on top lies over are where they were last seen whole, not where the
+            # visible rest of their faces puts them (the escape test measures "over" from there)
+            sh = np.flatnonzero(shaded & ~on_top)
+            if sh.size:
+                near = cKDTree(self.anchor[sh]).query_ball_point(self.tracks[on_top], HOLLOW * d)
+                hits = [np.asarray(x, int) for x in near]
+                under = sh[np.unique(np.concatenate(hits))] if hits else sh[:0]
+                self.tracks[under] = self.anchor[under]
         ratio = np.clip(det.aspect[full] / self.upright_aspect, 0.0, 1.0)
         self.tilt[ti] = np.where(ratio < TILT_RATIO, np.arccos(ratio), 0.0)
         tilt = self.tilt
