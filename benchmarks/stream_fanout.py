@@ -10,8 +10,8 @@ e.g. a git worktree of an older commit, run one after the other in the same invo
   interval (0.5 s), so about 0.25 s on average is the floor;
 * **/api/health latency**, polled every 50 ms by a separate process while the clients follow, and for
   ``--quiet`` s before they connect (the machine's own noise, with the run live);
-* the **service's RSS** before the clients connect, its peak while they follow, and after they leave
-  (after ``--settle`` s);
+* the **service's RSS** just before the clients connect (the run live for ``--quiet`` s), its peak
+  while they follow, and after they leave (after ``--settle`` s);
 * the load average of the machine at the start and end of each tree's run (the figures are only
   comparable on an idle machine).
 
@@ -164,7 +164,6 @@ def one_tree(label: str, tree: Path, n_clients: int, seconds: float, settle: flo
         while httpx.get(f"{base}/api/runs/{run_id}", timeout=5).json()["status"] != "running":
             time.sleep(0.2)
         time.sleep(1.0)
-        rss_start = _rss_mb(proc)
         # the machine's own noise: /api/health with the run live and no stream client
         stop_poll, out = mp.Event(), mp.Queue()
         poller = mp.Process(target=_health_poller, args=(base, stop_poll, out))
@@ -176,6 +175,7 @@ def one_tree(label: str, tree: Path, n_clients: int, seconds: float, settle: flo
         health0, timeouts0 = out.get(timeout=30)
         poller.join(timeout=10)
         health0_ms = 1e3 * np.array([x for _, x in health0])
+        rss_start = _rss_mb(proc)  # the run has settled (its camera's pipeline allocated): clients come now
 
         stop_poll, out = mp.Event(), mp.Queue()
         poller = mp.Process(target=_health_poller, args=(base, stop_poll, out))
@@ -263,6 +263,7 @@ def main() -> None:
                     help="seconds /api/health is polled before the clients connect (the machine's noise)")
     ap.add_argument("--tree", action="append", default=[],
                     help="LABEL=PATH of a source tree to measure (repeatable); default: this checkout")
+    ap.add_argument("--out", type=Path, default=RESULTS / "stream_fanout.json", help="where the JSON goes")
     args = ap.parse_args()
     trees = [t.split("=", 1) for t in args.tree] or [["this", str(ROOT)]]
     rows = []
@@ -287,9 +288,9 @@ def main() -> None:
                 "only between rows of one invocation, and the bar is meant for an idle machine",
         "bar": BAR, "rows": rows,
     }
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "stream_fanout.json").write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {RESULTS / 'stream_fanout.json'}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":
