@@ -489,6 +489,9 @@ class CalibrationConfig:
     target          "bench" or "store:SWEEP"
     duration_scale  a stage's runs go this many times the target's longest time they measure
     model, preset, seed   of the runs (the sweeps' fields)
+    gamma0, f0_hz, prep_s, f_hz   the runs' protocol: prep_s at Γ₀ (f0_hz), then Γ_f at f_hz. The
+                    default is the bench's own (5 s at 1.68 and 125 Hz, then 78 Hz), the protocol its
+                    laws were measured with; a target measured otherwise needs its own
     pruner_startup  trials completed before the median pruner prunes
     sampler_seed    the TPE sampler's seed (None: random, so that two processes do not repeat each other)
     """
@@ -502,6 +505,10 @@ class CalibrationConfig:
     model: str = "spherocube"
     preset: str = "standard"
     seed: int = 0
+    gamma0: float = 1.68
+    f0_hz: float = 125.0
+    prep_s: float = 5.0
+    f_hz: float = 78.0
     pruner_startup: int = 4
     sampler_seed: int | None = None
 
@@ -517,9 +524,14 @@ class CalibrationConfig:
         parse_space(self.space)
         try:  # the runs' own checks (lattice, model, preset, seed), once, before any trial
             SweepSpec(gamma_f=(4.0,), realizations=1, lattice=self.lattice, model=self.model,
-                      preset=self.preset, seed=self.seed, duration_s=1.0)
+                      preset=self.preset, seed=self.seed, duration_s=1.0, **self.protocol)
         except SweepError as exc:
             raise CalibrationError(str(exc)) from None
+
+    @property
+    def protocol(self) -> dict:
+        """The runs' protocol as SweepSpec fields."""
+        return {"gamma0": self.gamma0, "f0_hz": self.f0_hz, "prep_s": self.prep_s, "f_hz": self.f_hz}
 
     @property
     def space_obj(self) -> Space:
@@ -824,7 +836,8 @@ class SweepEvaluator:
         c = self.config
         base = dict(gamma_f=stage.gamma_f, realizations=c.realizations, lattice=c.lattice, model=c.model,
                     preset=c.preset, duration_s=stage.duration_s, seed=c.seed + stage.number - 1,
-                    materials=dict(sorted(ctx.materials.items())), stop_when_melted=stage.until_melted)
+                    materials=dict(sorted(ctx.materials.items())), stop_when_melted=stage.until_melted,
+                    **c.protocol)
         ident = SweepSpec(**base).identity()
         return SweepSpec(**base, name=_sweep_name(ctx.study, stage, ident))
 

@@ -415,3 +415,19 @@ def test_the_example_space_loads():
     space = load_space(Path(__file__).resolve().parents[1] / "examples" / "calibrate_space.toml")
     assert {p.name for p in space.params} == {"k_n", "kt_over_kn", "restitution_cube", "friction_cube"}
     assert space.fixed["shared_contacts"] is True
+
+
+def test_trials_run_the_bench_protocol_unless_told_otherwise(tmp_path):
+    """The bench's laws were measured after 5 s at Γ₀ 1.68 and 125 Hz, then at 78 Hz: a trial's sweeps
+    run that protocol by default, and another when the study says so."""
+    from server.calibrate import SweepEvaluator, TrialContext
+
+    target = bench_target()
+    for config, expected in ((_config(), (1.68, 125.0, 5.0, 78.0)),
+                             (_config(prep_s=0.0, f_hz=60.0), (1.68, 125.0, 0.0, 60.0))):
+        evaluator = SweepEvaluator(None, tmp_path, None, config, target)
+        stage = plan_stages(target, 1, config.duration_scale)[0]
+        spec = evaluator.spec(TrialContext(study="s", trial=0, materials={"k_n": 2e4}), stage)
+        assert (spec.gamma0, spec.f0_hz, spec.prep_s, spec.f_hz) == expected
+    with pytest.raises(CalibrationError, match="f_hz"):
+        _config(f_hz=-1.0)

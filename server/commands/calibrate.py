@@ -34,6 +34,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration-scale", type=float, metavar="X",
                    help="a stage's runs go X × the target's longest time they measure (default 3)")
     p.add_argument("--target", help="bench (the bench's laws, default) or store:SWEEP (that sweep's runs)")
+    p.add_argument("--gamma0", type=float, help="Γ₀ of the preparation (default 1.68, the bench's)")
+    p.add_argument("--f0-hz", type=float, help="frequency of the preparation, Hz (default 125, the bench's)")
+    p.add_argument("--prep-s", type=float, help="preparation at Γ₀ before the quench, s (default 5, the "
+                                                "bench's; 0: the runs start at Γ_f)")
+    p.add_argument("--f-hz", type=float, help="shaking frequency after the quench, Hz (default 78, the "
+                                              "bench's)")
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--scheduler", help="an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--resume", action="store_true", help="continue the stored study --name with its settings")
@@ -44,7 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-SETTINGS_FLAGS = ("space", "stages", "lattice", "realizations", "duration_scale", "target")
+SETTINGS_FLAGS = ("space", "stages", "lattice", "realizations", "duration_scale", "target", "gamma0", "f0_hz",
+                  "prep_s", "f_hz")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -121,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
                     space=space.to_dict(), **{k: v for k, v in (
                         ("stages", args.stages), ("lattice", args.lattice),
                         ("realizations", args.realizations), ("duration_scale", args.duration_scale),
-                        ("target", args.target)) if v is not None})
+                        ("target", args.target), ("gamma0", args.gamma0), ("f0_hz", args.f0_hz),
+                        ("prep_s", args.prep_s), ("f_hz", args.f_hz)) if v is not None})
                 target = resolve_target(store, config.target)
                 open_study(st, args.name, config, target)  # refused when the name exists
                 study = open_study(st, args.name)
