@@ -41,7 +41,8 @@ def test_twin_preset_demo_sets_the_run_and_flags_override_it():
 
     demo = RUN_PRESETS["demo"]
     values, accuracy = resolved(build_parser().parse_args(["twin", "--preset", "demo"]))
-    assert (values["gamma_f"], values["lattice"], values["duration"]) == (demo.gamma_f, demo.lattice, demo.duration)
+    assert (values["gamma_f"], values["lattice"], values["duration"]) == (
+        demo.gamma_f, demo.lattice, demo.duration)
     assert accuracy == demo.preset
     values, _ = resolved(build_parser().parse_args(["twin", "--preset", "demo", "--duration", "3"]))
     assert values["duration"] == 3.0 and values["gamma_f"] == demo.gamma_f
