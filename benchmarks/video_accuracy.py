@@ -39,6 +39,7 @@ import os
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -166,7 +167,7 @@ def truth_of(frames):
 
 def run_video(frames, workdir: Path, name: str) -> dict:
     side, box = frames[0].side, frames[0].box
-    view = CameraView(box=box, side=side, **OPTIONS, seed=hash(name) % 1000)
+    view = CameraView(box=box, side=side, **OPTIONS, seed=zlib.crc32(name.encode()) % 1000)
     path = workdir / f"{name}.mp4"
     t0 = time.perf_counter()
     rec = VideoRecorder(path, fps=FPS, size=(view.width, view.height))

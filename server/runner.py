@@ -303,9 +303,11 @@ class RunManager:
             return None
         from server.video_feed import VideoFeed
 
+        run = self.store.get_run(run_id)
         feed = VideoFeed(bench, self.store, run_id, self.settings.data_dir,
                          t_quench=lambda: getattr(proc, "_t_quench", None), rate_hz=rate,
-                         camera_height_m=bench.config.camera_height_m)
+                         camera_height_m=bench.config.camera_height_m,
+                         lattice=run.lattice if run is not None else 30)
         feed.start()
         return feed
 

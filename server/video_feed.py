@@ -27,12 +27,14 @@ log = logging.getLogger("shakelab.video")
 
 class VideoFeed:
     def __init__(self, bench, store, run_id: int, data_dir, t_quench, rate_hz: float = 1.0,
-                 camera_height_m: float = 0.5):
+                 camera_height_m: float = 0.5, lattice: int = 30, side_m: float = 5e-3):
         self.bench, self.store, self.run_id = bench, store, run_id
         self.folder = Path(data_dir) / "video"
         self.t_quench = t_quench
         self.rate_hz = float(rate_hz)
         self.camera_height_m = camera_height_m
+        self.box = ((lattice + 0.3) * side_m, (lattice + 0.3) * side_m)  # twin.scene.Scene's box
+        self.side = side_m
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.analyser = None
@@ -55,9 +57,10 @@ class VideoFeed:
 
         sim = self.bench.sim is not None
         cam = self.bench.camera
+        # the simulated camera knows the box it renders; a real one looks at the run's lattice
         view = getattr(getattr(cam, "_cap", None), "view", None) if sim else None
-        box = view.box if view is not None else (0.1515, 0.1515)
-        side = view.side if view is not None else 0.005
+        box = view.box if view is not None else self.box
+        side = view.side if view is not None else self.side
         return find_box(images, box, side, self.camera_height_m)
 
     def _loop(self) -> None:
