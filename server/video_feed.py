@@ -7,7 +7,8 @@ A thread reads the bench's camera (``bench.camera``, see drivers/bench.py), writ
 to ``<data dir>/video/run-<id>.mp4`` (its bench times in ``….mp4.times.csv``), finds the box in the
 first frames and, from the quench on, analyses frames (drivers.video_analysis: the twin's observables
 on the tracked cubes) into the run's ``phi_s`` and ``n_c`` series, ``cube_escaped`` events and τ_m
-(all source "video"), and a ``video_image`` snapshot path for the run page. It reads at most
+(all source "video"), and the last analysed frame with its detections drawn
+(``video/run-<id>.jpg``, GET /api/runs/{id}/video/image) for the run page. It reads at most
 ``rate_hz`` frames per second of real time (BenchConfig.video_rate_hz; the simulated camera renders
 each one, and a 2-core machine has a quench to run too), so a sped-up simulated bench samples its
 video sparsely; dropped frames are counted by the camera. A camera that stops gives a ``video_gap``
@@ -114,6 +115,7 @@ class VideoFeed:
             return
         res = va.update(t, frame.image)
         self.frames += 1
+        self._snapshot(frame.image, res)
         self.store.append_samples(self.run_id, "phi_s", [t], [res.phi_s])
         self.store.append_samples(self.run_id, "n_c", [t], [float(res.n_c)])
         for e in va.escapes.events[self.escapes_sent:]:
@@ -128,6 +130,26 @@ class VideoFeed:
             self.store.add_event(self.run_id, float(res.tau_m_s), "melted", {"tau_m_s": res.tau_m_s}, "video")
             self.store.update_run_batched(self.run_id, tau_m_s=float(res.tau_m_s), tau_m_censored=False,
                                           tau_m_lower_s=None)
+
+    def _snapshot(self, image, res) -> None:
+        """The frame with its detections, 640 px wide, as ``video/run-<id>.jpg`` (the run page's camera
+        panel, GET /api/runs/{id}/video/image); replaced atomically."""
+        import os
+
+        import cv2
+
+        from drivers.video_analysis import draw_detections
+
+        drawn = draw_detections(image, res, self.analyser.geo)
+        h, w = drawn.shape[:2]
+        if w > 640:
+            drawn = cv2.resize(drawn, (640, int(round(h * 640 / w))), interpolation=cv2.INTER_AREA)
+        ok, jpg = cv2.imencode(".jpg", drawn, [cv2.IMWRITE_JPEG_QUALITY, 80])
+        if ok:
+            path = self.folder / f"run-{self.run_id}.jpg"
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_bytes(jpg.tobytes())
+            os.replace(tmp, path)
 
     def _event(self, t_s, kind: str, detail: dict) -> None:
         self.store.add_event(self.run_id, t_s, kind, detail, "video")

@@ -37,6 +37,8 @@ def _run(tmp_path, **bench_config):
         phi = client.get(f"/api/runs/{run_id}/series/phi_s").json()
         n_c = client.get(f"/api/runs/{run_id}/series/n_c").json()
         events = client.get(f"/api/runs/{run_id}/events").json()["items"]
+        image = client.get(f"/api/runs/{run_id}/video/image")
+        run["_image"] = (image.status_code, image.headers.get("content-type"), image.content[:3])
         return run, phi, n_c, events
 
 
@@ -49,6 +51,7 @@ def test_a_bench_run_on_the_simulated_bench_measures_its_layer_from_video(tmp_pa
     assert n_c["v"] and max(n_c["v"]) == 0
     video = [e for e in events if e["kind"] == "video"]
     assert video and video[0]["detail"]["file"] == f"video/run-{run['id']}.mp4"
+    assert run["_image"] == (200, "image/jpeg", b"\xff\xd8\xff")  # the camera panel's frame, drawn over
     cam = Camera(tmp_path / "video" / f"run-{run['id']}.mp4")
     assert cam.read().image.shape == (512, 640, 3)
 
@@ -57,4 +60,4 @@ def test_a_camera_unplugged_mid_run_is_a_gap_and_the_quench_goes_on(tmp_path):
     run, phi, n_c, events = _run(tmp_path, faults={"camera": "drop_after=0&back_after=1e9"})
     assert run["status"] == "completed", run
     assert any(e["kind"] == "video_gap" for e in events)
-    assert not phi["t"]
+    assert not phi["t"] and run["_image"][0] == 404

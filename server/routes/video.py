@@ -13,6 +13,7 @@ import threading
 from pathlib import Path as FsPath
 
 from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
 
 from server.auth import control
@@ -110,3 +111,16 @@ def _work(store, run_id: int, path: FsPath, shown: str, settings) -> None:
     finally:
         with _lock:
             _busy.discard(run_id)
+
+
+@router.get("/video/image", response_class=FileResponse,
+            responses={200: {"content": {"image/jpeg": {}}, "description": "the last analysed frame"},
+                       404: {"description": "unknown run, or no analysed camera frame (yet)"}})
+def camera_image(request: Request, run_id: RunId):
+    """The last camera frame a bench run analysed, with its detected cubes drawn (green solid, orange
+    liquid, red on top, grey hidden), 640 px wide; refreshed with each analysed frame."""
+    run_or_404(store_of(request), run_id)
+    path = FsPath(request.app.state.settings.data_dir) / "video" / f"run-{run_id}.jpg"
+    if not path.is_file():
+        raise HTTPException(status_code=404, detail=f"run {run_id} has no analysed camera frame")
+    return FileResponse(path, media_type="image/jpeg", headers={"Cache-Control": "no-store"})
