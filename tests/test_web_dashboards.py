@@ -329,6 +329,10 @@ def test_bench_run_from_the_form_streams_gamma_and_takes_by_eye_marks(service, p
     names = page.evaluate("document.querySelector('[data-plot=\"n_c\"]').data.map((tr) => tr.name)")
     assert "escape events (1)" in names
     assert "cube 17 hopped" in page.text_content('[data-role="events"] tr[data-kind="note"]')
+    # the video-driven panels: the simulated camera's Φ_s and the frame with its detections drawn
+    assert page.evaluate("window.shakelabViews[0].series.phi_s.t.length") > 0
+    page.wait_for_selector('[data-role="camera"]:not([hidden])', timeout=10_000)
+    assert page.evaluate("document.querySelector('[data-role=\"camera\"]').naturalWidth") == 640
     _shot(page, "run-bench-completed")
 
 

@@ -151,6 +151,10 @@
             <div class="slider-row"><button type="button" data-role="play">play</button>
               <input type="range" min="0" max="0" value="0" data-role="top-slider"><span data-role="top-t">no frames yet</span></div>
             <div class="legend hint" data-role="top-legend"></div></section>` : ""}
+          ${this.isBench ? `<section class="card" data-role="camera-card"><h2>Camera</h2>
+            <img class="camera" data-role="camera" alt="the camera's last analysed frame" hidden>
+            <div class="hint" data-role="camera-state">no analysed camera frame yet</div>
+            <div class="legend hint">green solid · orange liquid · red on top · grey hidden (video analysis)</div></section>` : ""}
         </div>`;
       this.q = (role) => this.el.querySelector(`[data-role="${role}"]`);
       this.plotDiv = (name) => this.el.querySelector(`[data-plot="${name}"]`);
@@ -169,6 +173,24 @@
       this.wireControls();
       this.renderHead();
       this.markDirty("gamma", "phi_s", "n_c", "rdf");
+      if (this.isBench) this.watchCamera();
+    }
+
+    /** The camera panel: the last frame the video analysis drew over, refetched every second while
+     * the run is active (GET /api/runs/{id}/video/image; 404 until a frame was analysed). */
+    watchCamera() {
+      const img = this.q("camera");
+      const state = this.q("camera-state");
+      const fetchFrame = () => {
+        img.src = `/api/runs/${encodeURIComponent(this.run.id)}/video/image?at=${Date.now()}`;
+      };
+      img.onload = () => { img.hidden = false; state.textContent = ""; };
+      img.onerror = () => { if (img.hidden) state.textContent = "no analysed camera frame yet"; };
+      fetchFrame();
+      const timer = setInterval(() => {
+        if (!this.el.isConnected) { clearInterval(timer); return; }
+        if (S.ACTIVE.has(this.run.status)) fetchFrame();
+      }, 1000);
     }
 
     wireControls() {
