@@ -16,7 +16,8 @@ with any other twin.scene.Materials field set by ``--material NAME=VALUE`` (part
 
 Protocols: ``bench`` prepares 5 s at Γ₀ = 1.68 and 125 Hz, then quenches to Γ_f at 78 Hz (the bench's
 own); the preparation is run once per law and seed and every Γ_f continues from its checkpoint.
-``study60`` goes straight from the lattice to Γ_f at 60 Hz. A run stops at its sixth escape or at
+``study60`` goes straight from the lattice to Γ_f at 60 Hz, ``direct78`` at 78 Hz (the bench's
+frequency without its preparation). A run stops at its sixth escape or at
 ``--duration`` s after the quench (τ_6 then a lower bound).
 
 Runs: benchmarks/results/escape_laws.jsonl (one per run, appended; a rerun skips runs already there,
@@ -50,7 +51,8 @@ from twin.scene import Materials, Scene  # noqa: E402
 RESULTS = ROOT / "benchmarks" / "results" / "escape_laws.jsonl"
 LAWS = {"fixed": False, "shared": True}
 PROTOCOLS = {"bench": {"gamma_0": 1.68, "f0_hz": 125.0, "f_hz": 78.0, "prep_s": 5.0},
-             "study60": {"gamma_0": 1.68, "f0_hz": 60.0, "f_hz": 60.0, "prep_s": 0.0}}
+             "study60": {"gamma_0": 1.68, "f0_hz": 60.0, "f_hz": 60.0, "prep_s": 0.0},
+             "direct78": {"gamma_0": 1.68, "f0_hz": 78.0, "f_hz": 78.0, "prep_s": 0.0}}
 FRAME_S = 1.0 / 29.0  # not commensurate with the shaking
 THREADS = 2
 N_ESCAPES = 6
