@@ -2,11 +2,10 @@
 
     SHAKELAB_DATA_DIR=data/melt-s8 .venv/bin/python tools/sweep_frames.py kt0003-e093-w27-f78
 
-Until session 11 a sweep stored a run's series and events only when the run ended, so a running
-or stopped (``interrupted``) run of a sweep started by that code shows nothing in the store but how
-far it got (since then a run's data reaches the store as it goes, server.sweep.store_parts). Its
-frame file holds every frame up to there; this replays them through the twin worker's own
-observables (server.twin_worker.frame_observers) and prints one line per unfinished run. Completed
+A run's frame file holds every frame up to where it got, also where its store holds less (a store
+carried before the run's data was flushed, or a sweep whose runs wrote their series only at their end).
+This replays the frames of a sweep's unfinished (running or ``interrupted``) runs through the twin
+worker's own observables (server.twin_worker.frame_observers) and prints one line per run. Completed
 runs are skipped: the store has them.
 """
 
