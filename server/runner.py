@@ -116,12 +116,17 @@ class RunManager:
 
     # -- starting -----------------------------------------------------------------------------------
 
-    def start(self, request) -> object:
+    def start(self, request, materials: dict | None = None) -> object:
         """Create the run(s) of a validated :class:`server.schemas.RunRequest` and start them.
+
+        ``materials``: the twin's twin.scene.Materials overrides, resolved from the request's material set
+        and ``materials`` (server.sweep.resolve_materials); None: the request's ``materials`` alone. They
+        are stored with the twin run (a paired run's twin half) and given to its worker.
 
         Returns the run to reply with (for ``paired`` the bench half). Raises :class:`BenchBusy`
         before creating anything when the bench is taken."""
         v = request.resolved()
+        twin_materials = dict(v["materials"] if materials is None else materials) or None
         protocol = QuenchProtocol.quench(v["gamma0"], v["gamma_f"], v["f0_hz"], v["f_hz"], v["prep_s"],
                                          v["duration"])
         base = {k: v[k] for k in ("gamma0", "gamma_f", "f0_hz", "f_hz", "prep_s", "duration", "lattice",
@@ -136,10 +141,10 @@ class RunManager:
             if kind == "bench":
                 rows = [dict(base, kind="bench", role="bench")]
             elif kind == "twin":
-                rows = [dict(base, kind="twin", role="twin")]
+                rows = [dict(base, kind="twin", role="twin", materials=twin_materials)]
             else:
                 rows = [dict(base, kind="paired", role="bench", linked_to=1),
-                        dict(base, kind="paired", role="twin")]
+                        dict(base, kind="paired", role="twin", materials=twin_materials)]
             runs = self.store.create_runs(rows)
             acts = [_Active(r.id, r.role) for r in runs]
             for a in acts:
@@ -353,6 +358,7 @@ class RunManager:
                 "frames_path": str(folder / f"run-{run.id}.frames"),
                 "checkpoint_path": str(folder / f"run-{run.id}.checkpoint"),
                 "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "rdf_every": 10,
+                "materials": dict(run.materials or {}),
                 "threads": twin_threads(run.lattice, self.settings.max_twin_workers)}
 
     def _run_twin(self, act: _Active, protocol: dict) -> None:

@@ -84,6 +84,23 @@ class RunRequest(BaseModel):
     model: Literal["spherocube", "wireframe"] = "spherocube"
     preset: str = Field(default="standard", description="the twin's accuracy preset")
     seed: int = Field(default=0, ge=0, le=SEED_MAX, description="random seed of the twin's initial state")
+    materials: dict[str, bool | float] = Field(
+        default_factory=dict, description="twin and paired runs: overrides of twin.scene.Materials fields, "
+                                          'e.g. {"shared_contacts": true, "friction_wall": 0.3}')
+    material_set: str | None = Field(default=None, min_length=1, max_length=64, pattern=SWEEP_NAME_PATTERN,
+                                     description="twin and paired runs: start from this named material set "
+                                                 "(GET /api/material-sets); ``materials`` override its "
+                                                 "fields")
+
+    @field_validator("materials")
+    @classmethod
+    def _known_materials(cls, value: dict) -> dict:
+        from server.sweep import SweepError, check_materials
+
+        try:
+            return check_materials(value)
+        except SweepError as exc:
+            raise ValueError(str(exc).removeprefix("materials: ")) from None
 
     @field_validator("preset")
     @classmethod
@@ -122,12 +139,18 @@ def bench_problems(data: dict) -> list[dict]:
     line errors); only the values that are numbers are judged, the fields' own checks say the rest."""
     if data.get("kind") not in ("bench", "paired"):
         return []
+    out = []
+    if data.get("kind") == "bench":
+        for name in ("materials", "material_set"):
+            if data.get(name):
+                out.append({"type": PydanticCustomError(
+                    "bench_materials", "only for twin and paired runs: the bench's cubes are real, a bench "
+                                       "run has no twin to give materials to"), "loc": (name,),
+                            "input": data.get(name)})
 
     def number(name):
         v = data.get(name)
         return v if isinstance(v, int | float) and not isinstance(v, bool) else None
-
-    out = []
 
     def problem(name, message):
         out.append({"type": PydanticCustomError("bench_limit", message), "loc": (name,),
@@ -223,6 +246,8 @@ class RunOut(BaseModel):
     progress: Progress
     tau_m: TauM
     n_escaped: int
+    materials: dict = Field(default_factory=dict,
+                            description="the twin.scene.Materials overrides its twin ran with; {}: defaults")
 
 
 class RunList(BaseModel):
@@ -304,6 +329,7 @@ def run_out(run) -> dict:
         "tau_m": {"value_s": run.tau_m_s, "censored": bool(run.tau_m_censored),
                   "lower_bound_s": run.tau_m_lower_s},
         "n_escaped": run.n_escaped or 0,
+        "materials": dict(run.materials or {}),
     }
 
 

@@ -165,6 +165,40 @@ def check_gamma_f(values) -> tuple[float, ...]:
     return tuple(out)
 
 
+def check_materials(materials: dict) -> dict:
+    """``materials`` (overrides of twin.scene.Materials fields) as a dict, or SweepError: an unknown
+    field names the allowed ones, a value Materials refuses gives its own message."""
+    materials = dict(materials or {})
+    if materials:
+        from twin.scene import Materials
+
+        known = set(Materials.__dataclass_fields__)
+        unknown = sorted(set(materials) - known)
+        if unknown:
+            raise SweepError(f"materials: {unknown} are not fields of twin.scene.Materials; allowed: "
+                             f"{', '.join(sorted(known))}")
+        try:
+            Materials(**materials)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise SweepError(f"materials: {exc}") from None
+    return materials
+
+
+def resolve_materials(engine, materials: dict | None, set_name: str | None) -> dict:
+    """The materials of a run or sweep request: the named material set's fields (``shakelab calibrate
+    --save-as``), if any, with ``materials`` overriding them, checked (:func:`check_materials`).
+    Raises SweepError: ``material_set: …`` naming the known sets, or ``materials: …``."""
+    out = dict(materials or {})
+    if set_name is not None:
+        from server.calibrate import CalibrationError, material_set
+
+        try:
+            out = {**material_set(engine, set_name), **out}
+        except CalibrationError as exc:
+            raise SweepError(f"material_set: {exc}") from None
+    return check_materials(out)
+
+
 @dataclass(frozen=True)
 class SweepSpec:
     """What a sweep runs. Everything but ``gamma_f`` and ``realizations`` is the sweep's identity:
@@ -238,18 +272,7 @@ class SweepSpec:
             raise SweepError(f"prep_s={self.prep_s!r}: allowed 0 … 600 s")
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**31):
             raise SweepError(f"seed={self.seed!r}: allowed 0 … 2³¹−1")
-        if self.materials:
-            from twin.scene import Materials
-
-            known = set(Materials.__dataclass_fields__)
-            unknown = sorted(set(self.materials) - known)
-            if unknown:
-                raise SweepError(f"materials: {unknown} are not fields of twin.scene.Materials; allowed: "
-                                 f"{', '.join(sorted(known))}")
-            try:
-                Materials(**self.materials)
-            except (TypeError, ValueError, OverflowError) as exc:
-                raise SweepError(f"materials: {exc}") from None
+        check_materials(self.materials)
         if not isinstance(self.stop_when_melted, bool):
             raise SweepError(f"stop_when_melted={self.stop_when_melted!r}: allowed true or false")
         if not (isinstance(self.after_melted_s, (int, float)) and math.isfinite(self.after_melted_s)
@@ -372,7 +395,7 @@ def plan_sweep(store: Store, spec: SweepSpec, *, grow: bool = True) -> list[Plan
             rows.append(dict(kind="twin", role="twin", status="queued", gamma0=spec.gamma0, gamma_f=g,
                              f0_hz=spec.f0_hz, f_hz=spec.f_hz, prep_s=spec.prep_s, duration=spec.duration_s,
                              lattice=spec.lattice, model=spec.model, preset=spec.preset,
-                             seed=spec.run_seed(g, k), protocol=proto))
+                             seed=spec.run_seed(g, k), protocol=proto, materials=spec.materials or None))
         # runs and their membership in one transaction: a crash leaves no run outside its sweep
         with Session(store.engine, expire_on_commit=False) as s, s.begin():
             runs = [Run(created_at=utcnow(), tau_m_censored=False, n_escaped=0, **row) for row in rows]
@@ -1105,11 +1128,13 @@ __all__ = [
     "SweepError",
     "SweepOutcome",
     "SweepSpec",
+    "check_materials",
     "check_run_ids",
     "clear_run_data",
     "close_client",
     "parse_gamma_f",
     "plan_sweep",
+    "resolve_materials",
     "run_point",
     "run_sweep",
     "run_holders",

@@ -75,6 +75,9 @@ class Run(Base):
     # when the store last committed data of the run (samples, events, g(r), frames): where a run a crash
     # left active ended
     last_data_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    # the twin.scene.Materials overrides the run's twin ran with (a twin or paired run's, a sweep's);
+    # null (read as {}) for the defaults, a bench run and runs stored before the column
+    materials: Mapped[dict | None] = mapped_column(JSON, nullable=True)
 
 
 class SeriesChunk(Base):

@@ -37,7 +37,7 @@ def store(tmp_path):
 def test_schema_is_migrated_with_wal_and_foreign_keys(tmp_path, store):
     db = sqlite3.connect(tmp_path / "runs.db")
     assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchone()[0] == "0003"
+    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchone()[0] == "0004"
     tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {"runs", "series_chunks", "events", "rdf_snapshots", "frames", "fits"} <= tables
     with store.engine.begin() as conn:
@@ -59,13 +59,44 @@ def test_a_store_with_its_revision_in_alembic_version_gets_it_moved(tmp_path):
         conn.execute(text("DROP TABLE shakelab_schema_version"))
         conn.execute(text("DROP TABLE material_sets"))
         conn.execute(text("ALTER TABLE runs DROP COLUMN last_data_at"))
+        conn.execute(text("ALTER TABLE runs DROP COLUMN materials"))
         conn.execute(text("CREATE TABLE alembic_version (version_num VARCHAR(32) NOT NULL PRIMARY KEY)"))
         conn.execute(text("INSERT INTO alembic_version VALUES ('0001')"))
     migrate(engine)
     db = sqlite3.connect(tmp_path / "old.db")
     tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert "alembic_version" not in tables and "material_sets" in tables
-    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchall() == [("0003",)]
+    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchall() == [("0004",)]
+
+
+def test_a_store_of_revision_0003_gets_the_runs_materials_column(tmp_path):
+    """Revision 0004 adds ``runs.materials`` to an existing store; its runs read as the defaults, {}."""
+    from alembic import command
+
+    from server.database import alembic_config
+    from server.schemas import run_out
+
+    url = f"sqlite:///{tmp_path / 'old.db'}"
+    engine = make_engine(url)
+    cfg = alembic_config(url)
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, "0003")
+    db = sqlite3.connect(tmp_path / "old.db")
+    assert "materials" not in {r[1] for r in db.execute("PRAGMA table_info(runs)")}
+    db.execute("INSERT INTO runs (kind, role, status, gamma0, gamma_f, f0_hz, f_hz, prep_s, duration, "
+               "lattice, model, preset, seed, protocol, created_at, tau_m_censored, n_escaped) VALUES "
+               "('twin', 'twin', 'completed', 1.68, 3.5, 125, 60, 0, 5, 4, 'spherocube', 'standard', 0, "
+               "'{}', '2026-01-01 00:00:00', 0, 0)")
+    db.commit()
+    migrate(engine)
+    assert db.execute("SELECT version_num FROM shakelab_schema_version").fetchall() == [("0004",)]
+    assert "materials" in {r[1] for r in db.execute("PRAGMA table_info(runs)")}
+    s = Store(engine)
+    (old,), _ = s.list_runs()
+    assert old.materials is None and run_out(old)["materials"] == {}
+    (new,) = s.create_runs([_run_row(materials={"shared_contacts": True, "friction_wall": 0.3})])
+    assert run_out(s.get_run(new.id))["materials"] == {"shared_contacts": True, "friction_wall": 0.3}
 
 
 def test_writer_batches_samples_into_few_commits(tmp_path, store):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 from typing import Literal
 
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
@@ -21,14 +21,21 @@ Status = Literal["queued", "running", "completed", "failed", "aborted", "interru
 
 
 @router.post("", status_code=201, response_model=RunOut, dependencies=[Depends(control)],
-             responses={409: {"model": BusyReply, "description": "a bench run is active; `run_id` names it"}})
+             responses={409: {"model": BusyReply, "description": "a bench run is active; `run_id` names it"},
+                        422: {"description": "a parameter is not allowed"}})
 def start_run(body: RunRequest, request: Request):
     """Start a bench, twin or paired quench. For ``paired`` the reply is the bench run, whose
-    ``linked_run_id`` is the twin run."""
+    ``linked_run_id`` is the twin run. A twin's materials: the named ``material_set``'s fields, with
+    ``materials`` overriding them."""
     from server.runner import BenchBusy
+    from server.sweep import SweepError, resolve_materials
 
     try:
-        run = runner_of(request).start(body)
+        materials = resolve_materials(request.app.state.engine, body.materials, body.material_set)
+    except SweepError as exc:
+        raise HTTPException(status_code=422, detail=str(exc)) from None
+    try:
+        run = runner_of(request).start(body, materials)
     except BenchBusy as busy:
         return JSONResponse(status_code=409, content={"detail": str(busy), "run_id": busy.run_id})
     return run_out(run)

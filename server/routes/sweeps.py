@@ -144,18 +144,19 @@ def _stop_elsewhere(request: Request, name: str, runs: list[dict]) -> None:
                         422: {"description": "a parameter is not allowed"}})
 def start_sweep(body: SweepRequest, request: Request) -> dict:
     """Plan the sweep (its runs are created ``queued``) and start it in its own process."""
-    from server.sweep import SweepError, SweepSpec, check_gamma_f, check_scheduler, parse_gamma_f, plan_sweep
+    from server.sweep import (
+        SweepError,
+        SweepSpec,
+        check_gamma_f,
+        check_scheduler,
+        parse_gamma_f,
+        plan_sweep,
+        resolve_materials,
+    )
 
     store = store_of(request)
-    materials = dict(body.materials)
-    if body.material_set is not None:
-        from server.calibrate import CalibrationError, material_set
-
-        try:
-            materials = {**material_set(request.app.state.engine, body.material_set), **materials}
-        except CalibrationError as exc:
-            raise HTTPException(status_code=422, detail=f"material_set: {exc}") from None
     try:
+        materials = resolve_materials(request.app.state.engine, body.materials, body.material_set)
         gammas = parse_gamma_f(body.gamma_f) if isinstance(body.gamma_f, str) else check_gamma_f(body.gamma_f)
         spec = SweepSpec(gamma_f=gammas, realizations=body.realizations, lattice=body.lattice,
                          model=body.model, preset=body.preset, duration_s=body.duration, f_hz=body.f_hz,
