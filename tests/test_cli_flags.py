@@ -1,7 +1,10 @@
 """One flag convention across ``quench``, ``twin`` and ``sweep`` (the REST fields' names), the older
-short names kept as aliases; ``twin --preset`` and ``--material``; where ``quench`` writes its CSV."""
+short names kept as aliases; ``twin --preset``, ``--material`` and ``--material-set``; where ``quench``
+writes its CSV."""
 
 from __future__ import annotations
+
+import json
 
 import pytest
 
@@ -65,6 +68,48 @@ def test_twin_material_flag_is_the_sweeps(capsys):
     assert args.material == ["friction_cube=0.2", "k_n=5e4"]
     assert main(["twin", "--gamma-f", "3.5", "--material", "stickiness=1"]) == 2
     assert "not a twin.scene.Materials field" in capsys.readouterr().err
+
+
+def test_twin_material_set_flag_reads_the_services_set(monkeypatch, tmp_path, capsys):
+    """``shakelab twin --material-set NAME``: the set's fields, --material over them, reach the scene."""
+    import twin.engine
+    from server.calibrate import save_material_set
+    from server.cli import main
+    from server.database import make_engine, migrate
+
+    monkeypatch.setenv("SHAKELAB_DATA_DIR", str(tmp_path))
+    monkeypatch.delenv("SHAKELAB_DATABASE_URL", raising=False)
+    engine = make_engine(f"sqlite:///{tmp_path / 'shakelab.db'}")
+    migrate(engine)
+    save_material_set(engine, "best", {"friction_cube": 0.3, "friction_wall": 0.25})
+    scenes = []
+
+    class Stop(ValueError):
+        pass
+
+    def fake_simulation(scene, *args, **kwargs):
+        scenes.append(scene)
+        raise Stop("stopped before the run")
+
+    monkeypatch.setattr(twin.engine, "Simulation", fake_simulation)
+    argv = ["twin", "--gamma-f", "3.5", "--lattice", "4", "--duration", "0.05", "--frames",
+            str(tmp_path / "t.frames")]
+    assert main([*argv, "--material-set", "best", "--material", "friction_wall=0.4"]) == 2
+    assert "stopped before the run" in capsys.readouterr().err
+    (scene,) = scenes
+    assert scene.materials.friction_cube == 0.3 and scene.materials.friction_wall == 0.4
+    assert main([*argv, "--material-set", "nope"]) == 2
+    assert "--material-set: no material set named 'nope'; known: best" in capsys.readouterr().err
+    assert len(scenes) == 1
+    # shakelab sweep resolves them the same way, and its runs store them
+    assert main(["sweep", "--gamma-f", "4.0", "--realizations", "1", "--lattice", "4", "--duration", "0.1",
+                 "--material-set", "best", "--material", "friction_wall=0.4", "--plan-only"]) == 0
+    assert '"run_ids"' in capsys.readouterr().out
+    with engine.begin() as conn:
+        (stored,) = conn.exec_driver_sql("SELECT materials FROM runs").fetchall()
+    assert json.loads(stored[0]) == {"friction_cube": 0.3, "friction_wall": 0.4}
+    assert main(["sweep", "--gamma-f", "4.0", "--lattice", "4", "--material-set", "nope", "--plan-only"]) == 2
+    assert "--material-set: no material set named 'nope'; known: best" in capsys.readouterr().err
 
 
 def test_quench_csv_goes_to_the_data_folder(monkeypatch, tmp_path):

@@ -115,17 +115,19 @@ def parse_materials(items: list[str], exclude: tuple[str, ...] = ()) -> dict:
     return out
 
 
-def _materials(engine, set_name: str | None, items: list[str]) -> dict:
-    """The named material set (if any) with the ``--material`` overrides on top."""
-    base = {}
-    if set_name:
-        from server.calibrate import CalibrationError, material_set
+def cli_materials(engine, set_name: str | None, items: list[str]) -> dict:
+    """The named material set (if any) with the ``--material`` overrides on top
+    (server.sweep.resolve_materials, as a run or sweep request's); ValueError names the flag."""
+    from server.sweep import SweepError, resolve_materials
 
-        try:
-            base = material_set(engine, set_name)
-        except CalibrationError as exc:
-            raise ValueError(f"--material-set: {exc}") from None
-    return {**base, **parse_materials(items)}
+    try:
+        return resolve_materials(engine, parse_materials(items), set_name or None)
+    except SweepError as exc:
+        text = str(exc)
+        for field, flag in (("material_set: ", "--material-set: "), ("materials: ", "--material: ")):
+            if text.startswith(field):
+                text = flag + text.removeprefix(field)
+        raise ValueError(text) from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -197,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
                                  lattice=args.lattice, model=args.model, preset=args.preset,
                                  duration_s=args.duration, f_hz=args.f_hz, gamma0=args.gamma0,
                                  f0_hz=args.f0_hz, prep_s=args.prep_s, seed=args.seed,
-                                 materials=_materials(engine, args.material_set, args.material),
+                                 materials=cli_materials(engine, args.material_set, args.material),
                                  stop_when_melted=args.stop_when_melted,
                                  after_melted_s=args.after_melted, margin=args.margin,
                                  name=args.name)

@@ -4,6 +4,7 @@
     shakelab twin --gamma-f 3.5 --gamma0 1.68 --prep-s 2 --f0-hz 125 --f-hz 78 --model wireframe
     shakelab twin --preset demo                    # a small run that melts within a minute or two
     shakelab twin --gamma-f 3.5 --preset draft --material friction_cube=0.235
+    shakelab twin --gamma-f 3.5 --material-set contacts-best --material shared_contacts=true
     shakelab twin --resume data/twin.ckpt          # continue a stopped run where its checkpoint left it
 
 Shows a progress bar (simulated time, real-time factor, ETA from the simulated progress) and writes
@@ -41,6 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "a run preset (demo) that also sets Γ_f, the lattice and the duration")
     p.add_argument("--material", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a twin.scene.Materials field, e.g. friction_cube=0.235 (repeatable)")
+    p.add_argument("--material-set", metavar="NAME",
+                   help="start from the named material set NAME of the service's database (shakelab "
+                        "calibrate --save-as); --material items override its fields")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial velocities (default 0)")
     p.add_argument("--dt", type=float, default=None, help="time step, s (default: the recommended one)")
     p.add_argument("--force-dt", action="store_true",
@@ -81,11 +85,28 @@ def resolved(args: argparse.Namespace) -> tuple[dict, str]:
     return values, accuracy
 
 
+def _set_engine(set_name: str | None):
+    """The service's database (SHAKELAB_DATABASE_URL, SHAKELAB_DATA_DIR), where --material-set NAME is
+    looked up; None without one."""
+    if not set_name:
+        return None
+    from server.database import make_engine, migrate
+    from server.settings import SettingsError, load_settings
+
+    try:
+        settings = load_settings()
+    except SettingsError as exc:
+        raise ValueError(f"--material-set: {exc}") from None
+    engine = make_engine(settings.resolved_database_url)
+    migrate(engine)
+    return engine
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from drivers.protocol import ProtocolError, QuenchProtocol
-    from server.commands.sweep import parse_materials
+    from server.commands.sweep import cli_materials
     from twin.engine import NumericalInstability, Simulation, StepTooLarge
     from twin.frames import FrameFileError
     from twin.numba_cache import COMPILING_MESSAGE, uncompiled_kernels
@@ -107,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
                 return 2
             protocol = QuenchProtocol.quench(v["gamma0"], v["gamma_f"], f0_hz=v["f0_hz"], f_hz=v["f_hz"],
                                              prep_s=v["prep_s"], duration_s=v["duration"])
-            materials = parse_materials(args.material)
+            materials = cli_materials(_set_engine(args.material_set), args.material_set, args.material)
             scene = Scene(lattice=(v["lattice"], v["lattice"]), model=v["model"],
                           **({"materials": Materials(**materials)} if materials else {}))
             applied = apply_preset(accuracy, scene)
