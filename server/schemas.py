@@ -268,6 +268,8 @@ class EventOut(BaseModel):
     t_s: float | None
     kind: str
     detail: dict | None
+    source: str = Field(description="who recorded it: operator (a mark, which can be withdrawn), bench, "
+                                    "twin, video, service, run")
 
 
 class EventList(BaseModel):
@@ -334,4 +336,4 @@ def run_out(run) -> dict:
 
 
 def event_out(ev) -> dict:
-    return {"seq": ev.id, "t_s": ev.t_s, "kind": ev.kind, "detail": ev.detail}
+    return {"seq": ev.id, "t_s": ev.t_s, "kind": ev.kind, "detail": ev.detail, "source": ev.source}

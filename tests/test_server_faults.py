@@ -390,7 +390,7 @@ def test_runs_left_active_are_made_safe_bounded_and_end_at_their_last_data(tmp_p
         ended = datetime.fromisoformat(runs[i]["ended_at"])
         assert ended == last[i].replace(tzinfo=UTC), (ended, last[i])
     safe = [e for e in events[bench_id] if e["kind"] == "safe"]
-    assert safe == [{"seq": safe[0]["seq"], "t_s": None, "kind": "safe",
+    assert safe == [{"seq": safe[0]["seq"], "t_s": None, "kind": "safe", "source": "service",
                      "detail": {"problems": [], "status": "interrupted", "when": "start-up"}}]
     assert [e for e in events[early_id] if e["kind"] == "safe"]  # it held the bench too (queued)
     assert not [e for e in events[twin_id] if e["kind"] == "safe"]  # a twin run drives no bench

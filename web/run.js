@@ -11,6 +11,8 @@
   const REDRAW_MS = 250;       // at most four redraws a second, however fast samples arrive
   const FIT_MS = 2000;         // the JMAK overlay is refitted at most every 2 s
   const SERIES = ["gamma", "phi_s", "n_c", "gamma_flags"];
+  const MARK_KINDS = new Set(["cube_escaped", "melted", "note"]);  // an operator's marks, which can be withdrawn
+  const WITHDRAW_ARM_MS = 4000;  // the second click that withdraws a mark must come within this
   // bits of the bench's gamma_flags series (server.runner.GAMMA_FLAGS, docs/api.md)
   const GAMMA_FLAGS = ["gap", "overflow", "clipped", "aliasing", "too_few_samples", null, null, "f_mismatch"];
   const LEGEND = { orientation: "h", x: 1, xanchor: "right", y: 1.02, yanchor: "bottom", font: { size: 11 } };
@@ -85,6 +87,8 @@
       this.axes = axes;
       this.series = Object.fromEntries(SERIES.map((n) => [n, new SeriesStore()]));
       this.events = new Map();     // seq -> event
+      this.withdrawn = new Map();  // seq of a withdrawn mark -> the withdrawn event that records it
+      this.armed = null;           // {seq, timer}: the mark whose withdraw button was clicked once
       this.eventsCursor = 0;
       this.rdf = [];               // [{t_s, r, g}] by time
       this.frames = new Map();     // k -> t_s
@@ -137,7 +141,7 @@
           <span class="hint" data-role="marks-state"></span>
         </section>` : ""}
         <details class="card" data-role="events-card"><summary>Events <span class="hint" data-role="events-count">(0)</span></summary>
-          <table class="runs"><thead><tr><th>t (s)</th><th>kind</th><th>detail</th></tr></thead><tbody data-role="events"></tbody></table>
+          <table class="runs events"><thead><tr><th>t (s)</th><th>kind</th><th>detail</th><th></th></tr></thead><tbody data-role="events"></tbody></table>
         </details>
         <div class="${this.compact ? "" : "grid2"}">
           <section class="card"><div class="plot" data-plot="gamma"></div></section>
@@ -254,6 +258,11 @@
         };
         setInterval(() => { const n = this.now(); this.q("now").textContent = n === null ? "–" : S.seconds(n); }, 250);
       }
+      // withdraw an operator's mark: two clicks, like abort (a confirm() would block the live redraws)
+      this.q("events").addEventListener("click", (ev) => {
+        const b = ev.target.closest("button[data-withdraw]");
+        if (b) this.withdrawClick(+b.dataset.withdraw);
+      });
       const slider = this.q("rdf-slider");
       slider.oninput = () => { slider.dataset.follow = String(+slider.value === +slider.max); this.markDirty("rdf"); };
       slider.dataset.follow = "true";
@@ -309,6 +318,9 @@
         ["prep", S.seconds(r.prep_s)], ["duration", S.seconds(r.duration)],
       ];
       if (twin) parts.push(["lattice", `${r.lattice}²`], ["model", r.model], ["preset", r.preset], ["seed", r.seed]);
+      // the contact materials its twin ran with, when not the defaults (docs/contact_law.md)
+      const materials = Object.entries(r.materials || {});
+      if (materials.length) parts.push(["materials", materials.map(([k, v]) => `${k} ${v}`).join(", ")]);
       parts.push(["started", S.when(r.started_at)]);
       if (r.linked_run_id) parts.push(["linked run", `<a href="/web/run.html?id=${encodeURIComponent(r.linked_run_id)}">${S.esc(r.linked_run_id)}</a>`]);
       this.q("params").innerHTML = parts.map(([k, v]) => `<span>${k}: <b>${k === "linked run" ? v : S.esc(v)}</b></span>`).join("");
@@ -411,14 +423,71 @@
 
     addEvents(items) {
       let added = 0;
-      for (const ev of items || []) if (!this.events.has(ev.seq)) { this.events.set(ev.seq, ev); added++; }
+      for (const ev of items || []) {
+        if (this.events.has(ev.seq)) continue;
+        this.events.set(ev.seq, ev);
+        added++;
+        if (ev.kind === "withdrawn" && ev.detail && Number.isFinite(ev.detail.seq)) this.withdrawn.set(ev.detail.seq, ev);
+      }
       if (!added) return;
       this.markDirty("gamma", "phi_s", "n_c");
+      this.renderEvents();
+    }
+
+    /** A mark an operator recorded (through the API or this page) and has not withdrawn. */
+    isMark(e) { return e.source === "operator" && MARK_KINDS.has(e.kind); }
+
+    /** The events that count on the plots: all but withdrawn marks (and the withdrawals). */
+    standing(kind) {
+      return [...this.events.values()].filter((e) => e.kind === kind && !this.withdrawn.has(e.seq));
+    }
+
+    renderEvents() {
       const all = [...this.events.values()].sort((a, b) => a.seq - b.seq);
       this.q("events-count").textContent = `(${all.length})`;
       const detail = (d) => (d == null ? "" : d.text !== undefined && Object.keys(d).length === 1 ? d.text : S.detailText(d));
-      this.q("events").innerHTML = all.map((e) => `<tr data-kind="${S.esc(e.kind)}"><td>${e.t_s == null ? "–" : S.num(e.t_s, 4)}</td>
-        <td>${S.esc(e.kind)}</td><td>${S.esc(detail(e.detail))}</td></tr>`).join("");
+      const action = (e) => {
+        if (!this.isMark(e)) return "";
+        const w = this.withdrawn.get(e.seq);
+        if (w) return `<span class="hint">withdrawn${w.detail.reason ? `: ${S.esc(w.detail.reason)}` : ""}</span>`;
+        const armed = this.armed && this.armed.seq === e.seq;
+        return `<button type="button" class="withdraw${armed ? " armed" : ""}" data-withdraw="${e.seq}">${armed ? "click again to withdraw" : "withdraw"}</button>`;
+      };
+      const what = (e) => {
+        if (e.kind !== "withdrawn" || !e.detail) return detail(e.detail);
+        const d = e.detail;
+        return `mark ${d.seq} (${d.kind}${d.t_s == null ? "" : ` at t = ${S.num(d.t_s, 4)} s`}${d.text ? `: ${d.text}` : ""}) no longer counts`
+          + (d.reason ? `: ${d.reason}` : "");
+      };
+      this.q("events").innerHTML = all.map((e) => {
+        const gone = this.withdrawn.has(e.seq);
+        return `<tr data-kind="${S.esc(e.kind)}" data-seq="${e.seq}"${gone ? ' class="withdrawn"' : ""}>
+          <td>${e.t_s == null ? "–" : S.num(e.t_s, 4)}</td><td>${S.esc(e.kind)}</td><td>${S.esc(what(e))}</td><td>${action(e)}</td></tr>`;
+      }).join("");
+    }
+
+    async withdrawClick(seq) {
+      if (!this.armed || this.armed.seq !== seq) {
+        if (this.armed) clearTimeout(this.armed.timer);
+        this.armed = { seq, timer: setTimeout(() => { this.armed = null; this.renderEvents(); }, WITHDRAW_ARM_MS) };
+        this.renderEvents();
+        return;
+      }
+      clearTimeout(this.armed.timer);
+      this.armed = null;
+      const err = this.q("error");
+      const id = encodeURIComponent(this.run.id);
+      try {
+        const ev = await S.post(`/api/runs/${id}/events/${seq}/withdraw`, {});
+        err.textContent = "";
+        this.addEvents([ev]);
+        // n_escaped and τ_m as the withdrawal left them (the stream's next status says so too)
+        this.applyRun(await S.get(`/api/runs/${id}`));
+      } catch (e) {
+        err.textContent = `withdraw failed: ${e.message}`;
+      } finally {
+        this.renderEvents();
+      }
     }
 
     addRdf(items) {
@@ -467,7 +536,7 @@
     }
 
     eventLines() {
-      return [...this.events.values()].filter((e) => e.kind === "melted").map((e) => ({
+      return this.standing("melted").map((e) => ({
         type: "line", xref: "x", yref: "paper", x0: e.t_s, x1: e.t_s, y0: 0, y1: 1,
         line: { color: "#b42318", dash: "dash", width: 1.5 },
       }));
@@ -552,7 +621,7 @@
       const dn = decimate(s.t, s.v, this.axes.range);
       const traces = [{ x: dn.x, y: dn.y, type: "scatter", mode: "lines", line: { shape: "hv", color: "#2563eb" }, name: `N_c (${s.t.length})` }];
       this.plotDiv("n_c").dataset.drawn = String(dn.x.length);
-      const escapes = [...this.events.values()].filter((e) => e.kind === "cube_escaped").sort((a, b) => a.t_s - b.t_s);
+      const escapes = this.standing("cube_escaped").sort((a, b) => a.t_s - b.t_s);
       if (escapes.length) {
         // the twin's events carry N_c after the escape; a by-eye mark counts itself
         const yOf = (e, i) => (e.detail && Number.isFinite(e.detail.n_c) ? e.detail.n_c : i + 1);
