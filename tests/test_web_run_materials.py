@@ -1,0 +1,57 @@
+"""The run page says which contact materials a twin run ran with, only when they are not the defaults:
+in headless Chromium against the real service, on stored (completed) runs, so no twin runs."""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import pytest
+from test_web_dashboards import CHROMIUM, CHROMIUM_ARGS, _running_service
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture
+def page():
+    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
+        pytest.skip(f"{CHROMIUM} is missing: ./dev test installs Debian's chromium")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        pg = browser.new_context(viewport={"width": 1400, "height": 1000}).new_page()
+        errors: list[str] = []
+        pg.on("pageerror", lambda exc: errors.append(str(exc)))
+        pg.set_default_timeout(60_000)
+        yield pg
+        browser.close()
+        assert not errors, f"script errors in the page: {errors}"
+
+
+def _stored_runs(data) -> list[int]:
+    from server.database import make_engine, migrate
+    from server.store import Store
+
+    engine = make_engine(f"sqlite:///{data / 'shakelab.db'}")
+    migrate(engine)
+    row = dict(kind="twin", role="twin", status="completed", gamma0=1.68, gamma_f=3.5, f0_hz=125.0,
+               f_hz=60.0, prep_s=0.0, duration=0.05, lattice=4, model="spherocube", preset="standard",
+               seed=0, protocol={"segments": []})
+    runs = Store(engine).create_runs([dict(row, materials={"shared_contacts": True, "friction_wall": 0.3}),
+                                      row])
+    engine.dispose()
+    return [r.id for r in runs]
+
+
+def test_run_page_shows_a_twins_materials_when_not_the_defaults(tmp_path, page):
+    with_materials, plain = _stored_runs(tmp_path)
+    with _running_service(tmp_path) as base:
+        page.goto(f"{base}/web/run.html?id={with_materials}")
+        page.wait_for_selector('[data-status="completed"]')
+        params = page.locator('[data-role="params"]').first.inner_text()
+        assert "materials: shared_contacts true, friction_wall 0.3" in params
+        page.goto(f"{base}/web/run.html?id={plain}")
+        page.wait_for_selector('[data-status="completed"]')
+        params = page.locator('[data-role="params"]').first.inner_text()
+        assert "seed: 0" in params and "materials" not in params
