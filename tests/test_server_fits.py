@@ -78,6 +78,25 @@ def test_tau_nc_uses_the_kth_escape_and_censors_runs_with_fewer(client):
     assert points[runs[1].id]["censored"] and points[runs[1].id]["tau_s"] == 20.0
 
 
+def test_tau_nc_of_a_run_with_a_video_counts_the_videos_escapes_only(client):
+    """The operator's marks of a filmed run are the cross-check of the video's escapes, not more
+    cubes: counted together, the 2nd escape would come at the operator's 1.1 s instead of 2.0 s."""
+    store = client.app.state.store
+    bench = dict(kind="bench", role="bench", tau_m_lower_s=20.0)
+    run, marked_only = store.create_runs([_row(3.4, None, True, **bench), _row(3.4, None, True, **bench)])
+    for t in (1.0, 2.0):
+        store.add_event(run.id, t, "cube_escaped", {"n_c": int(t)}, "video")
+    store.add_event(run.id, 1.1, "cube_escaped", {}, "operator")
+    for t in (0.7, 1.5):
+        store.add_event(marked_only.id, t, "cube_escaped", {}, "operator")
+    store.flush()
+    from server.routes.fits import melting_points
+
+    points = {p["run_id"]: p for p in melting_points(store, kind="bench", n_c=2)}
+    assert points[run.id]["tau_s"] == 2.0
+    assert points[marked_only.id]["tau_s"] == 1.5  # without a video the marks are the measurement
+
+
 def test_a_sweep_selects_its_own_runs_and_an_unknown_one_is_named(client):
     """Two sweeps at two frictions in one store: each fit uses its own sweep's runs only."""
     rng = np.random.default_rng(5)

@@ -23,7 +23,9 @@ def melting_points(store, *, kind=None, model=None, lattice=None, n_c=None, run_
     (server.reference_import), "all" both.
 
     τ_m comes from the run (the twin's detector or the operator's "melted" mark). τ_{N_c=k} is the
-    time of the k-th escape event (withdrawn marks do not count); a run with fewer escapes is censored
+    time of the k-th escape event (withdrawn marks do not count; on a run whose video was analysed,
+    only the video's escapes count, the operator's marks being their cross-check); a run with fewer
+    escapes is censored
     at the last time it covered. A run with no point — not over, failed, or one that never got past its
     quench (it says nothing about τ_m) — is added to ``left_out``, when given, as ``{run_id, gamma_f,
     why}``.
@@ -59,8 +61,12 @@ def _add_point(store, run, n_c, points) -> str | None:
         return None
     from server.marks import standing_events
 
-    escapes = sorted(e.t_s for e in standing_events(store.read_events(run.id))
-                     if e.kind == "cube_escaped" and e.t_s is not None)
+    escaped = [e for e in standing_events(store.read_events(run.id))
+               if e.kind == "cube_escaped" and e.t_s is not None]
+    # a bench run with a camera has the video's escapes and the operator's marks of the same cubes:
+    # the video's are the measurement, the marks its cross-check; counting both would count twice
+    video = [e for e in escaped if e.source == "video"]
+    escapes = sorted(e.t_s for e in (video or escaped))
     if len(escapes) >= n_c:
         points.append(_point(run, escapes[n_c - 1], False))
         return None
