@@ -25,9 +25,12 @@ class RecordingRunnerDouble:
         self.real = real
         self.started = []
 
-    def start(self, request):
+    def start(self, request, materials=None):
         self.started.append(request)
-        rows = [dict(request.resolved(), role="twin" if request.kind == "twin" else "bench",
+        values = request.resolved()
+        values.pop("material_set")
+        values["materials"] = materials or None
+        rows = [dict(values, role="twin" if request.kind == "twin" else "bench",
                      status="completed", protocol={"segments": []})]
         return self.real.store.create_runs(rows)[0]
 
