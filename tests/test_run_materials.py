@@ -121,3 +121,22 @@ def test_a_sweeps_runs_store_its_materials(client):
                      materials={"shared_contacts": True})
     (planned,) = plan_sweep(store, spec)
     assert run_out(store.get_run(planned.run_id))["materials"] == {"shared_contacts": True}
+
+
+def test_a_real_twin_run_is_built_with_its_materials(tmp_path):
+    """The worker process builds its scene with the run's materials: its preset event reports the k_n
+    asked for (a 4 × 4 run of 0.05 s; the standard preset keeps k_n)."""
+    settings = Settings(data_dir=tmp_path, token=TOKEN, flush_interval_s=0.05)
+    with TestClient(create_app(settings), base_url="http://localhost") as c:
+        body = {"kind": "twin", "gamma_f": 3.5, "duration": 0.05, "lattice": 4, "materials": {"k_n": 3.0e4}}
+        reply = c.post("/api/runs", json=body, headers=AUTH)
+        assert reply.status_code == 201, reply.text
+        run_id = reply.json()["id"]
+        for _ in range(20):  # the first run on a machine compiles the kernels (minutes)
+            run = c.get(f"/api/runs/{run_id}/wait", params={"timeout_s": 30}).json()
+            if run["status"] not in ("queued", "running"):
+                break
+        assert run["status"] == "completed", run["error"]
+        events = c.get(f"/api/runs/{run_id}/events").json()["items"]
+        (preset,) = [e["detail"] for e in events if e["kind"] == "preset"]
+        assert preset["k_n"] == 3.0e4
