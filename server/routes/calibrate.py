@@ -23,7 +23,7 @@ from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.auth import control
-from server.routes.common import store_of
+from server.routes.common import child_processes, child_running, store_of
 
 router = APIRouter(prefix="/api", tags=["calibration"])
 
@@ -92,18 +92,6 @@ def _study(request: Request, name: str):
         raise HTTPException(status_code=404, detail=str(exc).removeprefix("--resume ")) from None
 
 
-def _processes(request: Request) -> dict:
-    procs = getattr(request.app.state, "calibrate_processes", None)
-    if procs is None:
-        procs = request.app.state.calibrate_processes = {}
-    return procs
-
-
-def _running(request: Request, name: str) -> bool:
-    proc = _processes(request).get(name)
-    return proc is not None and proc.poll() is None
-
-
 def _start(request: Request, name: str, budget: int, workers: int | None, scheduler: str | None) -> dict:
     from server.routes.sweeps import launch
     from server.sweep import SweepError, check_scheduler
@@ -128,7 +116,7 @@ def _start(request: Request, name: str, budget: int, workers: int | None, schedu
     proc = launcher(cmd, env, log_path)
     if proc is None:
         return {"name": name, "pid": None, "log": None, "running": False}
-    _processes(request)[name] = proc
+    child_processes(request, "calibrate")[name] = proc
     return {"name": name, "pid": proc.pid, "log": str(log_path), "running": True}
 
 
@@ -159,7 +147,7 @@ def start_calibration(body: CalibrationRequest, request: Request) -> dict:
 def resume_calibration(name: StudyName, body: ResumeRequest, request: Request) -> dict:
     """Continue a stored study in its own process until it holds ``budget`` trials."""
     _study(request, name)
-    if _running(request, name):
+    if child_running(request, "calibrate", name):
         raise HTTPException(status_code=409, detail=f"study {name} is running already; stop it first")
     return _start(request, name, body.budget, body.workers, body.scheduler)
 
@@ -172,7 +160,7 @@ def stop_calibration(name: StudyName, request: Request) -> dict:
     from server.calibrate import study_processes
 
     study = _study(request, name)
-    proc = _processes(request).get(name)
+    proc = child_processes(request, "calibrate").get(name)
     if proc is not None and proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -210,7 +198,7 @@ def _summary(request: Request, study) -> dict:
     from server.calibrate import study_processes, study_summary
 
     out = study_summary(study)
-    out["running_here"] = _running(request, study.study_name)
+    out["running_here"] = child_running(request, "calibrate", study.study_name)
     out["processes"] = study_processes(request.app.state.settings.data_dir, study.study_name)
     return out
 

@@ -22,6 +22,21 @@ def runner_of(request: Request):
     return request.app.state.runner
 
 
+def child_processes(request: Request, kind: str) -> dict:
+    """The processes of ``kind`` ("sweep", "calibrate") this service started, by name."""
+    table = getattr(request.app.state, f"{kind}_processes", None)
+    if table is None:
+        table = {}
+        setattr(request.app.state, f"{kind}_processes", table)
+    return table
+
+
+def child_running(request: Request, kind: str, name: str) -> bool:
+    """Whether the process of ``kind`` named ``name`` that this service started is still running."""
+    proc = child_processes(request, kind).get(name)
+    return proc is not None and proc.poll() is None
+
+
 def run_or_404(store: Store, run_id: int):
     run = store.get_run(run_id)
     if run is None:

@@ -22,7 +22,7 @@ from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.auth import control
-from server.routes.common import store_of
+from server.routes.common import child_processes, child_running, store_of
 from server.schemas import (
     DURATION_MAX_S,
     F_MAX_HZ,
@@ -79,18 +79,6 @@ class SweepRequest(BaseModel):
                                 description="LocalCluster worker processes (default: one per core)")
     scheduler: str | None = Field(default=None, max_length=200,
                                   description="an existing Dask scheduler, tcp://host:port")
-
-
-def _processes(request: Request) -> dict:
-    procs = getattr(request.app.state, "sweep_processes", None)
-    if procs is None:
-        procs = request.app.state.sweep_processes = {}
-    return procs
-
-
-def _running(request: Request, name: str) -> bool:
-    proc = _processes(request).get(name)
-    return proc is not None and proc.poll() is None
 
 
 def _held_by(request: Request, name: str, runs: list[dict]) -> list[int | None]:
@@ -166,7 +154,7 @@ def start_sweep(body: SweepRequest, request: Request) -> dict:
     except SweepError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
     name = spec.sweep_name
-    if _running(request, name):
+    if child_running(request, "sweep", name):
         raise HTTPException(status_code=409, detail=f"sweep {name} is running already; stop it first")
     try:
         runs = plan_sweep(store, spec)
@@ -213,7 +201,7 @@ def resume_sweep(name: SweepName, request: Request, body: ResumeRequest | None =
         spec = stored_spec(store, name)
     except SweepError as exc:
         raise HTTPException(status_code=404, detail=str(exc)) from None
-    if _running(request, name):
+    if child_running(request, "sweep", name):
         raise HTTPException(status_code=409, detail=f"sweep {name} is running already; stop it first")
     try:
         check_scheduler(body.scheduler)
@@ -249,7 +237,7 @@ def _start(request: Request, name: str, run_ids: list[int], args: list[str], wor
     proc = launcher(cmd, env, log_path)
     if proc is None:
         return {"name": name, "run_ids": run_ids, "pid": None, "log": None, "running": False}
-    _processes(request)[name] = proc
+    child_processes(request, "sweep")[name] = proc
     return {"name": name, "run_ids": run_ids, "pid": proc.pid, "log": str(log_path), "running": True}
 
 
@@ -274,7 +262,8 @@ def list_sweeps(request: Request) -> dict:
         s = sweep_summary(store, name, last_samples=False)
         items.append({"name": name, "spec": s["spec"],
                       "gamma_f": sorted({r["gamma_f"] for r in s["runs"]}), "counts": s["counts"],
-                      "running": _running(request, name), "held_by": _held_by(request, name, s["runs"])})
+                      "running": child_running(request, "sweep", name),
+                      "held_by": _held_by(request, name, s["runs"])})
     return {"items": items}
 
 
@@ -287,7 +276,7 @@ def get_sweep(name: SweepName, request: Request) -> dict:
         out = sweep_summary(store_of(request), name)
     except SweepError as exc:
         raise HTTPException(status_code=404, detail=str(exc)) from None
-    out["running"] = _running(request, name)
+    out["running"] = child_running(request, "sweep", name)
     out["held_by"] = _held_by(request, name, out["runs"])
     return out
 
@@ -307,7 +296,7 @@ def stop_sweep(name: SweepName, request: Request) -> dict:
         runs = sweep_summary(store, name, last_samples=False)["runs"]  # 404 before a signal goes anywhere
     except SweepError as exc:
         raise HTTPException(status_code=404, detail=str(exc)) from None
-    proc = _processes(request).get(name)
+    proc = child_processes(request, "sweep").get(name)
     if proc is not None and proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -317,7 +306,7 @@ def stop_sweep(name: SweepName, request: Request) -> dict:
             proc.wait(timeout=10)
     _stop_elsewhere(request, name, runs)  # what else runs it: a terminal's sweep, one left by a restart
     out = sweep_summary(store, name)
-    out["running"] = _running(request, name)
+    out["running"] = child_running(request, "sweep", name)
     out["held_by"] = _held_by(request, name, out["runs"])
     return out
 
