@@ -70,7 +70,7 @@ def _study_with_trials(settings_dir, name="s1", n=4):
     from server.calibrate import CalibrationConfig, bench_target, open_study, run_study
 
     url = f"sqlite:///{settings_dir / 'shakelab.db'}"
-    config = CalibrationConfig(space=SPACE, stages=1, lattice=6, realizations=1, sampler_seed=1)
+    config = CalibrationConfig(space=SPACE, stages=1, lattice=6, realizations=1, sampler_seed=1, prep_s=0.05)
     study = open_study(url, name, config, bench_target())
     run_study(study, _stand_in, budget=n, progress=False)
     return study
@@ -117,6 +117,7 @@ def test_a_started_study_runs_as_its_own_process_and_stops(client):
                         "--workers", "1"]
     s = client.get("/api/calibrations/contacts").json()
     assert s["config"]["lattice"] == 6 and s["running_here"] and s["done"] == 0
+    assert (s["config"]["prep_s"], s["config"]["f_hz"]) == (5.0, 78.0)  # the bench's protocol
     assert [st["gamma_f"] for st in s["stages"]] == [[3.9, 4.2]]
     assert client.post("/api/calibrations", json={"name": "contacts", "space": SPACE, "budget": 5},
                        headers=AUTH).status_code == 409

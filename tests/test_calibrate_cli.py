@@ -23,8 +23,9 @@ high = 0.99
 [fixed]
 kt_over_kn = 0.004
 """
+# a preparation of 0.05 s instead of the bench's 5 s: the protocol's path, at a CI test's cost
 CI = ["--lattice", "6", "--stages", "1", "--workers", "1", "--realizations", "1", "--duration-scale", "0.1",
-      "--no-progress"]
+      "--prep-s", "0.05", "--no-progress"]
 
 
 @pytest.fixture
@@ -128,7 +129,7 @@ def test_a_stopped_study_resumes_its_trial_from_the_sweeps_checkpoints(tmp_path)
     client = sweep_client(workers=1)
     try:
         config = CalibrationConfig(space={"parameters": {"k_n": {"low": 2e4, "high": 3e4}}}, stages=1,
-                                   lattice=6, realizations=1, duration_scale=1.0, sampler_seed=0)
+                                   lattice=6, realizations=1, duration_scale=1.0, sampler_seed=0, prep_s=0.05)
         target = bench_target()
         study = open_study(url, "stop", config, target)
         control = CalibrationControl()
@@ -195,7 +196,8 @@ def test_a_real_two_stage_study_prunes_by_its_first_stage(tmp_path):
     client = sweep_client(workers=2)
     try:
         config = CalibrationConfig(space={"parameters": {"k_n": {"low": 1.2e4, "high": 9.6e4}}}, stages=2,
-                                   lattice=6, realizations=1, duration_scale=0.05, pruner_startup=1)
+                                   lattice=6, realizations=1, duration_scale=0.05, pruner_startup=1,
+                                   prep_s=0.05)
         target = bench_target()
         study = open_study(url, "prune", config, target)
         study.enqueue_trial({"k_n": 1.2e4})

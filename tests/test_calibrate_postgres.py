@@ -24,7 +24,7 @@ SPACE = {"parameters": {"k_n": {"low": 1.2e4, "high": 9.6e4, "scale": "log"}}, "
 def test_a_study_in_the_stores_postgresql_database(pg_url):  # noqa: F811
     engine = make_engine(pg_url)
     migrate(engine)
-    config = CalibrationConfig(space=SPACE, stages=2, lattice=6, realizations=1, sampler_seed=0)
+    config = CalibrationConfig(space=SPACE, stages=2, lattice=6, realizations=1, sampler_seed=0, prep_s=0.05)
     study = open_study(pg_url, "pg", config, bench_target())
     run_study(study, lambda ctx, stage: StageResult(ctx.materials["k_n"] / 1e4), budget=3, progress=False)
     migrate(engine)  # the store's next start leaves Optuna's revision alone

@@ -24,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.auth import control
 from server.routes.common import child_processes, child_running, store_of
+from server.schemas import F_MAX_HZ, F_MIN_HZ
 
 router = APIRouter(prefix="/api", tags=["calibration"])
 
@@ -54,6 +55,13 @@ class CalibrationRequest(BaseModel):
     duration_scale: float = Field(default=3.0, gt=0, le=100, allow_inf_nan=False,
                                   description="a stage's runs go this many times the target's longest time")
     target: str = Field(default="bench", max_length=80, description="bench or store:SWEEP")
+    gamma0: float = Field(default=1.68, ge=0, le=12, allow_inf_nan=False, description="Γ₀ of the preparation")
+    f0_hz: float = Field(default=125.0, ge=F_MIN_HZ, le=F_MAX_HZ, allow_inf_nan=False,
+                         description="frequency of the preparation, Hz")
+    prep_s: float = Field(default=5.0, ge=0, le=600, allow_inf_nan=False,
+                          description="preparation at Γ₀ before the quench, s (the bench's 5 s by default)")
+    f_hz: float = Field(default=78.0, ge=F_MIN_HZ, le=F_MAX_HZ, allow_inf_nan=False,
+                        description="shaking frequency after the quench, Hz (the bench's 78 Hz by default)")
     workers: int | None = Field(default=None, ge=1, le=1024, description="LocalCluster worker processes")
     scheduler: str | None = Field(default=None, max_length=200, description="a Dask scheduler, tcp://host:port")
 
@@ -131,7 +139,8 @@ def start_calibration(body: CalibrationRequest, request: Request) -> dict:
         space = parse_space(body.space)
         config = CalibrationConfig(space=space.to_dict(), stages=body.stages, lattice=body.lattice,
                                    realizations=body.realizations, duration_scale=body.duration_scale,
-                                   target=body.target)
+                                   target=body.target, gamma0=body.gamma0, f0_hz=body.f0_hz,
+                                   prep_s=body.prep_s, f_hz=body.f_hz)
         target = resolve_target(store_of(request), config.target)
     except CalibrationError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
