@@ -286,10 +286,13 @@
       }
     }
 
-    /** The run's current time from the quench, s: the last progress report advanced by the wall clock. */
+    /** The run's current time from the quench, s: the last progress report advanced by the wall clock.
+     *  A report from the preparation is not advanced past the quench: the bench switches its relay
+     *  there, and its clock waits while the page's would run on (a mark would fall before the quench). */
     now() {
       if (this.clock && S.ACTIVE.has(this.run.status)) {
-        return this.clock.t_s + ((performance.now() - this.clock.at) / 1000) * (this.clock.rtf || 1);
+        const t = this.clock.t_s + ((performance.now() - this.clock.at) / 1000) * (this.clock.rtf || 1);
+        return this.clock.t_s < 0 ? Math.min(t, 0) : t;
       }
       const t = this.series.gamma.lastT;
       return Number.isFinite(t) ? t : null;

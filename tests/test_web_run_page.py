@@ -1,5 +1,6 @@
-"""The run page says which contact materials a twin run ran with, only when they are not the defaults:
-in headless Chromium against the real service, on stored (completed) runs, so no twin runs."""
+"""The run page on stored (completed) runs, in headless Chromium against the real service, so no twin
+runs: the contact materials a twin ran with, shown only when they are not the defaults, and the clock
+the by-eye marks take their time from."""
 
 from __future__ import annotations
 
@@ -55,3 +56,23 @@ def test_run_page_shows_a_twins_materials_when_not_the_defaults(tmp_path, page):
         page.wait_for_selector('[data-status="completed"]')
         params = page.locator('[data-role="params"]').first.inner_text()
         assert "seed: 0" in params and "materials" not in params
+
+
+def test_the_run_clock_waits_at_the_quench_while_the_bench_switches(tmp_path, page):
+    """The page's clock for by-eye marks advances the last progress report by the wall clock. From a
+    report in the preparation it stops at the quench (t = 0): the bench's own clock waits there while
+    its relay switches, and a 'melted' mark extrapolated past it would fall before the real quench."""
+    run_id, _ = _stored_runs(tmp_path)
+    with _running_service(tmp_path) as base:
+        page.goto(f"{base}/web/run.html?id={run_id}")
+        page.wait_for_selector('[data-status="completed"]')
+        times = page.evaluate("""() => {
+            const view = window.shakelabViews[0];
+            view.run.status = "running";  // as a live run's page holds it
+            view.clock = {t_s: -0.2, at: performance.now() - 5000, rtf: 1};  // 5 s since a prep report
+            const during = view.now();
+            view.clock = {t_s: 1.0, at: performance.now() - 5000, rtf: 1};  // 5 s since a quench report
+            return [during, view.now()];
+        }""")
+        assert times[0] == 0.0, times
+        assert 5.9 < times[1] < 6.5, times
