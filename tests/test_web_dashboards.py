@@ -564,7 +564,8 @@ def test_sweeps_page_starts_follows_stops_and_resumes_a_sweep(service, page):
         assert "box slack λ / d 0.5" in page.inner_text('[data-role="spec"]')
         assert page.inner_text("#sweep-runs td.tau").startswith("not melted by")
         assert page.locator('[data-role="resume"]').is_hidden()
-        assert page.locator('[data-role="stop"]').is_hidden()
+        # the sweep's process holds its runs' claim a moment after they end: the page's next poll hides Stop
+        page.wait_for_selector('[data-role="stop"]', state="hidden")
 
         # the melting-time page narrowed to that sweep draws its one run, not the others in the store
         short_run = state["runs"][0]["run_id"]
