@@ -13,7 +13,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Annotated
@@ -101,30 +100,18 @@ def _study(request: Request, name: str):
 
 
 def _start(request: Request, name: str, budget: int, workers: int | None, scheduler: str | None) -> dict:
-    from server.routes.sweeps import launch
+    from server.routes.sweeps import start_cli
     from server.sweep import SweepError, check_scheduler
 
     try:
         check_scheduler(scheduler)
     except SweepError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
-    settings = request.app.state.settings
-    folder = Path(settings.data_dir) / "calibrations" / name
-    folder.mkdir(parents=True, exist_ok=True)
-    log_path = folder / "calibrate.log"
-    cmd = [sys.executable, "-m", "server.cli", "calibrate", "--name", name, "--resume",
-           "--budget", str(budget), "--no-progress"]
-    if scheduler:
-        cmd += ["--scheduler", scheduler]
-    elif workers:
-        cmd += ["--workers", str(workers)]
-    env = dict(os.environ, SHAKELAB_DATABASE_URL=settings.resolved_database_url,
-               SHAKELAB_DATA_DIR=str(settings.data_dir))
-    launcher = getattr(request.app.state, "sweep_launcher", None) or launch
-    proc = launcher(cmd, env, log_path)
+    proc, log_path = start_cli(request, "calibrate", name,
+                               ["--name", name, "--resume", "--budget", str(budget), "--no-progress"],
+                               workers, scheduler)
     if proc is None:
         return {"name": name, "pid": None, "log": None, "running": False}
-    child_processes(request, "calibrate")[name] = proc
     return {"name": name, "pid": proc.pid, "log": str(log_path), "running": True}
 
 

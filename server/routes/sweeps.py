@@ -222,11 +222,24 @@ def _start(request: Request, name: str, run_ids: list[int], args: list[str], wor
            scheduler: str | None) -> dict:
     """Start ``shakelab sweep --resume NAME`` (plus ``args``) in its own process, logging to the sweep's
     folder; the reply names the runs it takes on."""
+    proc, log_path = start_cli(request, "sweep", name, ["--resume", name, "--no-progress", *args], workers,
+                               scheduler)
+    if proc is None:
+        return {"name": name, "run_ids": run_ids, "pid": None, "log": None, "running": False}
+    return {"name": name, "run_ids": run_ids, "pid": proc.pid, "log": str(log_path), "running": True}
+
+
+def start_cli(request: Request, kind: str, name: str, args: list[str], workers: int | None,
+              scheduler: str | None):
+    """Start ``shakelab KIND ARGS`` (``kind``: "sweep", "calibrate") on the service's database and data
+    folder, on ``scheduler`` or ``workers`` LocalCluster processes, logging to
+    ``<data>/<kind>s/<name>/<kind>.log``; the process (None when the launcher started none) is kept in
+    the service's table of its children. Returns (process, log path)."""
     settings = request.app.state.settings
-    folder = Path(settings.data_dir) / "sweeps" / name
+    folder = Path(settings.data_dir) / ("calibrations" if kind == "calibrate" else f"{kind}s") / name
     folder.mkdir(parents=True, exist_ok=True)
-    log_path = folder / "sweep.log"
-    cmd = [sys.executable, "-m", "server.cli", "sweep", "--resume", name, "--no-progress", *args]
+    log_path = folder / f"{kind}.log"
+    cmd = [sys.executable, "-m", "server.cli", kind, *args]
     if scheduler:
         cmd += ["--scheduler", scheduler]
     elif workers:
@@ -235,10 +248,9 @@ def _start(request: Request, name: str, run_ids: list[int], args: list[str], wor
                SHAKELAB_DATA_DIR=str(settings.data_dir))
     launcher = getattr(request.app.state, "sweep_launcher", None) or launch
     proc = launcher(cmd, env, log_path)
-    if proc is None:
-        return {"name": name, "run_ids": run_ids, "pid": None, "log": None, "running": False}
-    child_processes(request, "sweep")[name] = proc
-    return {"name": name, "run_ids": run_ids, "pid": proc.pid, "log": str(log_path), "running": True}
+    if proc is not None:
+        child_processes(request, kind)[name] = proc
+    return proc, log_path
 
 
 def launch(cmd: list[str], env: dict, log_path: Path) -> subprocess.Popen:
