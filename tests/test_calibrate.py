@@ -417,7 +417,7 @@ def test_the_example_space_loads():
     assert space.fixed["shared_contacts"] is True
     law = load_space(Path(__file__).resolve().parents[1] / "examples" / "contact_law_space.toml")
     assert {p.name for p in law.params} == {"shared_contacts", "restitution_cube", "restitution_wall",
-                                           "kt_over_kn", "friction_wall"}
+                                           "kt_over_kn", "friction_wall", "rounding"}
 
 
 def test_trials_run_the_bench_protocol_unless_told_otherwise(tmp_path):
