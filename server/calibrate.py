@@ -944,6 +944,34 @@ def study_processes(data_dir, name: str) -> list[int]:
     return pids
 
 
+def study_sweeps(store, name: str) -> list[str]:
+    """The sweeps of study ``name``'s trials (named by :func:`_sweep_name`)."""
+    from server.sweep import sweep_names
+
+    return [s for s in sweep_names(store) if s.startswith(f"cal-{name}-s")]
+
+
+def carry_study(store, url, data_dir, name: str, to) -> dict:
+    """Copy study ``name`` to the new data folder ``to`` so that it goes on elsewhere
+    (``SHAKELAB_DATA_DIR=<to> shakelab calibrate --name NAME --resume``): the store — Optuna's tables
+    are in it — and the checkpoints of its trials' unfinished runs (server.sweep.carry_sweeps). Refuses
+    while a process runs the study on this data folder."""
+    from server.sweep import SweepError, carry_sweeps
+
+    check_study_name(name)
+    if name not in study_names(url):
+        known = study_names(url)
+        raise CalibrationError(f"no study named {name!r}; known: {', '.join(known) if known else 'none'}")
+    live = study_processes(data_dir, name)
+    if live:
+        raise CalibrationError(f"study {name!r} is running (process {', '.join(map(str, live))}); stop it "
+                               "first (Ctrl-C, SIGTERM or POST /api/calibrations/NAME/stop)")
+    try:
+        return {**carry_sweeps(store, study_sweeps(store, name), data_dir, to), "study": name}
+    except SweepError as exc:
+        raise CalibrationError(str(exc)) from exc
+
+
 # ------------------------------------------------------------------ reading a study -------------------
 
 def trial_row(t) -> dict:

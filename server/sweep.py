@@ -1035,33 +1035,38 @@ def carry_sweep(store: Store, name: str, data_dir, to) -> dict:
     (a consistent copy of the SQLite database, every sweep in it) and the checkpoints of its runs that
     are not done, without frame files (see "Carrying a sweep" above). Refuses while one of its runs
     is running. Returns {"database": path, "checkpoints": [paths], "bytes": total size}."""
+    if not sweep_runs(store, name):
+        known = sweep_names(store)
+        raise SweepError(f"no sweep named {name!r}; known: {', '.join(known) if known else 'none'}")
+    return carry_sweeps(store, [name], data_dir, to)
+
+
+def carry_sweeps(store: Store, names, data_dir, to) -> dict:
+    """:func:`carry_sweep` for several sweeps at once (a calibration study's): one copy of the store and
+    the checkpoints of every unfinished run of ``names``."""
     import shutil
     import sqlite3
 
-    runs = sweep_runs(store, name)
-    if not runs:
-        known = sweep_names(store)
-        raise SweepError(f"no sweep named {name!r}; known: {', '.join(known) if known else 'none'}")
     url = store.engine.url
     if url.get_backend_name() != "sqlite" or url.database in (None, "", ":memory:"):
         raise SweepError(f"the store is {url.render_as_string(hide_password=True)}: carrying copies a "
                          "SQLite file; copy that database with its own tools, and the checkpoints under "
-                         f"{Path(data_dir) / 'sweeps' / name}")
+                         f"{Path(data_dir) / 'sweeps'}")
     to = Path(to)
     if to.exists() and any(to.iterdir()):
         raise SweepError(f"{to}: not empty; carry into a new folder")
-    pending = [r for r, _ in runs if r.status not in SKIPPED_STATUSES]
+    pending = [(name, r) for name in names for r, _ in sweep_runs(store, name)
+               if r.status not in SKIPPED_STATUSES]
     locks = []
     try:
-        for run in pending:
+        for name, run in pending:
             fd = _claim(data_dir, name, run.id)
             if fd is None:
                 raise SweepError(f"run {run.id} of {name!r} is running; stop the sweep first (SIGTERM), so "
                                  "that its checkpoint and its stored data agree")
             locks.append(fd)
         store.flush()
-        folder = to / "sweeps" / name
-        folder.mkdir(parents=True)
+        to.mkdir(parents=True, exist_ok=True)
         database = to / "shakelab.db"
         src, dst = sqlite3.connect(url.database), sqlite3.connect(database)
         try:
@@ -1070,10 +1075,12 @@ def carry_sweep(store: Store, name: str, data_dir, to) -> dict:
             src.close()
             dst.close()
         copied = []
-        for run in pending:
+        for name in names:
+            (to / "sweeps" / name).mkdir(parents=True, exist_ok=True)
+        for name, run in pending:
             _, checkpoint = run_files(data_dir, name, run.id)
             if checkpoint.exists():
-                copied.append(Path(shutil.copy2(checkpoint, folder / checkpoint.name)))
+                copied.append(Path(shutil.copy2(checkpoint, to / "sweeps" / name / checkpoint.name)))
     finally:
         for fd in locks:
             os.close(fd)

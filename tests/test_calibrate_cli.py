@@ -86,6 +86,40 @@ def test_bad_input_is_one_line(data, capsys, argv, message):
     assert message in err and err.count("\n") == 1, err
 
 
+def test_show_prints_the_study_and_carry_refuses_what_it_cannot_do(data, capsys):
+    import json
+
+    from server.calibrate import CalibrationConfig, bench_target, claim_process, load_space, open_study
+    from server.database import make_engine, migrate
+
+    url = f"sqlite:///{data / 'data' / 'shakelab.db'}"
+    (data / "data").mkdir()
+    migrate(make_engine(url))
+    config = CalibrationConfig(space=load_space(data / "space.toml").to_dict())
+    open_study(url, "kept", config, bench_target())
+    assert main(["calibrate", "--name", "kept", "--show"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["name"] == "kept" and shown["trials"] == [] and shown["config"]["lattice"] == 30
+    for argv, message in ((["--carry", "kept"], "--carry NAME and --to DIR go together"),
+                          (["--carry", "gone", "--to", str(data / "c1")], "no study named 'gone'; known: "),
+                          (["--show"], "--show: give --name NAME")):
+        assert main(["calibrate", *argv]) == 2
+        assert message in capsys.readouterr().err
+    claim = claim_process(data / "data", "kept")
+    try:
+        assert main(["calibrate", "--carry", "kept", "--to", str(data / "c2")]) == 2
+        assert "is running (process" in capsys.readouterr().err
+    finally:
+        import os
+
+        os.close(claim)
+    assert main(["calibrate", "--carry", "kept", "--to", str(data / "c3")]) == 0
+    assert "carried kept: the store and 0 checkpoints" in capsys.readouterr().out
+    assert (data / "c3" / "shakelab.db").stat().st_size > 0
+    assert main(["calibrate", "--carry", "kept", "--to", str(data / "c3")]) == 2
+    assert "not empty; carry into a new folder" in capsys.readouterr().err
+
+
 def test_resume_refuses_new_settings(data, capsys):
     from server.calibrate import CalibrationConfig, bench_target, load_space, open_study
     from server.database import make_engine, migrate
@@ -114,6 +148,7 @@ def test_a_stopped_study_resumes_its_trial_from_the_sweeps_checkpoints(tmp_path)
         CalibrationControl,
         SweepEvaluator,
         bench_target,
+        carry_study,
         open_study,
         run_study,
     )
@@ -157,16 +192,25 @@ def test_a_stopped_study_resumes_its_trial_from_the_sweeps_checkpoints(tmp_path)
         assert {r.status for r, _ in sweep_runs(store, sweep)} <= {"interrupted", "completed"}
         assert "interrupted" in {r.status for r, _ in sweep_runs(store, sweep)}
 
-        resumed = open_study(url, "stop")
-        evaluator = SweepEvaluator(store, tmp_path, client, config, target)
+        # carried to another data folder (another machine's), it goes on there from the same checkpoints
+        elsewhere = tmp_path / "elsewhere"
+        carried = carry_study(store, url, tmp_path, "stop", elsewhere)
+        assert carried["checkpoints"] and {c.parent.name for c in carried["checkpoints"]} == {sweep}
+        there_url = f"sqlite:///{elsewhere / 'shakelab.db'}"
+        there = Store(make_engine(there_url), flush_interval_s=0.05)
+        there.start()
+        resumed = open_study(there_url, "stop")
+        evaluator = SweepEvaluator(there, elsewhere, client, config, target)
         out = run_study(resumed, evaluator, 1, progress=False)
         assert out.done == 1
         retry = resumed.trials[1]
         assert retry.state.name == "COMPLETE" and retry.params == first.params
         assert retry.user_attrs["stage_1"]["sweep"] == sweep  # the same sweep, continued
-        notes = [e.detail["text"] for r, _ in sweep_runs(store, sweep) for e in store.read_events(r.id)
+        notes = [e.detail["text"] for r, _ in sweep_runs(there, sweep) for e in there.read_events(r.id)
                  if e.kind == "note"]
         assert any(n.startswith("resumed from its checkpoint") for n in notes), notes
+        there.close()
+        assert open_study(url, "stop").trials[1].state.name == "WAITING"  # the original is left as it was
     finally:
         close_client(client)
         store.close()

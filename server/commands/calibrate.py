@@ -5,6 +5,8 @@ resumable (server/calibrate.py; docs/calibrate.md).
     shakelab calibrate --name contacts --resume --budget 60        # continue it (to 60 trials in all)
     shakelab calibrate --name contacts --resume --budget 0 --save-as contacts-best   # only save the best
     shakelab calibrate --list
+    shakelab calibrate --name contacts --show                       # the study and its trials, JSON
+    shakelab calibrate --carry contacts --to carried/               # to continue it on another machine
 
 A trial is a sweep per stage on a LocalCluster (``--workers``, default one per core) or an existing
 scheduler (``--scheduler tcp://host:8786``); the study lives in ``SHAKELAB_DATABASE_URL``. Ctrl-C or
@@ -46,6 +48,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save-as", metavar="NAME", help="save the best trial's materials as the named material "
                                                      "set NAME (sweep --material-set NAME runs it)")
     p.add_argument("--list", action="store_true", help="list the stored studies")
+    p.add_argument("--show", action="store_true", help="print study --name and its trials as JSON")
+    p.add_argument("--carry", metavar="NAME", help="copy the stopped study NAME's store and its trials' "
+                                                   "checkpoints into a new data folder (--to), to resume it "
+                                                   "there")
+    p.add_argument("--to", metavar="DIR", help="with --carry: the data folder to create")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -71,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         study_names,
         study_summary,
         study_target,
+        trial_row,
     )
     from server.database import make_engine, migrate
     from server.settings import SettingsError, load_settings
@@ -99,6 +107,20 @@ def run(args: argparse.Namespace) -> int:
             best = s["best"]
             b = f"; best {best['value']:.4g} (trial {best['number']})" if best else ""
             print(f"{name}: {counts}{b}")
+        return 0
+    if args.carry or args.to:
+        return _carry(engine, url, settings.data_dir, args, fail)
+    if args.show:
+        import json
+
+        if not args.name:
+            return fail("--show: give --name NAME")
+        try:
+            study = open_study(storage(url), args.name)
+        except CalibrationError as exc:
+            return fail(str(exc))
+        trials = [trial_row(t) for t in study.get_trials(deepcopy=False)]
+        print(json.dumps({**study_summary(study), "trials": trials}, indent=1, default=str))
         return 0
     if not args.name:
         return fail("give --name NAME (a new study with --space and --budget, or --resume), or --list")
@@ -176,6 +198,26 @@ def run(args: argparse.Namespace) -> int:
 
             os.close(claim)
         store.close()
+
+
+def _carry(engine, url, data_dir, args, fail) -> int:
+    from server.calibrate import CalibrationError, carry_study
+    from server.store import Store
+
+    if not (args.carry and args.to):
+        return fail("--carry NAME and --to DIR go together")
+    store = Store(engine)
+    store.start()
+    try:
+        done = carry_study(store, url, data_dir, args.carry, args.to)
+    except CalibrationError as exc:
+        return fail(str(exc))
+    finally:
+        store.close()
+    print(f"shakelab calibrate: carried {args.carry}: the store and {len(done['checkpoints'])} checkpoints "
+          f"({done['bytes'] / 1e6:.1f} MB) in {args.to}; go on there with: SHAKELAB_DATA_DIR=<a copy of "
+          f"{args.to}> shakelab calibrate --name {args.carry} --resume --budget N", flush=True)
+    return 0
 
 
 def _save(study, engine, args, save_best, error) -> int:
