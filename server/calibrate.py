@@ -430,6 +430,13 @@ class Stage:
     until_melted: bool
     wanted: tuple[tuple[str, float], ...]
 
+    @property
+    def escapes_measured(self) -> int:
+        """The largest k of the τ_k this stage measures (a run of a stage that does not go on to its melting
+        can stop at that escape)."""
+        return max((int(obs[4:]) for obs, _ in self.wanted if obs.startswith("tau_") and obs[4:].isdigit()),
+                   default=0)
+
     def to_dict(self) -> dict:
         return {"number": self.number, "gamma_f": list(self.gamma_f), "duration_s": self.duration_s,
                 "until_melted": self.until_melted, "wanted": [list(w) for w in self.wanted]}
@@ -837,7 +844,7 @@ class SweepEvaluator:
         base = dict(gamma_f=stage.gamma_f, realizations=c.realizations, lattice=c.lattice, model=c.model,
                     preset=c.preset, duration_s=stage.duration_s, seed=c.seed + stage.number - 1,
                     materials=dict(sorted(ctx.materials.items())), stop_when_melted=stage.until_melted,
-                    **c.protocol)
+                    stop_after_escapes=0 if stage.until_melted else stage.escapes_measured, **c.protocol)
         ident = SweepSpec(**base).identity()
         return SweepSpec(**base, name=_sweep_name(ctx.study, stage, ident))
 

@@ -33,6 +33,7 @@ PREP_MAX_S = 600.0
 DURATION_MAX_S = 3600.0
 LATTICE_MIN, LATTICE_MAX = 2, 30
 MARGIN_DEFAULT, MARGIN_MAX = 0.3, 10.0  # λ / d, the box's slack (twin.scene.Scene.margin: the study's 0.3)
+ESCAPES_STOP_MAX = 900  # the most escapes a run may be told to stop at: the study's 900 cubes
 SEED_MAX = 2**31 - 1
 # a sweep's name is a folder name under <data dir>/sweeps: not "." or ".." (the data folder itself, or
 # above it) nor hidden, so it may not begin with a dot

@@ -75,6 +75,7 @@ from server.database import utcnow
 from server.guards import brief
 from server.schemas import (
     DURATION_MAX_S,
+    ESCAPES_STOP_MAX,
     F_MAX_HZ,
     F_MIN_HZ,
     LATTICE_MAX,
@@ -219,6 +220,8 @@ class SweepSpec:
                        the whole duration: near Γ_c most of a long run comes after the melting
     after_melted_s     with stop_when_melted: go on this long after τ_m's confirmation, s (default 0), to
                        see the liquid settle (twin.reference.settling times when Φ_s reaches its level)
+    stop_after_escapes end each run at its k-th escape (0: never): a run that measures only the first
+                       escapes τ_1 … τ_k (a calibration's first stage) has nothing more to say after it
     margin             λ / d, the box's slack: the box is N d + λ wide (the study: 0.3 at N = 30, which fills
                        98 % of the floor; the same λ fills only 96 % at N = 16, 0.16 d fills 98 %)
     name               the sweep's name; None: derived from the identity
@@ -238,6 +241,7 @@ class SweepSpec:
     materials: dict = field(default_factory=dict)
     stop_when_melted: bool = False
     after_melted_s: float = 0.0
+    stop_after_escapes: int = 0
     margin: float = MARGIN_DEFAULT
     name: str | None = None
 
@@ -282,6 +286,10 @@ class SweepSpec:
             raise SweepError(f"after_melted_s={self.after_melted_s!r}: only with stop_when_melted (a run "
                              "without it goes on to its duration anyway)")
         object.__setattr__(self, "after_melted_s", float(self.after_melted_s))
+        if not (isinstance(self.stop_after_escapes, int) and not isinstance(self.stop_after_escapes, bool)
+                and 0 <= self.stop_after_escapes <= ESCAPES_STOP_MAX):
+            raise SweepError(f"stop_after_escapes={self.stop_after_escapes!r}: allowed 0 (never) … "
+                             f"{ESCAPES_STOP_MAX} escapes")
         if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin)
                 and 0 <= self.margin <= MARGIN_MAX):
             raise SweepError(f"margin={self.margin!r}: allowed 0 … {MARGIN_MAX:g} (λ / d, the box's slack)")
@@ -307,6 +315,8 @@ class SweepSpec:
             out.pop("stop_when_melted")
         if not self.after_melted_s:
             out.pop("after_melted_s")
+        if not self.stop_after_escapes:
+            out.pop("stop_after_escapes")
         if self.margin == MARGIN_DEFAULT:
             out.pop("margin")
         return out
@@ -499,7 +509,8 @@ def task_spec(spec: SweepSpec, run: PlannedRun, data_dir, *, threads: int = 1) -
             "checkpoint_path": str(checkpoint), "resume": True, "materials": spec.materials,
             "numba_cache_dir": os.environ.get("NUMBA_CACHE_DIR"), "rdf_every": 10, "threads": threads,
             "t_end_s": spec.duration_s, "stop_when_melted": spec.stop_when_melted,
-            "after_melted_s": spec.after_melted_s, "margin": spec.margin}
+            "after_melted_s": spec.after_melted_s, "stop_after_escapes": spec.stop_after_escapes,
+            "margin": spec.margin}
 
 
 _PART_OF = {"event": "events", "rdf": "rdf", "frame": "frames"}

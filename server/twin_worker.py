@@ -31,7 +31,7 @@ def run_twin(spec: dict, out, stop) -> None:
 
     Optional keys: ``materials`` (overrides of :class:`twin.scene.Materials` fields),
     ``stop_when_melted`` (end the run, ``completed``, once τ_m is confirmed, or ``after_melted_s``
-    seconds later), ``margin`` (λ / d, the
+    seconds later), ``stop_after_escapes`` (end it, ``completed``, at its k-th escape), ``margin`` (λ / d, the
     box's slack; default the study's 0.3), ``resume``
     (continue from ``checkpoint_path`` when that file exists, see :func:`resume_point`; used by
     :mod:`server.sweep`) and ``needs``
@@ -45,12 +45,15 @@ def run_twin(spec: dict, out, stop) -> None:
              "frames": True}
     until_melted = bool(spec.get("stop_when_melted"))
     after_melted_s = float(spec.get("after_melted_s") or 0.0)
+    escapes_stop = int(spec.get("stop_after_escapes") or 0)
 
     def stopped() -> bool:
         return stop.is_set() or os.getppid() != parent
 
     def should_stop() -> bool:
         if stopped():
+            return True
+        if escapes_stop and state["tracker"] is not None and state["tracker"].n_c >= escapes_stop:
             return True
         if not (until_melted and state["melted"]):
             return False

@@ -407,6 +407,8 @@ def test_each_stage_runs_its_own_realizations(tmp_path):
     a, b = ev.spec(ctx, s1), ev.spec(ctx, s2)
     assert a.run_seed(4.2, 0) != b.run_seed(4.2, 0) and a.sweep_name != b.sweep_name
     assert b.stop_when_melted and not a.stop_when_melted
+    # stage 1 measures τ_1 and τ_6 only: its runs end at their sixth escape; stage 2 goes on to melt
+    assert (a.stop_after_escapes, b.stop_after_escapes) == (6, 0)
 
 
 def test_the_example_space_loads():

@@ -82,3 +82,18 @@ def test_a_run_told_to_go_on_after_melting_ends_that_much_after_the_confirmation
     # the confirmation comes at the first frame 2 s (the hold) after τ_m: the run goes on to τ_m + 2.5 s
     assert melted["tau_m_s"] + 2.0 + 0.5 <= last_frame_t + 1e-9
     assert last_frame_t < melted["confirmed_at_s"] + 0.5 + 0.1
+
+
+def test_a_run_told_to_stop_after_k_escapes_ends_at_the_kth(tmp_path):
+    """The same melting 4 × 4 layer, told to stop at its 2nd escape: it ends, completed, at the frame
+    that saw it (two cubes may leave in one frame), long before its 10 s."""
+    proto = QuenchProtocol.quench(1.68, 8.0, f0_hz=125.0, f_hz=60.0, prep_s=0.0, duration_s=10.0)
+    out = _Out()
+    run_twin(_spec(tmp_path, protocol=proto.to_dict(), lattice=4, frame_interval_s=1 / 29, threads=1,
+                   materials={"kt_over_kn": 0.003}, stop_after_escapes=2), out, threading.Event())
+    out = list(out)
+    second = next(i for i, m in enumerate(out) if m[0] == "event" and m[2] == "cube_escaped"
+                  and m[3]["n_c"] >= 2)
+    assert out[-1][:2] == ("done", "completed")
+    assert [m[0] for m in out[second:]].count("frame") == 1  # the frame that saw it is the last
+    assert [m[2] for m in out if m[0] == "frame"][-1] < 5.0

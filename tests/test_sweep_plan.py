@@ -90,6 +90,16 @@ def test_plan_creates_each_run_once_and_grows(store):
     assert back.gamma_f == (3.5, 4.0, 4.5) and back.realizations == 3 and back.identity() == spec.identity()
 
 
+def test_stop_after_escapes_is_part_of_the_identity_only_when_set_and_is_checked():
+    plain = SweepSpec(gamma_f=(3.5,), lattice=6)
+    assert "stop_after_escapes" not in plain.identity()
+    six = SweepSpec(gamma_f=(3.5,), lattice=6, stop_after_escapes=6)
+    assert six.identity()["stop_after_escapes"] == 6 and six.sweep_name != plain.sweep_name
+    for bad in (-1, 901, 2.5, True):
+        with pytest.raises(SweepError, match="stop_after_escapes=.*allowed 0 \\(never\\) … 900"):
+            SweepSpec(gamma_f=(3.5,), lattice=6, stop_after_escapes=bad)
+
+
 def test_stop_when_melted_is_part_of_the_identity_only_when_set(store):
     plain = SweepSpec(gamma_f=(3.5,), lattice=6)
     assert "stop_when_melted" not in plain.identity()  # sweeps stored before the option keep their name

@@ -59,6 +59,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--after-melted", type=float, default=0.0, metavar="S",
                    help="with --stop-when-melted: go on S s after τ_m's confirmation, to see the liquid "
                         "settle (default 0)")
+    p.add_argument("--stop-after-escapes", type=int, default=0, metavar="K",
+                   help="end each run at its K-th escape (default 0: never), when only the first escapes "
+                        "τ_1 … τ_K are wanted")
     p.add_argument("--margin", type=float, default=MARGIN_DEFAULT, metavar="LAMBDA",
                    help=f"λ / d, the box's slack: the box is N d + λ wide (default {MARGIN_DEFAULT:g}, the "
                         "study's, 98 %% of the floor filled at N = 30; 0.16 fills 98 %% at N = 16)")
@@ -201,7 +204,8 @@ def run(args: argparse.Namespace) -> int:
                                  f0_hz=args.f0_hz, prep_s=args.prep_s, seed=args.seed,
                                  materials=cli_materials(engine, args.material_set, args.material),
                                  stop_when_melted=args.stop_when_melted,
-                                 after_melted_s=args.after_melted, margin=args.margin,
+                                 after_melted_s=args.after_melted,
+                                 stop_after_escapes=args.stop_after_escapes, margin=args.margin,
                                  name=args.name)
             else:
                 print("shakelab sweep: give --gamma-f (a new or grown sweep), --resume NAME or --list",

@@ -25,6 +25,7 @@ from server.auth import control
 from server.routes.common import child_processes, child_running, store_of
 from server.schemas import (
     DURATION_MAX_S,
+    ESCAPES_STOP_MAX,
     F_MAX_HZ,
     F_MIN_HZ,
     LATTICE_MAX,
@@ -72,6 +73,9 @@ class SweepRequest(BaseModel):
     after_melted_s: float = Field(default=0.0, ge=0.0, allow_inf_nan=False,
                                   description="with stop_when_melted: go on this long after τ_m's "
                                               "confirmation, s, to see the liquid settle")
+    stop_after_escapes: int = Field(default=0, ge=0, le=ESCAPES_STOP_MAX,
+                                    description="end each run at its k-th escape (0: never), when only the "
+                                                "first escapes are wanted")
     margin: float = Field(default=MARGIN_DEFAULT, ge=0.0, le=MARGIN_MAX, allow_inf_nan=False,
                           description="λ / d, the box's slack: the box is N d + λ wide")
     name: str | None = Field(default=None, min_length=1, max_length=64, pattern=SWEEP_NAME_PATTERN)
@@ -149,7 +153,8 @@ def start_sweep(body: SweepRequest, request: Request) -> dict:
         spec = SweepSpec(gamma_f=gammas, realizations=body.realizations, lattice=body.lattice,
                          model=body.model, preset=body.preset, duration_s=body.duration, f_hz=body.f_hz,
                          seed=body.seed, materials=materials, stop_when_melted=body.stop_when_melted,
-                         after_melted_s=body.after_melted_s, margin=body.margin, name=body.name)
+                         after_melted_s=body.after_melted_s, stop_after_escapes=body.stop_after_escapes,
+                         margin=body.margin, name=body.name)
         check_scheduler(body.scheduler)
     except SweepError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
