@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/escape_laws.py                       # the bench's protocol, both laws
     .venv/bin/python benchmarks/escape_laws.py --protocol study60    # the study's 60 Hz, no preparation
-    .venv/bin/python benchmarks/escape_laws.py --laws shared --gamma-f 4.2 --seeds 0 1
+    .venv/bin/python benchmarks/escape_laws.py --laws shared --gamma-f 4.2 --realizations 2
     .venv/bin/python benchmarks/escape_laws.py --laws shared --material restitution_cube=0.9
+    .venv/bin/python benchmarks/escape_laws.py --table               # the summary of what is stored
 
 The cheapest observable that tells contact laws apart is the time of the first and the sixth escape
 (τ_1, τ_6: seconds of simulated time), not the melting time (minutes near the threshold). Each run is
@@ -12,51 +13,50 @@ the lattice (``--lattice``, 30) with the standard preset in the study's box (λ 
 - ``fixed``: each dashpot set for the flat configuration (Materials.shared_contacts False);
 - ``shared``: the dashpots shared among the sub-contacts of one contact (shared_contacts True);
 
-with any other twin.scene.Materials field set by ``--material NAME=VALUE`` (part of the run's key).
+with any other twin.scene.Materials field set by ``--material NAME=VALUE``.
 
 Protocols: ``bench`` prepares 5 s at Γ₀ = 1.68 and 125 Hz, then quenches to Γ_f at 78 Hz (the bench's
-own); the preparation is run once per law and seed and every Γ_f continues from its checkpoint.
-``study60`` goes straight from the lattice to Γ_f at 60 Hz, ``direct78`` at 78 Hz (the bench's
-frequency without its preparation). A run stops at its sixth escape or at
+own); ``study60`` goes straight from the lattice to Γ_f at 60 Hz, ``direct78`` at 78 Hz (the bench's
+frequency without its preparation). A run stops at its sixth escape (``stop_after_escapes``) or at
 ``--duration`` s after the quench (τ_6 then a lower bound).
 
-Runs: benchmarks/results/escape_laws.jsonl (one per run, appended; a rerun skips runs already there,
-keyed by every setting, so an interrupted sweep resumes). Summary: benchmarks/results/escape_laws.json,
-rows ``{gamma_f, f_hz, protocol, law, n_c, median_s, bench_law_s, runs, censored, materials}``: the
-median over the runs of τ_{n_c}, where a run with fewer than n_c escapes by its end counts as its end
-time, a lower bound (``censored`` true when such a bound lies at or below the median, which is then
-itself a lower bound). The table printed sets each median beside the bench's law.
+**The runs are a stored sweep** per law and setting (``escape-<protocol>-<law>-<hash>``) in the
+service's store (``SHAKELAB_DATA_DIR``), run on a Dask LocalCluster (``--workers``) by the sweep runner:
+they checkpoint, a rerun resumes them, ``shakelab sweep --carry`` moves them to another machine, and the
+dashboard's sweeps page shows them. benchmarks/results/escape_laws.jsonl holds runs made before the
+escape test was a sweep (one per line, each with its own preparation shared by its Γ_f); the summary
+counts them beside the store's.
+
+Summary: benchmarks/results/escape_laws.json, rows ``{gamma_f, f_hz, protocol, law, n_c, median_s,
+bench_law_s, runs, censored, materials}``: the median over the runs of τ_{n_c}, where a run with fewer
+than n_c escapes by its end counts as its end time, a lower bound (``censored`` true when such a bound
+lies at or below the median, which is then itself a lower bound). The table printed sets each median
+beside the bench's law; ``--figure`` draws them (docs/figures/escape_laws.html).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import statistics
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from drivers.protocol import QuenchProtocol  # noqa: E402
 from server.commands.sweep import parse_materials  # noqa: E402
-from twin.engine import NumericalInstability, Simulation  # noqa: E402
-from twin.observables import EscapeTracker, LayerObservables  # noqa: E402
-from twin.presets import apply_preset  # noqa: E402
-from twin.scene import Materials, Scene  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "escape_laws.jsonl"
+FIGURE = ROOT / "docs" / "figures" / "escape_laws.html"
 LAWS = {"fixed": False, "shared": True}
 PROTOCOLS = {"bench": {"gamma_0": 1.68, "f0_hz": 125.0, "f_hz": 78.0, "prep_s": 5.0},
              "study60": {"gamma_0": 1.68, "f0_hz": 60.0, "f_hz": 60.0, "prep_s": 0.0},
              "direct78": {"gamma_0": 1.68, "f0_hz": 78.0, "f_hz": 78.0, "prep_s": 0.0}}
-FRAME_S = 1.0 / 29.0  # not commensurate with the shaking
-THREADS = 2
 N_ESCAPES = 6
 BENCH_TAU_NC = {1: (1.4, 3.245, 1.35), 6: (1.8, 3.24, 1.6)}  # a (Γ_f − γ)^−ν, s (the study's bench)
+SWEEP_PREFIX = "escape-"
 
 
 def bench_tau_nc(k: int, gamma_f: float) -> float:
@@ -64,73 +64,65 @@ def bench_tau_nc(k: int, gamma_f: float) -> float:
     return a * (gamma_f - gamma) ** -nu if gamma_f > gamma else float("inf")
 
 
-def key_of(law: str, protocol: str, lattice: int, gamma_f: float, seed: int, duration_s: float,
-           materials: dict) -> str:
-    others = "".join(f":{k}={v:g}" for k, v in sorted(materials.items()))
-    return f"{law}:{protocol}:L{lattice}:G{gamma_f:g}:s{seed}:d{duration_s:g}{others}"
+def sweep_spec(law: str, protocol: str, lattice: int, gammas: list[float], realizations: int,
+               duration_s: float, materials: dict):
+    """The stored sweep of one law and setting: its runs end at their sixth escape."""
+    from server.sweep import SweepSpec
 
-
-def scene_for(law: str, lattice: int, materials: dict):
-    applied = apply_preset("standard", Scene(lattice=(lattice, lattice),
-                                             materials=Materials(shared_contacts=LAWS[law], **materials)))
-    return applied.scene, applied.dt
-
-
-def escapes_after(sim: Simulation, scene: Scene, duration_s: float) -> tuple[dict, float]:
-    """Run ``sim`` from the quench until its sixth escape or ``duration_s``; τ_1 … τ_6 (None: not
-    reached) and the time covered, s."""
-    d = scene.materials.side_m
-    obs = LayerObservables(side=d, box=scene.box, r_max=min(3 * d, 0.999 * (min(scene.box) - d)))
-    tracker = EscapeTracker(side=d)
-
-    def on_frame(f):
-        if f.t >= 0.0:
-            tracker.update(f, obs.compute(f))
-
-    sim.on_frame = on_frame
-    sim.run(until=duration_s, should_stop=lambda: tracker.n_c >= N_ESCAPES)
-    return {str(k): tracker.tau_nc(k) for k in range(1, N_ESCAPES + 1)}, float(sim.t)
-
-
-def run_law(law: str, protocol: str, lattice: int, gammas: list[float], seed: int, duration_s: float,
-            materials: dict, done: set[str], out) -> None:
-    todo = [g for g in gammas if key_of(law, protocol, lattice, g, seed, duration_s, materials) not in done]
-    if not todo:
-        return
     p = PROTOCOLS[protocol]
-    scene, dt = scene_for(law, lattice, materials)
+    base = dict(gamma_f=tuple(gammas), realizations=realizations, lattice=lattice, duration_s=duration_s,
+                f_hz=p["f_hz"], gamma0=p["gamma_0"], f0_hz=p["f0_hz"], prep_s=p["prep_s"],
+                materials={"shared_contacts": LAWS[law], **materials}, stop_after_escapes=N_ESCAPES)
+    ident = json.dumps(SweepSpec(**base).identity(), sort_keys=True).encode()
+    return SweepSpec(**base, name=f"{SWEEP_PREFIX}{protocol}-{law}-{hashlib.sha1(ident).hexdigest()[:10]}")
 
-    def protocol_to(gamma_f):
-        return QuenchProtocol.quench(p["gamma_0"], gamma_f, f0_hz=p["f0_hz"], f_hz=p["f_hz"],
-                                     prep_s=p["prep_s"], duration_s=duration_s)
 
-    with tempfile.TemporaryDirectory() as tmp:
-        prepared = Path(tmp) / "prepared.npz"
-        w0 = time.perf_counter()
-        sim = Simulation(scene, protocol_to(todo[0]), seed=seed, dt=dt, threads=THREADS,
-                         frame_interval_s=FRAME_S)
-        if p["prep_s"] > 0:
-            sim.run(until=0.0)
-        sim.save_checkpoint(prepared)
-        prep_wall = time.perf_counter() - w0
-        for gamma_f in todo:
-            sim = Simulation.resume(prepared, protocol=protocol_to(gamma_f), threads=THREADS,
-                                    new_checkpoint_path=Path(tmp) / "run.npz")
-            w0 = time.perf_counter()
-            row = {"key": key_of(law, protocol, lattice, gamma_f, seed, duration_s, materials), "law": law,
-                   "shared_contacts": LAWS[law], "materials": materials, "protocol": protocol, **p,
-                   "lattice": lattice,
-                   "gamma_f": gamma_f, "seed": seed, "duration_s": duration_s, "dt": dt, "threads": THREADS,
-                   "prep_wall_s": round(prep_wall, 1)}
-            try:
-                row["tau_nc"], row["t_end_s"] = escapes_after(sim, scene, duration_s)
-            except NumericalInstability as exc:
-                row["failed"] = str(exc)
-            row["wall_s"] = round(time.perf_counter() - w0, 1)
-            row["max_overlap_d"] = sim.max_overlap_m / scene.materials.side_m
-            out.write(json.dumps(row) + "\n")
-            out.flush()
-            print(f"{row['key']}: τ_nc {row.get('tau_nc')}, wall {row['wall_s']} s", flush=True)
+def protocol_of(ident: dict) -> str:
+    for name, p in PROTOCOLS.items():
+        if (ident["f_hz"], ident["prep_s"]) == (p["f_hz"], p["prep_s"]) and \
+                (not p["prep_s"] or (ident["gamma0"], ident["f0_hz"]) == (p["gamma_0"], p["f0_hz"])):
+            return name
+    return f"f{ident['f_hz']:g}-prep{ident['prep_s']:g}"
+
+
+def stored_rows(store) -> list[dict]:
+    """The finished runs of every escape sweep in ``store``, as rows of the runs file's shape."""
+    from server.sweep import sweep_names, sweep_runs
+
+    rows = []
+    for name in sweep_names(store):
+        if not name.startswith(SWEEP_PREFIX):
+            continue
+        for run, detail in sweep_runs(store, name):
+            if run.status != "completed":
+                continue
+            ident = detail["spec"]
+            materials = dict(ident.get("materials") or {})
+            shared = bool(materials.pop("shared_contacts", False))
+            escapes = sorted(e.t_s for e in store.read_events(run.id)
+                             if e.kind == "cube_escaped" and e.t_s is not None)
+            rows.append({"key": f"{name}:run{run.id}", "sweep": name, "run_id": run.id,
+                         "law": "shared" if shared else "fixed", "shared_contacts": shared,
+                         "materials": materials, "protocol": protocol_of(ident), "f_hz": ident["f_hz"],
+                         "lattice": ident["lattice"], "gamma_f": round(run.gamma_f, 9), "seed": run.seed,
+                         "duration_s": ident["duration_s"],
+                         "tau_nc": {str(k): (escapes[k - 1] if len(escapes) >= k else None)
+                                    for k in range(1, N_ESCAPES + 1)},
+                         "t_end_s": float((run.progress or {}).get("t_s") or ident["duration_s"])})
+    return rows
+
+
+def run_sweeps(store, data_dir, specs, workers: int | None) -> None:
+    from server.sweep import close_client, run_sweep, sweep_client
+
+    client = sweep_client(None, workers)
+    try:
+        for spec in specs:
+            out = run_sweep(store, spec, data_dir, client, progress=True)
+            print(f"{spec.sweep_name}: {len(out.finished)} run(s) finished, {len(out.skipped)} already done, "
+                  f"{out.wall_s:.0f} s", flush=True)
+    finally:
+        close_client(client)
 
 
 def summary(rows: list[dict]) -> list[dict]:
@@ -162,37 +154,82 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def figure(rows: list[dict], path: Path) -> None:
+    """τ_1 and τ_6 against Γ_f, each setting's medians (open markers: lower bounds) over the bench's laws."""
+    import plotly.graph_objects as go
+
+    fig = go.Figure()
+    grid = [3.4 + 0.02 * i for i in range(46)]
+    for k, dash in ((1, "solid"), (6, "dash")):
+        fig.add_trace(go.Scatter(x=grid, y=[bench_tau_nc(k, g) for g in grid], mode="lines",
+                                 line={"color": "black", "dash": dash}, name=f"bench τ_{k} law"))
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        others = ", ".join(f"{k} {v:g}" for k, v in r["materials"].items() if k != "shared_contacts")
+        groups.setdefault((r["protocol"], r["law"], others, r["n_c"]), []).append(r)
+    for (protocol, law, others, k), rs in sorted(groups.items()):
+        rs.sort(key=lambda r: r["gamma_f"])
+        fig.add_trace(go.Scatter(
+            x=[r["gamma_f"] for r in rs], y=[r["median_s"] for r in rs], mode="markers+lines",
+            marker={"symbol": ["triangle-up-open" if r["censored"] else "circle" for r in rs], "size": 9},
+            name=f"τ_{k} {protocol} {law}{' · ' + others if others else ''}"))
+    fig.update_layout(xaxis_title="Γ_f", yaxis_title="median time after the quench, s", yaxis_type="log",
+                      title="First and sixth escapes against the bench's laws (▲: lower bound)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.write_html(path, include_plotlyjs="../../web/plotly.min.js")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--laws", nargs="+", choices=sorted(LAWS), default=sorted(LAWS))
     ap.add_argument("--protocol", choices=sorted(PROTOCOLS), default="bench")
     ap.add_argument("--gamma-f", nargs="+", type=float, default=[4.2, 3.9, 3.6])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0])
+    ap.add_argument("--realizations", type=int, default=5, help="runs per Γ_f (default 5, the bench's)")
     ap.add_argument("--lattice", type=int, default=30)
     ap.add_argument("--duration", type=float, default=6.0, help="s after the quench at most")
     ap.add_argument("--material", action="append", default=[], metavar="NAME=VALUE",
                     help="a twin.scene.Materials field for every run (repeatable)")
-    ap.add_argument("--runs", type=Path, default=RESULTS, help="the runs file (the summary beside it, .json)")
-    ap.add_argument("--table", action="store_true", help="print the table of the rows so far and stop")
+    ap.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    ap.add_argument("--runs", type=Path, default=RESULTS,
+                    help="the earlier runs file counted beside the store (the summary goes beside it, .json)")
+    ap.add_argument("--table", action="store_true", help="print the table of what is stored and stop")
+    ap.add_argument("--figure", type=Path, nargs="?", const=FIGURE,
+                    help=f"draw the summary (default {FIGURE.relative_to(ROOT)})")
     args = ap.parse_args(argv)
     try:
         materials = parse_materials(args.material, exclude=("shared_contacts",))
     except ValueError as exc:
         ap.error(str(exc))
-    runs_path = args.runs
-    runs_path.parent.mkdir(parents=True, exist_ok=True)
-    rows = [json.loads(line) for line in runs_path.read_text().splitlines()] if runs_path.exists() else []
-    if not args.table:
-        done = {r["key"] for r in rows}
-        with runs_path.open("a") as out:
-            for seed in args.seeds:
-                for law in args.laws:
-                    run_law(law, args.protocol, args.lattice, args.gamma_f, seed, args.duration, materials,
-                            done, out)
-        rows = [json.loads(line) for line in runs_path.read_text().splitlines()]
-    rows = summary(rows)
-    runs_path.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
+    from server.database import make_engine, migrate
+    from server.settings import SettingsError, load_settings
+    from server.store import Store
+    from server.sweep import SweepError
+
+    try:
+        settings = load_settings()
+        settings.check_writable()
+        specs = [sweep_spec(law, args.protocol, args.lattice, args.gamma_f, args.realizations, args.duration,
+                            materials) for law in args.laws]
+    except (SettingsError, SweepError) as exc:
+        ap.error(str(exc))
+    engine = make_engine(settings.resolved_database_url)
+    migrate(engine)
+    store = Store(engine)
+    store.start()
+    try:
+        if not args.table:
+            run_sweeps(store, settings.data_dir, specs, args.workers)
+        store.flush()
+        rows = stored_rows(store)
+    finally:
+        store.close()
+    earlier = [json.loads(line) for line in args.runs.read_text().splitlines()] if args.runs.exists() else []
+    rows = summary(earlier + rows)
+    args.runs.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
     print(table(rows))
+    if args.figure:
+        figure(rows, args.figure)
+        print(f"figure: {args.figure}")
     return 0
 
 
