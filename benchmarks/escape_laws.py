@@ -174,7 +174,8 @@ def figure(rows: list[dict], path: Path) -> None:
             marker={"symbol": ["triangle-up-open" if r["censored"] else "circle" for r in rs], "size": 9},
             name=f"τ_{k} {protocol} {law}{' · ' + others if others else ''}"))
     fig.update_layout(xaxis_title="Γ_f", yaxis_title="median time after the quench, s", yaxis_type="log",
-                      title="First and sixth escapes against the bench's laws (▲: lower bound)")
+                      title="First and sixth escapes against the bench's laws (▲: lower bound)", height=800,
+                      legend={"orientation": "h", "yanchor": "top", "y": -0.15, "font": {"size": 10}})
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.write_html(path, include_plotlyjs="../../web/plotly.min.js")
 
