@@ -979,6 +979,48 @@ def carry_study(store, url, data_dir, name: str, to) -> dict:
         raise CalibrationError(str(exc)) from exc
 
 
+def import_trials(study, shown: Mapping) -> int:
+    """Add to ``study`` the complete and pruned trials of another copy of it, as ``--show`` printed it
+    (``shown``: a dataset file kept with the code, when the store itself does not travel), so that the
+    sampler goes on from them. The copies must share their settings (space, stages, lattice, protocol,
+    target); a trial whose parameters the study holds already is skipped. Returns how many were added.
+    Their runs stay in the other store: a trial's stage results come with it."""
+    import optuna
+    from optuna.trial import TrialState
+
+    config = study_config(study)
+    theirs = dict(shown.get("config") or {})
+    ours = config.to_dict()
+    searcher = ("sampler_seed", "pruner_startup")  # how the trials were chosen, not what they measured
+    differ = sorted(k for k in set(ours) | set(theirs) if k not in searcher and ours.get(k) != theirs.get(k))
+    if differ:
+        raise CalibrationError(f"--import-trials: the file's study has other settings ({', '.join(differ)}); "
+                               "import it into a study made with the same ones")
+    dists = {p.name: p.distribution() for p in config.space_obj.params}
+    held = [dict(t.params) for t in study.get_trials(deepcopy=False)
+            if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
+    states = {"complete": TrialState.COMPLETE, "pruned": TrialState.PRUNED}
+    added = 0
+    for row in shown.get("trials") or []:
+        state = states.get(row.get("state"))
+        if state is None or row.get("params") in held:
+            continue
+        if set(row["params"]) != set(dists):
+            raise CalibrationError(f"--import-trials: trial {row.get('number')} has parameters "
+                                   f"{sorted(row['params'])}, the study searches {sorted(dists)}")
+        attrs = dict(row.get("stages") or {})
+        attrs.update({"materials": row.get("materials"), "stage_reached": row.get("stage_reached"),
+                      "imported_from": f"{shown.get('name')} trial {row.get('number')}"})
+        study.add_trial(optuna.trial.create_trial(
+            state=state, params=row["params"], distributions=dists,
+            value=row.get("value"),
+            intermediate_values={int(k): v for k, v in (row.get("intermediate") or {}).items()},
+            user_attrs=attrs))
+        held.append(row["params"])
+        added += 1
+    return added
+
+
 # ------------------------------------------------------------------ reading a study -------------------
 
 def trial_row(t) -> dict:

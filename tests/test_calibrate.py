@@ -222,6 +222,32 @@ def test_far_trials_are_pruned_after_an_early_stage(url):
     assert {k for _, k, _ in calls} == {1, 2, 3}
 
 
+def test_a_study_goes_on_in_a_new_store_from_its_trials_file(url, tmp_path):
+    """--show's trials, kept as a dataset file, seed a copy of the study in another store: complete and
+    pruned trials come across with their values and stage results (once, however often imported), the
+    copy's sampler goes on from them, and a copy with other settings is refused."""
+    from server.calibrate import import_trials, trial_row
+
+    study = open_study(url, "first", _config(stages=2, pruner_startup=2), bench_target())
+    run_study(study, _stand_in(fail_when=lambda m: m["k_n"] > 8e4), budget=10, progress=False)
+    shown = json.loads(json.dumps({**study_summary(study), "trials": [trial_row(t) for t in study.trials]},
+                                  default=str))
+    kept = [t for t in study.trials if t.state.name in ("COMPLETE", "PRUNED")]
+    elsewhere = f"sqlite:///{tmp_path / 'elsewhere.db'}"
+    migrate(make_engine(elsewhere))
+    copy = open_study(elsewhere, "first", _config(stages=2, pruner_startup=2), bench_target())
+    assert import_trials(copy, shown) == len(kept) and import_trials(copy, shown) == 0
+    assert [(t.params, t.value, t.state.name) for t in copy.trials] == \
+        [(t.params, t.value, t.state.name) for t in kept]
+    assert copy.trials[0].user_attrs["stage_1"] == kept[0].user_attrs["stage_1"]
+    assert best_trial(copy)["value"] == best_trial(study)["value"]
+    run_study(copy, _stand_in(), budget=len(kept) + 2, progress=False)
+    assert trials_done(copy) == len(kept) + 2
+    other = open_study(elsewhere, "other", _config(stages=1), bench_target())
+    with pytest.raises(CalibrationError, match="other settings \\(stages\\)"):
+        import_trials(other, shown)
+
+
 def test_a_failing_run_fails_its_trial_with_the_reason_and_the_study_goes_on(url):
     study = open_study(url, "fails", _config(), bench_target())
     run_study(study, _stand_in(fail_when=lambda m: m["k_n"] > 5e4), budget=8, progress=False)

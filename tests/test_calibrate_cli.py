@@ -105,6 +105,14 @@ def test_show_prints_the_study_and_carry_refuses_what_it_cannot_do(data, capsys)
                           (["--show"], "--show: give --name NAME")):
         assert main(["calibrate", *argv]) == 2
         assert message in capsys.readouterr().err
+    # the trials file --show printed seeds another copy; a file that is not one is one line
+    (data / "kept.json").write_text(json.dumps(shown))
+    assert main(["calibrate", "--name", "kept", "--resume", "--budget", "0", "--import-trials",
+                 str(data / "kept.json")]) == 0
+    assert "imported 0 trial(s)" in capsys.readouterr().out
+    assert main(["calibrate", "--name", "kept", "--resume", "--budget", "0", "--import-trials",
+                 str(data / "space.toml")]) == 2
+    assert "cannot be read as --show's JSON" in capsys.readouterr().err
     claim = claim_process(data / "data", "kept")
     try:
         assert main(["calibrate", "--carry", "kept", "--to", str(data / "c2")]) == 2

@@ -7,6 +7,9 @@ resumable (server/calibrate.py; docs/calibrate.md).
     shakelab calibrate --list
     shakelab calibrate --name contacts --show                       # the study and its trials, JSON
     shakelab calibrate --carry contacts --to carried/               # to continue it on another machine
+    shakelab calibrate --name contacts --show > contacts.json       # its trials as a dataset file, and
+    shakelab calibrate --name contacts --space space.toml --budget 40 --import-trials contacts.json
+                                                                    # a new copy going on from them
 
 A trial is a sweep per stage on a LocalCluster (``--workers``, default one per core) or an existing
 scheduler (``--scheduler tcp://host:8786``); the study lives in ``SHAKELAB_DATABASE_URL``. Ctrl-C or
@@ -53,6 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                    "checkpoints into a new data folder (--to), to resume it "
                                                    "there")
     p.add_argument("--to", metavar="DIR", help="with --carry: the data folder to create")
+    p.add_argument("--import-trials", metavar="FILE",
+                   help="first add the complete and pruned trials of FILE (what --show printed of a copy of "
+                        "this study, with the same settings)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -68,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         CalibrationError,
         SweepEvaluator,
         claim_process,
+        import_trials,
         load_space,
         open_study,
         resolve_target,
@@ -155,6 +162,18 @@ def run(args: argparse.Namespace) -> int:
                 target = resolve_target(store, config.target)
                 open_study(st, args.name, config, target)  # refused when the name exists
                 study = open_study(st, args.name)
+            if args.import_trials:
+                import json
+                from pathlib import Path
+
+                try:
+                    shown = json.loads(Path(args.import_trials).read_text(encoding="utf-8"))
+                except (OSError, ValueError) as exc:
+                    return fail(f"--import-trials {args.import_trials}: cannot be read as --show's JSON "
+                                f"({exc})")
+                added = import_trials(study, shown)
+                print(f"shakelab calibrate: {args.name}: imported {added} trial(s) from {args.import_trials}",
+                      flush=True)
             if args.budget == 0:  # nothing to run: --save-as alone, say
                 return _save(study, engine, args, save_best, CalibrationError)
             if args.budget < 0:
