@@ -1,33 +1,44 @@
-"""How well the video analysis measures N_c, Φ_s and τ_m: rendered melts, analysed from their files.
+"""How well the video analysis measures N_c, Φ_s and τ_m: stored twin melts, rendered, analysed from files.
 
-    NUMBA_NUM_THREADS=1 .venv/bin/python benchmarks/video_accuracy.py [--seeds 2] [--duration 9]
-        [--frames RUN.frames ...]
+    NUMBA_NUM_THREADS=1 .venv/bin/python benchmarks/video_accuracy.py RUN.frames [RUN.frames ...]
+    NUMBA_NUM_THREADS=1 .venv/bin/python benchmarks/video_accuracy.py --synthetic 2   # synthetic melts
 
-Each video: poses of a 30 × 30 layer through its melt, rendered by the simulated camera
-(drivers/sim_camera.py) with sensor noise, blur, uneven light and a tilted camera, written as an MPEG-4
-file at 30 frames/s, then analysed from that file (drivers/video_analysis.analyse_video: the box found
-in the first frames, the cubes tracked, twin.observables on the tracks). The truth is twin.observables
-on the poses themselves: Φ_s, N_c (EscapeTracker) and τ_m (MeltingDetector), same code, same
-thresholds.
+The poses are stored twin runs of the study's 30 × 30 layer through its melt (twin/frames.py files,
+positional arguments). Frame files are large and stay out of the repository; the official figures
+(results/video_accuracy.json) come from three made with the product's own command, the setting
+tuned at 60 Hz (docs/calibration.md: k_t/k_n 0.004, ε_c 0.99, the walls' k_t/k_n 2/7, as the reference
+sweep e099-kn24k), a frame every 1/30 s, long enough for τ_m and its 2 s hold::
 
-The poses. No twin run of 30 × 30 cubes through its melt is stored with the repository (frame files
-stay in the data folder), and one takes hours here (900 cubes run at ~0.006 × real time on this
-machine, τ_m is tens of seconds), so the default videos replay a *synthetic melt*: the crystal
+    M="--material kt_over_kn=0.004 --material restitution_cube=0.99"
+    M="$M --material kt_over_kn_wall=0.2857142857142857"
+    shakelab twin --gamma-f 4.2 --seed 1 --duration 5 --lattice 30 --threads 2 \
+        --frame-interval 0.03333333333333333 $M --frames data/video-bench/g4.2-s1.frames
+    # and --seed 2 (g4.2-s2.frames); --gamma-f 3.9 --seed 1 --duration 6.5 (g3.9-s1.frames)
+
+(195 s of wall time each for 5 s at 4.2 on two threads of a quiet machine; the engine's default
+materials do not melt within such a run.) At Γ_f 4.2 the first cubes leave at 0.13 s and N_c
+reaches 20 by 0.5 s: several cubes a frame, most in flight, 1.5–2 d up and tilted.
+
+Each video: the simulated camera (drivers/sim_camera.py) renders the poses with sensor noise, blur,
+uneven light and a tilted camera, writes an MPEG-4 file at 30 frames/s, and the analysis reads that
+file (drivers/video_analysis.analyse_video: the box found in the first frames, the cubes tracked,
+the shadow test with the camera's light azimuth, twin.observables on the tracks). The truth is
+twin.observables on the poses themselves: Φ_s, N_c (EscapeTracker) and τ_m (MeltingDetector), same
+code, same thresholds. Each video is analysed a second time without the light's azimuth (the overlap
+test alone: ``max_abs_nc_error_overlap_only``).
+
+``--synthetic N`` replays synthetic melts instead: the crystal
 rattles (±0.03 d, ±2°), a liquid region grows from a random point from t = 1 s and covers the box by
 t ≈ 4.5 s; inside it cubes turn to random angles (±45°), wander ±0.25 d (their centres pushed
 apart to 1.02 d: turned cubes still overlap their neighbours in the image, as tilted ones do in a
 dense liquid) and some tilt by up to 30°; 25 cubes climb onto the layer at random times in 0.5–6 s
 (up by d in two frames, then three frames sliding over a neighbour, tilting, then lying half over
-their neighbours, drifting), leaving a vacancy. ``--frames``
-replays stored twin runs instead (twin/frames.py files; any lattice):
-results/video_accuracy_twin.json replays a short one made for it, 0.4 s of a 30 × 30 crystal shaken at
-Γ_f = 4 (``shakelab twin --gamma-f 4 --duration 0.4 --lattice 30 --preset draft --frame-interval
-0.0333 --frames F``, 75 s here): real poses of a flying, rattling layer, but no melt.
+their neighbours, drifting), leaving a vacancy. They are easier than the twin's melts.
 
-Numbers (benchmarks/results/video_accuracy.json): ``max_abs_nc_error`` (frames where the truth has
-N_c ≤ 20), ``max_abs_phi_s_error``, ``max_abs_tau_m_error_s``, and ``frames_per_s``: the analysis
-(detection, tracking and the observables) of 1280 × 1024 frames on one core (OpenCV and numba on one
-thread), decoding not included (``frames_per_s_with_decoding`` includes it).
+Numbers: ``max_abs_nc_error`` (frames where the truth has N_c ≤ 20), ``max_abs_phi_s_error``,
+``max_abs_tau_m_error_s``, and ``frames_per_s``: the analysis (detection, tracking and the
+observables) of 1280 × 1024 frames on one core (OpenCV and numba on one thread), decoding not
+included (``frames_per_s_with_decoding`` includes it), with the machine's load average beside it.
 """
 
 from __future__ import annotations
@@ -165,6 +176,21 @@ def truth_of(frames):
     return np.array(t), np.array(phi), np.array(nc), det.result(frames[-1].t)
 
 
+def _pair(t_true, t_v):
+    """Index into t_true of each video frame time (the nearest pose frame), and which are within a
+    quarter frame (a twin run's frame times are multiples of its step, 0.03333 s apart, the video's
+    multiples of 1/30 s)."""
+    k = np.clip(np.searchsorted(t_true, t_v), 1, t_true.size - 1)
+    k = np.where(np.abs(t_true[k - 1] - t_v) < np.abs(t_true[k] - t_v), k - 1, k)
+    return k, np.abs(t_true[k] - t_v) < 0.25 / FPS
+
+
+def _nc_errors(out, t_true, nc_true):
+    t_v = np.array(out["t"])
+    k, ok = _pair(t_true, t_v)
+    return np.abs(np.array(out["n_c"])[ok] - nc_true[k[ok]]), nc_true[k[ok]] <= 20
+
+
 def run_video(frames, workdir: Path, name: str) -> dict:
     side, box = frames[0].side, frames[0].box
     view = CameraView(box=box, side=side, **OPTIONS, seed=zlib.crc32(name.encode()) % 1000)
@@ -181,14 +207,17 @@ def run_video(frames, workdir: Path, name: str) -> dict:
     cam = Camera(path, fps=FPS, t0_s=frames[0].t)
     marks = []
     out = analyse_video(path, box=box, side=side, camera_height_m=view.height_m, camera=cam,
-                        on_result=lambda res, img: marks.append(time.perf_counter()), rdf_every=0)
+                        on_result=lambda res, img: marks.append(time.perf_counter()), rdf_every=0,
+                        light_azimuth_deg=view.light_azimuth_deg)
     wall = time.perf_counter() - t_wall
     cam.close()
+    plain = analyse_video(path, box=box, side=side, camera_height_m=view.height_m, rdf_every=0, fps=FPS,
+                          t0_s=frames[0].t)
+    plain_err, plain_low = _nc_errors(plain, t_true, nc_true)
     t_v = np.array(out["t"])
     phi_v = np.array(out["phi_s"])
     nc_v = np.array(out["n_c"])
-    k = np.searchsorted(t_true, t_v - 1e-6)
-    ok = (k < t_true.size) & (np.abs(t_true[np.minimum(k, t_true.size - 1)] - t_v) < 1e-3)
+    k, ok = _pair(t_true, t_v)
     k = k[ok]
     phi_err = np.abs(phi_v[ok] - phi_true[k])
     nc_err = np.abs(nc_v[ok] - nc_true[k])
@@ -198,7 +227,7 @@ def run_video(frames, workdir: Path, name: str) -> dict:
     if tau_true.value_s is not None and tau_v["value_s"] is not None:
         tau_err = abs(tau_v["value_s"] - tau_true.value_s)
     # per-frame analysis time: re-run the analysis on decoded frames held in memory
-    spent = _analysis_time(path, box, side, view.height_m)
+    spent = _analysis_time(path, box, side, view.height_m, view.light_azimuth_deg)
     return {
         "name": name, "frames": int(len(frames)), "frames_analysed": int(ok.sum()),
         "render_s": round(render_s, 2), "analysis_wall_s": round(wall, 2),
@@ -208,6 +237,8 @@ def run_video(frames, workdir: Path, name: str) -> dict:
                   "phi_s_end": float(phi_v[-1])},
         "max_abs_nc_error": int(nc_err[low].max()) if low.any() else None,
         "max_abs_nc_error_all": int(nc_err.max()),
+        "max_abs_nc_error_overlap_only": int(plain_err[plain_low].max()) if plain_low.any() else None,
+        "frames_with_nc_le_20": int(low.sum()),
         "max_abs_phi_s_error": float(phi_err.max()),
         "rms_phi_s_error": float(np.sqrt(np.mean(phi_err**2))),
         "abs_tau_m_error_s": tau_err,
@@ -220,7 +251,7 @@ def run_video(frames, workdir: Path, name: str) -> dict:
     }
 
 
-def _analysis_time(path, box, side, height_m, limit=120):
+def _analysis_time(path, box, side, height_m, light_azimuth_deg, limit=120):
     from drivers.video_analysis import VideoAnalyser, find_box
 
     cam = Camera(path, fps=FPS)
@@ -229,7 +260,7 @@ def _analysis_time(path, box, side, height_m, limit=120):
         imgs.append(f.image)
     cam.close()
     geo = find_box(imgs[:5], box, side, height_m)
-    va = VideoAnalyser(geo, fps=FPS)
+    va = VideoAnalyser(geo, fps=FPS, light_azimuth_deg=light_azimuth_deg)
     spent = []
     for k, img in enumerate(imgs):
         t0 = time.perf_counter()
@@ -240,11 +271,18 @@ def _analysis_time(path, box, side, height_m, limit=120):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=int, default=2, help="synthetic melts to render (default 2)")
+    ap.add_argument("frames", nargs="*", help="stored twin frame files (twin/frames.py) to render, analyse")
+    ap.add_argument("--synthetic", type=int, default=0, metavar="N", help="N synthetic melts instead")
     ap.add_argument("--duration", type=float, default=9.0, help="length of each synthetic melt, s")
-    ap.add_argument("--frames", nargs="*", default=[], help="twin frame files to replay instead")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "video_accuracy.json"))
     args = ap.parse_args(argv)
+    if bool(args.frames) == bool(args.synthetic):
+        ap.error("give twin frame files (see the module docstring for the command that makes them) or "
+                 "--synthetic N, not both or neither")
+    for p in args.frames:
+        if not Path(p).is_file():
+            ap.error(f"{p}: no such frame file (the module docstring says how to make it)")
+    load_before = os.getloadavg()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -255,28 +293,34 @@ def main(argv=None) -> int:
             for p in args.frames:
                 sources.append((Path(p).stem, list(read_frames(p))))
         else:
-            for seed in range(args.seeds):
+            for seed in range(args.synthetic):
                 sources.append((f"synthetic-melt-{seed}", synthetic_melt(seed, args.duration)))
         for name, frames in sources:
             row = run_video(frames, work, name)
             rows.append(row)
-            print(f"{name}: N_c error {row['max_abs_nc_error']} (N_c ≤ 20), Φ_s error "
-                  f"{row['max_abs_phi_s_error']:.3f}, τ_m {row['video']['tau_m_s']} vs "
-                  f"{row['truth']['tau_m_s']}"
+            print(f"{name}: N_c error {row['max_abs_nc_error']} (N_c ≤ 20; overlap only "
+                  f"{row['max_abs_nc_error_overlap_only']}), Φ_s error {row['max_abs_phi_s_error']:.3f}, "
+                  f"τ_m {row['video']['tau_m_s']} vs {row['truth']['tau_m_s']}"
                   f", {row['frames_per_s']} frames/s", flush=True)
     errs_tau = [r["abs_tau_m_error_s"] for r in rows if r["abs_tau_m_error_s"] is not None]
     ncs = [r["max_abs_nc_error"] for r in rows if r["max_abs_nc_error"] is not None]
+    plain = [r["max_abs_nc_error_overlap_only"] for r in rows
+             if r["max_abs_nc_error_overlap_only"] is not None]
     result = {
         "command": "benchmarks/video_accuracy.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-        "poses": "twin frame files" if args.frames else "synthetic melt (see the module docstring)",
-        "camera": {"size_px": [1280, 1024], "height_m": 0.5, "fps": FPS,
+        "poses": ("stored twin runs (frame files; the module docstring gives the command that makes them)"
+                  if args.frames else "synthetic melt (see the module docstring)"),
+        "frame_files": [str(p) for p in args.frames],
+        "camera": {"size_px": [1280, 1024], "height_m": 0.5, "fps": FPS, "light_azimuth_deg": 30.0,
                    **{k: list(v) if isinstance(v, tuple) else v for k, v in OPTIONS.items()}},
         "max_abs_nc_error": max(ncs) if ncs else None,
+        "max_abs_nc_error_overlap_only": max(plain) if plain else None,
         "max_abs_phi_s_error": max(r["max_abs_phi_s_error"] for r in rows),
         "max_abs_tau_m_error_s": max(errs_tau) if errs_tau else None,
         "tau_m_found_in_every_video": len(errs_tau) == len(rows),
         "frames_per_s": min(r["frames_per_s"] for r in rows),
         "frames_per_s_with_decoding": min(r["frames_per_s_with_decoding"] for r in rows),
+        "loadavg_1_5_15_before_after": [list(load_before), list(os.getloadavg())],
         "bars": {"max_abs_nc_error": 1, "max_abs_phi_s_error": 0.05, "max_abs_tau_m_error_s": 1.0,
                  "frames_per_s": 30},
         "videos": rows,

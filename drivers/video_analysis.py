@@ -30,14 +30,33 @@ contour's minimum-area rectangle; tilt: arccos(short/long side) relative to an u
 that ratio is below ``TILT_RATIO``.
 
 **In the layer or on top.** From above, a cube lying on the layer differs from one in it by a few %
-in apparent size and brightness — not enough to decide. What decides is overlap: a cube on top hides
-(part of) the cubes it lies over. Each cube is tracked (nearest match within ``gate`` d of its last
-position); a detected face within ``OVER`` = 0.75 d of the last position of a cube hidden or seen
-only in part (a face smaller than ``PARTIAL`` of the median, whose centroid is not its centre), lies
-over it; if it is seen whole and flat (``FLAT`` of the median area: a cube leaning over its neighbour
-in the layer shows less) and so in two frames running, it is on top, at z = 1.5 d. This is the
-escape definition's "over another cube" seen from above, so the twin's :class:`EscapeTracker` then
-counts the escape (h = 1.5 d > 1.2 d, over a cube d/2 lower) with its own hysteresis.
+in apparent size and brightness — not enough to decide. Two cues decide, each tested per face and
+frame:
+
+- *Overlap* (always): a cube on top hides (part of) the cubes it lies over. Each cube is tracked
+  (nearest match within ``gate`` d of its last position); a detected face within ``OVER`` d of the
+  last position of a cube hidden or seen only in part (a face smaller than ``PARTIAL`` of the
+  median, whose centroid is not its centre) lies over it, and counts when it is seen whole and flat
+  (``FLAT`` of the median area: a cube leaning over its neighbour in the layer shows less).
+- *Shadow* (when the light's azimuth is given, ``light_azimuth_deg``; the simulated bench's is
+  30°): a cube above the layer casts a shadow on it that reaches beyond its face, along the light's
+  direction on the floor, the farther the higher it is. At ``SHADOW_AT`` = 1 d from the face's centre
+  the shadow of a cube whose centre is higher than ~1.2 d — the escape height — lies on the layer;
+  that of a cube of a flying region of the layer, or of one tilted in it, does not reach there. A face
+  with the layer there between ``SHADOW_BAND`` of its own brightness, within ``SHADOW_OVER`` d of a
+  cube seen in part or hidden (over it, as the escape definition asks; a cube thrown straight up
+  above its own site is over none), is over the layer. This is the cue that finds cubes in flight
+  and tilted, which most escapes in a shaken twin are (stored 30 × 30 twin melts: first seen at
+  1.5–2 d, tilted 10–45°); without it the detector finds them late or not at all.
+
+A face over the layer in ``CONFIRM`` (2) of ``WINDOW`` (3) frames running is a cube on top, at
+z = 1.5 d, and stays on top until it is seen as no longer over in ``RELEASE`` frames running; its
+escape is dated to the first of those frames (at 30 frames/s, a bench at Γ_f ≈ 4 loses several
+cubes a frame, and a count one frame late is several cubes short). A face over the layer near a cube
+already on top is that cube (``RECLAIM``; :meth:`VideoAnalyser._reclaim`): a cube in flight moves
+up to 0.7 d between frames and hides the cubes it passes over, whose tracks would otherwise take its
+face and count its escape again. The twin's :class:`EscapeTracker` then counts the escape (h = 1.5 d
+> 1.2 d, over a cube d/2 lower) with its own hysteresis.
 
 Faults: a frame of another size or not after the previous one raises :class:`VideoAnalysisError`
 (``update``) — :func:`analyse_frames` flags and skips it; a gap in time (dropped frames, a camera
@@ -55,7 +74,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from twin.frame import Frame
-from twin.observables import EscapeTracker, LayerObservables, LayerResult, MeltingDetector
+from twin.observables import EscapeEvent, EscapeTracker, LayerObservables, LayerResult, MeltingDetector
 
 OVER = 0.62
 """A face closer than this (in d, floor plane) to a hidden or partly hidden cube's last position lies
@@ -89,6 +108,27 @@ TILT_RATIO = 0.85
 """A face whose short/long side ratio (relative to an upright face's) is below this is tilted by
 arccos(ratio); above it the cube counts as upright (the ratio of an upright face scatters by a few %
 in noisy, compressed frames, and arccos turns 0.94 into 20°, the solid test's limit)."""
+CONFIRM = 2
+WINDOW = 3
+"""A face seen over the layer in CONFIRM of WINDOW frames running is a cube on top (once: a cube
+sliding or tilting in the layer, a neighbour in another's shadow for a frame)."""
+RELEASE = 4
+"""Frames running a cube on top must be seen as no longer over the layer to count as back in it."""
+SHADOW_AT = 1.0
+"""Where the shadow test looks (in d from the face's centre, along the light's direction on the floor):
+beyond the face's edge, inside the shadow a cube on top casts (up to 0.5 + 0.58 d at 60° elevation)
+and outside the shorter one of a cube raised with its region of a flying layer (≤ 0.85 d)."""
+SHADOW_BAND = (0.28, 0.7)
+"""Shadowed layer relative to the lit face: the renderer's and a lamp's shadows halve it; the floor
+seen through a vacancy is below 0.25."""
+SHADOW_MIN_AREA = 0.5
+"""A face smaller than this fraction of the median is too much hidden to place its shadow."""
+SHADOW_OVER = 0.9
+"""With a shadow, a face within this distance (in d) of a cube seen in part lies over it."""
+RECLAIM = 1.2
+"""A face over the layer this close (in d) to a cube on top that holds no such face is that cube."""
+PIP_CLOSE = 0.25
+"""Size (in d) of the max filter that closes pips, rounded edges and gaps before the shadow test."""
 FAR_GATE = 1.5
 """Second pass: a face no track claimed goes to a free track this close (in d): a fast jump."""
 
@@ -323,7 +363,7 @@ class VideoAnalyser:
     def __init__(self, geometry: BoxGeometry, n_cubes: int | None = None, *, block_d: float = 1.5,
                  contrast: float = 6.0, peak_fraction: float = 0.75, gate: float = GATE,
                  fps: float | None = None, melting: MeltingDetector | None = None,
-                 observables: dict | None = None):
+                 observables: dict | None = None, light_azimuth_deg: float | None = None):
         self.geo = geometry
         d = geometry.side
         self.side = d
@@ -334,6 +374,12 @@ class VideoAnalyser:
         k = max(3, int(round(self.side_px)) | 1)
         self._kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
         self.gate = gate * d
+        self.shadow_dir = None
+        if light_azimuth_deg is not None:
+            az = math.radians(float(light_azimuth_deg))
+            self.shadow_dir = -np.array([math.cos(az), math.sin(az)])  # on the floor, away from the light
+        k = max(3, int(round(PIP_CLOSE * self.side_px)) | 1)
+        self._pip_kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
         self.fps = fps
         self.n_cubes = n_cubes
         r_max = min(10.0 * d, 0.999 * (min(geometry.box) - d))  # the twin worker's g(r) range
@@ -394,12 +440,13 @@ class VideoAnalyser:
             return Detections(e, e, np.empty(0), np.empty(0), np.empty(0))
         px = np.array(px)
         rad = np.radians(np.array(ang))
+        asp = np.array(asp)
         xy = self.geo.to_box(px, self.side)
         step = 0.25 * self.side_px
         tip = self.geo.to_box(px + step * np.column_stack([np.cos(rad), np.sin(rad)]), self.side)
         theta = np.arctan2(tip[:, 1] - xy[:, 1], tip[:, 0] - xy[:, 0])
         theta = (theta + math.pi / 4) % (math.pi / 2) - math.pi / 4
-        return Detections(xy, px, theta, np.array(area), np.array(asp))
+        return Detections(xy, px, theta, np.array(area), asp)
 
     # -- tracking -----------------------------------------------------------------------------------
 
@@ -424,6 +471,109 @@ class VideoAnalyser:
                 if owner[j] < 0 and not taken[i]:
                     owner[j], taken[i] = i, True
         return owner
+
+    # -- in the layer or on top ----------------------------------------------------------------------
+
+    def _over_by_overlap(self, det, high, owner, shaded, covered, med) -> np.ndarray:
+        """(M,) a whole, flat face over a cube seen in part or hidden (``shaded``, its anchor within
+        ``OVER`` d, ``covered``), or over the anchors of two or more such cubes within ``HOLLOW`` d."""
+        d = self.side
+        whole = (det.area >= FLAT * med) & (det.area <= MERGED * med) & (det.aspect >= 0.8)
+        tree = cKDTree(high)
+        over_one = np.zeros(det.xy.shape[0], bool)
+        over_corners = np.zeros(det.xy.shape[0], np.int64)
+        for j in np.flatnonzero(shaded):
+            for k in tree.query_ball_point(self.anchor[j], HOLLOW * d):
+                if owner[k] == j:
+                    continue
+                over_corners[k] += 1
+                if covered[j] and np.hypot(*(high[k] - self.anchor[j])) < OVER * d:
+                    over_one[k] = True
+        return whole & (over_one | (over_corners >= 2))
+
+    def _over_by_shadow(self, det, high, owner, shaded, med, image) -> np.ndarray:
+        """(M,) a face that casts a shadow on the layer and lies over a cube seen in part or hidden.
+
+        Shadow: the layer ``SHADOW_AT`` d from the face's centre along the light's direction on the
+        floor is between ``SHADOW_BAND`` of the brighter of the face itself and the layer as far on
+        the lit side (a cube in the layer casts none there; a vacancy shows the floor, darker still).
+        Over: a cube seen in part or hidden has its anchor within ``SHADOW_OVER`` d of the face taken
+        at 2 d."""
+        d = self.side
+        g = _to_gray(image)
+        bright = cv2.dilate(g, self._pip_kernel)  # pips, rounded edges and gaps closed
+        h, w = g.shape
+
+        def level(xy):
+            px = np.rint(self.geo.to_image(xy, d)).astype(int)
+            px[:, 0] = np.clip(px[:, 0], 0, w - 1)
+            px[:, 1] = np.clip(px[:, 1], 0, h - 1)
+            return bright[px[:, 1], px[:, 0]].astype(float)
+
+        off = SHADOW_AT * d * self.shadow_dir
+        dark = level(det.xy + off)
+        ref = np.maximum(level(det.xy), level(det.xy - off))
+        ratio = dark / np.maximum(ref, 1.0)
+        # where the sample falls on the walls (dark inner faces) or outside, there is no layer to see
+        at = det.xy + off
+        margin = 0.2 * d
+        inside = ((at[:, 0] > margin) & (at[:, 0] < self.geo.box[0] - margin) & (at[:, 1] > margin)
+                  & (at[:, 1] < self.geo.box[1] - margin))
+        shadow = (inside & (ratio > SHADOW_BAND[0]) & (ratio < SHADOW_BAND[1])
+                  & (det.area >= SHADOW_MIN_AREA * med))
+        over = np.zeros(det.xy.shape[0], bool)
+        sh = np.flatnonzero(shaded)
+        cand = np.flatnonzero(shadow)
+        if sh.size and cand.size:
+            near = cKDTree(self.anchor[sh]).query_ball_point(high[cand], SHADOW_OVER * d)
+            for a, k in enumerate(cand):
+                over[k] = any(sh[j] != owner[k] for j in near[a])
+        return shadow & over
+
+    def _reclaim(self, high, owner, on_top_det) -> np.ndarray:
+        """A face over the layer near a cube already on top is that cube, not the cube of the layer whose
+        track the matching gave it: a cube on top moves up to 0.7 d between frames at 30 frames/s, and
+        hides the cubes it passes over, whose tracks would take its face and count a second escape. The
+        nearest such cube on top (within ``RECLAIM`` d, at 2 d) that holds no face over the layer takes
+        it; the layer's track gets the cube on top's face, if it had one."""
+        tops = np.flatnonzero(self._on_top)
+        held = np.zeros(self._on_top.shape[0], bool)
+        held[owner[on_top_det & (owner >= 0)]] = True
+        free = tops[~held[tops]]
+        cands = np.flatnonzero(on_top_det & ~np.isin(owner, tops))
+        if free.size == 0 or cands.size == 0:
+            return owner
+        owner = owner.copy()
+        dist, idx = cKDTree(self.tracks[free]).query(high[cands], distance_upper_bound=RECLAIM * self.side)
+        taken = np.zeros(free.size, bool)
+        for a in np.argsort(dist):
+            if not np.isfinite(dist[a]) or taken[idx[a]]:
+                continue
+            taken[idx[a]] = True
+            i, j = free[idx[a]], cands[a]
+            prev = owner[j]
+            owner[owner == i] = prev
+            owner[j] = i
+        return owner
+
+    def _confirm(self, t_s: float, candidate: np.ndarray, visible: np.ndarray) -> np.ndarray:
+        """(N,) on top: a candidate in ``CONFIRM`` of the last ``WINDOW`` frames; it stays on top until its
+        face is seen as no candidate in ``RELEASE`` frames running (a hidden cube on top stays on top).
+        The escape is dated to the first candidate frame of that window (:meth:`update`)."""
+        self._hist = np.roll(self._hist, 1, axis=0)
+        self._hist_t = np.roll(self._hist_t, 1)
+        self._hist[0], self._hist_t[0] = candidate, t_s
+        count = self._hist.sum(axis=0)
+        off = visible & ~candidate
+        self._off = np.where(off, self._off + 1, np.where(candidate, 0, self._off))
+        on = self._on_top | (count >= CONFIRM)
+        on &= ~(self._on_top & (self._off >= RELEASE))
+        newly = np.flatnonzero(on & ~self._on_top)
+        if newly.size:
+            first = WINDOW - 1 - np.argmax(self._hist[::-1, newly], axis=0)  # oldest candidate row
+            self._since[newly] = self._hist_t[first]
+        self._on_top = on
+        return on.copy()
 
     def update(self, t_s: float, image: np.ndarray) -> VideoFrameResult:
         """Analyse one frame at ``t_s`` (s from the quench; strictly after the previous frame)."""
@@ -465,7 +615,10 @@ class VideoAnalyser:
             self.theta = det.angle[keep].copy()
             self.seen_at = np.full(n, t_s)
             self.tilt = np.zeros(n)
-            self._candidate = np.zeros(n, bool)
+            self._hist = np.zeros((WINDOW, n), bool)
+            self._hist_t = np.full(WINDOW, -np.inf)
+            self._off = np.zeros(n, np.int64)
+            self._since = np.full(n, t_s)
             self._on_top = np.zeros(n, bool)
             self.upright_aspect = float(np.median(det.aspect))
             self.n_cubes = n
@@ -484,23 +637,23 @@ class VideoAnalyser:
         shaded = hidden.copy()
         shaded[owner[hit & partial]] = True
         # on top: a whole face over a hidden or mostly hidden cube, or over the corners of two or more
+        # (without a light direction); with one, a face that casts a shadow on the layer beside it and
+        # lies over a cube seen in part
         on_top_det = np.zeros(det.xy.shape[0], bool)
+        # a face on top is at 2 d: test where it would be then (0.1 d off at the box's edge else)
+        high = self.geo.to_box(det.px, 2 * d) if det.xy.shape[0] else np.empty((0, 2))
         if shaded.any() and det.xy.shape[0]:
-            # a face on top is at 2 d: test where it would be then (0.1 d off at the box's edge else)
-            high = self.geo.to_box(det.px, 2 * d)
-            whole = (det.area >= FLAT * med) & (det.area <= MERGED * med) & (det.aspect >= 0.8)
-            tree = cKDTree(high)
-            over_one = np.zeros(det.xy.shape[0], bool)
-            over_corners = np.zeros(det.xy.shape[0], np.int64)
             fresh = t_s - self.anchor_t <= ANCHOR_AGE_S
-            for j in np.flatnonzero(shaded & fresh):
-                for k in tree.query_ball_point(self.anchor[j], HOLLOW * d):
-                    if owner[k] == j:
-                        continue
-                    over_corners[k] += 1
-                    if covered[j] and np.hypot(*(high[k] - self.anchor[j])) < OVER * d:
-                        over_one[k] = True
-            on_top_det = whole & (over_one | (over_corners >= 2))
+            if self.shadow_dir is None:
+                on_top_det = self._over_by_overlap(det, high, owner, shaded & fresh, covered, med)
+            else:
+                on_top_det = self._over_by_shadow(det, high, owner, shaded & fresh, med, image)
+        if on_top_det.any() and self._on_top.any():
+            owner = self._reclaim(high, owner, on_top_det)
+            hit = owner >= 0
+            visible = np.zeros(n, bool)
+            visible[owner[hit]] = True
+            hidden = ~visible
         # the top faces of cubes on top are at 2 d: put them where their ray meets that height
         if on_top_det.any():
             det.xy[on_top_det] = self.geo.to_box(det.px[on_top_det], 2 * d)
@@ -516,11 +669,8 @@ class VideoAnalyser:
         self.anchor_t[owner[clear]] = t_s
         self.seen_at[ti] = t_s
         candidate = np.zeros(n, bool)
-        candidate[ti] = on_top_det[full]
-        # on top once seen so in two frames running: a face that overlaps a neighbour's last position
-        # for one frame only is a cube sliding or tilting in the layer
-        on_top = candidate & (self._candidate | self._on_top)
-        self._candidate, self._on_top = candidate, on_top
+        candidate[owner[hit]] = on_top_det[hit]
+        on_top = self._confirm(t_s, candidate, visible)
         if on_top.any() and shaded.any():
             # the cubes a cube on top lies over are where they were last seen whole, not where the
             # visible rest of their faces puts them (the escape test measures "over" from there)
@@ -538,7 +688,13 @@ class VideoAnalyser:
         frame = Frame(t=t_s, positions=pos, orientations=_quats(self.theta, tilt), floor_z=0.0, side=d,
                       box=self.geo.box)
         layer = self.obs.compute(frame)
-        self.escapes.update(frame, layer)
+        new = self.escapes.update(frame, layer)
+        if new:
+            # dated to the first frame of the run that put the cube on top (the escape was seen there;
+            # CONFIRM frames later it is sure)
+            events = self.escapes.events
+            events[-len(new):] = [EscapeEvent(e.cube, min(e.t_s, float(self._since[e.cube]))) for e in new]
+            events.sort(key=lambda e: e.t_s)
         tau = self.melting.update(t_s, layer.phi_s)
         if tau is not None:
             self.tau_m = tau
@@ -588,7 +744,7 @@ BOX_FRAMES = 5
 
 def analyse_video(source, *, box, side, camera_height_m, corners_px=None, corner_height_m=None,
                   rim_height_m=None, fps=None, t0_s=0.0, n_cubes=None, rdf_every=10, on_result=None,
-                  camera=None) -> dict:
+                  camera=None, light_azimuth_deg=None) -> dict:
     """Analyse a recorded video (a file, or any :class:`drivers.camera.Camera`) from start to end.
 
     box, side, camera_height_m   the box's inner size (m), the cube side d (m), the camera's height (m)
@@ -598,8 +754,11 @@ def analyse_video(source, *, box, side, camera_height_m, corners_px=None, corner
                         frame relative to the quench (e.g. −5 for a recording started 5 s before it)
     rdf_every           keep g(r) of every k-th frame
     on_result           called with each VideoFrameResult (and its image)
+    light_azimuth_deg   the light's azimuth in box coordinates (from +x towards +y), for the shadow
+                        test of cubes above the layer (module docstring); None: overlap only
 
-    Returns a JSON-able dict: series ``t``, ``phi_s``, ``n_c``, ``n_on_top``, ``n_hidden``; ``rdf`` (list
+    Returns a JSON-able dict: series ``t``, ``phi_s``, ``n_c`` (escapes dated to the frame they were
+    first seen in), ``n_on_top``, ``n_hidden``; ``rdf`` (list
     of {t, r, g}); ``summary`` (:meth:`VideoAnalyser.summary`, τ_m and τ_{N_c}); ``flags`` (gaps, refused
     frames with their reason); ``frames`` analysed."""
     from drivers.camera import Camera
@@ -619,7 +778,7 @@ def analyse_video(source, *, box, side, camera_height_m, corners_px=None, corner
             geo = BoxGeometry.from_corners(corners_px, box, side, camera_height_m, (w, h), corner_height_m)
         else:
             geo = find_box([f.image for f in first], box, side, camera_height_m, rim_height_m)
-        va = VideoAnalyser(geo, n_cubes=n_cubes, fps=cam.fps)
+        va = VideoAnalyser(geo, n_cubes=n_cubes, fps=cam.fps, light_azimuth_deg=light_azimuth_deg)
         out = {"t": [], "phi_s": [], "n_c": [], "n_on_top": [], "n_hidden": [], "rdf": [], "flags": []}
 
         def feed(f):
@@ -648,6 +807,10 @@ def analyse_video(source, *, box, side, camera_height_m, corners_px=None, corner
         if cam.bad_frames:
             out["flags"].append({"flag": "refused", "count": cam.bad_frames, "reason": cam.last_flag})
         out["summary"] = va.summary()
+        # N_c(t) from the escapes' times: an escape is dated to the first frame it was seen in, which
+        # the live count (VideoFrameResult.n_c) reaches a frame or two later
+        times = np.sort(np.asarray(out["summary"]["escape_times_s"], float))
+        out["n_c"] = np.searchsorted(times, np.asarray(out["t"], float) + 1e-9, side="right").tolist()
         out["frames"] = len(out["t"])
         out["fps"] = cam.fps
         return out

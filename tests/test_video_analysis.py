@@ -157,3 +157,93 @@ def test_the_simulated_camera_through_the_driver_gives_frames_on_the_bench_clock
     assert cam.reconnect()
     back = cam.read()
     assert back.t_s >= 0.25 and "after_gap" in back.flags and "dropped" in back.flags
+
+
+# -- cubes above the layer: in flight and tilted, as a shaken twin's escapes are ---------------------
+
+
+def _tilted(q_axis_angle):
+    """Quaternion of a tilt by ``angle`` about the in-plane axis at azimuth ``axis``."""
+    axis, angle = q_axis_angle
+    s = math.sin(angle / 2)
+    return [math.cos(angle / 2), math.cos(axis) * s, math.sin(axis) * s, 0.0]
+
+
+def _truth_escapes(frames):
+    from twin.observables import EscapeTracker
+
+    esc, obs = EscapeTracker(side=D), LayerObservables(side=D, box=BOX, r_max=10 * D)
+    for f in frames:
+        esc.update(f, obs.compute(f))
+    return esc
+
+
+def _analyse(frames, light_azimuth_deg=30.0, opts=HARD):
+    view = CameraView(box=BOX, side=D, **opts)
+    imgs = [render(view, f) for f in frames]
+    geo = find_box(imgs[0], BOX, D, camera_height_m=view.height_m)
+    va = VideoAnalyser(geo, fps=30, light_azimuth_deg=light_azimuth_deg)
+    res = [va.update(f.t, img) for f, img in zip(frames, imgs, strict=True)]
+    return va, res
+
+
+def _site(p0, col, row):
+    """Index of the cube at lattice column ``col``, row ``row``."""
+    x, y = (col + 0.5) * BOX[0] / 30, (row + 0.5) * BOX[1] / 30
+    return int(np.argmin(np.hypot(p0[:, 0] - x, p0[:, 1] - y)))
+
+
+def test_a_cube_in_flight_over_its_neighbour_is_told_by_its_shadow_and_dated_to_its_first_frame():
+    """Cube A flies 1.3 d above the layer, 0.35 d over its neighbour and tilted 25°; cube B is thrown as
+    high straight above its own site (over no cube: not escaped); a 3 × 3 region of the layer flies
+    0.35 d up (no escape). The twin's EscapeTracker on the poses counts A alone, at its first frame;
+    so must the video."""
+    p0, q0 = lattice_poses(BOX, D, 30)
+    a, b = _site(p0, 10, 12), _site(p0, 20, 18)
+    region = [_site(p0, c, r) for c in (5, 6, 7) for r in (22, 23, 24)]
+    frames = [Frame(t=0.0, positions=p0, orientations=q0, floor_z=0.0, side=D, box=BOX)]
+    for k in range(1, 5):
+        pos, q = p0.copy(), q0.copy()
+        pos[a, :2] += [0.35 * D, 0.05 * D * k]
+        pos[a, 2] = 1.8 * D
+        q[a] = _tilted((0.3 * k, math.radians(25)))
+        pos[b, 2] = 1.8 * D
+        pos[region, 2] = 0.85 * D
+        frames.append(Frame(t=k / 30, positions=pos, orientations=q, floor_z=0.0, side=D, box=BOX))
+    truth = _truth_escapes(frames)
+    assert [e.cube for e in truth.events] == [a] and truth.events[0].t_s == pytest.approx(1 / 30)
+    va, res = _analyse(frames)
+    assert va.escapes.n_c == 1, va.escapes.events
+    (ev,) = va.escapes.events
+    assert np.hypot(*(res[-1].positions[ev.cube, :2] - frames[-1].positions[a, :2])) < 0.3 * D
+    assert ev.t_s == pytest.approx(1 / 30)  # the first frame it was seen in, though sure a frame later
+    assert res[-1].on_top.sum() == 1
+
+
+def test_a_cube_in_flight_crossing_the_layer_fast_keeps_its_identity():
+    """A cube flies 1.2 d above the layer, tumbling (20°), 0.6 d a frame across it, hiding a new cube
+    each frame: the tracks of the cubes it passes over must not take its face (one escape, not one
+    per cube: three without VideoAnalyser._reclaim)."""
+    p0, q0 = lattice_poses(BOX, D, 30)
+    a = _site(p0, 8, 15)
+    frames = [Frame(t=0.0, positions=p0, orientations=q0, floor_z=0.0, side=D, box=BOX)]
+    for k in range(1, 9):
+        pos, q = p0.copy(), q0.copy()
+        pos[a, :2] += [0.5 * D + 0.6 * D * k, 0.5 * D]
+        pos[a, 2] = 1.7 * D
+        q[a] = _tilted((0.5 * k, math.radians(20)))
+        frames.append(Frame(t=k / 30, positions=pos, orientations=q, floor_z=0.0, side=D, box=BOX))
+    assert _truth_escapes(frames).n_c == 1
+    va, res = _analyse(frames)
+    assert va.escapes.n_c == 1, va.escapes.events
+    assert res[-1].on_top.sum() == 1
+    top = np.flatnonzero(res[-1].on_top)[0]
+    assert np.hypot(*(res[-1].positions[top, :2] - frames[-1].positions[a, :2])) < 0.3 * D
+
+
+def test_the_light_azimuth_must_be_a_number():
+    view = CameraView(box=BOX, side=D)
+    p0, q0 = lattice_poses(BOX, D, 30)
+    geo = find_box(render(view, positions=p0, orientations=q0), BOX, D, camera_height_m=view.height_m)
+    with pytest.raises((TypeError, ValueError)):
+        VideoAnalyser(geo, light_azimuth_deg="south")
