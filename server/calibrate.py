@@ -73,7 +73,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from server.sweep import SweepControl, SweepError, SweepSpec, run_sweep, sweep_names, sweep_runs
+from server.sweep import SweepControl, SweepError, SweepSpec, run_files, run_sweep, sweep_names, sweep_runs
 from twin.calibration_loss import LogInterval, loss, median_interval, ratio_interval, terms
 
 log = logging.getLogger("shakelab.calibrate")
@@ -652,6 +652,9 @@ class StageResult:
     failure: str | None = None
     fit: dict | None = None
     wall_s: float = 0.0
+    peak_height_d: dict[str, float] = field(default_factory=dict)
+    """Γ_f → the highest any cube of the stage's runs got above its local base of the layer after the
+    quench, in d (twin.observables.peak_height): how near a censored trial came to its first escape."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -853,6 +856,7 @@ class SweepEvaluator:
         if stage.number == 1:  # a new trial: the points of the others are not needed again
             self.points = {k: v for k, v in self.points.items() if k[0] == ctx.trial}
         points = []
+        peaks: dict[str, float] = {}
         sweep = None
         run_ids: list[int] = []
         if stage.gamma_f:
@@ -879,13 +883,31 @@ class SweepEvaluator:
                                        wall_s=time.perf_counter() - t0)
                 points.append({"gamma_f": run.gamma_f, "times": run_times(self.store, run),
                                "tau_m": stage.until_melted})
+                peak = self._peak_height(sweep, run.id)
+                if peak is not None:
+                    g = f"{run.gamma_f:g}"
+                    peaks[g] = max(peaks.get(g, 0.0), peak)
         self.points[(ctx.trial, stage.number)] = points
         pooled = [p for (trial, k), pts in self.points.items() if trial == ctx.trial and k <= stage.number
                   for p in pts]
         measured = measure(pooled)
         items = terms(measured, self.target, stage.wanted)
         fit = self._fit(pooled) if stage.number == 3 else None
-        return StageResult(loss(items), items, sweep, run_ids, fit=fit, wall_s=time.perf_counter() - t0)
+        return StageResult(loss(items), items, sweep, run_ids, fit=fit, wall_s=time.perf_counter() - t0,
+                           peak_height_d=peaks)
+
+    def _peak_height(self, sweep: str, run_id: int) -> float | None:
+        """The run's peak height after the quench, in d, from its frame file (None without one)."""
+        from twin.frames import FrameFileError, read_frames
+        from twin.observables import peak_height
+
+        frames_path, _ = run_files(self.data_dir, sweep, run_id)
+        try:
+            frames = read_frames(frames_path)
+            peak = peak_height(frames, frames.side)
+        except (OSError, FrameFileError):
+            return None
+        return None if peak is None else round(peak[0] / frames.side, 4)
 
     def _tag(self, run_id: int, ctx: TrialContext, stage: Stage) -> None:
         detail = {"study": ctx.study, "trial": ctx.trial, "stage": stage.number}
@@ -953,8 +975,6 @@ def study_processes(data_dir, name: str) -> list[int]:
 
 def study_sweeps(store, name: str) -> list[str]:
     """The sweeps of study ``name``'s trials (named by :func:`_sweep_name`)."""
-    from server.sweep import sweep_names
-
     return [s for s in sweep_names(store) if s.startswith(f"cal-{name}-s")]
 
 

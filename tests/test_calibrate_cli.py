@@ -4,6 +4,7 @@ SQLite file, its runs are the store's runs tagged with study and trial, a resume
 budget asks for, and the best trial becomes a named material set that a sweep runs by name. Bad input is
 one line naming what to change."""
 
+import json
 import sqlite3
 
 import pytest
@@ -55,6 +56,11 @@ def test_ci_study_stores_trials_resumes_and_saves_the_best(data, capsys):
     assert [d for _, _, d in runs] == ['{"study": "ci", "trial": 0, "stage": 1}'] * 2 + \
         ['{"study": "ci", "trial": 1, "stage": 1}'] * 2
     assert db.execute("SELECT name FROM material_sets").fetchall() == [("ci-best",)]
+    # each stage records how high a cube got over the layer, from its runs' frame files
+    assert main(["calibrate", "--name", "ci", "--show"]) == 0
+    for trial in json.loads(capsys.readouterr().out)["trials"]:
+        peaks = trial["stages"]["stage_1"]["peak_height_d"]
+        assert set(peaks) == {"3.9", "4.2"} and all(0.45 < h < 3.0 for h in peaks.values()), peaks
     # --list names the study; a sweep runs the saved set by name
     assert main(["calibrate", "--list"]) == 0
     assert capsys.readouterr().out.startswith("ci: complete 2; best ")

@@ -11,6 +11,7 @@ from twin.observables import (
     LayerObservables,
     MeltingDetector,
     ObservableError,
+    peak_height,
     radial_distribution,
 )
 
@@ -284,6 +285,18 @@ def test_tracker_and_detector_restored_from_their_state_go_on_as_if_never_stoppe
     confirmed = [v for ti, p in zip(t[split:], phi[split:], strict=True)
                  if (v := resumed.update(ti, p)) is not None]
     assert confirmed == [whole_det.value_s] == [pytest.approx(5.0)]
+
+
+def test_peak_height_is_the_highest_cube_over_its_layer_after_the_quench():
+    """A layer that loses no cube: the peak is the highest centre over the layer's base after t_from,
+    however high a cube got before it, and one frame's whole layer in flight does not count."""
+    xy = lattice_xy()
+    frames = lifted_frames(xy, {-0.5: {7: 1.4}, 0.0: {}, 0.3: {100: 0.8, 101: 0.7}, 0.6: {100: 0.65}})
+    flying = make_frame(xy, np.zeros(len(xy)), z=np.full(len(xy), 1.3 * D), t=0.9)
+    h, t = peak_height([*frames, flying], D)
+    assert h == pytest.approx(0.8 * D, abs=1e-9) and t == 0.3
+    assert peak_height(frames, D, t_from=0.5)[0] == pytest.approx(0.65 * D, abs=1e-9)
+    assert peak_height(frames[:1], D) is None
 
 
 def test_tracker_rejects_bad_frames():

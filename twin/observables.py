@@ -333,6 +333,24 @@ def layer_heights(pos: np.ndarray, floor_z: float, side: float) -> tuple[np.ndar
     return pos[:, 2] - base, over
 
 
+def peak_height(frames, side: float, t_from: float = 0.0) -> tuple[float, float] | None:
+    """The highest any cube got above its local base of the layer (:func:`layer_heights`) over the
+    ``frames`` at or after ``t_from`` (s): (height, m; its time, s), or None when there are none.
+
+    How near a layer that loses no cube came to losing one: a resting cube is at d/2, an escape needs
+    1.2 d (:class:`EscapeTracker`'s default) over another cube. A run censored before its first escape
+    has no τ_1, but its peak height still tells two settings apart."""
+    best = None
+    for frame in frames:
+        if frame.t < t_from:
+            continue
+        h, _ = layer_heights(np.asarray(frame.positions, dtype=float), frame.floor_z, side)
+        k = int(np.argmax(h))
+        if best is None or h[k] > best[0]:
+            best = (float(h[k]), float(frame.t))
+    return best
+
+
 def _frame_arrays(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
     pos = np.asarray(frame.positions, dtype=float)
     q = np.ascontiguousarray(frame.orientations, dtype=float)
