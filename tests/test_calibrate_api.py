@@ -63,7 +63,8 @@ def _stand_in(ctx, stage):
               "target": {"lo": 1.49, "hi": 1.49, "exact": True}, "term": 0.16},
              {"observable": "tau_6", "gamma_f": 3.9, "trial": bound,
               "target": {"lo": 3.5, "hi": 3.5, "exact": True}, "term": 0.0}]
-    return StageResult(math.log(m["k_n"] / 4e4) ** 2 + (m["restitution_cube"] - 0.8) ** 2, terms=terms)
+    return StageResult(math.log(m["k_n"] / 4e4) ** 2 + (m["restitution_cube"] - 0.8) ** 2, terms=terms,
+                       peak_height_d={"4.2": 0.83, "3.9": 0.71})
 
 
 def _study_with_trials(settings_dir, name="s1", n=4):
@@ -161,6 +162,7 @@ def test_calibration_page_draws_a_study_and_saves_its_best(tmp_path, page):  # n
         page.click('[data-choose="page-study"]')
         page.wait_for_function("document.getElementById('study').dataset.trials === '3'")
         assert page.inner_text("#trials tbody").count("complete") == 3
+        assert page.inner_text('#trials tbody [data-role="peak"]') == "3.9: 0.71, 4.2: 0.83"
         # the best trial's two times against the target's three laws; two parameters' importances
         page.wait_for_function("document.getElementById('plot-tau').dataset.points === '2'")
         page.wait_for_function("document.getElementById('plot-importance').dataset.bars === '2'")

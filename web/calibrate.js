@@ -1,5 +1,5 @@
 // Calibration studies: every study of the store; the chosen one (?name=) with its trials (parameters,
-// state, stage reached, loss, reason), its best trial's τ_1 / τ_6 / τ_m against the target's, Optuna's
+// state, stage reached, loss, peak height over the layer, reason), its best trial's τ_1 / τ_6 / τ_m against the target's, Optuna's
 // parameter importances, Resume / Stop of its process and "save as material set". Data: GET
 // /api/calibrations, …/{name}, …/{name}/trials, …/{name}/best; POST …/resume, …/stop, …/save-as (token).
 "use strict";
@@ -29,10 +29,19 @@
       <td>${item.running_here ? "running here" : "–"}</td></tr>`;
   }
 
+  // how near the trial's layer came to losing a cube: the highest a cube got over it, in d, per Γ_f of
+  // its last stage (a resting cube 0.5, an escape 1.2 over another cube)
+  function peakText(t) {
+    const stages = Object.keys(t.stages || {}).sort();
+    const peaks = stages.length ? t.stages[stages[stages.length - 1]].peak_height_d || {} : {};
+    return Object.entries(peaks).sort((a, b) => +a[0] - +b[0]).map(([g, h]) => `${g}: ${S.num(h, 2)}`).join(", ");
+  }
+
   function trialRow(t) {
     const state = { complete: "completed", fail: "failed", pruned: "aborted" }[t.state] || t.state;
     return `<tr data-trial="${t.number}"><td>${t.number}</td><td><span class="status ${S.esc(state)}">${S.esc(t.state)}</span></td>
       <td>${t.stage_reached ?? "–"}</td><td>${t.value === null ? "–" : S.num(t.value, 4)}</td>
+      <td data-role="peak">${S.esc(peakText(t)) || "–"}</td>
       <td class="muted">${S.esc(paramsText(t.params))}</td><td>${S.esc(t.fail_reason || "")}</td></tr>`;
   }
 
