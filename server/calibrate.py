@@ -986,8 +986,8 @@ def carry_study(store, url, data_dir, name: str, to) -> dict:
     from server.sweep import SweepError, carry_sweeps
 
     check_study_name(name)
-    if name not in study_names(url):
-        known = study_names(url)
+    known = study_names(url)
+    if name not in known:
         raise CalibrationError(f"no study named {name!r}; known: {', '.join(known) if known else 'none'}")
     live = study_processes(data_dir, name)
     if live:

@@ -5,9 +5,8 @@ resumable (server/calibrate.py; docs/calibrate.md).
     shakelab calibrate --name contacts --resume --budget 60        # continue it (to 60 trials in all)
     shakelab calibrate --name contacts --resume --budget 0 --save-as contacts-best   # only save the best
     shakelab calibrate --list
-    shakelab calibrate --name contacts --show                       # the study and its trials, JSON
     shakelab calibrate --carry contacts --to carried/               # to continue it on another machine
-    shakelab calibrate --name contacts --show > contacts.json       # its trials as a dataset file, and
+    shakelab calibrate --name contacts --show > contacts.json       # the study and its trials (JSON), and
     shakelab calibrate --name contacts --space space.toml --budget 40 --import-trials contacts.json
                                                                     # a new copy going on from them
 
@@ -20,8 +19,10 @@ queues the stopped trial again and continues its sweeps from their checkpoints.
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -118,8 +119,6 @@ def run(args: argparse.Namespace) -> int:
     if args.carry or args.to:
         return _carry(engine, url, settings.data_dir, args, fail)
     if args.show:
-        import json
-
         if not args.name:
             return fail("--show: give --name NAME")
         try:
@@ -163,9 +162,6 @@ def run(args: argparse.Namespace) -> int:
                 open_study(st, args.name, config, target)  # refused when the name exists
                 study = open_study(st, args.name)
             if args.import_trials:
-                import json
-                from pathlib import Path
-
                 try:
                     shown = json.loads(Path(args.import_trials).read_text(encoding="utf-8"))
                 except (OSError, ValueError) as exc:
