@@ -13,7 +13,8 @@ sweep e099-kn24k), a frame every 1/30 s, long enough for τ_m and its 2 s hold::
     M="$M --material kt_over_kn_wall=0.2857142857142857"
     shakelab twin --gamma-f 4.2 --seed 1 --duration 5 --lattice 30 --threads 2 \
         --frame-interval 0.03333333333333333 $M --frames data/video-bench/g4.2-s1.frames
-    # and --seed 2 (g4.2-s2.frames); --gamma-f 3.9 --seed 1 --duration 6.5 (g3.9-s1.frames)
+    # and --seed 2 (g4.2-s2.frames); --gamma-f 3.9 --seed 1 --duration 6.5 (g3.9-s1.frames);
+    # --gamma-f 3.6 --seed 1 --duration 19 (g3.6-s1.frames). MAKE_FRAMES holds each command.
 
 (195 s of wall time each for 5 s at 4.2 on two threads of a quiet machine; the engine's default
 materials do not melt within such a run.) At Γ_f 4.2 the first cubes leave at 0.13 s and N_c
@@ -37,8 +38,10 @@ their neighbours, drifting), leaving a vacancy. They are easier than the twin's 
 
 Numbers: ``max_abs_nc_error`` (frames where the truth has N_c ≤ 20), ``max_abs_phi_s_error``,
 ``max_abs_tau_m_error_s``, and ``frames_per_s``: the analysis (detection, tracking and the
-observables) of 1280 × 1024 frames on one core (OpenCV and numba on one thread), decoding not
-included (``frames_per_s_with_decoding`` includes it), with the machine's load average beside it.
+observables) of 1280 × 1024 frames on one core (OpenCV and numba on one thread; the median frame's
+wall time), decoding not included (``frames_per_s_with_decoding`` includes it), with the machine's
+load average beside it; ``frames_per_cpu_s`` is the same from the thread's CPU time, which a machine
+shared with other work slows less.
 """
 
 from __future__ import annotations
@@ -66,6 +69,16 @@ from twin.frame import Frame  # noqa: E402
 from twin.observables import EscapeTracker, LayerObservables, MeltingDetector  # noqa: E402
 
 BOX, D, FPS = (0.1515, 0.1515), 0.005, 30.0
+_TWIN = ("shakelab twin --lattice 30 --threads 2 --frame-interval 0.03333333333333333 "
+         "--material kt_over_kn=0.004 --material restitution_cube=0.99 "
+         "--material kt_over_kn_wall=0.2857142857142857")
+MAKE_FRAMES = {
+    "g4.2-s1": f"{_TWIN} --gamma-f 4.2 --seed 1 --duration 5 --frames data/video-bench/g4.2-s1.frames",
+    "g4.2-s2": f"{_TWIN} --gamma-f 4.2 --seed 2 --duration 5 --frames data/video-bench/g4.2-s2.frames",
+    "g3.9-s1": f"{_TWIN} --gamma-f 3.9 --seed 1 --duration 6.5 --frames data/video-bench/g3.9-s1.frames",
+    "g3.6-s1": f"{_TWIN} --gamma-f 3.6 --seed 1 --duration 19 --frames data/video-bench/g3.6-s1.frames",
+}
+"""The commands that make the official figures' frame files (results/video_accuracy.json), by name."""
 OPTIONS = {"noise": 3.0, "blur_px": 1.0, "uneven": 0.3, "tilt_deg": (0.8, -0.5)}
 
 
@@ -227,7 +240,7 @@ def run_video(frames, workdir: Path, name: str) -> dict:
     if tau_true.value_s is not None and tau_v["value_s"] is not None:
         tau_err = abs(tau_v["value_s"] - tau_true.value_s)
     # per-frame analysis time: re-run the analysis on decoded frames held in memory
-    spent = _analysis_time(path, box, side, view.height_m, view.light_azimuth_deg)
+    spent, cpu = _analysis_time(path, box, side, view.height_m, view.light_azimuth_deg)
     return {
         "name": name, "frames": int(len(frames)), "frames_analysed": int(ok.sum()),
         "render_s": round(render_s, 2), "analysis_wall_s": round(wall, 2),
@@ -244,6 +257,7 @@ def run_video(frames, workdir: Path, name: str) -> dict:
         "abs_tau_m_error_s": tau_err,
         "analysis_ms_per_frame_median": round(1e3 * float(np.median(spent)), 2),
         "frames_per_s": round(1.0 / float(np.median(spent)), 1),
+        "frames_per_cpu_s": round(1.0 / float(np.median(cpu)), 1),
         "frames_per_s_with_decoding": round(len(marks) / wall, 1),
         "series": {"t": t_v.round(4).tolist(), "phi_s_video": phi_v.round(4).tolist(),
                    "phi_s_truth": phi_true[k].round(4).tolist(), "n_c_video": nc_v.tolist(),
@@ -261,12 +275,13 @@ def _analysis_time(path, box, side, height_m, light_azimuth_deg, limit=120):
     cam.close()
     geo = find_box(imgs[:5], box, side, height_m)
     va = VideoAnalyser(geo, fps=FPS, light_azimuth_deg=light_azimuth_deg)
-    spent = []
+    spent, cpu = [], []
     for k, img in enumerate(imgs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         va.update(k / FPS, img)
         spent.append(time.perf_counter() - t0)
-    return np.array(spent[3:])
+        cpu.append(time.thread_time() - c0)
+    return np.array(spent[3:]), np.array(cpu[3:])
 
 
 def main(argv=None) -> int:
@@ -311,6 +326,8 @@ def main(argv=None) -> int:
         "poses": ("stored twin runs (frame files; the module docstring gives the command that makes them)"
                   if args.frames else "synthetic melt (see the module docstring)"),
         "frame_files": [str(p) for p in args.frames],
+        "frame_files_made_by": {Path(p).stem: MAKE_FRAMES.get(Path(p).stem, "not one of MAKE_FRAMES")
+                                for p in args.frames},
         "camera": {"size_px": [1280, 1024], "height_m": 0.5, "fps": FPS, "light_azimuth_deg": 30.0,
                    **{k: list(v) if isinstance(v, tuple) else v for k, v in OPTIONS.items()}},
         "max_abs_nc_error": max(ncs) if ncs else None,
@@ -319,6 +336,7 @@ def main(argv=None) -> int:
         "max_abs_tau_m_error_s": max(errs_tau) if errs_tau else None,
         "tau_m_found_in_every_video": len(errs_tau) == len(rows),
         "frames_per_s": min(r["frames_per_s"] for r in rows),
+        "frames_per_cpu_s": min(r["frames_per_cpu_s"] for r in rows),
         "frames_per_s_with_decoding": min(r["frames_per_s_with_decoding"] for r in rows),
         "loadavg_1_5_15_before_after": [list(load_before), list(os.getloadavg())],
         "bars": {"max_abs_nc_error": 1, "max_abs_phi_s_error": 0.05, "max_abs_tau_m_error_s": 1.0,
