@@ -55,8 +55,10 @@ escape is dated to the first of those frames (at 30 frames/s, a bench at Γ_f �
 cubes a frame, and a count one frame late is several cubes short). A face over the layer near a cube
 already on top is that cube (``RECLAIM``; :meth:`VideoAnalyser._reclaim`): a cube in flight moves
 up to 0.7 d between frames and hides the cubes it passes over, whose tracks would otherwise take its
-face and count its escape again. The twin's :class:`EscapeTracker` then counts the escape (h = 1.5 d
-> 1.2 d, over a cube d/2 lower) with its own hysteresis.
+face and count its escape again; and a cube newly on top near one whose track has lost it (within
+1 d + 0.7 d per frame since) is that one (:meth:`VideoAnalyser._hand_over`). The twin's
+:class:`EscapeTracker` then counts the escape (h = 1.5 d > 1.2 d, over a cube d/2 lower) with its
+own hysteresis.
 
 Faults: a frame of another size or not after the previous one raises :class:`VideoAnalysisError`
 (``update``) — :func:`analyse_frames` flags and skips it; a gap in time (dropped frames, a camera
@@ -125,6 +127,10 @@ SHADOW_MIN_AREA = 0.5
 """A face smaller than this fraction of the median is too much hidden to place its shadow."""
 SHADOW_OVER = 0.9
 """With a shadow, a face within this distance (in d) of a cube seen in part lies over it."""
+HAND_OVER = True
+"""Hand a cube on top that lost its track over to the track that sees it over the layer again."""
+HAND_OVER_MAX = 6.0
+"""Farthest (in d) a cube on top may have gone from where its track lost it, however long ago."""
 RECLAIM = 1.2
 """A face over the layer this close (in d) to a cube on top that holds no such face is that cube."""
 PIP_CLOSE = 0.25
@@ -575,6 +581,37 @@ class VideoAnalyser:
         self._on_top = on
         return on.copy()
 
+    def _hand_over(self, t_s: float, on_top: np.ndarray, candidate: np.ndarray) -> np.ndarray:
+        """A cube newly on top near a cube on top whose track has lost it (no face over the layer for a
+        frame or more, within 1 d plus 0.7 d per frame since) is that cube: a cube in flight crosses
+        the layer faster than its track follows, and its face, seen over the layer again by another
+        track, would count its escape twice. The two tracks swap what they hold, so the cube on top
+        keeps its identity (and its escape) and the other track is the cube of the layer it was."""
+        d = self.side
+        newly = np.flatnonzero(on_top & ~self._was_on_top)
+        lost = np.flatnonzero(on_top & self._was_on_top & ~candidate)
+        if newly.size and lost.size:
+            age = np.maximum(1.0, (t_s - self._last_cand[lost]) * (self.fps or 30.0))
+            reach = np.minimum(HAND_OVER_MAX, 1.0 + 0.7 * age) * d
+            used = np.zeros(lost.size, bool)
+            for j in newly:
+                dist = np.hypot(*(self.tracks[lost] - self.tracks[j]).T)
+                ok = (dist < reach) & ~used
+                if not ok.any():
+                    continue
+                a = int(np.argmin(np.where(ok, dist, np.inf)))
+                used[a] = True
+                i = lost[a]
+                for arr in (self.tracks, self.anchor, self.anchor_t, self.theta, self.seen_at, self.tilt,
+                            self._off, self._since, self._last_cand):
+                    arr[[i, j]] = arr[[j, i]]
+                self._hist[:, [i, j]] = self._hist[:, [j, i]]
+                on_top[j] = False
+                on_top[i] = True
+                self._on_top[[i, j]] = on_top[[i, j]]
+        self._was_on_top = on_top.copy()
+        return on_top
+
     def update(self, t_s: float, image: np.ndarray) -> VideoFrameResult:
         """Analyse one frame at ``t_s`` (s from the quench; strictly after the previous frame)."""
         t_s = float(t_s)
@@ -617,6 +654,8 @@ class VideoAnalyser:
             self.tilt = np.zeros(n)
             self._hist = np.zeros((WINDOW, n), bool)
             self._hist_t = np.full(WINDOW, -np.inf)
+            self._last_cand = np.full(n, -np.inf)
+            self._was_on_top = np.zeros(n, bool)
             self._off = np.zeros(n, np.int64)
             self._since = np.full(n, t_s)
             self._on_top = np.zeros(n, bool)
@@ -682,6 +721,9 @@ class VideoAnalyser:
                 self.tracks[under] = self.anchor[under]
         ratio = np.clip(det.aspect[full] / self.upright_aspect, 0.0, 1.0)
         self.tilt[ti] = np.where(ratio < TILT_RATIO, np.arccos(ratio), 0.0)
+        self._last_cand[candidate] = t_s
+        if HAND_OVER:
+            on_top = self._hand_over(t_s, on_top, candidate)
         tilt = self.tilt
         z = np.where(on_top, 1.5 * d, 0.5 * d)
         pos = np.column_stack([self.tracks, z])

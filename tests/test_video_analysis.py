@@ -247,3 +247,26 @@ def test_the_light_azimuth_must_be_a_number():
     geo = find_box(render(view, positions=p0, orientations=q0), BOX, D, camera_height_m=view.height_m)
     with pytest.raises((TypeError, ValueError)):
         VideoAnalyser(geo, light_azimuth_deg="south")
+
+
+def test_a_cube_on_top_that_jumps_past_its_track_keeps_its_escape():
+    """A cube in flight crosses the layer 0.4 d a frame, then jumps 1.6 d in one frame, beyond where
+    its track can follow: its face, seen over the layer again by another track, is the same cube (one
+    escape; two without VideoAnalyser._hand_over)."""
+    p0, q0 = lattice_poses(BOX, D, 30)
+    a = _site(p0, 8, 15)
+    frames = [Frame(t=0.0, positions=p0, orientations=q0, floor_z=0.0, side=D, box=BOX)]
+    x = 0.5
+    for k in range(1, 11):
+        pos, q = p0.copy(), q0.copy()
+        x += 1.6 if k == 5 else 0.4
+        pos[a, :2] += [x * D, 0.5 * D]
+        pos[a, 2] = 1.7 * D
+        q[a] = _tilted((0.5 * k, math.radians(15)))
+        frames.append(Frame(t=k / 30, positions=pos, orientations=q, floor_z=0.0, side=D, box=BOX))
+    assert _truth_escapes(frames).n_c == 1
+    va, res = _analyse(frames)
+    assert va.escapes.n_c == 1, va.escapes.events
+    top = np.flatnonzero(res[-1].on_top)
+    assert top.size == 1 and top[0] == va.escapes.events[0].cube
+    assert np.hypot(*(res[-1].positions[top[0], :2] - frames[-1].positions[a, :2])) < 0.3 * D
