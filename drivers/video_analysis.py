@@ -50,7 +50,7 @@ frame:
   1.5–2 d, tilted 10–45°); without it the detector finds them late or not at all.
 
 A face over the layer in ``CONFIRM`` (2) of ``WINDOW`` (3) frames running is a cube on top, at
-z = 1.5 d, and stays on top until it is seen as no longer over in ``RELEASE`` frames running; its
+z = 1.5 d, and stays on top until it is seen as no longer over in ``RELEASE`` (30) frames running; its
 escape is dated to the first of those frames (at 30 frames/s, a bench at Γ_f ≈ 4 loses several
 cubes a frame, and a count one frame late is several cubes short). A face over the layer near a cube
 already on top is that cube (``RECLAIM``; :meth:`VideoAnalyser._reclaim`): a cube in flight moves
@@ -114,8 +114,11 @@ CONFIRM = 2
 WINDOW = 3
 """A face seen over the layer in CONFIRM of WINDOW frames running is a cube on top (once: a cube
 sliding or tilting in the layer, a neighbour in another's shadow for a frame)."""
-RELEASE = 4
-"""Frames running a cube on top must be seen as no longer over the layer to count as back in it."""
+RELEASE = 30
+"""Frames running (1 s at 30 frames/s) a cube on top must be seen as no longer over the layer to count
+as back in it. An escaped cube of a shaken twin stays out of the layer for the run, bouncing and
+sliding on it; released sooner, its track, left on a face of the layer while the cube flies on, let
+the cube count again where the hand-over looks only among cubes on top."""
 SHADOW_AT = 1.0
 """Where the shadow test looks (in d from the face's centre, along the light's direction on the floor):
 beyond the face's edge, inside the shadow a cube on top casts (up to 0.5 + 0.58 d at 60° elevation)
