@@ -20,12 +20,14 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.side_by_side import run_worker  # noqa: E402
 
 WORKER = r"""
 import json, os, sys, time
@@ -49,10 +51,7 @@ print(json.dumps({"wall_s": wall, "cpu_s": cpu, "steps": steps, "n": lattice * l
 
 
 def one(tree: Path, args, shared: str) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(tree / ".cache" / "numba"))
-    out = subprocess.run([sys.executable, "-c", WORKER, str(args.lattice), str(args.warm_s), str(args.steps),
-                          shared], env=env, cwd=tree, capture_output=True, text=True, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_worker(tree, WORKER, [args.lattice, args.warm_s, args.steps, shared])
 
 
 def main(argv=None) -> int:
