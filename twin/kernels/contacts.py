@@ -360,7 +360,9 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     # from j's frame to i's, pm[9:12] j's centre in i's frame, pm[12:15] i's centre in j's frame;
     # bloc the vertices of j in i's frame
     pm = np.empty(15)
+    hm = np.empty(9)
     bloc = np.empty((8, 3))
+    ebox = np.empty(6)
     vcand = np.empty((VERTEX_SLOTS, 5))  # vertex terms in reach: slot, unit normal (body frame), distance
     win = np.empty((VERTEX_SLOTS + EDGE_SLOTS, WINDOW_FIELDS))
     h = prm[P_H]
@@ -443,27 +445,45 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         # contacts the dashpots know how many vertices of the pair touch before any force is made
         nvc = 0
         touching_now = 0
+        # h times the rotation's entries: a vertex (±h, ±h, ±h) of one cube in the other's frame is its
+        # centre plus or minus these, the same numbers as the products with ±h (a sign flip is exact)
+        for a in range(9):
+            hm[a] = h * pm[a]
         for side in range(2):
             # side 0: vertices of j on i's shape (frame of i); side 1: vertices of i on j's shape
             for k in range(8):
-                vx = h * (2.0 * (k & 1) - 1.0)
-                vy = h * (2.0 * ((k >> 1) & 1) - 1.0)
-                vz = h * (2.0 * ((k >> 2) & 1) - 1.0)
+                sx = (k & 1) != 0
+                sy = ((k >> 1) & 1) != 0
+                sz = ((k >> 2) & 1) != 0
                 if side == 0:
-                    px = pm[9] + pm[0] * vx + pm[1] * vy + pm[2] * vz
-                    py = pm[10] + pm[3] * vx + pm[4] * vy + pm[5] * vz
-                    pz = pm[11] + pm[6] * vx + pm[7] * vy + pm[8] * vz
+                    px = pm[9] + (hm[0] if sx else -hm[0])
+                    px = px + (hm[1] if sy else -hm[1])
+                    px = px + (hm[2] if sz else -hm[2])
+                    py = pm[10] + (hm[3] if sx else -hm[3])
+                    py = py + (hm[4] if sy else -hm[4])
+                    py = py + (hm[5] if sz else -hm[5])
+                    pz = pm[11] + (hm[6] if sx else -hm[6])
+                    pz = pz + (hm[7] if sy else -hm[7])
+                    pz = pz + (hm[8] if sz else -hm[8])
                     bloc[k, 0] = px
                     bloc[k, 1] = py
                     bloc[k, 2] = pz
-                    codes_b |= _outcode(px, py, pz, code_lim) << (6 * k)
+                    code = _outcode(px, py, pz, code_lim)
+                    codes_b |= code << (6 * k)
                 else:
-                    px = pm[12] + pm[0] * vx + pm[3] * vy + pm[6] * vz
-                    py = pm[13] + pm[1] * vx + pm[4] * vy + pm[7] * vz
-                    pz = pm[14] + pm[2] * vx + pm[5] * vy + pm[8] * vz
-                    codes_a |= _outcode(px, py, pz, code_lim) << (6 * k)
+                    px = pm[12] + (hm[0] if sx else -hm[0])
+                    px = px + (hm[3] if sy else -hm[3])
+                    px = px + (hm[6] if sz else -hm[6])
+                    py = pm[13] + (hm[1] if sx else -hm[1])
+                    py = py + (hm[4] if sy else -hm[4])
+                    py = py + (hm[7] if sz else -hm[7])
+                    pz = pm[14] + (hm[2] if sx else -hm[2])
+                    pz = pz + (hm[5] if sy else -hm[5])
+                    pz = pz + (hm[8] if sz else -hm[8])
+                    code = _outcode(px, py, pz, code_lim)
+                    codes_a |= code << (6 * k)
                 slot = side * 8 + k
-                touching = not (abs(px) > code_lim or abs(py) > code_lim or abs(pz) > code_lim)
+                touching = code == 0  # within code_lim of the core on all three axes
                 if touching:
                     qx, qy, qz = closest_on_shape(px, py, pz, h, model)
                     dx, dy, dz = px - qx, py - qy, pz - qz
@@ -569,6 +589,9 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
             bax = eb // 4
             q00, q01, q02 = bloc[kb0, 0], bloc[kb0, 1], bloc[kb0, 2]
             d20, d21, d22 = bloc[kb1, 0] - q00, bloc[kb1, 1] - q01, bloc[kb1, 2] - q02
+            for a in range(3):  # the edge's bounding box in i's frame, for every edge of i
+                ebox[a] = min(bloc[kb0, a], bloc[kb1, a])
+                ebox[3 + a] = max(bloc[kb0, a], bloc[kb1, a])
             for ea in range(12):
                 if not (cand_a >> ea) & 1:
                     continue
@@ -580,17 +603,11 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 m = ea % 4
                 f1 = h * (2.0 * (m & 1) - 1.0)
                 f2 = h * (2.0 * ((m >> 1) & 1) - 1.0)
-                qa_lo = min(bloc[kb0, aax], bloc[kb1, aax])
-                qa_hi = max(bloc[kb0, aax], bloc[kb1, aax])
-                if qa_lo > interior or qa_hi < -interior:
+                if ebox[aax] > interior or ebox[3 + aax] < -interior:
                     continue
-                if min(bloc[kb0, o1], bloc[kb1, o1]) > f1 + reach:
+                if ebox[o1] > f1 + reach or ebox[3 + o1] < f1 - reach:
                     continue
-                if max(bloc[kb0, o1], bloc[kb1, o1]) < f1 - reach:
-                    continue
-                if min(bloc[kb0, o2], bloc[kb1, o2]) > f2 + reach:
-                    continue
-                if max(bloc[kb0, o2], bloc[kb1, o2]) < f2 - reach:
+                if ebox[o2] > f2 + reach or ebox[3 + o2] < f2 - reach:
                     continue
                 # closest points of P(s) = P0 + s d1 (i's edge) and Q(t) = Q0 + t d2 (j's edge)
                 if aax == 0:
