@@ -380,7 +380,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         xj0, xj1, xj2 = pos[j, 0], pos[j, 1], pos[j, 2]
         c0, c1, c2 = xj0 - xi0, xj1 - xi1, xj2 - xi2
         had = pact[p]
-        # lab-frame bounding boxes first (3 comparisons), then the separating-axis test on 6 face axes
+        # lab-frame bounding boxes first (3 comparisons), then the separating-axis test on the line of
+        # centres and the 6 face axes
         reach = two_rs + smax
         smax_p = smax
         separated = (abs(c0) > ext[i, 0] + ext[j, 0] + reach
@@ -392,25 +393,32 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                                  abs(omg[i, 0]) + abs(omg[i, 1]) + abs(omg[i, 2])
                                  + abs(omg[j, 0]) + abs(omg[j, 1]) + abs(omg[j, 2]), r_far, dt, smax)
             reach = two_rs + smax_p
+            # the cheapest tests first, each needing only what the ones before computed: the line of
+            # centres needs the centres in both frames, each of i's face axes one row of the rotation
             for a in range(3):
-                for b in range(3):
-                    pm[3 * a + b] = (R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b]
-                                     + R[i, 2, a] * R[j, 2, b])
                 pm[9 + a] = R[i, 0, a] * c0 + R[i, 1, a] * c1 + R[i, 2, a] * c2
                 pm[12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
-            for a in range(3):
-                rb = h * (abs(pm[3 * a + 0]) + abs(pm[3 * a + 1]) + abs(pm[3 * a + 2]))
-                ra = h * (abs(pm[a]) + abs(pm[3 + a]) + abs(pm[6 + a]))
-                if abs(pm[9 + a]) > h + rb + reach or abs(pm[12 + a]) > h + ra + reach:
-                    separated = True
-                    break
-        if not separated:
-            # 7th axis, the line of centres: it separates diagonal lattice neighbours (√2 d apart),
-            # which pass all 6 face axes. Each core projects h Σ|c·e_k|/|c| on it.
+            # the line of centres: it separates diagonal lattice neighbours (√2 d apart), which pass all
+            # 6 face axes. Each core projects h Σ|c·e_k|/|c| on it.
             cc = c0 * c0 + c1 * c1 + c2 * c2
             proj = h * (abs(pm[9]) + abs(pm[10]) + abs(pm[11])
                         + abs(pm[12]) + abs(pm[13]) + abs(pm[14]))
             separated = cc > proj + reach * math.sqrt(cc)
+        if not separated:
+            for a in range(3):
+                for b in range(3):
+                    pm[3 * a + b] = (R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b]
+                                     + R[i, 2, a] * R[j, 2, b])
+                rb = h * (abs(pm[3 * a + 0]) + abs(pm[3 * a + 1]) + abs(pm[3 * a + 2]))
+                if abs(pm[9 + a]) > h + rb + reach:
+                    separated = True
+                    break
+        if not separated:
+            for a in range(3):
+                ra = h * (abs(pm[a]) + abs(pm[3 + a]) + abs(pm[6 + a]))
+                if abs(pm[12 + a]) > h + ra + reach:
+                    separated = True
+                    break
         if separated:
             if had:
                 for a in range(3):
