@@ -9,11 +9,13 @@ The states (each prepared once by this tree's engine, then timed from its checkp
 
 - *crystal*: the study's initial lattice after ``--crystal-warm-s`` at Γ = 2 (60 Hz), default materials;
 - *hot*: the lattice after ``--hot-warm-s`` at Γ = 4.25 (60 Hz), default materials, cubes hopping;
-- *melting*: the lattice after ``--melting-warm-s`` (default 10 s) at Γ_f = 3.9, 78 Hz, no preparation,
+- *melting*: the lattice after ``--melting-warm-s`` (default 4 s) at Γ_f = 3.9, 60 Hz, no preparation,
   seed 0, with the materials tuned at 60 Hz (``MELTING_MATERIALS``: k_t/k_n 0.004, ε_c 0.99, the
-  planes' k_t/k_n 2/7; docs/calibration.md, setting e099-kn24k), in which cubes leave the layer and
-  sit and bounce on top of it (the default materials lose no cube at Γ_f 3.9). Preparing it costs
-  minutes, so its checkpoint is kept in ``.cache/twin_speed/`` and made again only when missing.
+  planes' k_t/k_n 2/7; docs/calibration.md, setting e099-kn24k): the layer in the middle of its melting,
+  123 of the 900 cubes more than 1.2 d above the floor (on top of the layer or bouncing on it; 22 at
+  2 s, 302 at 5 s). The default materials lose no cube at Γ_f 3.9, and these lose none in 7.5 s at
+  78 Hz either (the same Γ is a 0.6 × smaller amplitude there). Preparing it costs minutes, so its
+  checkpoint is kept in ``.cache/twin_speed/`` and made again only when missing.
 
 Every timing runs in a fresh process of its engine (its tree on PYTHONPATH, its own numba cache): resume
 the checkpoint with 1 or 2 numba threads, 20 steps untimed, then ``--steps`` steps timed (wall clock
@@ -51,13 +53,13 @@ sys.path.insert(0, str(ROOT))
 from benchmarks.side_by_side import run_worker  # noqa: E402
 
 MELTING_MATERIALS = {"kt_over_kn": 0.004, "restitution_cube": 0.99, "kt_over_kn_wall": 2.0 / 7.0}
-"""The setting tuned at 60 Hz (docs/calibration.md, e099-kn24k): the layer melts at Γ_f 3.9, 78 Hz."""
+"""The setting tuned at 60 Hz (docs/calibration.md, e099-kn24k): the layer melts at Γ_f 3.9, 60 Hz."""
 
 STATES = {
     # name: (Γ, f Hz, materials)
     "crystal": (2.0, 60.0, {}),
     "hot": (4.25, 60.0, {}),
-    "melting": (3.9, 78.0, MELTING_MATERIALS),
+    "melting": (3.9, 60.0, MELTING_MATERIALS),
 }
 
 PREPARE = r"""
@@ -134,7 +136,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--crystal-warm-s", type=float, default=0.05)
     ap.add_argument("--hot-warm-s", type=float, default=0.3)
-    ap.add_argument("--melting-warm-s", type=float, default=10.0)
+    ap.add_argument("--melting-warm-s", type=float, default=4.0)
     ap.add_argument("--before", type=Path, default=None,
                     help="a source tree (git worktree) of the engine to compare with")
     ap.add_argument("--cache", type=Path, default=ROOT / ".cache" / "twin_speed",
