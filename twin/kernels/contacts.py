@@ -32,8 +32,8 @@ over the contacts near their onset advances it by all the forces of the pair (or
 planes, with gravity) from the first pass (window_change) — where several contacts act at once the
 own force alone misses the others' push, and that lost energy systematically.
 
-Separating-axis pre-test: the cores' 6 face axes and the line of centres, with a 2 r_s + smax margin,
-reject pairs that cannot touch before any vertex is examined.
+Separating-axis pre-test: the line of centres, the cores' 6 face axes and their 9 edge–edge axes, with
+a 2 r_s + smax margin, reject pairs that cannot touch before any vertex is examined.
 """
 
 from __future__ import annotations
@@ -418,6 +418,28 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 ra = h * (abs(pm[a]) + abs(pm[3 + a]) + abs(pm[6 + a]))
                 if abs(pm[12 + a]) > h + ra + reach:
                     separated = True
+                    break
+        if not separated:
+            # the 9 axes e_a × f_b (an edge direction of each core): most of the pairs left that touch
+            # nowhere (cubes tilted past each other, edges apart) are separated along one of them. A
+            # margin of 1e-12 m over the rounding keeps every pair that any vertex or edge term could
+            # reach; axes of nearly parallel edges (|e_a × f_b|² < 1e-6) are left to the face axes.
+            for a in range(3):
+                a1 = (a + 1) % 3
+                a2 = (a + 2) % 3
+                for b in range(3):
+                    s2 = 1.0 - pm[3 * a + b] * pm[3 * a + b]
+                    if s2 < 1e-6:
+                        continue
+                    b1 = (b + 1) % 3
+                    b2 = (b + 2) % 3
+                    tl = pm[9 + a2] * pm[3 * a1 + b] - pm[9 + a1] * pm[3 * a2 + b]
+                    rr = h * (abs(pm[3 * a1 + b]) + abs(pm[3 * a2 + b])
+                              + abs(pm[3 * a + b1]) + abs(pm[3 * a + b2]))
+                    if abs(tl) > rr + reach * math.sqrt(s2) + 1e-12:
+                        separated = True
+                        break
+                if separated:
                     break
         if separated:
             if had:
