@@ -380,8 +380,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         xj0, xj1, xj2 = pos[j, 0], pos[j, 1], pos[j, 2]
         c0, c1, c2 = xj0 - xi0, xj1 - xi1, xj2 - xi2
         had = pact[p]
-        # lab-frame bounding boxes first (3 comparisons), then the separating-axis test on the line of
-        # centres and the 6 face axes
+        # lab-frame bounding boxes first (3 comparisons), then the separating-axis test on i's face
+        # axes, the line of centres, j's face axes and the edge–edge axes
         reach = two_rs + smax
         smax_p = smax
         separated = (abs(c0) > ext[i, 0] + ext[j, 0] + reach
@@ -393,19 +393,11 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                                  abs(omg[i, 0]) + abs(omg[i, 1]) + abs(omg[i, 2])
                                  + abs(omg[j, 0]) + abs(omg[j, 1]) + abs(omg[j, 2]), r_far, dt, smax)
             reach = two_rs + smax_p
-            # the cheapest tests first, each needing only what the ones before computed: the line of
-            # centres needs the centres in both frames, each of i's face axes one row of the rotation
+            # each test computes only what it needs beyond the ones before: i's face axis a the centre's
+            # coordinate a in i's frame and row a of the relative rotation (most of the pairs that
+            # reach here, lattice neighbours with a gap, are separated along i's first or second axis)
             for a in range(3):
                 pm[9 + a] = R[i, 0, a] * c0 + R[i, 1, a] * c1 + R[i, 2, a] * c2
-                pm[12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
-            # the line of centres: it separates diagonal lattice neighbours (√2 d apart), which pass all
-            # 6 face axes. Each core projects h Σ|c·e_k|/|c| on it.
-            cc = c0 * c0 + c1 * c1 + c2 * c2
-            proj = h * (abs(pm[9]) + abs(pm[10]) + abs(pm[11])
-                        + abs(pm[12]) + abs(pm[13]) + abs(pm[14]))
-            separated = cc > proj + reach * math.sqrt(cc)
-        if not separated:
-            for a in range(3):
                 for b in range(3):
                     pm[3 * a + b] = (R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b]
                                      + R[i, 2, a] * R[j, 2, b])
@@ -413,6 +405,15 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 if abs(pm[9 + a]) > h + rb + reach:
                     separated = True
                     break
+        if not separated:
+            for a in range(3):
+                pm[12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
+            # the line of centres: it separates diagonal lattice neighbours (√2 d apart), which pass all
+            # 6 face axes. Each core projects h Σ|c·e_k|/|c| on it.
+            cc = c0 * c0 + c1 * c1 + c2 * c2
+            proj = h * (abs(pm[9]) + abs(pm[10]) + abs(pm[11])
+                        + abs(pm[12]) + abs(pm[13]) + abs(pm[14]))
+            separated = cc > proj + reach * math.sqrt(cc)
         if not separated:
             for a in range(3):
                 ra = h * (abs(pm[a]) + abs(pm[3 + a]) + abs(pm[6 + a]))
