@@ -420,11 +420,13 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 if abs(pm[12 + a]) > h + ra + reach:
                     separated = True
                     break
-        if not separated:
+        if not separated and had == 0:
             # the 9 axes e_a × f_b (an edge direction of each core): most of the pairs left that touch
             # nowhere (cubes tilted past each other, edges apart) are separated along one of them. A
             # margin of 1e-12 m over the rounding keeps every pair that any vertex or edge term could
             # reach; axes of nearly parallel edges (|e_a × f_b|² < 1e-6) are left to the face axes.
+            # Pairs that touched in the last step mostly still do: for them the test would cost more
+            # than it saves (skipping it changes nothing but the work done).
             for a in range(3):
                 a1 = (a + 1) % 3
                 a2 = (a + 2) % 3
