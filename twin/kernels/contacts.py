@@ -32,8 +32,8 @@ over the contacts near their onset advances it by all the forces of the pair (or
 planes, with gravity) from the first pass (window_change) — where several contacts act at once the
 own force alone misses the others' push, and that lost energy systematically.
 
-Separating-axis pre-test: the cores' 6 face axes and the line of centres, with a 2 r_s + smax margin,
-reject pairs that cannot touch before any vertex is examined.
+Separating-axis pre-test: the line of centres, the cores' 6 face axes and their 9 edge–edge axes, with
+a 2 r_s + smax margin, reject pairs that cannot touch before any vertex is examined.
 """
 
 from __future__ import annotations
@@ -360,7 +360,9 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     # from j's frame to i's, pm[9:12] j's centre in i's frame, pm[12:15] i's centre in j's frame;
     # bloc the vertices of j in i's frame
     pm = np.empty(15)
+    hm = np.empty(9)
     bloc = np.empty((8, 3))
+    ebox = np.empty(6)
     vcand = np.empty((VERTEX_SLOTS, 5))  # vertex terms in reach: slot, unit normal (body frame), distance
     win = np.empty((VERTEX_SLOTS + EDGE_SLOTS, WINDOW_FIELDS))
     h = prm[P_H]
@@ -378,7 +380,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         xj0, xj1, xj2 = pos[j, 0], pos[j, 1], pos[j, 2]
         c0, c1, c2 = xj0 - xi0, xj1 - xi1, xj2 - xi2
         had = pact[p]
-        # lab-frame bounding boxes first (3 comparisons), then the separating-axis test on 6 face axes
+        # lab-frame bounding boxes first (3 comparisons), then the separating-axis test on i's face
+        # axes, the line of centres, j's face axes and the edge–edge axes
         reach = two_rs + smax
         smax_p = smax
         separated = (abs(c0) > ext[i, 0] + ext[j, 0] + reach
@@ -390,25 +393,57 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                                  abs(omg[i, 0]) + abs(omg[i, 1]) + abs(omg[i, 2])
                                  + abs(omg[j, 0]) + abs(omg[j, 1]) + abs(omg[j, 2]), r_far, dt, smax)
             reach = two_rs + smax_p
+            # each test computes only what it needs beyond the ones before: i's face axis a the centre's
+            # coordinate a in i's frame and row a of the relative rotation (most of the pairs that
+            # reach here, lattice neighbours with a gap, are separated along i's first or second axis)
             for a in range(3):
+                pm[9 + a] = R[i, 0, a] * c0 + R[i, 1, a] * c1 + R[i, 2, a] * c2
                 for b in range(3):
                     pm[3 * a + b] = (R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b]
                                      + R[i, 2, a] * R[j, 2, b])
-                pm[9 + a] = R[i, 0, a] * c0 + R[i, 1, a] * c1 + R[i, 2, a] * c2
-                pm[12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
-            for a in range(3):
                 rb = h * (abs(pm[3 * a + 0]) + abs(pm[3 * a + 1]) + abs(pm[3 * a + 2]))
-                ra = h * (abs(pm[a]) + abs(pm[3 + a]) + abs(pm[6 + a]))
-                if abs(pm[9 + a]) > h + rb + reach or abs(pm[12 + a]) > h + ra + reach:
+                if abs(pm[9 + a]) > h + rb + reach:
                     separated = True
                     break
         if not separated:
-            # 7th axis, the line of centres: it separates diagonal lattice neighbours (√2 d apart),
-            # which pass all 6 face axes. Each core projects h Σ|c·e_k|/|c| on it.
+            for a in range(3):
+                pm[12 + a] = -(R[j, 0, a] * c0 + R[j, 1, a] * c1 + R[j, 2, a] * c2)
+            # the line of centres: it separates diagonal lattice neighbours (√2 d apart), which pass all
+            # 6 face axes. Each core projects h Σ|c·e_k|/|c| on it.
             cc = c0 * c0 + c1 * c1 + c2 * c2
             proj = h * (abs(pm[9]) + abs(pm[10]) + abs(pm[11])
                         + abs(pm[12]) + abs(pm[13]) + abs(pm[14]))
             separated = cc > proj + reach * math.sqrt(cc)
+        if not separated:
+            for a in range(3):
+                ra = h * (abs(pm[a]) + abs(pm[3 + a]) + abs(pm[6 + a]))
+                if abs(pm[12 + a]) > h + ra + reach:
+                    separated = True
+                    break
+        if not separated and had == 0:
+            # the 9 axes e_a × f_b (an edge direction of each core): most of the pairs left that touch
+            # nowhere (cubes tilted past each other, edges apart) are separated along one of them. A
+            # margin of 1e-12 m over the rounding keeps every pair that any vertex or edge term could
+            # reach; axes of nearly parallel edges (|e_a × f_b|² < 1e-6) are left to the face axes.
+            # Pairs that touched in the last step mostly still do: for them the test would cost more
+            # than it saves (skipping it changes nothing but the work done).
+            for a in range(3):
+                a1 = (a + 1) % 3
+                a2 = (a + 2) % 3
+                for b in range(3):
+                    s2 = 1.0 - pm[3 * a + b] * pm[3 * a + b]
+                    if s2 < 1e-6:
+                        continue
+                    b1 = (b + 1) % 3
+                    b2 = (b + 2) % 3
+                    tl = pm[9 + a2] * pm[3 * a1 + b] - pm[9 + a1] * pm[3 * a2 + b]
+                    rr = h * (abs(pm[3 * a1 + b]) + abs(pm[3 * a2 + b])
+                              + abs(pm[3 * a + b1]) + abs(pm[3 * a + b2]))
+                    if abs(tl) > rr + reach * math.sqrt(s2) + 1e-12:
+                        separated = True
+                        break
+                if separated:
+                    break
         if separated:
             if had:
                 for a in range(3):
@@ -443,27 +478,45 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         # contacts the dashpots know how many vertices of the pair touch before any force is made
         nvc = 0
         touching_now = 0
+        # h times the rotation's entries: a vertex (±h, ±h, ±h) of one cube in the other's frame is its
+        # centre plus or minus these, the same numbers as the products with ±h (a sign flip is exact)
+        for a in range(9):
+            hm[a] = h * pm[a]
         for side in range(2):
             # side 0: vertices of j on i's shape (frame of i); side 1: vertices of i on j's shape
             for k in range(8):
-                vx = h * (2.0 * (k & 1) - 1.0)
-                vy = h * (2.0 * ((k >> 1) & 1) - 1.0)
-                vz = h * (2.0 * ((k >> 2) & 1) - 1.0)
+                sx = (k & 1) != 0
+                sy = ((k >> 1) & 1) != 0
+                sz = ((k >> 2) & 1) != 0
                 if side == 0:
-                    px = pm[9] + pm[0] * vx + pm[1] * vy + pm[2] * vz
-                    py = pm[10] + pm[3] * vx + pm[4] * vy + pm[5] * vz
-                    pz = pm[11] + pm[6] * vx + pm[7] * vy + pm[8] * vz
+                    px = pm[9] + (hm[0] if sx else -hm[0])
+                    px = px + (hm[1] if sy else -hm[1])
+                    px = px + (hm[2] if sz else -hm[2])
+                    py = pm[10] + (hm[3] if sx else -hm[3])
+                    py = py + (hm[4] if sy else -hm[4])
+                    py = py + (hm[5] if sz else -hm[5])
+                    pz = pm[11] + (hm[6] if sx else -hm[6])
+                    pz = pz + (hm[7] if sy else -hm[7])
+                    pz = pz + (hm[8] if sz else -hm[8])
                     bloc[k, 0] = px
                     bloc[k, 1] = py
                     bloc[k, 2] = pz
-                    codes_b |= _outcode(px, py, pz, code_lim) << (6 * k)
+                    code = _outcode(px, py, pz, code_lim)
+                    codes_b |= code << (6 * k)
                 else:
-                    px = pm[12] + pm[0] * vx + pm[3] * vy + pm[6] * vz
-                    py = pm[13] + pm[1] * vx + pm[4] * vy + pm[7] * vz
-                    pz = pm[14] + pm[2] * vx + pm[5] * vy + pm[8] * vz
-                    codes_a |= _outcode(px, py, pz, code_lim) << (6 * k)
+                    px = pm[12] + (hm[0] if sx else -hm[0])
+                    px = px + (hm[3] if sy else -hm[3])
+                    px = px + (hm[6] if sz else -hm[6])
+                    py = pm[13] + (hm[1] if sx else -hm[1])
+                    py = py + (hm[4] if sy else -hm[4])
+                    py = py + (hm[7] if sz else -hm[7])
+                    pz = pm[14] + (hm[2] if sx else -hm[2])
+                    pz = pz + (hm[5] if sy else -hm[5])
+                    pz = pz + (hm[8] if sz else -hm[8])
+                    code = _outcode(px, py, pz, code_lim)
+                    codes_a |= code << (6 * k)
                 slot = side * 8 + k
-                touching = not (abs(px) > code_lim or abs(py) > code_lim or abs(pz) > code_lim)
+                touching = code == 0  # within code_lim of the core on all three axes
                 if touching:
                     qx, qy, qz = closest_on_shape(px, py, pz, h, model)
                     dx, dy, dz = px - qx, py - qy, pz - qz
@@ -569,6 +622,9 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
             bax = eb // 4
             q00, q01, q02 = bloc[kb0, 0], bloc[kb0, 1], bloc[kb0, 2]
             d20, d21, d22 = bloc[kb1, 0] - q00, bloc[kb1, 1] - q01, bloc[kb1, 2] - q02
+            for a in range(3):  # the edge's bounding box in i's frame, for every edge of i
+                ebox[a] = min(bloc[kb0, a], bloc[kb1, a])
+                ebox[3 + a] = max(bloc[kb0, a], bloc[kb1, a])
             for ea in range(12):
                 if not (cand_a >> ea) & 1:
                     continue
@@ -580,17 +636,11 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 m = ea % 4
                 f1 = h * (2.0 * (m & 1) - 1.0)
                 f2 = h * (2.0 * ((m >> 1) & 1) - 1.0)
-                qa_lo = min(bloc[kb0, aax], bloc[kb1, aax])
-                qa_hi = max(bloc[kb0, aax], bloc[kb1, aax])
-                if qa_lo > interior or qa_hi < -interior:
+                if ebox[aax] > interior or ebox[3 + aax] < -interior:
                     continue
-                if min(bloc[kb0, o1], bloc[kb1, o1]) > f1 + reach:
+                if ebox[o1] > f1 + reach or ebox[3 + o1] < f1 - reach:
                     continue
-                if max(bloc[kb0, o1], bloc[kb1, o1]) < f1 - reach:
-                    continue
-                if min(bloc[kb0, o2], bloc[kb1, o2]) > f2 + reach:
-                    continue
-                if max(bloc[kb0, o2], bloc[kb1, o2]) < f2 - reach:
+                if ebox[o2] > f2 + reach or ebox[3 + o2] < f2 - reach:
                     continue
                 # closest points of P(s) = P0 + s d1 (i's edge) and Q(t) = Q0 + t d2 (j's edge)
                 if aax == 0:
