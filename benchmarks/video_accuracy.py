@@ -5,7 +5,7 @@
 
 The poses are stored twin runs of the study's 30 × 30 layer through its melt (twin/frames.py files,
 positional arguments). Frame files are large and stay out of the repository; the official figures
-(results/video_accuracy.json) come from three made with the product's own command, the setting
+(results/video_accuracy.json) come from four made with the product's own command, the setting
 tuned at 60 Hz (docs/calibration.md: k_t/k_n 0.004, ε_c 0.99, the walls' k_t/k_n 2/7, as the reference
 sweep e099-kn24k), a frame every 1/30 s, long enough for τ_m and its 2 s hold::
 
@@ -16,8 +16,13 @@ sweep e099-kn24k), a frame every 1/30 s, long enough for τ_m and its 2 s hold::
     # and --seed 2 (g4.2-s2.frames); --gamma-f 3.9 --seed 1 --duration 6.5 (g3.9-s1.frames);
     # --gamma-f 3.6 --seed 1 --duration 19 (g3.6-s1.frames). MAKE_FRAMES holds each command.
 
-(195 s of wall time each for 5 s at 4.2 on two threads of a quiet machine; the engine's default
-materials do not melt within such a run.) At Γ_f 4.2 the first cubes leave at 0.13 s and N_c
+(195 s of wall time for 5 s at 4.2 on two threads of a quiet machine, 30 min for the 19 s at 3.6 on
+a loaded one; the engine's default materials do not melt within such runs. The benchmark itself:
+~7 min for the four here.) The official figures' command::
+
+    NUMBA_NUM_THREADS=1 .venv/bin/python benchmarks/video_accuracy.py data/video-bench/g4.2-s1.frames \
+        data/video-bench/g4.2-s2.frames data/video-bench/g3.9-s1.frames data/video-bench/g3.6-s1.frames
+ At Γ_f 4.2 the first cubes leave at 0.13 s and N_c
 reaches 20 by 0.5 s: several cubes a frame, most in flight, 1.5–2 d up and tilted.
 
 Each video: the simulated camera (drivers/sim_camera.py) renders the poses with sensor noise, blur,
