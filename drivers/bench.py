@@ -69,6 +69,10 @@ class BenchConfig:
     camera_exposure: float | None = None
     camera_height_m: float = 0.5
     """The camera's optical centre above the box's floor, m (for the video analysis's parallax)."""
+    camera_light_azimuth_deg: float | None = None
+    """Where the light over the box comes from, deg in box coordinates (from +x towards +y), for the
+    video analysis's shadow test of cubes above the layer; None: no shadow test. The simulated bench
+    uses its camera's own light whatever this says."""
     video_rate_hz: float = 1.0
     """Frames per second of real time the run manager records and analyses during a bench run (0: none;
     server/video_feed.py)."""
@@ -103,6 +107,9 @@ class BenchConfig:
             raise SetpointError("bench", f"video_rate_hz={self.video_rate_hz}: allowed 0..1000 (0: no video)")
         if not 0.05 <= self.camera_height_m <= 10:
             raise SetpointError("bench", f"camera_height_m={self.camera_height_m}: allowed 0.05..10 m")
+        az = self.camera_light_azimuth_deg
+        if az is not None and not (isinstance(az, (int, float)) and -360 <= az <= 360):
+            raise SetpointError("bench", f"camera_light_azimuth_deg={az!r}: allowed -360..360 deg, or none")
 
 
 class _SetpointSelector:

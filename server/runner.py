@@ -312,7 +312,8 @@ class RunManager:
         feed = VideoFeed(bench, self.store, run_id, self.settings.data_dir,
                          t_quench=lambda: getattr(proc, "_t_quench", None), rate_hz=rate,
                          camera_height_m=bench.config.camera_height_m,
-                         lattice=run.lattice if run is not None else 30)
+                         lattice=run.lattice if run is not None else 30,
+                         light_azimuth_deg=getattr(bench.config, "camera_light_azimuth_deg", None))
         feed.start()
         return feed
 

@@ -28,12 +28,14 @@ log = logging.getLogger("shakelab.video")
 
 class VideoFeed:
     def __init__(self, bench, store, run_id: int, data_dir, t_quench, rate_hz: float = 1.0,
-                 camera_height_m: float = 0.5, lattice: int = 30, side_m: float = 5e-3):
+                 camera_height_m: float = 0.5, lattice: int = 30, side_m: float = 5e-3,
+                 light_azimuth_deg: float | None = None):
         self.bench, self.store, self.run_id = bench, store, run_id
         self.folder = Path(data_dir) / "video"
         self.t_quench = t_quench
         self.rate_hz = float(rate_hz)
         self.camera_height_m = camera_height_m
+        self.light_azimuth_deg = light_azimuth_deg
         self.box = ((lattice + 0.3) * side_m, (lattice + 0.3) * side_m)  # twin.scene.Scene's box
         self.side = side_m
         self._stop = threading.Event()
@@ -53,13 +55,21 @@ class VideoFeed:
         if self._thread is not None:
             self._thread.join(wait_s)
 
+    def _sim_view(self):
+        """The simulated camera's view (the box it renders, its light), or None for a real camera."""
+        if self.bench.sim is None:
+            return None
+        return getattr(getattr(self.bench.camera, "_cap", None), "view", None)
+
+    def _light_azimuth(self) -> float | None:
+        view = self._sim_view()
+        return view.light_azimuth_deg if view is not None else self.light_azimuth_deg
+
     def _geometry(self, images):
         from drivers.video_analysis import find_box
 
-        sim = self.bench.sim is not None
-        cam = self.bench.camera
         # the simulated camera knows the box it renders; a real one looks at the run's lattice
-        view = getattr(getattr(cam, "_cap", None), "view", None) if sim else None
+        view = self._sim_view()
         box = view.box if view is not None else self.box
         side = view.side if view is not None else self.side
         return find_box(images, box, side, self.camera_height_m)
@@ -94,7 +104,8 @@ class VideoFeed:
                 if self.analyser is None:
                     first.append(frame.image)
                     if len(first) >= 2:
-                        self.analyser = VideoAnalyser(self._geometry(first), fps=None)
+                        self.analyser = VideoAnalyser(self._geometry(first), fps=None,
+                                                      light_azimuth_deg=self._light_azimuth())
                         self._event(None, "video", {"file": f"video/run-{self.run_id}.mp4",
                                                     "box": self.analyser.geo.to_dict()})
                 t_q = self.t_quench()

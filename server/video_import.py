@@ -40,7 +40,8 @@ class VideoSettings:
     """What the analysis needs to know about the bench: the box (from the lattice or given, m), the
     cube side (m), the camera's height above the floor (m), optionally the box's corners in pixels
     (at ``corner_height_m``; default: found at the rim, 4 d high), the frame rate, and the time of the
-    file's first frame relative to the quench (s)."""
+    file's first frame relative to the quench (s), and where the light comes from (deg in box
+    coordinates, for the shadow test of cubes above the layer; None: no shadow test)."""
 
     lattice: int = 30
     box_m: tuple[float, float] | None = None
@@ -52,6 +53,7 @@ class VideoSettings:
     fps: float | None = None
     t0_s: float = 0.0
     rdf_every: int = 10
+    light_azimuth_deg: float | None = None
 
     def box(self) -> tuple[float, float]:
         if self.box_m is not None:
@@ -77,9 +79,10 @@ def analyse_file(path: str | Path, settings: VideoSettings, on_result=None) -> d
                         camera_height_m=settings.camera_height_m, corners_px=settings.corners(),
                         corner_height_m=settings.corner_height_m, rim_height_m=settings.rim_height_m,
                         fps=settings.fps, t0_s=settings.t0_s, rdf_every=settings.rdf_every,
-                        on_result=on_result)
+                        on_result=on_result, light_azimuth_deg=settings.light_azimuth_deg)
     out["settings"] = {"lattice": settings.lattice, "box_m": list(settings.box()), "side_m": settings.side_m,
-                       "camera_height_m": settings.camera_height_m, "t0_s": settings.t0_s}
+                       "camera_height_m": settings.camera_height_m, "t0_s": settings.t0_s,
+                       "light_azimuth_deg": settings.light_azimuth_deg}
     return out
 
 

@@ -66,6 +66,21 @@ def test_the_command_line_stores_a_video_as_a_bench_run(video, tmp_path, monkeyp
     assert all(0.0 <= e.t_s <= 0.2 for e in escapes)
 
 
+def test_the_light_s_azimuth_is_an_analysis_setting_and_a_bench_field(video, tmp_path, capsys):
+    import json
+
+    from drivers.bench import BenchConfig
+    from drivers.errors import SetpointError
+
+    out_json = tmp_path / "lit.json"
+    assert main(["video", "analyse", str(video), "--lattice", "10", "--light-azimuth", "30",
+                 "--json", str(out_json)]) == 0
+    assert "N_c = 2" in capsys.readouterr().out
+    assert json.loads(out_json.read_text())["settings"]["light_azimuth_deg"] == 30.0
+    with pytest.raises(SetpointError, match="camera_light_azimuth_deg=400: allowed -360..360"):
+        BenchConfig(camera_light_azimuth_deg=400)
+
+
 def test_a_file_that_is_not_a_video_or_shows_no_box_is_a_clear_error(tmp_path, capsys):
     bad = tmp_path / "notes.mp4"
     bad.write_text("not a video\n" * 100)

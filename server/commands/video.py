@@ -40,6 +40,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="height of the walls' rim, where the box is found, m (default 4 d)")
     a.add_argument("--camera-height", type=float, default=0.5, metavar="M",
                    help="the camera's optical centre above the floor, m (default 0.5)")
+    a.add_argument("--light-azimuth", type=float, default=None, metavar="DEG",
+                   help="where the light comes from, deg in box coordinates (from +x towards +y; the "
+                        "simulated bench's 30): finds cubes in flight above the layer by their shadow "
+                        "(default: no shadow test)")
     a.add_argument("--lattice", type=int, default=30, help="cubes per side; the box is (lattice + 0.3) d")
     a.add_argument("--box", type=_floats, default=None, metavar="LX,LY", help="inner box size, m (overrides)")
     a.add_argument("--side", type=float, default=5e-3, metavar="M", help="cube side d, m (default 0.005)")
@@ -68,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     settings = VideoSettings(lattice=args.lattice, box_m=tuple(args.box) if args.box else None,
                              side_m=args.side, camera_height_m=args.camera_height,
                              box_corners=args.box_corners, corner_height_m=args.corner_height,
-                             rim_height_m=args.rim_height, fps=args.fps, t0_s=args.t0)
+                             rim_height_m=args.rim_height, fps=args.fps, t0_s=args.t0,
+                             light_azimuth_deg=args.light_azimuth)
     try:
         result = analyse_file(args.file, settings)
     except (VideoAnalysisError, InstrumentError, VideoRefused) as exc:

@@ -40,6 +40,9 @@ class VideoRequest(BaseModel):
     fps: float | None = Field(default=None, gt=0, le=1000, description="frame rate, if the file's is wrong")
     t0_s: float = Field(default=0.0, ge=-3600, le=3600,
                         description="time of the first frame relative to the quench, s")
+    light_azimuth_deg: float | None = Field(default=None, ge=-360, le=360,
+                                            description="where the light comes from, deg in box "
+                                                        "coordinates, for the shadow test (default none)")
 
 
 class VideoAccepted(BaseModel):
@@ -93,7 +96,8 @@ def analyse_run_video(request: Request, run_id: RunId, body: VideoRequest):
         _busy.add(run_id)
     settings = VideoSettings(lattice=body.lattice, box_m=body.box_m, side_m=body.side_m,
                              camera_height_m=body.camera_height_m, box_corners=body.box_corners,
-                             corner_height_m=body.corner_height_m, fps=body.fps, t0_s=body.t0_s)
+                             corner_height_m=body.corner_height_m, fps=body.fps, t0_s=body.t0_s,
+                             light_azimuth_deg=body.light_azimuth_deg)
     threading.Thread(target=_work, args=(store, run_id, path, body.path, settings),
                      name=f"shakelab-video-{run_id}", daemon=True).start()
     return VideoAccepted(run_id=run_id, path=body.path)
