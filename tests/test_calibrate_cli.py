@@ -92,10 +92,10 @@ def test_bad_input_is_one_line(data, capsys, argv, message):
     assert message in err and err.count("\n") == 1, err
 
 
-def test_show_prints_the_study_and_carry_refuses_what_it_cannot_do(data, capsys):
-    import json
-
-    from server.calibrate import CalibrationConfig, bench_target, claim_process, load_space, open_study
+@pytest.fixture
+def kept(data):
+    """A study "kept" stored (no trials yet) in the data folder's store; its URL."""
+    from server.calibrate import CalibrationConfig, bench_target, load_space, open_study
     from server.database import make_engine, migrate
 
     url = f"sqlite:///{data / 'data' / 'shakelab.db'}"
@@ -103,6 +103,12 @@ def test_show_prints_the_study_and_carry_refuses_what_it_cannot_do(data, capsys)
     migrate(make_engine(url))
     config = CalibrationConfig(space=load_space(data / "space.toml").to_dict())
     open_study(url, "kept", config, bench_target())
+    return url
+
+
+def test_show_prints_the_study_and_carry_refuses_what_it_cannot_do(data, kept, capsys):
+    from server.calibrate import claim_process
+
     assert main(["calibrate", "--name", "kept", "--show"]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert shown["name"] == "kept" and shown["trials"] == [] and shown["config"]["lattice"] == 30
@@ -134,15 +140,7 @@ def test_show_prints_the_study_and_carry_refuses_what_it_cannot_do(data, capsys)
     assert "not empty; carry into a new folder" in capsys.readouterr().err
 
 
-def test_resume_refuses_new_settings(data, capsys):
-    from server.calibrate import CalibrationConfig, bench_target, load_space, open_study
-    from server.database import make_engine, migrate
-
-    url = f"sqlite:///{data / 'data' / 'shakelab.db'}"
-    (data / "data").mkdir()
-    migrate(make_engine(url))
-    config = CalibrationConfig(space=load_space(data / "space.toml").to_dict())
-    open_study(url, "kept", config, bench_target())
+def test_resume_refuses_new_settings(data, kept, capsys):
     assert main(["calibrate", "--name", "kept", "--resume", "--budget", "3", "--lattice", "8"]) == 2
     assert "keeps the settings it was created with; drop --lattice" in capsys.readouterr().err
     assert main(["calibrate", "--name", "kept", "--space", str(data / "space.toml"), "--budget", "3"]) == 2
