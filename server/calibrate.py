@@ -40,7 +40,8 @@ the trial reports its loss to Optuna, whose median pruner stops a trial already 
 A run's τ_k is its k-th escape event (as ``GET /api/fits/melting-time?n_c=k`` takes it), censored at the
 time the run covered when it has fewer; τ_m is the run's (a lower bound when it did not melt). The loss
 is twin.calibration_loss's: the mean squared log gap between the trial's median intervals and the
-target's. The **target** is the bench's laws (twin.bench_laws) on twin.bench_laws.CALIBRATION_GAMMA_F,
+target's, with the peak height's term at each Γ_f of the first escapes (how near a setting that loses
+no cube came to losing one). The **target** is the bench's laws (twin.bench_laws) on twin.bench_laws.CALIBRATION_GAMMA_F,
 or ``store:SWEEP``, the runs of a sweep in the store (a lab's own bench runs, or twin runs).
 
 **Storage.** The study is Optuna's RDB storage in the service's own database (its tables beside the
@@ -346,7 +347,17 @@ def bench_target(gamma_f=None) -> dict:
         out["tau_6"][g] = LogInterval.point(TAU_NC[6].at(g))
         out["tau_m"][g] = LogInterval.point(TAU_M.at(g))
         out["ratio_6m"][g] = ratio_interval(out["tau_6"][g], out["tau_m"][g])
-    return out
+    return with_escape_heights(out)
+
+
+def with_escape_heights(target: dict) -> dict:
+    """``target`` with its peak heights: at least the escape height where its cubes leave the layer
+    (τ_1 measured), anything where they do not (τ_1 only a bound)."""
+    from twin.observables import ESCAPE_HEIGHT_D
+
+    target["peak_height"] = {g: LogInterval.at_least(ESCAPE_HEIGHT_D) if t.exact
+                             else LogInterval(-math.inf, math.inf) for g, t in target["tau_1"].items()}
+    return target
 
 
 def run_times(store, run) -> dict:
@@ -369,10 +380,15 @@ def run_times(store, run) -> dict:
 
 def measure(points: list[dict], with_tau_m: bool = True) -> dict:
     """Median intervals per observable and Γ_f over ``points`` ({gamma_f, times: run_times(), tau_m:
-    bool — whether the run counts for τ_m}); ratio_6m where τ_6 and τ_m both are."""
+    bool — whether the run counts for τ_m, peak_height_d: the run's peak height in d, if known});
+    ratio_6m where τ_6 and τ_m both are; peak_height the highest of the runs' (a Γ_f none of whose
+    runs has one says nothing of it: any height)."""
     by: dict[str, dict[float, list]] = {}
+    peaks: dict[float, float | None] = {}
     for p in points:
         g = round(float(p["gamma_f"]), 9)
+        h = p.get("peak_height_d")
+        peaks[g] = peaks.get(g) if h is None else max(h, peaks.get(g) or 0.0)
         for obs, tc in p["times"].items():
             if obs == "tau_m" and not (with_tau_m and p.get("tau_m", True)):
                 continue
@@ -383,6 +399,8 @@ def measure(points: list[dict], with_tau_m: bool = True) -> dict:
                     for g, v in sorted(per_g.items())}
     out["ratio_6m"] = {g: ratio_interval(out["tau_6"][g], m) for g, m in out.get("tau_m", {}).items()
                        if g in out.get("tau_6", {})}
+    out["peak_height"] = {g: LogInterval.point(h) if h else LogInterval(-math.inf, math.inf)
+                          for g, h in sorted(peaks.items())}
     return out
 
 
@@ -397,7 +415,7 @@ def store_target(store, sweep: str) -> dict:
               if r.status in ("completed", "aborted", "interrupted")]
     if not points:
         raise CalibrationError(f"--target store:{sweep}: none of its {len(runs)} runs is finished")
-    return measure(points)
+    return with_escape_heights(measure(points))
 
 
 def target_to_dict(target: Mapping) -> dict:
@@ -465,10 +483,10 @@ def plan_stages(target: Mapping, stages: int, duration_scale: float) -> list[Sta
     def duration(obs, gammas):
         return min(DURATION_MAX_S, round(duration_scale * _longest(target, obs, gammas), 3))
 
-    w1 = tuple((obs, g) for g in s1 for obs in ("tau_1", "tau_6"))
+    w1 = tuple((obs, g) for g in s1 for obs in ("tau_1", "tau_6", "peak_height"))
     out = [Stage(1, tuple(sorted(s1)), duration("tau_6", s1), False, w1)]
     if stages >= 2:
-        w2 = w1 + tuple((obs, g) for g in s2 if g not in s1 for obs in ("tau_1", "tau_6")) \
+        w2 = w1 + tuple((obs, g) for g in s2 if g not in s1 for obs in ("tau_1", "tau_6", "peak_height")) \
             + tuple(("ratio_6m", g) for g in s2)
         out.append(Stage(2, tuple(sorted(s2)), duration("tau_m", s2), True, w2))
     if stages >= 3:
@@ -638,7 +656,8 @@ def study_config(study) -> CalibrationConfig:
 
 
 def study_target(study) -> dict:
-    return target_from_dict(study.user_attrs[ATTR_TARGET])
+    target = target_from_dict(study.user_attrs[ATTR_TARGET])
+    return target if "peak_height" in target else with_escape_heights(target)
 
 
 @dataclass
@@ -881,9 +900,9 @@ class SweepEvaluator:
                     return StageResult(None, sweep=sweep, runs=run_ids,
                                        failure=f"run {run.id} (Γ_f {run.gamma_f:g}) ended {run.status}",
                                        wall_s=time.perf_counter() - t0)
-                points.append({"gamma_f": run.gamma_f, "times": run_times(self.store, run),
-                               "tau_m": stage.until_melted})
                 peak = self._peak_height(sweep, run.id)
+                points.append({"gamma_f": run.gamma_f, "times": run_times(self.store, run),
+                               "tau_m": stage.until_melted, "peak_height_d": peak})
                 if peak is not None:
                     g = f"{run.gamma_f:g}"
                     peaks[g] = max(peaks.get(g, 0.0), peak)
@@ -1003,7 +1022,9 @@ def import_trials(study, shown: Mapping) -> int:
     """Add to ``study`` the complete and pruned trials of another copy of it, as ``--show`` printed it
     (``shown``: a dataset file kept with the code, when the store itself does not travel), so that the
     sampler goes on from them. The copies must share their settings (space, stages, lattice, protocol,
-    target); a trial whose parameters the study holds already is skipped. Returns how many were added.
+    target); a trial whose parameters the study holds already is skipped; each trial's loss is restated
+    from its stage results under this study's loss (:func:`restated_losses`), so that trials measured
+    under an earlier loss rank with the new ones. Returns how many were added.
     Their runs stay in the other store: a trial's stage results come with it."""
     import optuna
     from optuna.trial import TrialState
@@ -1017,6 +1038,8 @@ def import_trials(study, shown: Mapping) -> int:
         raise CalibrationError(f"--import-trials: the file's study has other settings ({', '.join(differ)}); "
                                "import it into a study made with the same ones")
     dists = {p.name: p.distribution() for p in config.space_obj.params}
+    target = study_target(study)
+    stages = plan_stages(target, config.stages, config.duration_scale)
     held = [dict(t.params) for t in study.get_trials(deepcopy=False)
             if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
     states = {"complete": TrialState.COMPLETE, "pruned": TrialState.PRUNED}
@@ -1031,14 +1054,46 @@ def import_trials(study, shown: Mapping) -> int:
         attrs = dict(row.get("stages") or {})
         attrs.update({"materials": row.get("materials"), "stage_reached": row.get("stage_reached"),
                       "imported_from": f"{shown.get('name')} trial {row.get('number')}"})
+        try:
+            losses = restated_losses(attrs, stages, target)
+        except ValueError as exc:
+            raise CalibrationError(f"--import-trials: trial {row.get('number')}: its stage results do not "
+                                   f"give this study's loss ({exc})") from None
+        reached = max(losses, default=None)
         study.add_trial(optuna.trial.create_trial(
             state=state, params=row["params"], distributions=dists,
-            value=row.get("value"),
-            intermediate_values={int(k): v for k, v in (row.get("intermediate") or {}).items()},
+            value=losses[reached] if state == TrialState.COMPLETE and reached is not None else row.get("value"),
+            intermediate_values={k: v for k, v in losses.items() if k != reached or state == TrialState.PRUNED},
             user_attrs=attrs))
         held.append(row["params"])
         added += 1
     return added
+
+
+def restated_losses(stage_attrs: Mapping, stages: list[Stage], target: Mapping) -> dict[int, float]:
+    """Stage number → the loss, under this study's loss, of the stages a trial's ``stage_attrs``
+    (``stage_K``: StageResult.to_dict()) hold: their measured intervals and peak heights, pooled over
+    the stages up to each (a height not recorded says nothing: any height). A stage held without its
+    terms (an evaluator that gives only a loss) keeps the loss it had."""
+    measured: dict[str, dict[float, LogInterval]] = {}
+    peaks: dict[float, float] = {}
+    out = {}
+    for stage in stages:
+        held = stage_attrs.get(f"stage_{stage.number}")
+        if not isinstance(held, Mapping) or held.get("loss") is None:
+            break
+        if not held.get("terms"):
+            out[stage.number] = float(held["loss"])
+            continue
+        for item in held.get("terms") or []:
+            measured.setdefault(item["observable"], {})[round(float(item["gamma_f"]), 9)] = \
+                LogInterval.from_dict(item["trial"])
+        for g, h in (held.get("peak_height_d") or {}).items():
+            peaks[round(float(g), 9)] = max(float(h), peaks.get(round(float(g), 9), 0.0))
+        measured["peak_height"] = {g: LogInterval.point(peaks[g]) if g in peaks
+                                   else LogInterval(-math.inf, math.inf) for _, g in stage.wanted}
+        out[stage.number] = loss(terms(measured, target, stage.wanted))
+    return out
 
 
 # ------------------------------------------------------------------ reading a study -------------------

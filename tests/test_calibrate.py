@@ -32,10 +32,12 @@ from server.calibrate import (
     plan_stages,
     run_study,
     save_best,
+    study_config,
     study_summary,
     trials_done,
 )
 from server.database import make_engine, migrate
+from twin.calibration_loss import loss, terms
 
 SPACE = {"parameters": {"k_n": {"low": 1.2e4, "high": 9.6e4, "scale": "log"},
                         "restitution_cube": {"low": 0.5, "high": 0.99}},
@@ -152,8 +154,8 @@ def test_stages_on_the_bench_grid():
     # stage 1 runs 3 × the bench's τ_6 at 3.9; stage 3 3 × its τ_m at 3.45
     assert stages[0].duration_s == pytest.approx(3 * 1.8 * 0.66 ** -1.6, abs=1e-3)
     assert stages[2].duration_s == pytest.approx(3 * 2.5 * 0.225 ** -1.8, abs=1e-3)
-    assert set(stages[0].wanted) == {("tau_1", 3.9), ("tau_6", 3.9), ("tau_1", 4.2), ("tau_6", 4.2)}
-    assert ("ratio_6m", 3.6) in stages[1].wanted and ("tau_1", 3.6) in stages[1].wanted
+    assert set(stages[0].wanted) == {(o, g) for g in (3.9, 4.2) for o in ("tau_1", "tau_6", "peak_height")}
+    assert {("ratio_6m", 3.6), ("tau_1", 3.6), ("peak_height", 3.6)} <= set(stages[1].wanted)
     assert {g for o, g in stages[2].wanted if o == "tau_m"} == {3.45, 3.6, 3.75, 3.9, 4.05, 4.2}
     assert len(plan_stages(bench_target(), 1, 3.0)) == 1
 
@@ -246,6 +248,55 @@ def test_a_study_goes_on_in_a_new_store_from_its_trials_file(url, tmp_path):
     other = open_study(elsewhere, "other", _config(stages=1), bench_target())
     with pytest.raises(CalibrationError, match="other settings \\(stages\\)"):
         import_trials(other, shown)
+
+
+def test_the_peak_height_ranks_settings_that_lose_no_cube():
+    """Two settings censored alike at both Γ_f: the one whose cubes rose higher has the lower loss; a run
+    that lost cubes has no height term; a Γ_f whose runs have no height says nothing of it."""
+    (stage,) = plan_stages(bench_target(), 1, 2.0)
+    censored = {"tau_1": (7.0, True), "tau_6": (7.0, True)}
+
+    def loss_of(peaks):
+        items = terms(measure([{"gamma_f": g, "times": censored, "peak_height_d": h} for g, h in peaks.items()],
+                              with_tau_m=False), bench_target(), stage.wanted)
+        return {(i["observable"], i["gamma_f"]): i["term"] for i in items}, loss(items)
+
+    low, high = loss_of({4.2: 0.8, 3.9: 0.7}), loss_of({4.2: 1.0, 3.9: 0.9})
+    assert high[1] < low[1]
+    assert high[0][("peak_height", 4.2)] == pytest.approx(math.log(1.2 / 1.0) ** 2)
+    assert high[0][("tau_1", 4.2)] == low[0][("tau_1", 4.2)]  # the bound alone cannot tell them apart
+    assert loss_of({4.2: 1.3, 3.9: None})[0][("peak_height", 4.2)] == 0.0
+    assert loss_of({4.2: 1.3, 3.9: None})[0][("peak_height", 3.9)] == 0.0
+    # a target whose cubes did not leave at a Γ_f (a lab's runs, censored): any height matches it
+    from server.calibrate import with_escape_heights
+    from twin.calibration_loss import LogInterval
+
+    assert with_escape_heights({"tau_1": {3.3: LogInterval.at_least(50.0)}})["peak_height"][3.3].lo == -math.inf
+
+
+def test_imported_trials_are_restated_under_the_studys_loss(url):
+    """A trial measured before the peak height was a term (its stage results hold τ terms and the peak
+    height beside them) comes in with the loss the study now computes."""
+    from server.calibrate import import_trials
+
+    study = open_study(url, "restate", _config(), bench_target())
+    (stage,) = plan_stages(bench_target(), 1, study_config(study).duration_scale)
+    target = bench_target()
+    old = [{"observable": o, "gamma_f": g, "trial": {"lo": 7.0, "hi": None, "exact": False},
+            "target": target[o][g].to_dict()} for o, g in stage.wanted if o != "peak_height"]
+    row = {"number": 4, "state": "complete", "params": {"k_n": 3e4, "restitution_cube": 0.7},
+           "materials": {"k_n": 3e4, "restitution_cube": 0.7, "kt_over_kn": 0.004}, "value": 1.4,
+           "stage_reached": 1, "intermediate": {},
+           "stages": {"stage_1": {"loss": 1.4, "terms": old, "peak_height_d": {"4.2": 0.9, "3.9": 0.8}}}}
+    shown = {"name": "restate", "config": study_config(study).to_dict(), "trials": [row]}
+    assert import_trials(study, shown) == 1
+    taus = sum(math.log(7.0 / target[o][g].seconds()[0]) ** 2 for o, g in stage.wanted if o != "peak_height")
+    heights = math.log(1.2 / 0.9) ** 2 + math.log(1.2 / 0.8) ** 2
+    assert study.trials[0].value == pytest.approx((taus + heights) / 6)
+    broken = {**row, "params": {"k_n": 4e4, "restitution_cube": 0.7},
+              "stages": {"stage_1": {"loss": 1.4, "terms": old[:1]}}}
+    with pytest.raises(CalibrationError, match="trial 4: its stage results do not give this study's loss"):
+        import_trials(study, {**shown, "trials": [broken]})
 
 
 def test_a_failing_run_fails_its_trial_with_the_reason_and_the_study_goes_on(url):
@@ -399,7 +450,9 @@ def test_sweep_evaluator_measures_the_stored_runs(store, tmp_path):
     assert by[("tau_6", 4.2)]["term"] == pytest.approx(math.log(2.0) ** 2)
     assert by[("tau_6", 3.9)]["trial"]["hi"] is None  # a lower bound, not a value
     assert by[("tau_1", 3.9)]["term"] == pytest.approx(math.log(1.4 * 0.655 ** -1.35 / 0.5) ** 2)
-    assert result.loss == pytest.approx(sum(t["term"] for t in result.terms) / 4)
+    # no frame files here: the peak heights are unknown, and say nothing
+    assert by[("peak_height", 4.2)]["term"] == by[("peak_height", 3.9)]["term"] == 0.0
+    assert result.loss == pytest.approx(sum(t["term"] for t in result.terms) / 6)
     tags = [e.detail for r in result.runs for e in store.read_events(r) if e.kind == "calibration"]
     assert tags == [{"study": "st", "trial": 0, "stage": 1}] * 2
     ev(ctx, stage)  # evaluated again: tagged once

@@ -12,10 +12,19 @@ Every time a calibration compares — the first escape τ_1, the sixth τ_6, the
 The loss term of one time is the squared gap, in ln, between the setting's interval and the target's
 (0 where they overlap): for two points it is the squared log-ratio (ln τ_twin − ln τ_bench)²; for a run
 censored at 10 s against a bench time of 2 s it is at least (ln 5)², whatever the run would have
-reached later. The loss of a trial is the mean of its terms (:func:`loss`), so that stages with more
+reached later.
+
+A censored run's bound is the same for every setting that loses no cube, so a search among such
+settings would see a flat loss. The **peak height** tells them apart: the highest any cube got above its
+local base of the layer after the quench, in d (twin.observables.peak_height), against the escape
+height that defines an escape (1.2 d, at least; a resting cube is at 0.5 d). Its term,
+(ln 1.2 d − ln h_peak)², is 0 for a run that loses a cube (its cube rose above 1.2 d), and for a
+setting that loses none it grows as its cubes stay lower: a few hundredths, against the τ terms' units.
+
+The loss of a trial is the mean of its terms (:func:`loss`), so that stages with more
 terms stay on the same scale.
 
-Units: times in s (their logarithms in ln s); ratios dimensionless.
+Units: times in s (their logarithms in ln s); ratios dimensionless; heights in d.
 """
 
 from __future__ import annotations
@@ -26,8 +35,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-OBSERVABLES = ("tau_1", "tau_6", "tau_m", "ratio_6m")
-"""What a term compares: the first and sixth escapes, the melting time, and τ_6 / τ_m."""
+OBSERVABLES = ("tau_1", "tau_6", "tau_m", "ratio_6m", "peak_height")
+"""What a term compares: the first and sixth escapes, the melting time, τ_6 / τ_m, and the peak height
+(in d, not s)."""
 
 
 @dataclass(frozen=True)

@@ -67,7 +67,11 @@ import numpy as np
 from twin.frame import Frame
 from twin.observables_kernels import cube_orientation_order, layer_geometry, pair_pass
 
+ESCAPE_HEIGHT_D = 1.2
+"""The height over another cube, in d, above which a cube has left the layer (a resting one is at 0.5)."""
+
 __all__ = [
+    "ESCAPE_HEIGHT_D",
     "EscapeEvent",
     "EscapeTracker",
     "LayerObservables",
@@ -228,7 +232,7 @@ class LayerObservables:
         dr: float | None = None,
         *,
         layer_height: float = 0.75,
-        escape_height: float = 1.2,
+        escape_height: float = ESCAPE_HEIGHT_D,
         bond_length: float = 1.2,
         wall_reach: float = 0.8,
         max_tilt: float = 20.0,
