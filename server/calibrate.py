@@ -41,8 +41,9 @@ A run's τ_k is its k-th escape event (as ``GET /api/fits/melting-time?n_c=k`` t
 time the run covered when it has fewer; τ_m is the run's (a lower bound when it did not melt). The loss
 is twin.calibration_loss's: the mean squared log gap between the trial's median intervals and the
 target's, with the peak height's term at each Γ_f of the first escapes (how near a setting that loses
-no cube came to losing one). The **target** is the bench's laws (twin.bench_laws) on twin.bench_laws.CALIBRATION_GAMMA_F,
-or ``store:SWEEP``, the runs of a sweep in the store (a lab's own bench runs, or twin runs).
+no cube came to losing one). The **target** is the bench's laws (twin.bench_laws) on
+twin.bench_laws.CALIBRATION_GAMMA_F, or ``store:SWEEP``, the runs of a sweep in the store (a lab's own
+bench runs, or twin runs).
 
 **Storage.** The study is Optuna's RDB storage in the service's own database (its tables beside the
 run store's; see server/database.py for the version tables). The calibration's settings are the
@@ -1060,10 +1061,11 @@ def import_trials(study, shown: Mapping) -> int:
             raise CalibrationError(f"--import-trials: trial {row.get('number')}: its stage results do not "
                                    f"give this study's loss ({exc})") from None
         reached = max(losses, default=None)
+        complete = state == TrialState.COMPLETE
         study.add_trial(optuna.trial.create_trial(
             state=state, params=row["params"], distributions=dists,
-            value=losses[reached] if state == TrialState.COMPLETE and reached is not None else row.get("value"),
-            intermediate_values={k: v for k, v in losses.items() if k != reached or state == TrialState.PRUNED},
+            value=losses[reached] if complete and reached is not None else row.get("value"),
+            intermediate_values={k: v for k, v in losses.items() if k != reached or not complete},
             user_attrs=attrs))
         held.append(row["params"])
         added += 1

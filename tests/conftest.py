@@ -1,8 +1,9 @@
 """Shared test set-up: numba's on-disk cache in the repo's ignored .cache/ so runs do not recompile,
-and a loader for the scripts in tools/."""
+a loader for the scripts in tools/, and the headless browser of the page tests."""
 
 import importlib.util
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -24,3 +25,36 @@ def tool_script():
         return module
 
     return load
+
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+@pytest.fixture(scope="session")
+def browser():
+    """Debian's headless Chromium through Playwright, one for the whole run (skips without it)."""
+    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
+        pytest.skip(f"{CHROMIUM} is missing: ./dev test installs Debian's chromium")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser, request):
+    """A fresh browser tab; any uncaught script error in it fails the test. Its viewport and its default
+    wait are the test module's PAGE_VIEWPORT and PAGE_TIMEOUT_MS (1400 × 1000 px and 20 s unless set)."""
+    viewport = getattr(request.module, "PAGE_VIEWPORT", {"width": 1400, "height": 1000})
+    context = browser.new_context(viewport=viewport)
+    pg = context.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda exc: errors.append(str(exc)))
+    pg.set_default_timeout(getattr(request.module, "PAGE_TIMEOUT_MS", 20_000))
+    yield pg
+    context.close()
+    assert not errors, f"script errors in the page: {errors}"

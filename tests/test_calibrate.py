@@ -257,8 +257,8 @@ def test_the_peak_height_ranks_settings_that_lose_no_cube():
     censored = {"tau_1": (7.0, True), "tau_6": (7.0, True)}
 
     def loss_of(peaks):
-        items = terms(measure([{"gamma_f": g, "times": censored, "peak_height_d": h} for g, h in peaks.items()],
-                              with_tau_m=False), bench_target(), stage.wanted)
+        points = [{"gamma_f": g, "times": censored, "peak_height_d": h} for g, h in peaks.items()]
+        items = terms(measure(points, with_tau_m=False), bench_target(), stage.wanted)
         return {(i["observable"], i["gamma_f"]): i["term"] for i in items}, loss(items)
 
     low, high = loss_of({4.2: 0.8, 3.9: 0.7}), loss_of({4.2: 1.0, 3.9: 0.9})
@@ -271,7 +271,8 @@ def test_the_peak_height_ranks_settings_that_lose_no_cube():
     from server.calibrate import with_escape_heights
     from twin.calibration_loss import LogInterval
 
-    assert with_escape_heights({"tau_1": {3.3: LogInterval.at_least(50.0)}})["peak_height"][3.3].lo == -math.inf
+    lab = with_escape_heights({"tau_1": {3.3: LogInterval.at_least(50.0)}})
+    assert lab["peak_height"][3.3].lo == -math.inf
 
 
 def test_imported_trials_are_restated_under_the_studys_loss(url):

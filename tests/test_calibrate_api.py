@@ -8,7 +8,7 @@ import math
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from test_web_dashboards import _give_token, _running_service, _shot, browser, page  # noqa: F401
+from test_web_dashboards import _give_token, _running_service, _shot
 
 from server.app import create_app
 from server.calibrate import bench_target
@@ -150,7 +150,7 @@ def test_trials_best_importances_and_a_saved_material_set(client, tmp_path):
 
 
 @pytest.mark.browser
-def test_calibration_page_draws_a_study_and_saves_its_best(tmp_path, page):  # noqa: F811
+def test_calibration_page_draws_a_study_and_saves_its_best(tmp_path, page):
     from server.database import make_engine, migrate
 
     data = tmp_path / "data"

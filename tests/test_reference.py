@@ -435,44 +435,33 @@ def test_rest_fits_choose_the_lab_the_reference_runs_or_both(client):
 
 
 @pytest.mark.browser
-def test_the_melting_page_of_a_fresh_service_shows_the_reference_runs_apart_from_the_labs(tmp_path):
+def test_the_melting_page_of_a_fresh_service_shows_the_reference_runs_apart_from_the_labs(tmp_path, page):
     web = pytest.importorskip("test_web_dashboards")
-    if not __import__("os").path.exists(web.CHROMIUM):
-        pytest.skip(f"{web.CHROMIUM} is missing: ./dev test installs Debian's chromium")
-    from playwright.sync_api import sync_playwright
-
     pools = reference.pools()
     first, other = list(pools)[0], POOL
-    errors: list[str] = []
-    with web._running_service(tmp_path) as base, sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=web.CHROMIUM, headless=True, args=web.CHROMIUM_ARGS)
-        try:
-            pg = b.new_page(viewport={"width": 1400, "height": 1000})
-            pg.on("pageerror", lambda exc: errors.append(str(exc)))
-            pg.set_default_timeout(60_000)
-            pg.goto(f"{base}/web/melting.html")
-            # no runs of its own: the page opens on the first pool of reference twin runs
-            pg.wait_for_function(f"document.body.dataset.referencePoints === '{pools[first]}'")
-            assert pg.locator('select[name="reference"]').input_value() == first
-            assert pg.locator('select[name="reference"] option').count() == len(pools) + 1
-            assert document_points(pg) == "0", "the lab's own set holds no run"
-            summary = pg.locator("#fit-summary")
-            assert summary.locator(f'[data-set="reference twin runs ({first})"]').count() == 1
-            assert "no finished runs" in summary.inner_text()
-            legend = pg.locator("#plot-linear .legend").text_content()
-            assert f"reference twin runs ({first})" in legend
-            pg.select_option('select[name="reference"]', other)
-            pg.wait_for_function(f"document.body.dataset.referencePoints === '{pools[other]}'")
-            assert f"reference={other}" in pg.url
-            shown = summary.locator(f'[data-set="reference twin runs ({other})"] [data-role="gamma-c"]')
-            gamma_c = float(shown.inner_text())
-            assert gamma_c == pytest.approx(_independent_fit(*_pool_rows(other))[0], abs=6e-3)
-            web._shot(pg, "melting-reference")
-            pg.select_option('select[name="reference"]', "")
-            pg.wait_for_function("document.body.dataset.referencePoints === ''")
-        finally:
-            b.close()
-    assert not errors, f"script errors in the page: {errors}"
+    pg = page
+    pg.set_default_timeout(60_000)  # the first render of the fits on a busy machine
+    with web._running_service(tmp_path) as base:
+        pg.goto(f"{base}/web/melting.html")
+        # no runs of its own: the page opens on the first pool of reference twin runs
+        pg.wait_for_function(f"document.body.dataset.referencePoints === '{pools[first]}'")
+        assert pg.locator('select[name="reference"]').input_value() == first
+        assert pg.locator('select[name="reference"] option').count() == len(pools) + 1
+        assert document_points(pg) == "0", "the lab's own set holds no run"
+        summary = pg.locator("#fit-summary")
+        assert summary.locator(f'[data-set="reference twin runs ({first})"]').count() == 1
+        assert "no finished runs" in summary.inner_text()
+        legend = pg.locator("#plot-linear .legend").text_content()
+        assert f"reference twin runs ({first})" in legend
+        pg.select_option('select[name="reference"]', other)
+        pg.wait_for_function(f"document.body.dataset.referencePoints === '{pools[other]}'")
+        assert f"reference={other}" in pg.url
+        shown = summary.locator(f'[data-set="reference twin runs ({other})"] [data-role="gamma-c"]')
+        gamma_c = float(shown.inner_text())
+        assert gamma_c == pytest.approx(_independent_fit(*_pool_rows(other))[0], abs=6e-3)
+        web._shot(pg, "melting-reference")
+        pg.select_option('select[name="reference"]', "")
+        pg.wait_for_function("document.body.dataset.referencePoints === ''")
 
 
 def document_points(pg) -> str:

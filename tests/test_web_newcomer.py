@@ -1,4 +1,3 @@
-# ruff: noqa: F811 - the browser and page fixtures are test_web_dashboards', imported by name
 """What a newcomer meets first, in headless Chromium against the real service: the demo run of the
 new-quench page, the kernels' compilation said while a first twin run waits for it, the runs table's
 columns, event details as text, one token for every tab, the g(r) guides, bench and twin markers on
@@ -17,7 +16,7 @@ from datetime import timedelta
 from pathlib import Path
 
 import pytest
-from test_web_dashboards import TOKEN, _api, _running_service, _shot, browser, page  # noqa: F401
+from test_web_dashboards import TOKEN, _api, _running_service, _shot
 
 from twin.numba_cache import COMPILING_MESSAGE
 from twin.presets import RUN_PRESETS
@@ -142,7 +141,7 @@ def test_event_details_are_text_not_json(lab, page):
     _shot(page, "run-events")
 
 
-def test_the_token_is_asked_once_for_every_tab(lab, browser):  # noqa: F811
+def test_the_token_is_asked_once_for_every_tab(lab, browser):
     base, _ = lab
     context = browser.new_context()
     try:

@@ -4,30 +4,13 @@ the by-eye marks take their time from."""
 
 from __future__ import annotations
 
-import os
-import shutil
-
 import pytest
-from test_web_dashboards import CHROMIUM, CHROMIUM_ARGS, _running_service
+from test_web_dashboards import _running_service
 
 pytestmark = pytest.mark.browser
 
 
-@pytest.fixture
-def page():
-    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
-        pytest.skip(f"{CHROMIUM} is missing: ./dev test installs Debian's chromium")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
-        pg = browser.new_context(viewport={"width": 1400, "height": 1000}).new_page()
-        errors: list[str] = []
-        pg.on("pageerror", lambda exc: errors.append(str(exc)))
-        pg.set_default_timeout(60_000)
-        yield pg
-        browser.close()
-        assert not errors, f"script errors in the page: {errors}"
+PAGE_TIMEOUT_MS = 60_000
 
 
 def _stored_runs(data) -> list[int]:

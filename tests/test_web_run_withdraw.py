@@ -10,12 +10,10 @@ page's error place. The events list and the plots' data (Plotly's own traces and
 from __future__ import annotations
 
 import json
-import os
-import shutil
 
 import httpx
 import pytest
-from test_web_dashboards import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, TOKEN, _running_service
+from test_web_dashboards import ARTIFACTS, TOKEN, _running_service
 
 pytestmark = pytest.mark.browser
 
@@ -23,6 +21,8 @@ pytestmark = pytest.mark.browser
 # end); Γ_f low, so the simulated camera has little to record besides the test's marks
 RUN = {"kind": "bench", "gamma_f": 1.5, "prep_s": 1.0, "duration": 600.0}
 WAIT_MS = 60_000  # the page's reactions on a busy 2-core machine
+PAGE_TIMEOUT_MS = WAIT_MS
+PAGE_VIEWPORT = {"width": 1400, "height": 1200}
 
 ESCAPE_XS = """() => {
     const tr = document.querySelector('[data-plot="n_c"]').data
@@ -34,21 +34,6 @@ LINE_XS = """(name) => (document.querySelector(`[data-plot="${name}"]`).layout.s
     .filter((s) => s.type === 'line' && s.xref === 'x' && s.x0 !== 0).map((s) => s.x0)"""
 
 
-@pytest.fixture
-def page():
-    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
-        pytest.skip(f"{CHROMIUM} is missing: ./dev test installs Debian's chromium")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
-        pg = browser.new_context(viewport={"width": 1400, "height": 1200}).new_page()
-        errors: list[str] = []
-        pg.on("pageerror", lambda exc: errors.append(str(exc)))
-        pg.set_default_timeout(WAIT_MS)
-        yield pg
-        browser.close()
-        assert not errors, f"script errors in the page: {errors}"
 
 
 def _api(base, method, path, token=TOKEN, **kw):
