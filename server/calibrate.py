@@ -1072,6 +1072,32 @@ def import_trials(study, shown: Mapping) -> int:
     return added
 
 
+def enqueue_settings(study, settings: Mapping) -> dict:
+    """Queue a trial of ``settings`` (some or all of the space's parameters; the sampler picks the rest)
+    to run next: a setting a lab wants tried, or the corner of the space a trend points to. A name the
+    space does not search, or a value outside its range or choices, is a CalibrationError naming it.
+    Returns the queued parameters."""
+    params = {p.name: p for p in study_config(study).space_obj.params}
+    if not isinstance(settings, Mapping) or not settings:
+        raise CalibrationError(f"--enqueue {settings!r}: give a JSON object of parameters, e.g. "
+                               '{"restitution_wall": 0.9}')
+    for name, value in settings.items():
+        p = params.get(name)
+        if p is None:
+            raise CalibrationError(f"--enqueue: {name!r} is not searched by this study; it searches "
+                                   f"{', '.join(sorted(params)) or 'nothing'}")
+        if p.choices is not None:
+            ok = any(value == c and type(value) is type(c) for c in p.choices)
+            allowed = "one of " + ", ".join(json.dumps(c) for c in p.choices)
+        else:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and p.low <= value <= p.high
+            allowed = f"{p.low:g} … {p.high:g}"
+        if not ok:
+            raise CalibrationError(f"--enqueue: {name} = {json.dumps(value)}: allowed {allowed}")
+    study.enqueue_trial(dict(settings), skip_if_exists=False)
+    return dict(settings)
+
+
 def restated_losses(stage_attrs: Mapping, stages: list[Stage], target: Mapping) -> dict[int, float]:
     """Stage number → the loss, under this study's loss, of the stages a trial's ``stage_attrs``
     (``stage_K``: StageResult.to_dict()) hold: their measured intervals and peak heights, pooled over

@@ -300,6 +300,19 @@ def test_imported_trials_are_restated_under_the_studys_loss(url):
         import_trials(study, {**shown, "trials": [broken]})
 
 
+def test_an_enqueued_setting_runs_next_with_the_sampler_choosing_the_rest(url):
+    from server.calibrate import enqueue_settings
+
+    study = open_study(url, "queued", _config(), bench_target())
+    run_study(study, _stand_in(), budget=2, progress=False)
+    assert enqueue_settings(study, {"restitution_cube": 0.95}) == {"restitution_cube": 0.95}
+    run_study(study, _stand_in(), budget=3, progress=False)
+    third = study.trials[2]
+    assert third.params["restitution_cube"] == 0.95 and 1.2e4 <= third.params["k_n"] <= 9.6e4
+    with pytest.raises(CalibrationError, match="k_n = 100000.0: allowed 12000 … 96000"):
+        enqueue_settings(study, {"k_n": 1e5})
+
+
 def test_a_failing_run_fails_its_trial_with_the_reason_and_the_study_goes_on(url):
     study = open_study(url, "fails", _config(), bench_target())
     run_study(study, _stand_in(fail_when=lambda m: m["k_n"] > 5e4), budget=8, progress=False)

@@ -269,3 +269,22 @@ def test_a_real_two_stage_study_prunes_by_its_first_stage(tmp_path):
     finally:
         close_client(client)
         store.close()
+
+
+def test_enqueue_queues_a_setting_or_names_what_is_wrong(data, kept, capsys):
+    import optuna
+
+    from server.calibrate import open_study
+
+    argv = ["calibrate", "--name", "kept", "--resume", "--budget", "0", "--enqueue"]
+    for given, message in (('{"restitution_cube": 0.995}', "restitution_cube = 0.995: allowed 0.5 … 0.99"),
+                           ('{"mu": 0.3}', "'mu' is not searched by this study; it searches k_n, "),
+                           ('{"k_n": "big"}', 'k_n = "big": allowed 12000 … 96000'),
+                           ("[0.9]", "give a JSON object of parameters"),
+                           ("{nope", "not JSON")):
+        assert main([*argv, given]) == 2, given
+        assert message in capsys.readouterr().err
+    assert main([*argv, '{"restitution_cube": 0.9}']) == 0
+    assert 'queued {"restitution_cube": 0.9}' in capsys.readouterr().out
+    (queued,) = open_study(kept, "kept").get_trials(states=(optuna.trial.TrialState.WAITING,))
+    assert queued.system_attrs["fixed_params"] == {"restitution_cube": 0.9}

@@ -9,6 +9,8 @@ resumable (server/calibrate.py; docs/calibrate.md).
     shakelab calibrate --name contacts --show > contacts.json       # the study and its trials (JSON), and
     shakelab calibrate --name contacts --space space.toml --budget 40 --import-trials contacts.json
                                                                     # a new copy going on from them
+    shakelab calibrate --name contacts --resume --budget 41 --enqueue '{"restitution_wall": 0.9}'
+                                                                    # try that setting next
 
 A trial is a sweep per stage on a LocalCluster (``--workers``, default one per core) or an existing
 scheduler (``--scheduler tcp://host:8786``); the study lives in ``SHAKELAB_DATABASE_URL``. Ctrl-C or
@@ -60,6 +62,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--import-trials", metavar="FILE",
                    help="first add the complete and pruned trials of FILE (what --show printed of a copy of "
                         "this study, with the same settings)")
+    p.add_argument("--enqueue", metavar="JSON", action="append",
+                   help="queue a trial of these parameters to run first, e.g. '{\"restitution_wall\": 0.9}' "
+                        "(the sampler picks those not given; repeat for several)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -75,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         CalibrationError,
         SweepEvaluator,
         claim_process,
+        enqueue_settings,
         import_trials,
         load_space,
         open_study,
@@ -170,6 +176,14 @@ def run(args: argparse.Namespace) -> int:
                 added = import_trials(study, shown)
                 print(f"shakelab calibrate: {args.name}: imported {added} trial(s) from {args.import_trials}",
                       flush=True)
+            for text in args.enqueue or []:
+                try:
+                    wanted = json.loads(text)
+                except ValueError as exc:
+                    return fail(f"--enqueue {text}: not JSON ({exc}); give an object such as "
+                                '\'{"restitution_wall": 0.9}\'')
+                queued = enqueue_settings(study, wanted)
+                print(f"shakelab calibrate: {args.name}: queued {json.dumps(queued)}", flush=True)
             if args.budget == 0:  # nothing to run: --save-as alone, say
                 return _save(study, engine, args, save_best, CalibrationError)
             if args.budget < 0:
