@@ -27,7 +27,14 @@ brightest pixel within d, separated from its neighbours by the face's
 darker rounded edges; pips are holes inside it, ignored by taking the region's outer contour. Centre:
 the contour's centroid (dice pip patterns are point-symmetric); in-plane angle and side lengths: the
 contour's minimum-area rectangle; tilt: arccos(short/long side) relative to an upright face, when
-that ratio is below ``TILT_RATIO``.
+that ratio is below ``TILT_RATIO`` in ``TILT_FRAMES`` (2) full views running (a face cut short by a
+cube in flight passing over it, or by its shadow, is so for a frame; a tilted cube rests on its edge;
+stored 30 × 30 twin melts: of the faces foreshortened in one view, half are of cubes tilted by less
+than 10°). A face seen in part (its rectangle shorter than the crystal's face on a side) is a square
+of the crystal's face size all the same: its centre lies within half the shortfall of the rectangle's
+centre along that side, and is put at the point of that range nearest the track's last position
+(:meth:`VideoAnalyser._square_fit`; the part not seen is where the cube was), not at the centroid of
+the part seen (0.2 d off for a face half hidden).
 
 **In the layer or on top.** From above, a cube lying on the layer differs from one in it by a few %
 in apparent size and brightness — not enough to decide. Two cues decide, each tested per face and
@@ -110,6 +117,8 @@ TILT_RATIO = 0.85
 """A face whose short/long side ratio (relative to an upright face's) is below this is tilted by
 arccos(ratio); above it the cube counts as upright (the ratio of an upright face scatters by a few %
 in noisy, compressed frames, and arccos turns 0.94 into 20°, the solid test's limit)."""
+TILT_FRAMES = 2
+"""Full views running in which a face must be foreshortened to count as tilted."""
 CONFIRM = 2
 WINDOW = 3
 """A face seen over the layer in CONFIRM of WINDOW frames running is a cube on top (once: a cube
@@ -138,6 +147,12 @@ RECLAIM = 1.2
 """A face over the layer this close (in d) to a cube on top that holds no such face is that cube."""
 PIP_CLOSE = 0.25
 """Size (in d) of the max filter that closes pips, rounded edges and gaps before the shadow test."""
+SQUARE_FIT = True
+"""Centre a face seen in part where its track says, within what its visible part allows
+(:meth:`VideoAnalyser._square_fit`)."""
+SQUARE_FIT_MIN = 0.03
+"""A face whose visible rectangle falls short of the face size by less than twice this (in d) on
+every side is seen whole."""
 FAR_GATE = 1.5
 """Second pass: a face no track claimed goes to a free track this close (in d): a fast jump."""
 
@@ -334,6 +349,10 @@ class Detections:
     angle: np.ndarray
     area: np.ndarray
     aspect: np.ndarray
+    rect_xy: np.ndarray | None = None
+    """(M, 2) the centre of each face's minimum-area rectangle, box coordinates at z = d, m."""
+    rect_len: np.ndarray | None = None
+    """(M, 2) that rectangle's sides along ``angle``'s direction and across it, m."""
 
 
 @dataclass
@@ -405,6 +424,7 @@ class VideoAnalyser:
         self.seen_at = None
         self.tilt = None
         self.upright_aspect = 1.0
+        self.face_len = 0.0
         self.flags: list[tuple[float, str]] = []
 
     # -- detection ----------------------------------------------------------------------------------
@@ -433,29 +453,36 @@ class VideoAnalyser:
         contours, _ = cv2.findContours(bw, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         expect = (0.8 * self.side_px) ** 2
         lo, hi = 0.3 * expect, 2.0 * expect
-        px, area, ang, asp = [], [], [], []
+        px, area, ang, asp, rc, rl = [], [], [], [], [], []
         for c in contours:
             m = cv2.moments(c)
             a = m["m00"]
             if a < lo or a > hi:
                 continue
-            (_, _), (rw, rh), deg = cv2.minAreaRect(c)
+            (rx, ry), (rw, rh), deg = cv2.minAreaRect(c)
             px.append((m["m10"] / a, m["m01"] / a))
             area.append(a)
             ang.append(deg)
             asp.append(min(rw, rh) / max(rw, rh, 1e-9))
+            rc.append((rx, ry))
+            rl.append((rw, rh))
         if not px:
             e = np.empty((0, 2))
-            return Detections(e, e, np.empty(0), np.empty(0), np.empty(0))
+            return Detections(e, e, np.empty(0), np.empty(0), np.empty(0), e, e)
         px = np.array(px)
         rad = np.radians(np.array(ang))
         asp = np.array(asp)
         xy = self.geo.to_box(px, self.side)
         step = 0.25 * self.side_px
         tip = self.geo.to_box(px + step * np.column_stack([np.cos(rad), np.sin(rad)]), self.side)
-        theta = np.arctan2(tip[:, 1] - xy[:, 1], tip[:, 0] - xy[:, 0])
-        theta = (theta + math.pi / 4) % (math.pi / 2) - math.pi / 4
-        return Detections(xy, px, theta, np.array(area), asp)
+        raw = np.arctan2(tip[:, 1] - xy[:, 1], tip[:, 0] - xy[:, 0])
+        theta = (raw + math.pi / 4) % (math.pi / 2) - math.pi / 4
+        # the rectangle's sides in box coordinates, ordered along θ's direction and across it (θ is
+        # the rw side's direction turned by a multiple of π/2: odd multiples swap the sides)
+        rl = np.array(rl) * (self.side / self.side_px)
+        swap = (np.rint((raw - theta) / (math.pi / 2)).astype(np.int64) % 2) == 1
+        rl[swap] = rl[swap][:, ::-1]
+        return Detections(xy, px, theta, np.array(area), asp, self.geo.to_box(np.array(rc), self.side), rl)
 
     # -- tracking -----------------------------------------------------------------------------------
 
@@ -565,6 +592,29 @@ class VideoAnalyser:
             owner[j] = i
         return owner
 
+    def _square_fit(self, det: Detections, owner: np.ndarray, sel: np.ndarray) -> None:
+        """Centres of faces seen in part (``sel``, matched): a face is a square of the crystal's face
+        size, so where its visible rectangle is shorter than that along one of its sides, the centre
+        lies anywhere within half the shortfall of the rectangle's centre along that side; it is put
+        at the point of that range nearest the track's last position (the part not seen is where the
+        cube was). Faces seen whole keep their centroid. Updates ``det.xy`` in place."""
+        j = np.flatnonzero(sel)
+        if j.size == 0:
+            return
+        half = 0.5 * np.clip(self.face_len - det.rect_len[j], 0.0, None)  # (k, 2) along, across θ
+        short = half.max(axis=1) > SQUARE_FIT_MIN * self.side
+        j, half = j[short], half[short]
+        if j.size == 0:
+            return
+        th = det.angle[j]
+        u = np.column_stack([np.cos(th), np.sin(th)])
+        v = np.column_stack([-np.sin(th), np.cos(th)])
+        c = det.rect_xy[j]
+        rel = self.tracks[owner[j]] - c
+        a = np.clip(np.einsum("ij,ij->i", rel, u), -half[:, 0], half[:, 0])
+        b = np.clip(np.einsum("ij,ij->i", rel, v), -half[:, 1], half[:, 1])
+        det.xy[j] = c + a[:, None] * u + b[:, None] * v
+
     def _confirm(self, t_s: float, candidate: np.ndarray, visible: np.ndarray) -> np.ndarray:
         """(N,) on top: a candidate in ``CONFIRM`` of the last ``WINDOW`` frames; it stays on top until its
         face is seen as no candidate in ``RELEASE`` frames running (a hidden cube on top stays on top).
@@ -606,7 +656,7 @@ class VideoAnalyser:
                 used[a] = True
                 i = lost[a]
                 for arr in (self.tracks, self.anchor, self.anchor_t, self.theta, self.seen_at, self.tilt,
-                            self._off, self._since, self._last_cand):
+                            self._off, self._since, self._last_cand, self._short):
                     arr[[i, j]] = arr[[j, i]]
                 self._hist[:, [i, j]] = self._hist[:, [j, i]]
                 on_top[j] = False
@@ -662,7 +712,9 @@ class VideoAnalyser:
             self._off = np.zeros(n, np.int64)
             self._since = np.full(n, t_s)
             self._on_top = np.zeros(n, bool)
+            self._short = np.zeros(n, np.int64)
             self.upright_aspect = float(np.median(det.aspect))
+            self.face_len = float(np.median(det.rect_len.max(axis=1)))
             self.n_cubes = n
         n = self.tracks.shape[0]
         owner = self._match(det)
@@ -704,6 +756,8 @@ class VideoAnalyser:
         # measures from the anchors, where each cube was last seen whole
         full = hit & ~partial
         ti = owner[full]
+        if SQUARE_FIT:
+            self._square_fit(det, owner, hit & ~on_top_det)
         self.tracks[owner[hit]] = det.xy[hit]
         self.theta[owner[hit]] = det.angle[hit]  # a face seen in part still shows its edges' direction
         clear = hit & (det.area >= ANCHOR * med) & ~on_top_det
@@ -722,8 +776,12 @@ class VideoAnalyser:
                 hits = [np.asarray(x, int) for x in near]
                 under = sh[np.unique(np.concatenate(hits))] if hits else sh[:0]
                 self.tracks[under] = self.anchor[under]
+        # a face cut short by a cube passing over it, or by its shadow, changes from frame to frame;
+        # a tilted cube rests on its edge: tilted when foreshortened in TILT_FRAMES full views running
         ratio = np.clip(det.aspect[full] / self.upright_aspect, 0.0, 1.0)
-        self.tilt[ti] = np.where(ratio < TILT_RATIO, np.arccos(ratio), 0.0)
+        short = ratio < TILT_RATIO
+        self._short[ti] = np.where(short, self._short[ti] + 1, 0)
+        self.tilt[ti] = np.where(short & (self._short[ti] >= TILT_FRAMES), np.arccos(ratio), 0.0)
         self._last_cand[candidate] = t_s
         if HAND_OVER:
             on_top = self._hand_over(t_s, on_top, candidate)

@@ -270,3 +270,48 @@ def test_a_cube_on_top_that_jumps_past_its_track_keeps_its_escape():
     top = np.flatnonzero(res[-1].on_top)
     assert top.size == 1 and top[0] == va.escapes.events[0].cube
     assert np.hypot(*(res[-1].positions[top[0], :2] - frames[-1].positions[a, :2])) < 0.3 * D
+
+
+def test_a_face_seen_in_part_keeps_its_cube_centre():
+    """A cube lies on the layer 0.45 d past its site, hiding nearly half of its neighbour's face: the
+    neighbour's track stays where the cube is (its face is a square of the crystal's face size, the part
+    not seen is where it was), not at the centroid of the part seen (0.2 d off without
+    VideoAnalyser._square_fit)."""
+    p0, q0 = lattice_poses(BOX, D, 30)
+    a, b = _site(p0, 12, 14), _site(p0, 13, 14)
+    frames = [Frame(t=0.0, positions=p0, orientations=q0, floor_z=0.0, side=D, box=BOX)]
+    pos = p0.copy()
+    pos[a, 0] += 0.45 * D
+    pos[a, 2] = 1.5 * D
+    frames.append(Frame(t=1 / 30, positions=pos, orientations=q0, floor_z=0.0, side=D, box=BOX))
+    va, res = _analyse(frames)
+    j = int(np.argmin(np.hypot(*(res[0].positions[:, :2] - p0[b, :2]).T)))  # b's track
+    assert not res[-1].on_top[j]
+    assert np.hypot(*(res[-1].positions[j, :2] - p0[b, :2])) < 0.06 * D
+
+
+def test_a_cube_is_tilted_once_its_face_is_foreshortened_in_two_views_running():
+    """Two cubes tilt by 45° onto an edge; one stays so, the other is upright again a frame later. A
+    face foreshortened in a single view is no tilt yet (a face cut short by a cube in flight passing over
+    it, or by its shadow, looks so for a frame; a tilted cube rests on its edge): neither is tilted after
+    the first frame (both without TILT_FRAMES), the one that stays is after the second."""
+    p0, q0 = lattice_poses(BOX, D, 30)
+    c, e = _site(p0, 12, 14), _site(p0, 18, 9)
+    lean = math.radians(45)
+    frames = [Frame(t=0.0, positions=p0, orientations=q0, floor_z=0.0, side=D, box=BOX)]
+    for k, tilted in ((1, (c, e)), (2, (c,))):
+        pos, q = p0.copy(), q0.copy()
+        for i in tilted:
+            q[i] = _tilted((math.pi, lean))
+            pos[i, 2] = 0.5 * D * (math.cos(lean) + math.sin(lean))
+        frames.append(Frame(t=k / 30, positions=pos, orientations=q, floor_z=0.0, side=D, box=BOX))
+    view = CameraView(box=BOX, side=D, **HARD)
+    imgs = [render(view, f) for f in frames]
+    va = VideoAnalyser(find_box(imgs[0], BOX, D, camera_height_m=view.height_m), fps=30,
+                       light_azimuth_deg=30.0)
+    va.update(0.0, imgs[0])
+    tc, te = (int(np.argmin(np.hypot(*(va.tracks - p0[i, :2]).T))) for i in (c, e))
+    va.update(1 / 30, imgs[1])
+    assert va.tilt[tc] == 0 and va.tilt[te] == 0
+    va.update(2 / 30, imgs[2])
+    assert math.radians(30) < va.tilt[tc] < math.radians(55) and va.tilt[te] == 0
