@@ -32,9 +32,17 @@ cube in flight passing over it, or by its shadow, is so for a frame; a tilted cu
 stored 30 × 30 twin melts: of the faces foreshortened in one view, half are of cubes tilted by less
 than 10°). A face seen in part (its rectangle shorter than the crystal's face on a side) is a square
 of the crystal's face size all the same: its centre lies within half the shortfall of the rectangle's
-centre along that side, and is put at the point of that range nearest the track's last position
-(:meth:`VideoAnalyser._square_fit`; the part not seen is where the cube was), not at the centroid of
-the part seen (0.2 d off for a face half hidden).
+centre along that side, and is put at the point of that range nearest where the cube was placed
+last (:meth:`VideoAnalyser._square_fit`; the part not seen is where the cube was), not at the
+centroid of the part seen (0.2 d off for a face half hidden).
+
+**Where the observables see each cube.** The tracks (nearest-match positions, anchors) serve the
+tests above; the positions handed to the observables are the cubes' *places*: a cube seen is placed
+at its face (centred as a square where it is seen in part), a cube on top at its track, and a cube of
+the layer not seen — under cubes on top or in flight, a third of the layer and more in a twin melt at
+Γ_f ≈ 4 — moves with the cubes seen within ``FLOW`` d of it (their mean step,
+:meth:`VideoAnalyser._follow_flow`): a patch of crystal under a pile drifts and rattles as one, and a
+place kept from seconds ago would break its neighbours' bonds (ψ₄) though it is still crystal.
 
 **In the layer or on top.** From above, a cube lying on the layer differs from one in it by a few %
 in apparent size and brightness — not enough to decide. Two cues decide, each tested per face and
@@ -148,11 +156,17 @@ RECLAIM = 1.2
 PIP_CLOSE = 0.25
 """Size (in d) of the max filter that closes pips, rounded edges and gaps before the shadow test."""
 SQUARE_FIT = True
-"""Centre a face seen in part where its track says, within what its visible part allows
-(:meth:`VideoAnalyser._square_fit`)."""
+"""Place a cube whose face is seen in part where it was placed last, within what the visible part of
+its face allows (:meth:`VideoAnalyser._square_fit`)."""
 SQUARE_FIT_MIN = 0.03
 """A face whose visible rectangle falls short of the face size by less than twice this (in d) on
 every side is seen whole."""
+FLOW = 3.0
+"""A cube of the layer not seen moves with the cubes seen within this distance (in d; 0: it stays
+where it was last placed; :meth:`VideoAnalyser._follow_flow`)."""
+FLOW_MAX = 0.2
+"""A seen cube's step (in d) between frames counts as flow below this (a larger one is a face handed
+from one track to another, or a jump)."""
 FAR_GATE = 1.5
 """Second pass: a face no track claimed goes to a free track this close (in d): a fast jump."""
 
@@ -420,6 +434,7 @@ class VideoAnalyser:
         self.t_last = -math.inf
         self._roi = None
         self.tracks: np.ndarray | None = None
+        self.place: np.ndarray | None = None
         self.theta = None
         self.seen_at = None
         self.tilt = None
@@ -592,28 +607,50 @@ class VideoAnalyser:
             owner[j] = i
         return owner
 
-    def _square_fit(self, det: Detections, owner: np.ndarray, sel: np.ndarray) -> None:
-        """Centres of faces seen in part (``sel``, matched): a face is a square of the crystal's face
-        size, so where its visible rectangle is shorter than that along one of its sides, the centre
-        lies anywhere within half the shortfall of the rectangle's centre along that side; it is put
-        at the point of that range nearest the track's last position (the part not seen is where the
-        cube was). Faces seen whole keep their centroid. Updates ``det.xy`` in place."""
+    def _square_fit(self, det: Detections, owner: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        """(M, 2) centres of the faces: a face is a square of the crystal's face size, so where the
+        visible rectangle of one seen in part (``sel``, matched) is shorter than that along one of its
+        sides, its centre lies anywhere within half the shortfall of the rectangle's centre along that
+        side; it is put at the point of that range nearest where the cube was placed last (the part
+        not seen is where the cube was). Faces seen whole keep their centroid."""
+        out = det.xy.copy()
         j = np.flatnonzero(sel)
         if j.size == 0:
-            return
+            return out
         half = 0.5 * np.clip(self.face_len - det.rect_len[j], 0.0, None)  # (k, 2) along, across θ
         short = half.max(axis=1) > SQUARE_FIT_MIN * self.side
         j, half = j[short], half[short]
         if j.size == 0:
-            return
+            return out
         th = det.angle[j]
         u = np.column_stack([np.cos(th), np.sin(th)])
         v = np.column_stack([-np.sin(th), np.cos(th)])
         c = det.rect_xy[j]
-        rel = self.tracks[owner[j]] - c
+        rel = self.place[owner[j]] - c
         a = np.clip(np.einsum("ij,ij->i", rel, u), -half[:, 0], half[:, 0])
         b = np.clip(np.einsum("ij,ij->i", rel, v), -half[:, 1], half[:, 1])
-        det.xy[j] = c + a[:, None] * u + b[:, None] * v
+        out[j] = c + a[:, None] * u + b[:, None] * v
+        return out
+
+    def _follow_flow(self, before: np.ndarray, seen: np.ndarray, lost: np.ndarray) -> None:
+        """Cubes of the layer not seen in this frame (``lost``) move with the cubes seen around them
+        (``seen``: the mean step of those within ``FLOW`` d, each under ``FLOW_MAX`` d — a face handed
+        to another track is no flow): a patch of crystal under cubes on top drifts and rattles as one.
+        Moves ``place``, from ``before`` (the places of the previous frame)."""
+        d = self.side
+        idx = np.flatnonzero(seen)
+        lost = np.flatnonzero(lost)
+        if lost.size == 0 or idx.size < 3:
+            return
+        step = self.place[idx] - before[idx]
+        ok = np.hypot(*step.T) < FLOW_MAX * d
+        idx, step = idx[ok], step[ok]
+        if idx.size < 3:
+            return
+        near = cKDTree(before[idx]).query_ball_point(before[lost], FLOW * d)
+        for a, nb in enumerate(near):
+            if len(nb) >= 2:
+                self.place[lost[a]] = before[lost[a]] + step[nb].mean(axis=0)
 
     def _confirm(self, t_s: float, candidate: np.ndarray, visible: np.ndarray) -> np.ndarray:
         """(N,) on top: a candidate in ``CONFIRM`` of the last ``WINDOW`` frames; it stays on top until its
@@ -655,8 +692,8 @@ class VideoAnalyser:
                 a = int(np.argmin(np.where(ok, dist, np.inf)))
                 used[a] = True
                 i = lost[a]
-                for arr in (self.tracks, self.anchor, self.anchor_t, self.theta, self.seen_at, self.tilt,
-                            self._off, self._since, self._last_cand, self._short):
+                for arr in (self.tracks, self.place, self.anchor, self.anchor_t, self.theta, self.seen_at,
+                            self.tilt, self._off, self._since, self._last_cand, self._short):
                     arr[[i, j]] = arr[[j, i]]
                 self._hist[:, [i, j]] = self._hist[:, [j, i]]
                 on_top[j] = False
@@ -700,6 +737,7 @@ class VideoAnalyser:
             keep = np.argsort(-det.area)[:n]
             keep = keep[np.lexsort((det.xy[keep, 0], det.xy[keep, 1]))]  # row by row from (0, 0)
             self.tracks = det.xy[keep].copy()
+            self.place = self.tracks.copy()
             self.anchor = self.tracks.copy()
             self.anchor_t = np.full(n, t_s)
             self.theta = det.angle[keep].copy()
@@ -756,9 +794,16 @@ class VideoAnalyser:
         # measures from the anchors, where each cube was last seen whole
         full = hit & ~partial
         ti = owner[full]
-        if SQUARE_FIT:
-            self._square_fit(det, owner, hit & ~on_top_det)
         self.tracks[owner[hit]] = det.xy[hit]
+        # where each cube is placed for the observables: the track's face, centred as a square where it
+        # is seen in part; a cube of the layer not seen moves with those seen around it
+        before = self.place.copy()
+        centre = self._square_fit(det, owner, hit & ~on_top_det) if SQUARE_FIT else det.xy
+        self.place[owner[hit]] = centre[hit]
+        if FLOW:
+            seen = np.zeros(n, bool)
+            seen[owner[hit & ~on_top_det]] = True
+            self._follow_flow(before, seen & ~self._on_top, ~seen & ~self._on_top)
         self.theta[owner[hit]] = det.angle[hit]  # a face seen in part still shows its edges' direction
         clear = hit & (det.area >= ANCHOR * med) & ~on_top_det
         self.anchor[owner[clear]] = det.xy[clear]
@@ -776,6 +821,7 @@ class VideoAnalyser:
                 hits = [np.asarray(x, int) for x in near]
                 under = sh[np.unique(np.concatenate(hits))] if hits else sh[:0]
                 self.tracks[under] = self.anchor[under]
+                self.place[under] = self.anchor[under]
         # a face cut short by a cube passing over it, or by its shadow, changes from frame to frame;
         # a tilted cube rests on its edge: tilted when foreshortened in TILT_FRAMES full views running
         ratio = np.clip(det.aspect[full] / self.upright_aspect, 0.0, 1.0)
@@ -787,7 +833,8 @@ class VideoAnalyser:
             on_top = self._hand_over(t_s, on_top, candidate)
         tilt = self.tilt
         z = np.where(on_top, 1.5 * d, 0.5 * d)
-        pos = np.column_stack([self.tracks, z])
+        self.place[on_top] = self.tracks[on_top]
+        pos = np.column_stack([self.place, z])
         frame = Frame(t=t_s, positions=pos, orientations=_quats(self.theta, tilt), floor_z=0.0, side=d,
                       box=self.geo.box)
         layer = self.obs.compute(frame)

@@ -315,3 +315,25 @@ def test_a_cube_is_tilted_once_its_face_is_foreshortened_in_two_views_running():
     assert va.tilt[tc] == 0 and va.tilt[te] == 0
     va.update(2 / 30, imgs[2])
     assert math.radians(30) < va.tilt[tc] < math.radians(55) and va.tilt[te] == 0
+
+
+def test_a_cube_not_seen_moves_with_the_cubes_seen_around_it():
+    """The crystal drifts 0.03 d a frame along x for six frames while one of its cubes is not seen (its
+    face missing from the images, as under a cube on top): the observables place it where the cubes
+    around it have taken it (VideoAnalyser._follow_flow), not where it was last seen (0.17 d behind
+    without it)."""
+    p0, q0 = lattice_poses(BOX, D, 30)
+    c = _site(p0, 15, 15)
+    keep = np.arange(p0.shape[0]) != c
+    view = CameraView(box=BOX, side=D, **HARD)
+    first = render(view, positions=p0, orientations=q0)
+    va = VideoAnalyser(find_box(first, BOX, D, camera_height_m=view.height_m), fps=30,
+                       light_azimuth_deg=30.0)
+    va.update(0.0, first)
+    tc = int(np.argmin(np.hypot(*(va.tracks - p0[c, :2]).T)))
+    for k in range(1, 7):
+        pos = p0.copy()
+        pos[:, 0] += 0.03 * D * k
+        res = va.update(k / 30, render(view, positions=pos[keep], orientations=q0[keep]))
+    assert res.hidden[tc]
+    assert np.hypot(*(res.positions[tc, :2] - pos[c, :2])) < 0.05 * D
