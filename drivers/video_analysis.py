@@ -82,6 +82,7 @@ that came back) is flagged and the tracks resume from their last positions.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -648,9 +649,14 @@ class VideoAnalyser:
         if idx.size < 3:
             return
         near = cKDTree(before[idx]).query_ball_point(before[lost], FLOW * d)
-        for a, nb in enumerate(near):
-            if len(nb) >= 2:
-                self.place[lost[a]] = before[lost[a]] + step[nb].mean(axis=0)
+        count = np.fromiter(map(len, near), np.int64, lost.size)
+        if not count.any():
+            return
+        rows = np.repeat(np.arange(lost.size), count)
+        cols = np.fromiter(itertools.chain.from_iterable(near), np.int64, int(count.sum()))
+        mean = np.column_stack([np.bincount(rows, step[cols, k], lost.size) for k in (0, 1)])
+        ok = count >= 2
+        self.place[lost[ok]] = before[lost[ok]] + mean[ok] / count[ok, None]
 
     def _confirm(self, t_s: float, candidate: np.ndarray, visible: np.ndarray) -> np.ndarray:
         """(N,) on top: a candidate in ``CONFIRM`` of the last ``WINDOW`` frames; it stays on top until its
@@ -813,15 +819,15 @@ class VideoAnalyser:
         candidate[owner[hit]] = on_top_det[hit]
         on_top = self._confirm(t_s, candidate, visible)
         if on_top.any() and shaded.any():
-            # the cubes a cube on top lies over are where they were last seen whole, not where the
-            # visible rest of their faces puts them (the escape test measures "over" from there)
+            # the tracks of the cubes a cube on top lies over go back to where they were last seen
+            # whole, not where the visible rest of their faces puts them (the over tests and the
+            # matching measure from there; their places, for the observables, follow the flow)
             sh = np.flatnonzero(shaded & ~on_top)
             if sh.size:
                 near = cKDTree(self.anchor[sh]).query_ball_point(self.tracks[on_top], HOLLOW * d)
                 hits = [np.asarray(x, int) for x in near]
                 under = sh[np.unique(np.concatenate(hits))] if hits else sh[:0]
                 self.tracks[under] = self.anchor[under]
-                self.place[under] = self.anchor[under]
         # a face cut short by a cube passing over it, or by its shadow, changes from frame to frame;
         # a tilted cube rests on its edge: tilted when foreshortened in TILT_FRAMES full views running
         ratio = np.clip(det.aspect[full] / self.upright_aspect, 0.0, 1.0)
