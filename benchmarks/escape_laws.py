@@ -23,9 +23,12 @@ frequency without its preparation). A run stops at its sixth escape (``stop_afte
 **The runs are a stored sweep** per law and setting (``escape-<protocol>-<law>-<hash>``) in the
 service's store (``SHAKELAB_DATA_DIR``), run on a Dask LocalCluster (``--workers``) by the sweep runner:
 they checkpoint, a rerun resumes them, ``shakelab sweep --carry`` moves them to another machine, and the
-dashboard's sweeps page shows them. benchmarks/results/escape_laws.jsonl holds runs made before the
-escape test was a sweep (one per line, each with its own preparation shared by its Γ_f); the summary
-counts them beside the store's.
+dashboard's sweeps page shows them. The store's other escape tests count too: a calibration's first
+stage (``shakelab calibrate --stages 1``), or any sweep of the study's box run with
+``--stop-after-escapes 6``. **The runs file**, benchmarks/results/escape_laws.jsonl, one run per line,
+keeps every run the script has seen in any store (each start adds the store's new ones), so that the
+summary does not depend on one machine's store; its first lines are runs made before the escape test
+was a sweep. ``--table`` adds a store's runs and prints the summary without running anything.
 
 Summary: benchmarks/results/escape_laws.json, rows ``{gamma_f, f_hz, protocol, law, n_c, median_s,
 bench_law_s, runs, censored, materials}``: the median over the runs of τ_{n_c}, where a run with fewer
@@ -85,23 +88,30 @@ def protocol_of(ident: dict) -> str:
     return f"f{ident['f_hz']:g}-prep{ident['prep_s']:g}"
 
 
+def is_escape_test(name: str, ident: dict) -> bool:
+    """Whether a stored sweep is a first-escape test: this script's, or any other of the study's box whose
+    runs end at their sixth escape (a calibration's first stage, a sweep run by hand with
+    ``--stop-after-escapes 6``)."""
+    return name.startswith(SWEEP_PREFIX) or (ident.get("stop_after_escapes", 0) >= N_ESCAPES
+                                             and not ident.get("stop_when_melted") and "margin" not in ident)
+
+
 def stored_rows(store) -> list[dict]:
-    """The finished runs of every escape sweep in ``store``, as rows of the runs file's shape."""
+    """The finished runs of every escape test in ``store`` (:func:`is_escape_test`), as rows of the runs
+    file's shape; a row's key names its sweep, Γ_f and seed, the same in any store that holds the run."""
     from server.sweep import sweep_names, sweep_runs
 
     rows = []
     for name in sweep_names(store):
-        if not name.startswith(SWEEP_PREFIX):
-            continue
         for run, detail in sweep_runs(store, name):
-            if run.status != "completed":
-                continue
             ident = detail["spec"]
+            if run.status != "completed" or not is_escape_test(name, ident):
+                continue
             materials = dict(ident.get("materials") or {})
             shared = bool(materials.pop("shared_contacts", False))
             escapes = sorted(e.t_s for e in store.read_events(run.id)
                              if e.kind == "cube_escaped" and e.t_s is not None)
-            rows.append({"key": f"{name}:run{run.id}", "sweep": name, "run_id": run.id,
+            rows.append({"key": f"{name}:g{run.gamma_f:g}:s{run.seed}", "sweep": name, "run_id": run.id,
                          "law": "shared" if shared else "fixed", "shared_contacts": shared,
                          "materials": materials, "protocol": protocol_of(ident), "f_hz": ident["f_hz"],
                          "lattice": ident["lattice"], "gamma_f": round(run.gamma_f, 9), "seed": run.seed,
@@ -192,7 +202,8 @@ def main(argv=None) -> int:
                     help="a twin.scene.Materials field for every run (repeatable)")
     ap.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     ap.add_argument("--runs", type=Path, default=RESULTS,
-                    help="the earlier runs file counted beside the store (the summary goes beside it, .json)")
+                    help="the runs file: every run seen so far, the store's new ones added to it (the "
+                         "summary goes beside it, .json)")
     ap.add_argument("--table", action="store_true", help="print the table of what is stored and stop")
     ap.add_argument("--figure", type=Path, nargs="?", const=FIGURE,
                     help=f"draw the summary (default {FIGURE.relative_to(ROOT)})")
@@ -225,7 +236,13 @@ def main(argv=None) -> int:
     finally:
         store.close()
     earlier = [json.loads(line) for line in args.runs.read_text().splitlines()] if args.runs.exists() else []
-    rows = summary(earlier + rows)
+    known = {r["key"] for r in earlier}
+    new = [r for r in rows if r["key"] not in known]
+    if new:  # the runs file keeps every run it has seen, so that a summary made in another store keeps them
+        with args.runs.open("a") as f:
+            f.writelines(json.dumps(r) + "\n" for r in new)
+        print(f"{args.runs.name}: {len(new)} run(s) added from the store", flush=True)
+    rows = summary(earlier + new)
     args.runs.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
     print(table(rows))
     if args.figure:

@@ -41,9 +41,11 @@ def test_the_escape_test_is_a_stored_sweep_whose_runs_end_at_the_sixth_escape(tm
     assert [s for s, _ in stored] == ["completed"] * 2 and all(n >= 6 for _, n in stored)
     ends = [json.loads(p)["t_s"] for (p,) in db.execute("SELECT progress FROM runs")]
     assert max(ends) < 3.0  # each stopped at its sixth escape, well before its 3 s
+    assert len(runs.read_text().splitlines()) == 2  # the runs file keeps the store's runs
     capsys.readouterr()
     assert script.main(argv) == 0  # a rerun finds the sweep done and runs nothing
     assert "0 run(s) finished, 2 already done" in capsys.readouterr().out
+    assert len(runs.read_text().splitlines()) == 2  # each run once
     # runs of the earlier runs file count beside the store's
     earlier = {"key": "k", "law": "fixed", "shared_contacts": False, "protocol": "study60", "lattice": 4,
                "gamma_f": 8.0, "f_hz": 60.0, "materials": {"kt_over_kn": 0.003},
@@ -51,3 +53,14 @@ def test_the_escape_test_is_a_stored_sweep_whose_runs_end_at_the_sixth_escape(tm
     runs.write_text(json.dumps(earlier) + "\n")
     assert script.main([*argv, "--table"]) == 0
     assert [r["runs"] for r in json.loads(runs.with_suffix(".json").read_text())] == [3, 3]
+    assert len(runs.read_text().splitlines()) == 3
+
+
+def test_escape_tests_are_this_scripts_sweeps_and_any_other_that_ends_at_the_sixth_escape():
+    script = _script()
+    first_stage = {"stop_after_escapes": 6, "f_hz": 78.0}
+    assert script.is_escape_test("escape-bench-fixed-0123456789", {"f_hz": 78.0})
+    assert script.is_escape_test("cal-contact-law-s1-0123456789", first_stage)
+    assert not script.is_escape_test("sweep-1", {**first_stage, "stop_after_escapes": 1})
+    assert not script.is_escape_test("sweep-2", {"stop_when_melted": True, "f_hz": 78.0})
+    assert not script.is_escape_test("sweep-3", {**first_stage, "margin": 0.16})  # not the study's box
