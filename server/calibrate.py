@@ -1113,11 +1113,12 @@ def restated_losses(stage_attrs: Mapping, stages: list[Stage], target: Mapping) 
         if not held.get("terms"):
             out[stage.number] = float(held["loss"])
             continue
-        for item in held.get("terms") or []:
+        for item in held["terms"]:
             measured.setdefault(item["observable"], {})[round(float(item["gamma_f"]), 9)] = \
                 LogInterval.from_dict(item["trial"])
         for g, h in (held.get("peak_height_d") or {}).items():
-            peaks[round(float(g), 9)] = max(float(h), peaks.get(round(float(g), 9), 0.0))
+            g = round(float(g), 9)
+            peaks[g] = max(float(h), peaks.get(g, 0.0))
         measured["peak_height"] = {g: LogInterval.point(peaks[g]) if g in peaks
                                    else LogInterval(-math.inf, math.inf) for _, g in stage.wanted}
         out[stage.number] = loss(terms(measured, target, stage.wanted))
