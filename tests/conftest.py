@@ -32,9 +32,11 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser():
-    """Debian's headless Chromium through Playwright, one for the whole run (skips without it)."""
+    """Debian's headless Chromium through Playwright, one per test module (skips without it). Not one
+    per session: Playwright's sync API keeps an event loop running while it is open, and the tests
+    after it that call asyncio.run() would fail."""
     if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
         pytest.skip(f"{CHROMIUM} is missing: ./dev test installs Debian's chromium")
     from playwright.sync_api import sync_playwright
