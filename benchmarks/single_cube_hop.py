@@ -41,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 from drivers.protocol import QuenchProtocol  # noqa: E402
 from twin.engine import Simulation  # noqa: E402
+from twin.observables import ESCAPE_HEIGHT_D  # noqa: E402
 from twin.scene import G, Materials, Scene  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "single_cube_hop.json"
@@ -49,12 +50,12 @@ OUT = ROOT / "benchmarks" / "results" / "single_cube_hop.json"
 # contact_law_space.toml: ε_w and k_t/k_n at their top, ε_c, μ_w and the rounding at their bottom), the
 # same with each law, and two settings outside the study's space: a perfectly elastic floor, and the
 # setting tuned at 60 Hz (k_t/k_n 0.004: nearly frictionless impacts)
+CORNER = {"restitution_cube": 0.5, "restitution_wall": 0.9, "kt_over_kn": 1.0, "friction_wall": 0.2,
+          "rounding": 0.1}
 SETTINGS = {
     "defaults": {},
-    "study corner, shared": {"shared_contacts": True, "restitution_cube": 0.5, "restitution_wall": 0.9,
-                             "kt_over_kn": 1.0, "friction_wall": 0.2, "rounding": 0.1},
-    "study corner, fixed": {"shared_contacts": False, "restitution_cube": 0.5, "restitution_wall": 0.9,
-                            "kt_over_kn": 1.0, "friction_wall": 0.2, "rounding": 0.1},
+    "study corner, shared": {"shared_contacts": True, **CORNER},
+    "study corner, fixed": {"shared_contacts": False, **CORNER},
     "ε_w 0.9, k_t/k_n 2/7, rounding 0.2": {"restitution_wall": 0.9, "rounding": 0.2},
     "ε_w 1.0 (outside the space)": {"restitution_wall": 1.0},
     "tuned at 60 Hz: k_t/k_n 0.004 (outside)": {"kt_over_kn": 0.004, "restitution_cube": 0.99},
@@ -104,7 +105,7 @@ def main() -> int:
             h = hop(materials, f_hz, gamma, seed, args.duration, walls=place == "cell")
             peaks.append(float(h.max()))
             above_1.append(float((h > 1.0).mean()))
-            above_12.append(float((h > 1.2).mean()))
+            above_12.append(float((h > ESCAPE_HEIGHT_D).mean()))
         row = {"place": place, "f_hz": f_hz, "gamma": gamma, "setting": name, "materials": materials,
                "seeds": args.seeds, "duration_s": args.duration,
                "highest_d": round(max(peaks), 4), "median_highest_d": round(float(np.median(peaks)), 4),
@@ -119,7 +120,7 @@ def main() -> int:
     OUT.write_text(json.dumps({"command": "benchmarks/single_cube_hop.py " + " ".join(sys.argv[1:]),
                                "measured_at": time.strftime("%Y-%m-%d %H:%M"), "wall_s": round(
                                    time.perf_counter() - t0, 1), "loadavg_1_5_15": list(os.getloadavg()),
-                               "escape_height_d": 1.2, "rows": rows}, indent=1) + "\n")
+                               "escape_height_d": ESCAPE_HEIGHT_D, "rows": rows}, indent=1) + "\n")
     return 0
 
 

@@ -434,13 +434,15 @@ def test_rest_fits_choose_the_lab_the_reference_runs_or_both(client):
 # -- the melting-time page
 
 
+PAGE_TIMEOUT_MS = 60_000  # the page fixture's wait: the first render of the fits on a busy machine
+
+
 @pytest.mark.browser
 def test_the_melting_page_of_a_fresh_service_shows_the_reference_runs_apart_from_the_labs(tmp_path, page):
     web = pytest.importorskip("test_web_dashboards")
     pools = reference.pools()
     first, other = list(pools)[0], POOL
     pg = page
-    pg.set_default_timeout(60_000)  # the first render of the fits on a busy machine
     with web._running_service(tmp_path) as base:
         pg.goto(f"{base}/web/melting.html")
         # no runs of its own: the page opens on the first pool of reference twin runs
