@@ -351,6 +351,17 @@ def test_a_killed_process_loses_at_most_its_running_trial(url, tmp_path):
         study = open_study({url!r}, "killed", config, bench_target())
         def evaluate(ctx, stage):
             if ctx.trial == 2:
+                # Optuna's heartbeat thread writes the trial's first beat on its own; a trial killed
+                # before that beat has none and is never seen as stale, so say "running" after it.
+                from sqlalchemy import create_engine, text
+                tid = study._storage.get_trial_id_from_study_id_trial_number(study._study_id, 2)
+                beats = text("SELECT count(*) FROM trial_heartbeats WHERE trial_id = :t")
+                engine = create_engine({url!r})
+                while True:
+                    with engine.connect() as c:
+                        if c.execute(beats, {{"t": tid}}).scalar():
+                            break
+                    time.sleep(0.05)
                 print("running", flush=True)
                 time.sleep(600)
             return StageResult(float(ctx.trial))
