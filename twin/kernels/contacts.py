@@ -350,12 +350,20 @@ def vertex_lab(i, k, pos, R, h):
 
 @numba.njit(cache=True)
 def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, ehist, pact,
-               pf, pti, ptj, pov, pen):
+               pf, pti, ptj, pov, pen, travel, pgap):
     """All contacts of the listed pairs p_lo ≤ p < p_hi (cubes i < j, pair slot p): writes the force
     on i (pf[p], N), the torques on i and j (pti[p], ptj[p], N m), the largest overlap seen (pov[p],
     running max, m) and the elastic energy (pen[p], J). Race-free: it writes only its pairs' slots.
     (One call per block of pairs: a call with this many array arguments costs about as much as a
-    pair's contact tests.)"""
+    pair's contact tests.)
+
+    Separation certificates: travel[c] = (T, T + w), T the farthest any point of cube c's skeleton can
+    have moved since the certificates began (m, summed by the integrator), w the cube's share of the
+    onset window a pair with it can need now. A pair found separated, not touching, gets pgap[p] =
+    its skeletons' gap along the separating axis, less 2 r_s, plus both cubes' T. While
+    (T_i + w_i) + (T_j + w_j) < pgap[p] the gap along that axis still exceeds 2 r_s plus the pair's
+    onset window, so every test would find the pair separated again, and it is skipped: the same
+    forces bit for bit, without the tests. pgap -1 (or travel all 0 with pgap 0) means unknown."""
     # per-pair scratch, reused from pair to pair (small enough to stay in L1): pm[0:9] the rotation
     # from j's frame to i's, pm[9:12] j's centre in i's frame, pm[12:15] i's centre in j's frame;
     # bloc the vertices of j in i's frame
@@ -376,6 +384,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     for p in range(p_lo, p_hi):
         i = pairs[p, 0]
         j = pairs[p, 1]
+        if travel[i, 1] + travel[j, 1] < pgap[p]:
+            continue
         xi0, xi1, xi2 = pos[i, 0], pos[i, 1], pos[i, 2]
         xj0, xj1, xj2 = pos[j, 0], pos[j, 1], pos[j, 2]
         c0, c1, c2 = xj0 - xi0, xj1 - xi1, xj2 - xi2
@@ -384,9 +394,9 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         # axes, the line of centres, j's face axes and the edge–edge axes
         reach = two_rs + smax
         smax_p = smax
-        separated = (abs(c0) > ext[i, 0] + ext[j, 0] + reach
-                     or abs(c1) > ext[i, 1] + ext[j, 1] + reach
-                     or abs(c2) > ext[i, 2] + ext[j, 2] + reach)
+        gap = max(abs(c0) - ext[i, 0] - ext[j, 0], abs(c1) - ext[i, 1] - ext[j, 1],
+                  abs(c2) - ext[i, 2] - ext[j, 2])  # of the skeletons along the separating axis, m
+        separated = gap > reach
         if not separated:
             smax_p = onset_reach(abs(vel[j, 0] - vel[i, 0]) + abs(vel[j, 1] - vel[i, 1])
                                  + abs(vel[j, 2] - vel[i, 2]),
@@ -402,7 +412,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     pm[3 * a + b] = (R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b]
                                      + R[i, 2, a] * R[j, 2, b])
                 rb = h * (abs(pm[3 * a + 0]) + abs(pm[3 * a + 1]) + abs(pm[3 * a + 2]))
-                if abs(pm[9 + a]) > h + rb + reach:
+                gap = abs(pm[9 + a]) - h - rb
+                if gap > reach:
                     separated = True
                     break
         if not separated:
@@ -413,11 +424,15 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
             cc = c0 * c0 + c1 * c1 + c2 * c2
             proj = h * (abs(pm[9]) + abs(pm[10]) + abs(pm[11])
                         + abs(pm[12]) + abs(pm[13]) + abs(pm[14]))
-            separated = cc > proj + reach * math.sqrt(cc)
+            rc = math.sqrt(cc)
+            separated = cc > proj + reach * rc
+            if separated:
+                gap = rc - proj / rc
         if not separated:
             for a in range(3):
                 ra = h * (abs(pm[a]) + abs(pm[3 + a]) + abs(pm[6 + a]))
-                if abs(pm[12 + a]) > h + ra + reach:
+                gap = abs(pm[12 + a]) - h - ra
+                if gap > reach:
                     separated = True
                     break
         if not separated and had == 0:
@@ -439,8 +454,10 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     tl = pm[9 + a2] * pm[3 * a1 + b] - pm[9 + a1] * pm[3 * a2 + b]
                     rr = h * (abs(pm[3 * a1 + b]) + abs(pm[3 * a2 + b])
                               + abs(pm[3 * a + b1]) + abs(pm[3 * a + b2]))
-                    if abs(tl) > rr + reach * math.sqrt(s2) + 1e-12:
+                    rl = math.sqrt(s2)
+                    if abs(tl) > rr + reach * rl + 1e-12:
                         separated = True
+                        gap = (abs(tl) - rr - 1e-12) / rl
                         break
                 if separated:
                     break
@@ -459,6 +476,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     for a in range(3):
                         ehist[p, s, a] = 0.0
                 pact[p] = 0
+            # 1e-9 m covers the rounding of the gap and of the travel sums many times over
+            pgap[p] = gap - two_rs - 1e-9 + travel[i, 0] + travel[j, 0]
             continue
         vi0, vi1, vi2 = vel[i, 0], vel[i, 1], vel[i, 2]
         vj0, vj1, vj2 = vel[j, 0], vel[j, 1], vel[j, 2]

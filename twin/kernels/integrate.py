@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 from numba import prange
 
 from drivers.protocol import plate_state
@@ -30,97 +31,135 @@ from twin.kernels import (
     P_MASS,
     P_OVLIM,
     P_REBUILD,
+    P_RS,
     P_VLIM,
     bind_cache_to_sources,
 )
 from twin.kernels.contacts import pair_block, wall_block
 
 STATUS_OK, STATUS_BAD, STATUS_REBUILD, STATUS_OVERLAP = 0, 1, 2, 3
+SQRT3 = math.sqrt(3.0)
 
 
 @numba.njit(cache=True)
 def _pose(i, quat, R, ext, h):
-    w, x, y, z = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
-    R[i, 0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    R[i, 0, 1] = 2.0 * (x * y - w * z)
-    R[i, 0, 2] = 2.0 * (x * z + w * y)
-    R[i, 1, 0] = 2.0 * (x * y + w * z)
-    R[i, 1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    R[i, 1, 2] = 2.0 * (y * z - w * x)
-    R[i, 2, 0] = 2.0 * (x * z - w * y)
-    R[i, 2, 1] = 2.0 * (y * z + w * x)
-    R[i, 2, 2] = 1.0 - 2.0 * (x * x + y * y)
-    for a in range(3):
-        # half-extents of the skeleton's lab-frame bounding box (add r_s for the surface)
-        ext[i, a] = h * (abs(R[i, a, 0]) + abs(R[i, a, 1]) + abs(R[i, a, 2]))
+    _store_pose(i, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], R, ext, h)
+
+
+@numba.njit(cache=True)
+def _store_pose(i, w, x, y, z, R, ext, h):
+    """R[i] from the unit quaternion (w, x, y, z), and the half-extents ext[i] (m) of the lab-frame
+    bounding box of the skeleton (add r_s for the surface)."""
+    r00 = 1.0 - 2.0 * (y * y + z * z)
+    r01 = 2.0 * (x * y - w * z)
+    r02 = 2.0 * (x * z + w * y)
+    r10 = 2.0 * (x * y + w * z)
+    r11 = 1.0 - 2.0 * (x * x + z * z)
+    r12 = 2.0 * (y * z - w * x)
+    r20 = 2.0 * (x * z - w * y)
+    r21 = 2.0 * (y * z + w * x)
+    r22 = 1.0 - 2.0 * (x * x + y * y)
+    R[i, 0, 0], R[i, 0, 1], R[i, 0, 2] = r00, r01, r02
+    R[i, 1, 0], R[i, 1, 1], R[i, 1, 2] = r10, r11, r12
+    R[i, 2, 0], R[i, 2, 1], R[i, 2, 2] = r20, r21, r22
+    ext[i, 0] = h * (abs(r00) + abs(r01) + abs(r02))
+    ext[i, 1] = h * (abs(r10) + abs(r11) + abs(r12))
+    ext[i, 2] = h * (abs(r20) + abs(r21) + abs(r22))
 
 
 @numba.njit(cache=True)
 def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc, trq, R, ext, ref,
-                nb_start, nb_entry, pf, pti, ptj, pact, prm, flags):
+                nb_start, nb_entry, pf, pti, ptj, pact, prm, flags, travel):
     """Cubes c_lo ≤ c < c_hi: with ``gather``, add gravity and the cube's pair slots to its wall forces
     (already in frc, trq) and close the step with a half kick by t_kick s; with ``drift`` also open the
-    next step (half kick, drift by dt, new pose) and flag the cube if it needs a new neighbour list (2)
-    or went too fast / NaN (1)."""
+    next step (half kick, drift by dt, new pose, travel), and flag the cube if it needs a new neighbour
+    list (2) or went too fast / NaN (1).
+
+    Each cube's state is read once into locals and written once at the end: with every intermediate
+    stored and read back, one cube's chain of dependent operations through memory kept the next from
+    starting, and the loop ran at its latency (2× slower). The arithmetic is the same, in the same
+    order."""
     m = prm[P_MASS]
     inertia = prm[P_INERTIA]
     h = prm[P_H]
+    r_far = SQRT3 * h + prm[P_RS]
     vlim2 = prm[P_VLIM] * prm[P_VLIM]
     reb2 = prm[P_REBUILD] * prm[P_REBUILD]
     half = 0.5 * dt
     for c in range(c_lo, c_hi):
-        if not gather:
-            for a in range(3):
-                vel[c, a] += half * frc[c, a] / m
-                omg[c, a] += half * trq[c, a] / inertia
-                pos[c, a] += dt * vel[c, a]
-            _rotate(c, dt, quat, omg)
-            _pose(c, quat, R, ext, h)
-            flags[c] = 0
-            continue
-        f0 = frc[c, 0] + m * prm[P_GX]
-        f1 = frc[c, 1] + m * prm[P_GY]
-        f2 = frc[c, 2] + m * prm[P_GZ]
-        t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
-        for e in range(nb_start[c], nb_start[c + 1]):
-            p = nb_entry[e] >> 1
-            # most listed pairs are not touching (their slots hold zeros): one load of pact skips
-            # them instead of six scattered loads and an unpredictable branch
-            if pact[p] == 0:
+        v0, v1, v2 = vel[c, 0], vel[c, 1], vel[c, 2]
+        w0, w1, w2 = omg[c, 0], omg[c, 1], omg[c, 2]
+        if gather:
+            f0 = frc[c, 0] + m * prm[P_GX]
+            f1 = frc[c, 1] + m * prm[P_GY]
+            f2 = frc[c, 2] + m * prm[P_GZ]
+            t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
+            for e in range(nb_start[c], nb_start[c + 1]):
+                p = nb_entry[e] >> 1
+                # most listed pairs are not touching (their slots hold zeros): one load of pact skips
+                # them instead of six scattered loads and an unpredictable branch
+                if pact[p] == 0:
+                    continue
+                if nb_entry[e] & 1:
+                    f0 -= pf[p, 0]
+                    f1 -= pf[p, 1]
+                    f2 -= pf[p, 2]
+                    t0 += ptj[p, 0]
+                    t1 += ptj[p, 1]
+                    t2 += ptj[p, 2]
+                else:
+                    f0 += pf[p, 0]
+                    f1 += pf[p, 1]
+                    f2 += pf[p, 2]
+                    t0 += pti[p, 0]
+                    t1 += pti[p, 1]
+                    t2 += pti[p, 2]
+            frc[c, 0], frc[c, 1], frc[c, 2] = f0, f1, f2
+            trq[c, 0], trq[c, 1], trq[c, 2] = t0, t1, t2
+            v0 += t_kick * f0 / m
+            v1 += t_kick * f1 / m
+            v2 += t_kick * f2 / m
+            w0 += t_kick * t0 / inertia
+            w1 += t_kick * t1 / inertia
+            w2 += t_kick * t2 / inertia
+            if not drift:
+                vel[c, 0], vel[c, 1], vel[c, 2] = v0, v1, v2
+                omg[c, 0], omg[c, 1], omg[c, 2] = w0, w1, w2
                 continue
-            if nb_entry[e] & 1:
-                f0 -= pf[p, 0]
-                f1 -= pf[p, 1]
-                f2 -= pf[p, 2]
-                t0 += ptj[p, 0]
-                t1 += ptj[p, 1]
-                t2 += ptj[p, 2]
-            else:
-                f0 += pf[p, 0]
-                f1 += pf[p, 1]
-                f2 += pf[p, 2]
-                t0 += pti[p, 0]
-                t1 += pti[p, 1]
-                t2 += pti[p, 2]
-        frc[c, 0], frc[c, 1], frc[c, 2] = f0, f1, f2
-        trq[c, 0], trq[c, 1], trq[c, 2] = t0, t1, t2
-        for a in range(3):
-            vel[c, a] += t_kick * frc[c, a] / m
-            omg[c, a] += t_kick * trq[c, a] / inertia
-        if not drift:
-            continue
+        else:
+            f0, f1, f2 = frc[c, 0], frc[c, 1], frc[c, 2]
+            t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
         # the next step's opening half kick as a separate addition, exactly as after a chunk boundary:
         # the trajectory must not depend on where the engine split the run into chunks
-        for a in range(3):
-            vel[c, a] += half * frc[c, a] / m
-            omg[c, a] += half * trq[c, a] / inertia
-            pos[c, a] += dt * vel[c, a]
-        _rotate(c, dt, quat, omg)
-        _pose(c, quat, R, ext, h)
-        d0, d1, d2 = pos[c, 0] - ref[c, 0], pos[c, 1] - ref[c, 1], pos[c, 2] - ref[c, 2]
-        v2 = vel[c, 0] ** 2 + vel[c, 1] ** 2 + vel[c, 2] ** 2
+        v0 += half * f0 / m
+        v1 += half * f1 / m
+        v2 += half * f2 / m
+        w0 += half * t0 / inertia
+        w1 += half * t1 / inertia
+        w2 += half * t2 / inertia
+        x0 = pos[c, 0] + dt * v0
+        x1 = pos[c, 1] + dt * v1
+        x2 = pos[c, 2] + dt * v2
+        qw, qx, qy, qz = _rotated(quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3], w0 * dt, w1 * dt, w2 * dt)
+        _store_pose(c, qw, qx, qy, qz, R, ext, h)
+        # pair_block's separation certificates: the farthest a point of the skeleton moved (a rotation by
+        # θ moves a point at r by at most θ r, r ≤ √3 h), and with it the cube's share of the onset
+        # window a pair with it can need now (contacts.onset_reach, its L1 bounds)
+        tr = travel[c, 0] + dt * (math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+                                  + SQRT3 * h * math.sqrt(w0 * w0 + w1 * w1 + w2 * w2))
+        travel[c, 0] = tr
+        travel[c, 1] = tr + half * (abs(v0) + abs(v1) + abs(v2) + r_far * (abs(w0) + abs(w1) + abs(w2)))
+        vel[c, 0], vel[c, 1], vel[c, 2] = v0, v1, v2
+        omg[c, 0], omg[c, 1], omg[c, 2] = w0, w1, w2
+        pos[c, 0], pos[c, 1], pos[c, 2] = x0, x1, x2
+        quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = qw, qx, qy, qz
+        if not gather:
+            flags[c] = 0
+            continue
+        d0, d1, d2 = x0 - ref[c, 0], x1 - ref[c, 1], x2 - ref[c, 2]
+        vv = v0 ** 2 + v1 ** 2 + v2 ** 2
         flag = 0
-        if not (v2 < vlim2):  # also catches NaN
+        if not (vv < vlim2):  # also catches NaN
             flag = STATUS_BAD
         elif d0 * d0 + d1 * d1 + d2 * d2 > reb2:
             flag = STATUS_REBUILD
@@ -128,29 +167,28 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
 
 
 @numba.njit(cache=True)
-def _rotate(c, dt, quat, omg):
-    """q ← exp(½ dt ω) ⊗ q: rotation by the angle |ω| dt about ω (lab frame), renormalised."""
-    ox, oy, oz = omg[c, 0] * dt, omg[c, 1] * dt, omg[c, 2] * dt
+def _rotated(w, x, y, z, ox, oy, oz):
+    """exp(½ θ) ⊗ q for the rotation vector θ = (ox, oy, oz) = ω dt (lab frame, rad), renormalised."""
     a2 = ox * ox + oy * oy + oz * oz
-    if a2 > 0.0:
-        if a2 < 1e-4:
-            # |ω| dt < 0.01 rad (always, short of a blow-up): the series of cos(θ/2) and sin(θ/2)/θ to
-            # θ⁶ are exact to rounding there, and cost a fraction of the library's sin and cos
-            q = 0.25 * a2
-            cw = 1.0 - q * (0.5 - q * (1.0 / 24.0 - q * (1.0 / 720.0)))
-            sa = 0.5 * (1.0 - q * (1.0 / 6.0 - q * (1.0 / 120.0 - q * (1.0 / 5040.0))))
-        else:
-            ang = math.sqrt(a2)
-            cw = math.cos(0.5 * ang)
-            sa = math.sin(0.5 * ang) / ang
-        dw, dx, dy, dz = cw, sa * ox, sa * oy, sa * oz
-        w, x, y, z = quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3]
-        nw = dw * w - dx * x - dy * y - dz * z
-        nx = dw * x + dx * w + dy * z - dz * y
-        ny = dw * y - dx * z + dy * w + dz * x
-        nz = dw * z + dx * y - dy * x + dz * w
-        norm = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = nw * norm, nx * norm, ny * norm, nz * norm
+    if not a2 > 0.0:
+        return w, x, y, z
+    if a2 < 1e-4:
+        # |ω| dt < 0.01 rad (always, short of a blow-up): the series of cos(θ/2) and sin(θ/2)/θ to
+        # θ⁶ are exact to rounding there, and cost a fraction of the library's sin and cos
+        q = 0.25 * a2
+        cw = 1.0 - q * (0.5 - q * (1.0 / 24.0 - q * (1.0 / 720.0)))
+        sa = 0.5 * (1.0 - q * (1.0 / 6.0 - q * (1.0 / 120.0 - q * (1.0 / 5040.0))))
+    else:
+        ang = math.sqrt(a2)
+        cw = math.cos(0.5 * ang)
+        sa = math.sin(0.5 * ang) / ang
+    dw, dx, dy, dz = cw, sa * ox, sa * oy, sa * oz
+    nw = dw * w - dx * x - dy * y - dz * z
+    nx = dw * x + dx * w + dy * z - dz * y
+    ny = dw * y - dx * z + dy * w + dz * x
+    nz = dw * z + dx * y - dy * x + dz * w
+    norm = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return nw * norm, nx * norm, ny * norm, nz * norm
 
 
 PAIR_BLOCK = 64
@@ -163,38 +201,38 @@ CUBE_BLOCK = 32
 
 @numba.njit(cache=True, parallel=True)
 def _pairs_par(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
-               pen, prm):
+               pen, prm, travel, pgap):
     n = pairs.shape[0]
     for b in prange((n + PAIR_BLOCK - 1) // PAIR_BLOCK):
         pair_block(b * PAIR_BLOCK, min(n, (b + 1) * PAIR_BLOCK), pairs, pos, vel, omg, R, ext,
-                   prm, dt, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen)
+                   prm, dt, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, travel, pgap)
 
 
 @numba.njit(cache=True)
 def _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
-               pen, prm):
+               pen, prm, travel, pgap):
     pair_block(0, pairs.shape[0], pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, ehist, pact, pf,
-               pti, ptj, pov, pen)
+               pti, ptj, pov, pen, travel, pgap)
 
 
 @numba.njit(cache=True, parallel=True)
 def _cubes_par(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start, nb_entry, pf,
-               pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags):
+               pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel):
     n = pos.shape[0]
     for b in prange((n + CUBE_BLOCK - 1) // CUBE_BLOCK):
         lo, hi = b * CUBE_BLOCK, min(n, (b + 1) * CUBE_BLOCK)
         wall_block(lo, hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
         _cube_block(lo, hi, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
-                    nb_entry, pf, pti, ptj, pact, prm, flags)
+                    nb_entry, pf, pti, ptj, pact, prm, flags, travel)
 
 
 @numba.njit(cache=True)
 def _cubes_ser(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start, nb_entry, pf,
-               pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags):
+               pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel):
     n = pos.shape[0]
     wall_block(0, n, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
     _cube_block(0, n, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start, nb_entry,
-                pf, pti, ptj, pact, prm, flags)
+                pf, pti, ptj, pact, prm, flags, travel)
 
 
 @numba.njit(cache=True)
@@ -211,10 +249,12 @@ def forces(t, dt, pos, vel, omg, frc, trq, R, ext, pairs, nb_start, nb_entry, vh
     """Forces (frc, N) and torques (trq, N m) at time t without moving anything (the run's start).
     Returns the floor height (m)."""
     zf, vf, _ = plate_state(table, t)
+    travel = np.zeros((pos.shape[0], 2))
+    pgap = np.full(pairs.shape[0], -1.0)  # no certificates: every pair is tested
     _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
-               pen, prm)
+               pen, prm, travel, pgap)
     _cubes_ser(0.0, dt, False, pos, vel, pos, omg, frc, trq, R, ext, pos, nb_start, nb_entry, pf, pti,
-               ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags)
+               ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel)
     return zf
 
 
@@ -234,18 +274,22 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, ext,
     zf = 0.0
     n = pos.shape[0]
     ovlim = prm[P_OVLIM]
+    # pair_block's separation certificates, from this call's first drift on: the neighbour list is the
+    # same for the whole call (it returns to have it rebuilt), and nothing else moves a cube meanwhile
+    travel = np.zeros((n, 2))
+    pgap = np.full(pairs.shape[0], -1.0)
     # the first step's opening half kick and drift: a pass with no force to add and no closing kick
     _cube_block(0, n, 0.0, dt, True, False, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
-                nb_entry, pf, pti, ptj, pact, prm, flags)
+                nb_entry, pf, pti, ptj, pact, prm, flags, travel)
     for s in range(n_steps):
         t = t_origin + (step0 + s + 1) * dt
         zf, vf, _ = plate_state(table, t)
         if parallel:
             _pairs_par(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
-                       pov, pen, prm)
+                       pov, pen, prm, travel, pgap)
         else:
             _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
-                       pov, pen, prm)
+                       pov, pen, prm, travel, pgap)
         # running maxima rather than short-circuit tests: loops without an early exit the compiler
         # can vectorise (this part of a step runs on one thread)
         status = 0
@@ -262,10 +306,10 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, ext,
         # closing half kick; unless this is the chunk's last step also the next step's kick and drift
         if parallel:
             _cubes_par(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
-                       nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags)
+                       nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel)
         else:
             _cubes_ser(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
-                       nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags)
+                       nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel)
         if not math.isfinite(frc[0, 0] + frc[n - 1, 2]):
             status = STATUS_BAD
         if last:
