@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import inspect
 import json
 import os
 import sys
@@ -59,9 +60,17 @@ def compare(sim: Simulation, mods: dict, calls: int) -> dict:
                   for k in mods}
     wall_state = {k: [a.copy() for a in (s.whist, s.wact, s.wov, s.frc, s.trq, s.wen)] for k in mods}
 
+    # kernels with separation certificates get none (no travel, every pgap unknown): repeated on one
+    # state they would skip the tests they are here to time; the whole engine (twin_speed.py) counts them
+    certified = {k: "pgap" in inspect.signature(mods[k].pair_block.py_func).parameters for k in mods}
+    uncertified = {k: (np.zeros((s.n, 2)), np.full(s.pairs.shape[0], -1.0)) if certified[k] else ()
+                   for k in mods}
+
     def pair(k):
         mods[k].pair_block(0, s.pairs.shape[0], s.pairs, s.pos, s.vel, s.omg, s.R, s.ext, s.prm, s.dt,
-                           *pair_state[k])
+                           *pair_state[k], *uncertified[k])
+        if uncertified[k]:
+            uncertified[k][1][:] = -1.0
 
     def wall(k):
         w = wall_state[k]
