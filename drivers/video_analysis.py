@@ -65,13 +65,19 @@ frame:
   1.5–2 d, tilted 10–45°); without it the detector finds them late or not at all.
 
 A face over the layer in ``CONFIRM`` (2) of ``WINDOW`` (3) frames running is a cube on top, at
-z = 1.5 d, and stays on top until it is seen as no longer over in ``RELEASE`` (30) frames running; its
+z = 1.5 d, and stays on top until it is seen as no longer over in ``RELEASE`` (8) frames running; its
 escape is dated to the first of those frames (at 30 frames/s, a bench at Γ_f ≈ 4 loses several
 cubes a frame, and a count one frame late is several cubes short). A face over the layer near a cube
 already on top is that cube (``RECLAIM``; :meth:`VideoAnalyser._reclaim`): a cube in flight moves
 up to 0.7 d between frames and hides the cubes it passes over, whose tracks would otherwise take its
-face and count its escape again; and a cube newly on top near one whose track has lost it (within
-1 d + 0.7 d per frame since) is that one (:meth:`VideoAnalyser._hand_over`). The twin's
+face and count its escape again. A cube newly on top is one that has escaped already, if one could
+have got there (:meth:`VideoAnalyser._hand_over`): a cube on top whose track has lost it, or a track
+whose escape was counted and that has been released to the layer since (``RECYCLE``), within 1 d +
+0.7 d per frame since that track last saw it over the layer, anywhere in the box given time. An
+escaped cube of a shaken twin stays on top for the run (stored 30 × 30 twin melts at Γ_f 3.6: none
+is back in the layer within 9 s), bouncing and sliding across the box in seconds, and its track is
+soon left on a face of the layer it passed (half the tracks on top at 3.6, 5–9 s); counted as a
+new escape wherever it is seen over the layer again, it made the count run 16 high there. The twin's
 :class:`EscapeTracker` then counts the escape (h = 1.5 d > 1.2 d, over a cube d/2 lower) with its
 own hysteresis.
 
@@ -132,11 +138,10 @@ CONFIRM = 2
 WINDOW = 3
 """A face seen over the layer in CONFIRM of WINDOW frames running is a cube on top (once: a cube
 sliding or tilting in the layer, a neighbour in another's shadow for a frame)."""
-RELEASE = 30
-"""Frames running (1 s at 30 frames/s) a cube on top must be seen as no longer over the layer to count
-as back in it. An escaped cube of a shaken twin stays out of the layer for the run, bouncing and
-sliding on it; released sooner, its track, left on a face of the layer while the cube flies on, let
-the cube count again where the hand-over looks only among cubes on top."""
+RELEASE = 8
+"""Frames running a cube on top must be seen as no longer over the layer to count as back in it: a track
+left on a face of the layer while its cube flies on is released so, and its escape passes to the next
+cube seen newly on top that it could be (``RECYCLE``), so the cube is not counted twice."""
 SHADOW_AT = 1.0
 """Where the shadow test looks (in d from the face's centre, along the light's direction on the floor):
 beyond the face's edge, inside the shadow a cube on top casts (up to 0.5 + 0.58 d at 60° elevation)
@@ -150,8 +155,14 @@ SHADOW_OVER = 0.9
 """With a shadow, a face within this distance (in d) of a cube seen in part lies over it."""
 HAND_OVER = True
 """Hand a cube on top that lost its track over to the track that sees it over the layer again."""
-HAND_OVER_MAX = 6.0
-"""Farthest (in d) a cube on top may have gone from where its track lost it, however long ago."""
+HAND_OVER_MAX = math.inf
+"""Farthest (in d) a cube on top may have gone from where its track lost it, however long ago (none: an
+escaped cube crosses the box on top of the layer in seconds)."""
+HAND_OVER_STEP = 0.7
+"""How far (in d) a lost cube on top may have gone per frame since its track last saw it over the layer."""
+RECYCLE = True
+"""Tracks whose escape was counted and that are back in the layer take part in the hand-over (an escaped
+cube whose track was left on the layer, :data:`RELEASE`)."""
 RECLAIM = 1.2
 """A face over the layer this close (in d) to a cube on top that holds no such face is that cube."""
 PIP_CLOSE = 0.25
@@ -679,16 +690,21 @@ class VideoAnalyser:
 
     def _hand_over(self, t_s: float, on_top: np.ndarray, candidate: np.ndarray) -> np.ndarray:
         """A cube newly on top near a cube on top whose track has lost it (no face over the layer for a
-        frame or more, within 1 d plus 0.7 d per frame since) is that cube: a cube in flight crosses
-        the layer faster than its track follows, and its face, seen over the layer again by another
-        track, would count its escape twice. The two tracks swap what they hold, so the cube on top
-        keeps its identity (and its escape) and the other track is the cube of the layer it was."""
+        frame or more), or near a track whose escape was counted and that is back in the layer
+        (``RECYCLE``), within 1 d plus ``HAND_OVER_STEP`` d per frame since that track last saw a face
+        over the layer, is that cube: a cube in flight crosses the layer faster than its track follows,
+        and its face, seen over the layer again by another track, would count its escape twice. The
+        nearest such track and the new one swap what they hold, so the cube on top keeps its identity
+        (and its escape) and the other track is the cube of the layer it was."""
         d = self.side
         newly = np.flatnonzero(on_top & ~self._was_on_top)
-        lost = np.flatnonzero(on_top & self._was_on_top & ~candidate)
+        lost = on_top & self._was_on_top & ~candidate
+        if RECYCLE and self.escapes._ever is not None:
+            lost |= self.escapes._ever & ~on_top
+        lost = np.flatnonzero(lost)
         if newly.size and lost.size:
             age = np.maximum(1.0, (t_s - self._last_cand[lost]) * (self.fps or 30.0))
-            reach = np.minimum(HAND_OVER_MAX, 1.0 + 0.7 * age) * d
+            reach = np.minimum(HAND_OVER_MAX, 1.0 + HAND_OVER_STEP * age) * d
             used = np.zeros(lost.size, bool)
             for j in newly:
                 dist = np.hypot(*(self.tracks[lost] - self.tracks[j]).T)

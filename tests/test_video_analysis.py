@@ -337,3 +337,50 @@ def test_a_cube_not_seen_moves_with_the_cubes_seen_around_it():
         res = va.update(k / 30, render(view, positions=pos[keep], orientations=q0[keep]))
     assert res.hidden[tc]
     assert np.hypot(*(res.positions[tc, :2] - pos[c, :2])) < 0.05 * D
+
+
+def test_a_cube_on_top_whose_track_is_left_on_the_layer_keeps_its_escape_wherever_it_lands():
+    """Cube A lies on top of its neighbour B, hiding it, and the two slide half a site; A is then out of
+    view (thrown high) for 20 frames, its track left on B's face, and lands on the layer 11 d away.
+    The track left on the layer is released within RELEASE frames (B is in the layer again: on top
+    for 20 frames with RELEASE = 30), and there is one escape: the released track's escape is handed
+    to the face seen over the layer again, however far it landed (two without RECYCLE, or with
+    HAND_OVER_MAX = 6 d)."""
+    p0, q0 = lattice_poses(BOX, D, 30)
+    a, b, c = _site(p0, 8, 15), _site(p0, 9, 15), _site(p0, 19, 15)
+    keep = np.arange(p0.shape[0]) != a
+    poses = [(p0.copy(), True)]
+    for k in range(1, 21):
+        pos = p0.copy()
+        if k == 1:
+            pos[a, :2] += [0.5 * D, 0.0]
+        elif k <= 4:
+            pos[a, :2] = p0[b, :2]
+        else:
+            pos[b, 0] -= 0.5 * D * min(1.0, (k - 4) / 3)
+            pos[a, :2] = pos[b, :2]
+        pos[a, 2] = 1.5 * D
+        poses.append((pos, True))
+    for _ in range(20):
+        pos = poses[-1][0].copy()
+        pos[a, 2] = 4.0 * D
+        poses.append((pos, False))
+    for k in range(4):
+        pos = poses[-1][0].copy()
+        pos[a, :2] = p0[c, :2] + [0.5 * D, 0.05 * D * k]
+        pos[a, 2] = 1.5 * D
+        poses.append((pos, True))
+    frames = [Frame(t=k / 30, positions=p, orientations=q0, floor_z=0.0, side=D, box=BOX)
+              for k, (p, _) in enumerate(poses)]
+    assert _truth_escapes(frames).n_c == 1
+    view = CameraView(box=BOX, side=D, **HARD)
+    imgs = [render(view, positions=p if seen else p[keep], orientations=q0 if seen else q0[keep])
+            for p, seen in poses]
+    va = VideoAnalyser(find_box(imgs[0], BOX, D, camera_height_m=view.height_m), fps=30,
+                       light_azimuth_deg=30.0)
+    res = [va.update(f.t, img) for f, img in zip(frames, imgs, strict=True)]
+    assert not res[-5].on_top.any()
+    assert va.escapes.n_c == 1, va.escapes.events
+    top = np.flatnonzero(res[-1].on_top)
+    assert top.size == 1 and top[0] == va.escapes.events[0].cube
+    assert np.hypot(*(res[-1].positions[top[0], :2] - frames[-1].positions[a, :2])) < 0.3 * D
