@@ -178,9 +178,10 @@ def contact_force(nx, ny, nz, cx, cy, cz, delta, w,
         fx *= sc
         fy *= sc
         fz *= sc
-        h0 = -(fx / w + gt * tx) / kt
-        h1 = -(fy / w + gt * ty) / kt
-        h2 = -(fz / w + gt * tz) / kt
+        iw, ikt = 1.0 / w, 1.0 / kt  # two divisions, not six
+        h0 = -(fx * iw + gt * tx) * ikt
+        h1 = -(fy * iw + gt * ty) * ikt
+        h2 = -(fz * iw + gt * tz) * ikt
     hist[p, s, 0] = h0
     hist[p, s, 1] = h1
     hist[p, s, 2] = h2
@@ -553,10 +554,11 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     ovmax = max(ovmax, two_rs)
                     continue
                 dist = math.sqrt(d2)
+                inv = 1.0 / dist  # one division, not three: the divider is the slowest unit here
                 vcand[nvc, 0] = slot
-                vcand[nvc, 1] = dx / dist
-                vcand[nvc, 2] = dy / dist
-                vcand[nvc, 3] = dz / dist
+                vcand[nvc, 1] = dx * inv
+                vcand[nvc, 2] = dy * inv
+                vcand[nvc, 3] = dz * inv
                 vcand[nvc, 4] = dist
                 nvc += 1
                 if dist < two_rs + smax_p:  # in contact or within its onset window
@@ -624,6 +626,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         u0, u1 = prm[P_FADE0], prm[P_FADE1]
         touched = 0
         interior = h - 2.0 * h * u0
+        inv_aa = 1.0 / (4.0 * h * h)  # 1 / |i's edge|²
         cand_a = 0  # i's edges that may reach j's core (not both ends beyond one face of it)
         cand_b = 0
         for e in range(12):
@@ -644,6 +647,10 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
             for a in range(3):  # the edge's bounding box in i's frame, for every edge of i
                 ebox[a] = min(bloc[kb0, a], bloc[kb1, a])
                 ebox[3 + a] = max(bloc[kb0, a], bloc[kb1, a])
+            aa = 4.0 * h * h
+            ee = d20 * d20 + d21 * d21 + d22 * d22
+            inv_ee = 1.0 / ee
+            inv_aaee = inv_aa * inv_ee
             for ea in range(12):
                 if not (cand_a >> ea) & 1:
                     continue
@@ -669,8 +676,6 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 else:
                     pa0, pa1, pa2 = f1, f2, -h
                 r0, r1, r2 = pa0 - q00, pa1 - q01, pa2 - q02
-                aa = 4.0 * h * h
-                ee = d20 * d20 + d21 * d21 + d22 * d22
                 if aax == 0:
                     bb = 2.0 * h * d20
                     cc = 2.0 * h * r0
@@ -682,17 +687,18 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     cc = 2.0 * h * r2
                 ff = d20 * r0 + d21 * r1 + d22 * r2
                 den = aa * ee - bb * bb
-                s = min(max((bb * ff - cc * ee) / den, 0.0), 1.0)
-                t = (bb * s + ff) / ee
+                iden = 1.0 / den
+                s = min(max((bb * ff - cc * ee) * iden, 0.0), 1.0)
+                t = (bb * s + ff) * inv_ee
                 if t < 0.0:
                     t = 0.0
-                    s = min(max(-cc / aa, 0.0), 1.0)
+                    s = min(max(-cc * inv_aa, 0.0), 1.0)
                 elif t > 1.0:
                     t = 1.0
-                    s = min(max((bb - cc) / aa, 0.0), 1.0)
+                    s = min(max((bb - cc) * inv_aa, 0.0), 1.0)
                 ws = fade(s, u0, u1)
                 wt = fade(t, u0, u1)
-                cos2 = bb * bb / (aa * ee)
+                cos2 = bb * bb * inv_aaee
                 wc = fade_parallel(cos2)
                 w = ws * wt * wc
                 if w == 0.0:
@@ -735,7 +741,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                     ehist[p, slot, 1] = 0.0
                     ehist[p, slot, 2] = 0.0
                 touched |= 1 << slot
-                lx, ly, lz = dx / dist, dy / dist, dz / dist
+                inv = 1.0 / dist
+                lx, ly, lz = dx * inv, dy * inv, dz * inv
                 nx = R[i, 0, 0] * lx + R[i, 0, 1] * ly + R[i, 0, 2] * lz
                 ny = R[i, 1, 0] * lx + R[i, 1, 1] * ly + R[i, 1, 2] * lz
                 nz = R[i, 2, 0] * lx + R[i, 2, 1] * ly + R[i, 2, 2] * lz
@@ -776,7 +783,6 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 else:
                     u0z = 2.0 * h
                 a_, b_, c_, d1, e1 = aa, bb, ee, cc, ff
-                iden = 1.0 / den
                 # ∇ s and ∇ t with respect to P0 (start of i's edge), u (its vector), v (j's edge vector)
                 gps0 = (b_ * d20 - c_ * u0x) * iden
                 gps1 = (b_ * d21 - c_ * u0y) * iden
@@ -796,7 +802,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 gvt0 = ((a_ * r0 - d1 * u0x) - t * (2 * a_ * d20 - 2 * b_ * u0x)) * iden
                 gvt1 = ((a_ * r1 - d1 * u0y) - t * (2 * a_ * d21 - 2 * b_ * u0y)) * iden
                 gvt2 = ((a_ * r2 - d1 * u0z) - t * (2 * a_ * d22 - 2 * b_ * u0z)) * iden
-                ic = 2.0 * b_ / (a_ * c_)  # ∇_u cos² = ic v, ∇_v cos² = ic u
+                ic = 2.0 * b_ * inv_aaee  # ∇_u cos² = ic v, ∇_v cos² = ic u
                 gP0 = dws * gps0 + dwt * gpt0
                 gP1 = dws * gps1 + dwt * gpt1
                 gP2 = dws * gps2 + dwt * gpt2

@@ -77,8 +77,7 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
 
     Each cube's state is read once into locals and written once at the end: with every intermediate
     stored and read back, one cube's chain of dependent operations through memory kept the next from
-    starting, and the loop ran at its latency (2× slower). The arithmetic is the same, in the same
-    order."""
+    starting, and the loop ran at its latency."""
     m = prm[P_MASS]
     inertia = prm[P_INERTIA]
     h = prm[P_H]
@@ -86,6 +85,10 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
     vlim2 = prm[P_VLIM] * prm[P_VLIM]
     reb2 = prm[P_REBUILD] * prm[P_REBUILD]
     half = 0.5 * dt
+    # the kicks' factors, each one product per component: the 12 divisions per cube and step of
+    # F/m and τ/I were half the loop's time (the divider is not pipelined)
+    kick_m, kick_i = t_kick / m, t_kick / inertia
+    half_m, half_i = half / m, half / inertia
     for c in range(c_lo, c_hi):
         v0, v1, v2 = vel[c, 0], vel[c, 1], vel[c, 2]
         w0, w1, w2 = omg[c, 0], omg[c, 1], omg[c, 2]
@@ -116,12 +119,12 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
                     t2 += pti[p, 2]
             frc[c, 0], frc[c, 1], frc[c, 2] = f0, f1, f2
             trq[c, 0], trq[c, 1], trq[c, 2] = t0, t1, t2
-            v0 += t_kick * f0 / m
-            v1 += t_kick * f1 / m
-            v2 += t_kick * f2 / m
-            w0 += t_kick * t0 / inertia
-            w1 += t_kick * t1 / inertia
-            w2 += t_kick * t2 / inertia
+            v0 += kick_m * f0
+            v1 += kick_m * f1
+            v2 += kick_m * f2
+            w0 += kick_i * t0
+            w1 += kick_i * t1
+            w2 += kick_i * t2
             if not drift:
                 vel[c, 0], vel[c, 1], vel[c, 2] = v0, v1, v2
                 omg[c, 0], omg[c, 1], omg[c, 2] = w0, w1, w2
@@ -131,12 +134,12 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
             t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
         # the next step's opening half kick as a separate addition, exactly as after a chunk boundary:
         # the trajectory must not depend on where the engine split the run into chunks
-        v0 += half * f0 / m
-        v1 += half * f1 / m
-        v2 += half * f2 / m
-        w0 += half * t0 / inertia
-        w1 += half * t1 / inertia
-        w2 += half * t2 / inertia
+        v0 += half_m * f0
+        v1 += half_m * f1
+        v2 += half_m * f2
+        w0 += half_i * t0
+        w1 += half_i * t1
+        w2 += half_i * t2
         x0 = pos[c, 0] + dt * v0
         x1 = pos[c, 1] + dt * v1
         x2 = pos[c, 2] + dt * v2
