@@ -337,6 +337,16 @@ def _edge_ends(e):
 
 
 @numba.njit(cache=True)
+def _corners(out, a, c, e0, e1, e2):
+    """Coordinate a of the 8 points c ± e0 ± e1 ± e2 (the signs of e0, e1, e2 the bits 0, 1, 2 of the
+    row), each summed left to right: ((c ± e0) ± e1) ± e2."""
+    m0, p0 = c - e0, c + e0
+    mm, pm_, mp, pp = m0 - e1, p0 - e1, m0 + e1, p0 + e1
+    out[0, a], out[1, a], out[2, a], out[3, a] = mm - e2, pm_ - e2, mp - e2, pp - e2
+    out[4, a], out[5, a], out[6, a], out[7, a] = mm + e2, pm_ + e2, mp + e2, pp + e2
+
+
+@numba.njit(cache=True)
 def vertex_lab(i, k, pos, R, h):
     """Lab-frame centre (m) of vertex k of cube i: bit k&1, k>>1&1, k>>2&1 set the sign of its x, y, z
     in the cube's frame. Computed where needed rather than stored for every cube each step: only
@@ -371,6 +381,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     pm = np.empty(15)
     hm = np.empty(9)
     bloc = np.empty((8, 3))
+    aloc = np.empty((8, 3))
     ebox = np.empty(6)
     vcand = np.empty((VERTEX_SLOTS, 5))  # vertex terms in reach: slot, unit normal (body frame), distance
     win = np.empty((VERTEX_SLOTS + EDGE_SLOTS, WINDOW_FIELDS))
@@ -502,37 +513,21 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         # centre plus or minus these, the same numbers as the products with ±h (a sign flip is exact)
         for a in range(9):
             hm[a] = h * pm[a]
+        for a in range(3):
+            # vertex k = (±h, ±h, ±h), bits k&1, k>>1&1, k>>2&1 the signs, of j in i's frame (bloc) and
+            # of i in j's frame (aloc): the centre plus or minus h times row a (column a) of the relative
+            # rotation, the three terms added in that order, sharing the partial sums
+            _corners(bloc, a, pm[9 + a], hm[3 * a], hm[3 * a + 1], hm[3 * a + 2])
+            _corners(aloc, a, pm[12 + a], hm[a], hm[3 + a], hm[6 + a])
         for side in range(2):
             # side 0: vertices of j on i's shape (frame of i); side 1: vertices of i on j's shape
             for k in range(8):
-                sx = (k & 1) != 0
-                sy = ((k >> 1) & 1) != 0
-                sz = ((k >> 2) & 1) != 0
                 if side == 0:
-                    px = pm[9] + (hm[0] if sx else -hm[0])
-                    px = px + (hm[1] if sy else -hm[1])
-                    px = px + (hm[2] if sz else -hm[2])
-                    py = pm[10] + (hm[3] if sx else -hm[3])
-                    py = py + (hm[4] if sy else -hm[4])
-                    py = py + (hm[5] if sz else -hm[5])
-                    pz = pm[11] + (hm[6] if sx else -hm[6])
-                    pz = pz + (hm[7] if sy else -hm[7])
-                    pz = pz + (hm[8] if sz else -hm[8])
-                    bloc[k, 0] = px
-                    bloc[k, 1] = py
-                    bloc[k, 2] = pz
+                    px, py, pz = bloc[k, 0], bloc[k, 1], bloc[k, 2]
                     code = _outcode(px, py, pz, code_lim)
                     codes_b |= code << (6 * k)
                 else:
-                    px = pm[12] + (hm[0] if sx else -hm[0])
-                    px = px + (hm[3] if sy else -hm[3])
-                    px = px + (hm[6] if sz else -hm[6])
-                    py = pm[13] + (hm[1] if sx else -hm[1])
-                    py = py + (hm[4] if sy else -hm[4])
-                    py = py + (hm[7] if sz else -hm[7])
-                    pz = pm[14] + (hm[2] if sx else -hm[2])
-                    pz = pz + (hm[5] if sy else -hm[5])
-                    pz = pz + (hm[8] if sz else -hm[8])
+                    px, py, pz = aloc[k, 0], aloc[k, 1], aloc[k, 2]
                     code = _outcode(px, py, pz, code_lim)
                     codes_a |= code << (6 * k)
                 slot = side * 8 + k
