@@ -88,7 +88,6 @@ that came back) is flagged and the tracks resume from their last positions.
 
 from __future__ import annotations
 
-import collections
 import itertools
 import math
 from collections.abc import Iterable
@@ -154,21 +153,6 @@ SHADOW_MIN_AREA = 0.5
 """A face smaller than this fraction of the median is too much hidden to place its shadow."""
 SHADOW_OVER = 0.9
 """With a shadow, a face within this distance (in d) of a cube seen in part lies over it."""
-EARLY = True
-"""Date an escape a frame earlier when, in the frame before the first frame it was seen over the layer,
-its track's face passed a fainter test (``EARLY_BAND``, ``EARLY_OVER``, ``EARLY_MIN_AREA``): a cube
-rising off the layer casts a fainter, shorter shadow and is not yet over a cube seen in part (stored
-30 × 30 twin melts at Γ_f 4.2: most escapes are first seen over the layer a frame after the twin's
-EscapeTracker counts them). The fainter test alone would count the rattling crystal at 3.6."""
-EARLY_BAND = 0.85
-"""Upper end of the fainter test's shadow band (relative to the lit face; ``SHADOW_BAND``'s is 0.7)."""
-EARLY_OVER = 1.05
-"""The fainter test's reach (in d) to a cube seen in part or hidden."""
-EARLY_MIN_AREA = 0.4
-"""The fainter test's smallest face (fraction of the median)."""
-EARLY_NEAR = 0.7
-EARLY_FRAMES = 1
-"""How close (in d) the face seen in the frame before must be (:meth:`VideoAnalyser._date_early`)."""
 HAND_OVER = True
 """Hand a cube on top that lost its track over to the track that sees it over the layer again."""
 HAND_OVER_MAX = math.inf
@@ -600,20 +584,13 @@ class VideoAnalyser:
                   & (at[:, 1] < self.geo.box[1] - margin))
         shadow = (inside & (ratio > SHADOW_BAND[0]) & (ratio < SHADOW_BAND[1])
                   & (det.area >= SHADOW_MIN_AREA * med))
-        faint = (inside & (ratio > SHADOW_BAND[0]) & (ratio < EARLY_BAND)
-                 & (det.area >= EARLY_MIN_AREA * med))
         over = np.zeros(det.xy.shape[0], bool)
-        early = np.zeros(det.xy.shape[0], bool)
         sh = np.flatnonzero(shaded)
-        cand = np.flatnonzero(faint if EARLY else shadow)
+        cand = np.flatnonzero(shadow)
         if sh.size and cand.size:
-            reach = max(SHADOW_OVER, EARLY_OVER if EARLY else 0.0)
-            near = cKDTree(self.anchor[sh]).query_ball_point(high[cand], reach * d)
+            near = cKDTree(self.anchor[sh]).query_ball_point(high[cand], SHADOW_OVER * d)
             for a, k in enumerate(cand):
-                js = [j for j in near[a] if sh[j] != owner[k]]
-                early[k] = bool(js)
-                over[k] = any(np.hypot(*(self.anchor[sh[j]] - high[k])) < SHADOW_OVER * d for j in js)
-        self._early_det = early & faint
+                over[k] = any(sh[j] != owner[k] for j in near[a])
         return shadow & over
 
     def _reclaim(self, high, owner, on_top_det) -> np.ndarray:
@@ -711,37 +688,6 @@ class VideoAnalyser:
         self._on_top = on
         return on.copy()
 
-    def _date_early(self, t_s, high, owner, sel, on_top) -> None:
-        """A cube newly on top is dated a frame earlier when, in the frame before the first it was seen
-        over the layer in, a face within ``EARLY_NEAR`` d of that one passed the fainter test or the full
-        one (``EARLY``), held by its own track or by one of the layer: at Γ_f 4.2 a cube leaving the
-        layer shows a fainter shadow in its first frame, and its face goes from track to track."""
-        self._ring.append((t_s, high[sel], owner[sel]))
-        newly = np.flatnonzero(on_top & ~self._was_on_top)
-        if newly.size == 0 or len(self._ring) < 2:
-            return
-        times = [e[0] for e in self._ring]
-        for j in newly:
-            k = times.index(self._since[j]) if self._since[j] in times else 0
-            if k == 0:
-                continue
-            xy0, own0 = self._ring[k][1:]
-            if not (own0 == j).any():
-                continue
-            p = xy0[own0 == j][0]
-            for back in range(EARLY_FRAMES):
-                if k - 1 - back < 0:
-                    break
-                t1, xy1, own1 = self._ring[k - 1 - back]
-                if own1.size == 0:
-                    break
-                dist = np.hypot(*(xy1 - p).T)
-                ok = (dist < EARLY_NEAR * self.side) & ((own1 == j) | ~self._was_on_top[own1])
-                if not ok.any():
-                    break
-                self._since[j] = t1
-                p = xy1[np.flatnonzero(ok)[np.argmin(dist[ok])]]
-
     def _hand_over(self, t_s: float, on_top: np.ndarray, candidate: np.ndarray) -> np.ndarray:
         """A cube newly on top near a cube on top whose track has lost it (no face over the layer for a
         frame or more), or near a track whose escape was counted and that is back in the layer
@@ -821,7 +767,6 @@ class VideoAnalyser:
             self.tilt = np.zeros(n)
             self._hist = np.zeros((WINDOW, n), bool)
             self._hist_t = np.full(WINDOW, -np.inf)
-            self._ring = collections.deque(maxlen=WINDOW + 1)
             self._last_cand = np.full(n, -np.inf)
             self._was_on_top = np.zeros(n, bool)
             self._off = np.zeros(n, np.int64)
@@ -849,7 +794,6 @@ class VideoAnalyser:
         # (without a light direction); with one, a face that casts a shadow on the layer beside it and
         # lies over a cube seen in part
         on_top_det = np.zeros(det.xy.shape[0], bool)
-        early_det = on_top_det
         # a face on top is at 2 d: test where it would be then (0.1 d off at the box's edge else)
         high = self.geo.to_box(det.px, 2 * d) if det.xy.shape[0] else np.empty((0, 2))
         if shaded.any() and det.xy.shape[0]:
@@ -858,7 +802,6 @@ class VideoAnalyser:
                 on_top_det = self._over_by_overlap(det, high, owner, shaded & fresh, covered, med)
             else:
                 on_top_det = self._over_by_shadow(det, high, owner, shaded & fresh, med, image)
-                early_det = self._early_det
         if on_top_det.any() and self._on_top.any():
             owner = self._reclaim(high, owner, on_top_det)
             hit = owner >= 0
@@ -891,8 +834,6 @@ class VideoAnalyser:
         candidate = np.zeros(n, bool)
         candidate[owner[hit]] = on_top_det[hit]
         on_top = self._confirm(t_s, candidate, visible)
-        if EARLY:
-            self._date_early(t_s, high, owner, hit & (early_det | on_top_det), on_top)
         if on_top.any() and shaded.any():
             # the tracks of the cubes a cube on top lies over go back to where they were last seen
             # whole, not where the visible rest of their faces puts them (the over tests and the
