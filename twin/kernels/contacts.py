@@ -643,26 +643,34 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 ebox[a] = min(bloc[kb0, a], bloc[kb1, a])
                 ebox[3 + a] = max(bloc[kb0, a], bloc[kb1, a])
             aa = 4.0 * h * h
-            ee = d20 * d20 + d21 * d21 + d22 * d22
-            inv_ee = 1.0 / ee
-            inv_aaee = inv_aa * inv_ee
-            for ea in range(12):
-                if not (cand_a >> ea) & 1:
-                    continue
-                aax = ea // 4
+            ee = inv_ee = inv_aaee = -1.0  # made when the first of i's edges gets past the culls
+            # i's edges that pass the culls, as a mask: per direction aax, not nearly parallel to j's
+            # edge, j's edge box not beyond i's ends along aax, and for each of the 4 edges (bit 0 of
+            # m: the sign of its first other coordinate f1, bit 1: of f2) the box within reach of it.
+            # Bits, not a branch per edge: the branches were mispredicted more often than not.
+            emask = 0
+            for aax in range(3):
                 if pm[3 * aax + bax] ** 2 >= C2_PARALLEL:
                     continue
-                o1 = (aax + 1) % 3
-                o2 = (aax + 2) % 3
+                if ebox[aax] > interior or ebox[3 + aax] < -interior:
+                    continue
+                lo1, hi1 = ebox[(aax + 1) % 3], ebox[3 + (aax + 1) % 3]
+                lo2, hi2 = ebox[(aax + 2) % 3], ebox[3 + (aax + 2) % 3]
+                m1 = int(not (lo1 > -h + reach or hi1 < -h - reach))  # f1 = -h
+                p1 = int(not (lo1 > h + reach or hi1 < h - reach))  # f1 = +h
+                m2 = int(not (lo2 > -h + reach or hi2 < -h - reach))
+                p2 = int(not (lo2 > h + reach or hi2 < h - reach))
+                emask |= ((m1 & m2) | ((p1 & m2) << 1) | ((m1 & p2) << 2) | ((p1 & p2) << 3)) << (4 * aax)
+            emask &= cand_a
+            if emask == 0:
+                continue
+            for ea in range(12):
+                if not (emask >> ea) & 1:
+                    continue
+                aax = ea // 4
                 m = ea % 4
                 f1 = h * (2.0 * (m & 1) - 1.0)
                 f2 = h * (2.0 * ((m >> 1) & 1) - 1.0)
-                if ebox[aax] > interior or ebox[3 + aax] < -interior:
-                    continue
-                if ebox[o1] > f1 + reach or ebox[3 + o1] < f1 - reach:
-                    continue
-                if ebox[o2] > f2 + reach or ebox[3 + o2] < f2 - reach:
-                    continue
                 # closest points of P(s) = P0 + s d1 (i's edge) and Q(t) = Q0 + t d2 (j's edge)
                 if aax == 0:
                     pa0, pa1, pa2 = -h, f1, f2
@@ -671,6 +679,10 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 else:
                     pa0, pa1, pa2 = f1, f2, -h
                 r0, r1, r2 = pa0 - q00, pa1 - q01, pa2 - q02
+                if inv_ee < 0.0:
+                    ee = d20 * d20 + d21 * d21 + d22 * d22
+                    inv_ee = 1.0 / ee
+                    inv_aaee = inv_aa * inv_ee
                 if aax == 0:
                     bb = 2.0 * h * d20
                     cc = 2.0 * h * r0
