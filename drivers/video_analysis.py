@@ -76,8 +76,9 @@ whose escape was counted and that has been released to the layer since (``RECYCL
 0.7 d per frame since that track last saw it over the layer, anywhere in the box given time. An
 escaped cube of a shaken twin stays on top for the run (stored 30 × 30 twin melts at Γ_f 3.6: none
 is back in the layer within 9 s), bouncing and sliding across the box in seconds, and its track is
-soon left on a face of the layer it passed (half the tracks on top at 3.6, 5–9 s); counted as a
-new escape wherever it is seen over the layer again, it made the count run 16 high there. The twin's
+soon left on a face of the layer it passed (at 3.6, 5–9 s, a quarter to a half of the tracks on top
+are not on a cube out of the layer); counted as a new escape wherever it is seen over the layer
+again, it made the count run 16 high there. The twin's
 :class:`EscapeTracker` then counts the escape (h = 1.5 d > 1.2 d, over a cube d/2 lower) with its
 own hysteresis.
 
