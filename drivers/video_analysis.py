@@ -164,6 +164,9 @@ HAND_OVER_STEP = 0.7
 RECYCLE = True
 """Tracks whose escape was counted and that are back in the layer take part in the hand-over (an escaped
 cube whose track was left on the layer, :data:`RELEASE`)."""
+CARRY = 0.7
+"""A face over the layer takes the candidate frames of the track that held such a face this close (in d)
+in the previous frame (0: no; :meth:`VideoAnalyser._carry`)."""
 RECLAIM = 1.2
 """A face over the layer this close (in d) to a cube on top that holds no such face is that cube."""
 PIP_CLOSE = 0.25
@@ -670,6 +673,35 @@ class VideoAnalyser:
         ok = count >= 2
         self.place[lost[ok]] = before[lost[ok]] + mean[ok] / count[ok, None]
 
+    def _carry(self, xy: np.ndarray, owner: np.ndarray, sel: np.ndarray, candidate: np.ndarray) -> None:
+        """A face over the layer whose track saw none in the previous frame takes the candidate frames of
+        the track that saw one within ``CARRY`` d of it then, if that track sees none now and is not on
+        top: a cube leaving the layer at Γ_f 4.2 goes from the track of one cube it passes over to the
+        next from frame to frame, and no track would see it over the layer in two frames of three."""
+        prev_xy, prev_own = self._prev_cand
+        self._prev_cand = (xy[sel].copy(), owner[sel].copy())
+        j = owner[sel]
+        if prev_own.size == 0 or j.size == 0:
+            return
+        new = ~self._hist[0, j] & ~self._on_top[j]
+        if not new.any():
+            return
+        j, pts = j[new], xy[sel][new]
+        dist, a = cKDTree(prev_xy).query(pts, k=min(3, prev_own.size), distance_upper_bound=CARRY * self.side)
+        dist, a = dist.reshape(j.size, -1), a.reshape(j.size, -1)
+        used = set()
+        for r in range(j.size):
+            for dd, aa in zip(dist[r], a[r], strict=True):
+                if not np.isfinite(dd):
+                    break
+                k = int(prev_own[aa])
+                if k == j[r] or k in used or candidate[k] or self._on_top[k]:
+                    continue
+                used.add(k)
+                self._hist[:, j[r]] |= self._hist[:, k]
+                self._hist[:, k] = False
+                break
+
     def _confirm(self, t_s: float, candidate: np.ndarray, visible: np.ndarray) -> np.ndarray:
         """(N,) on top: a candidate in ``CONFIRM`` of the last ``WINDOW`` frames; it stays on top until its
         face is seen as no candidate in ``RELEASE`` frames running (a hidden cube on top stays on top).
@@ -774,6 +806,7 @@ class VideoAnalyser:
             self._since = np.full(n, t_s)
             self._on_top = np.zeros(n, bool)
             self._short = np.zeros(n, np.int64)
+            self._prev_cand = (np.empty((0, 2)), np.empty(0, np.int64))
             self.upright_aspect = float(np.median(det.aspect))
             self.face_len = float(np.median(det.rect_len.max(axis=1)))
             self.n_cubes = n
@@ -834,6 +867,8 @@ class VideoAnalyser:
         self.seen_at[ti] = t_s
         candidate = np.zeros(n, bool)
         candidate[owner[hit]] = on_top_det[hit]
+        if CARRY:
+            self._carry(det.xy, owner, hit & on_top_det, candidate)
         on_top = self._confirm(t_s, candidate, visible)
         if on_top.any() and shaded.any():
             # the tracks of the cubes a cube on top lies over go back to where they were last seen

@@ -326,14 +326,22 @@ def _outcode(px, py, pz, lim):
     return c
 
 
+def _edge_ends_of(e: int) -> tuple[int, int]:
+    """The vertices (numbered as in vertex_lab) at the ends of edge e: e // 4 its direction, bits 0
+    and 1 of e % 4 the signs of its next two coordinates."""
+    a, m = e // 4, e % 4
+    base = ((m & 1) << ((a + 1) % 3)) | (((m >> 1) & 1) << ((a + 2) % 3))
+    return base, base | (1 << a)
+
+
+EDGE_END = np.array([_edge_ends_of(e) for e in range(12)], dtype=np.int64)
+"""EDGE_END[e] = the two vertices of edge e (a table: computing them was a sizeable part of the edge
+culls)."""
+
+
 @numba.njit(cache=True)
 def _edge_ends(e):
-    a = e // 4
-    m = e % 4
-    o1 = (a + 1) % 3
-    o2 = (a + 2) % 3
-    base = ((m & 1) << o1) | (((m >> 1) & 1) << o2)
-    return base, base | (1 << a)
+    return EDGE_END[e, 0], EDGE_END[e, 1]
 
 
 @numba.njit(cache=True)
