@@ -64,7 +64,11 @@ frame:
   and tilted, which most escapes in a shaken twin are (stored 30 × 30 twin melts: first seen at
   1.5–2 d, tilted 10–45°); without it the detector finds them late or not at all.
 
-A face over the layer in ``CONFIRM`` (2) of ``WINDOW`` (3) frames running is a cube on top, at
+A face over the layer in ``CONFIRM`` (2) of ``WINDOW`` (3) frames running is a cube on top — the frames
+counted are its track's, and those of a track that held such a face within ``CARRY`` (0.75) d per
+frame of it in the frames before and sees none now (:meth:`VideoAnalyser._carry`: a cube leaving the
+layer flies over its neighbours up to 0.7 d a frame, its face going from the track of one to the
+next; stored 30 × 30 twin melts at Γ_f 4.2: the count ran up to 4 short without it) — at
 z = 1.5 d, and stays on top until it is seen as no longer over in ``RELEASE`` (8) frames running; its
 escape is dated to the first of those frames (at 30 frames/s, a bench at Γ_f ≈ 4 loses several
 cubes a frame, and a count one frame late is several cubes short). A face over the layer near a cube
@@ -89,6 +93,7 @@ that came back) is flagged and the tracks resume from their last positions.
 
 from __future__ import annotations
 
+import collections
 import itertools
 import math
 from collections.abc import Iterable
@@ -164,9 +169,9 @@ HAND_OVER_STEP = 0.7
 RECYCLE = True
 """Tracks whose escape was counted and that are back in the layer take part in the hand-over (an escaped
 cube whose track was left on the layer, :data:`RELEASE`)."""
-CARRY = 0.7
-"""A face over the layer takes the candidate frames of the track that held such a face this close (in d)
-in the previous frame (0: no; :meth:`VideoAnalyser._carry`)."""
+CARRY = 0.75
+"""A face over the layer takes the candidate frames of a track that held such a face this close (in d per
+frame) in the last ``WINDOW`` − 1 frames and is hidden now (0: no; :meth:`VideoAnalyser._carry`)."""
 RECLAIM = 1.2
 """A face over the layer this close (in d) to a cube on top that holds no such face is that cube."""
 PIP_CLOSE = 0.25
@@ -673,34 +678,34 @@ class VideoAnalyser:
         ok = count >= 2
         self.place[lost[ok]] = before[lost[ok]] + mean[ok] / count[ok, None]
 
-    def _carry(self, xy: np.ndarray, owner: np.ndarray, sel: np.ndarray, candidate: np.ndarray) -> None:
+    def _carry(self, xy: np.ndarray, owner: np.ndarray, sel: np.ndarray, candidate: np.ndarray,
+               hidden: np.ndarray) -> None:
         """A face over the layer whose track saw none in the previous frame takes the candidate frames of
-        the track that saw one within ``CARRY`` d of it then, if that track sees none now and is not on
-        top: a cube leaving the layer at Γ_f 4.2 goes from the track of one cube it passes over to the
-        next from frame to frame, and no track would see it over the layer in two frames of three."""
-        prev_xy, prev_own = self._prev_cand
-        self._prev_cand = (xy[sel].copy(), owner[sel].copy())
-        j = owner[sel]
-        if prev_own.size == 0 or j.size == 0:
-            return
-        new = ~self._hist[0, j] & ~self._on_top[j]
-        if not new.any():
-            return
-        j, pts = j[new], xy[sel][new]
-        dist, a = cKDTree(prev_xy).query(pts, k=min(3, prev_own.size), distance_upper_bound=CARRY * self.side)
-        dist, a = dist.reshape(j.size, -1), a.reshape(j.size, -1)
-        used = set()
-        for r in range(j.size):
-            for dd, aa in zip(dist[r], a[r], strict=True):
-                if not np.isfinite(dd):
-                    break
-                k = int(prev_own[aa])
-                if k == j[r] or k in used or candidate[k] or self._on_top[k]:
-                    continue
-                used.add(k)
-                self._hist[:, j[r]] |= self._hist[:, k]
-                self._hist[:, k] = False
-                break
+        a track that held such a face within ``CARRY`` d per frame of it in the last ``WINDOW`` − 1
+        frames and now sees none (hidden, not on top): a cube leaving the layer at Γ_f 4.2 flies over
+        its neighbours up to 0.7 d a frame, its face going from the track of one to the next, and no
+        track would see it over the layer in ``CONFIRM`` frames of ``WINDOW``."""
+        ring = self._cand_ring
+        j_all = owner[sel]
+        if j_all.size:
+            new = ~self._hist[0, j_all] & ~self._on_top[j_all]
+            used = set()
+            for j, p in zip(j_all[new], xy[sel][new], strict=True):
+                for age, (pxy, pown) in enumerate(ring, start=1):
+                    if pown.size == 0:
+                        continue
+                    dist = np.hypot(*(pxy - p).T)
+                    reach = CARRY * age * self.side
+                    ok = [(dd, int(k)) for dd, k in zip(dist, pown, strict=True)
+                          if dd < reach and k != j and k not in used and hidden[k] and not candidate[k]
+                          and not self._on_top[k]]
+                    if ok:
+                        k = min(ok)[1]
+                        used.add(k)
+                        self._hist[:, j] |= self._hist[:, k]
+                        self._hist[:, k] = False
+                        break
+        ring.appendleft((xy[sel].copy(), owner[sel].copy()))
 
     def _confirm(self, t_s: float, candidate: np.ndarray, visible: np.ndarray) -> np.ndarray:
         """(N,) on top: a candidate in ``CONFIRM`` of the last ``WINDOW`` frames; it stays on top until its
@@ -806,7 +811,7 @@ class VideoAnalyser:
             self._since = np.full(n, t_s)
             self._on_top = np.zeros(n, bool)
             self._short = np.zeros(n, np.int64)
-            self._prev_cand = (np.empty((0, 2)), np.empty(0, np.int64))
+            self._cand_ring = collections.deque(maxlen=WINDOW - 1)
             self.upright_aspect = float(np.median(det.aspect))
             self.face_len = float(np.median(det.rect_len.max(axis=1)))
             self.n_cubes = n
@@ -868,7 +873,7 @@ class VideoAnalyser:
         candidate = np.zeros(n, bool)
         candidate[owner[hit]] = on_top_det[hit]
         if CARRY:
-            self._carry(det.xy, owner, hit & on_top_det, candidate)
+            self._carry(det.xy, owner, hit & on_top_det, candidate, hidden)
         on_top = self._confirm(t_s, candidate, visible)
         if on_top.any() and shaded.any():
             # the tracks of the cubes a cube on top lies over go back to where they were last seen

@@ -384,3 +384,25 @@ def test_a_cube_on_top_whose_track_is_left_on_the_layer_keeps_its_escape_whereve
     top = np.flatnonzero(res[-1].on_top)
     assert top.size == 1 and top[0] == va.escapes.events[0].cube
     assert np.hypot(*(res[-1].positions[top[0], :2] - frames[-1].positions[a, :2])) < 0.3 * D
+
+
+def test_a_cube_leaving_the_layer_over_its_neighbours_is_dated_to_its_first_frame():
+    """A cube leaves the layer 1.7 d up and tilted, flying 0.5 d a frame over its neighbours: its face
+    goes from the track of one cube it passes over to the next, none seeing it over the layer in two
+    frames of three. One escape, dated to the first frame, as the twin's EscapeTracker dates it
+    (frame 4 without VideoAnalyser._carry)."""
+    p0, q0 = lattice_poses(BOX, D, 30)
+    a = _site(p0, 8, 15)
+    frames = [Frame(t=0.0, positions=p0, orientations=q0, floor_z=0.0, side=D, box=BOX)]
+    for k in range(1, 6):
+        pos, q = p0.copy(), q0.copy()
+        pos[a, :2] += [0.45 * D + 0.5 * D * (k - 1), 0.3 * D]
+        pos[a, 2] = 1.7 * D
+        q[a] = _tilted((0.5 * k, math.radians(20)))
+        frames.append(Frame(t=k / 30, positions=pos, orientations=q, floor_z=0.0, side=D, box=BOX))
+    truth = _truth_escapes(frames)
+    assert truth.n_c == 1 and truth.events[0].t_s == pytest.approx(1 / 30)
+    va, res = _analyse(frames)
+    assert va.escapes.n_c == 1, va.escapes.events
+    assert va.escapes.events[0].t_s == pytest.approx(1 / 30), va.escapes.events
+    assert res[-1].on_top.sum() == 1
