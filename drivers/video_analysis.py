@@ -687,24 +687,29 @@ class VideoAnalyser:
         track would see it over the layer in ``CONFIRM`` frames of ``WINDOW``."""
         ring = self._cand_ring
         j_all = owner[sel]
-        if j_all.size:
+        if j_all.size and any(e[1].size for e in ring):
             new = ~self._hist[0, j_all] & ~self._on_top[j_all]
-            used = set()
-            for j, p in zip(j_all[new], xy[sel][new], strict=True):
-                for age, (pxy, pown) in enumerate(ring, start=1):
-                    if pown.size == 0:
-                        continue
-                    dist = np.hypot(*(pxy - p).T)
-                    reach = CARRY * age * self.side
-                    ok = [(dd, int(k)) for dd, k in zip(dist, pown, strict=True)
-                          if dd < reach and k != j and k not in used and hidden[k] and not candidate[k]
-                          and not self._on_top[k]]
-                    if ok:
-                        k = min(ok)[1]
-                        used.add(k)
+            js, pts = j_all[new], xy[sel][new]
+            used = np.zeros(self._hist.shape[1], bool)
+            todo = np.ones(js.size, bool)
+            for age, (pxy, pown) in enumerate(ring, start=1):
+                if pown.size == 0 or not todo.any():
+                    continue
+                elig = hidden[pown] & ~candidate[pown] & ~self._on_top[pown]
+                if not elig.any():
+                    continue
+                pxy, pown = pxy[elig], pown[elig]
+                dist = np.hypot(pts[:, None, 0] - pxy[None, :, 0], pts[:, None, 1] - pxy[None, :, 1])
+                dist[dist >= CARRY * age * self.side] = np.inf
+                for r in np.flatnonzero(todo):
+                    row = np.where(used[pown] | (pown == js[r]), np.inf, dist[r])
+                    b = int(np.argmin(row))
+                    if np.isfinite(row[b]):
+                        k, j = pown[b], js[r]
+                        used[k] = True
+                        todo[r] = False
                         self._hist[:, j] |= self._hist[:, k]
                         self._hist[:, k] = False
-                        break
         ring.appendleft((xy[sel].copy(), owner[sel].copy()))
 
     def _confirm(self, t_s: float, candidate: np.ndarray, visible: np.ndarray) -> np.ndarray:
