@@ -143,8 +143,6 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
         x0 = pos[c, 0] + dt * v0
         x1 = pos[c, 1] + dt * v1
         x2 = pos[c, 2] + dt * v2
-        qw, qx, qy, qz = _rotated(quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3], w0 * dt, w1 * dt, w2 * dt)
-        _store_pose(c, qw, qx, qy, qz, R, ext, h)
         # pair_block's separation certificates: the farthest a point of the skeleton moved (a rotation by
         # θ moves a point at r by at most θ r, r ≤ √3 h), and with it the cube's share of the onset
         # window a pair with it can need now (contacts.onset_reach, its L1 bounds)
@@ -155,7 +153,6 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
         vel[c, 0], vel[c, 1], vel[c, 2] = v0, v1, v2
         omg[c, 0], omg[c, 1], omg[c, 2] = w0, w1, w2
         pos[c, 0], pos[c, 1], pos[c, 2] = x0, x1, x2
-        quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = qw, qx, qy, qz
         if not gather:
             flags[c] = 0
             continue
@@ -167,6 +164,16 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
         elif d0 * d0 + d1 * d1 + d2 * d2 > reb2:
             flag = STATUS_REBUILD
         flags[c] = flag
+    if not drift:
+        return
+    # the rotations in a loop of their own: each is a long chain of dependent operations (a square
+    # root and a division at its end), and in the loop above the processor could not start the next
+    # cube's before finishing one; here several run at once
+    for c in range(c_lo, c_hi):
+        qw, qx, qy, qz = _rotated(quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3],
+                                  omg[c, 0] * dt, omg[c, 1] * dt, omg[c, 2] * dt)
+        _store_pose(c, qw, qx, qy, qz, R, ext, h)
+        quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = qw, qx, qy, qz
 
 
 @numba.njit(cache=True)
