@@ -197,7 +197,14 @@ def _rotated(w, x, y, z, ox, oy, oz):
     nx = dw * x + dx * w + dy * z - dz * y
     ny = dw * y - dx * z + dy * w + dz * x
     nz = dw * z + dx * y - dy * x + dz * w
-    norm = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    n2 = nw * nw + nx * nx + ny * ny + nz * nz
+    if abs(n2 - 1.0) < 1e-6:
+        # a unit quaternion times a unit quaternion is off unit length by rounding only: one Newton step
+        # of 1/√n2 from 1 is as exact as the square root and division (error ~(n2 - 1)²), at a fraction
+        # of their latency
+        norm = 1.5 - 0.5 * n2
+    else:
+        norm = 1.0 / math.sqrt(n2)
     return nw * norm, nx * norm, ny * norm, nz * norm
 
 
