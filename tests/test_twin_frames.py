@@ -7,7 +7,7 @@ from drivers.protocol import QuenchProtocol
 from server.cli import main
 from twin.engine import Simulation
 from twin.frames import FrameFileError, read_frames
-from twin.scene import Materials, Scene
+from twin.scene import Materials, Scene, cubes_at
 
 PROTO = QuenchProtocol.quench(1.68, 3.5, prep_s=0.02, f0_hz=125, f_hz=60, duration_s=0.06)
 
@@ -82,3 +82,30 @@ def test_twin_command_writes_frames_and_a_checkpoint(tmp_path, capsys):
     assert "--gamma-f is required" in capsys.readouterr().err
     assert main(["twin", "--gamma-f", "3", "--model", "cylinder", "--frames", str(frames)]) == 2
     assert "allowed shape models" in capsys.readouterr().err
+
+
+def _stepped(sim, steps: int, chunk: int) -> np.ndarray:
+    for _ in range(steps // chunk):
+        sim._advance(chunk)
+    return state(sim)
+
+
+@pytest.mark.parametrize("scene", ["tumbling lattice", "thrown pair"])
+def test_separation_certificates_change_no_trajectory(scene):
+    """pair_block skips a pair found separated while its certificate holds, within one call of the
+    step loop (twin.kernels.contacts); a call of one step holds none, so every pair is tested every
+    step. A hot lattice of tumbling cubes and two spinning cubes thrown at each other from 3 mm run
+    the same bit for bit both ways."""
+    def sim():
+        if scene == "tumbling lattice":
+            return Simulation(Scene(lattice=(8, 8)), QuenchProtocol.quench(0.0, 4.25, prep_s=0, f_hz=60,
+                                                                           duration_s=1.0), seed=3)
+        d = Materials().side_m
+        z = 0.5 * d + 2e-4
+        return Simulation(Scene(lattice=(2, 1), box_m=(0.1, 0.1), gravity=(0.0, 0.0, 0.0)),
+                          QuenchProtocol.quench(0.0, 1e-3, prep_s=0, f_hz=60, duration_s=1.0),
+                          initial=cubes_at([[0.04, 0.05, z], [0.04 + d + 3e-3, 0.05, z]],
+                                           velocities=[[0.8, 0.0, 0.0], [-0.8, 0.1, 0.0]],
+                                           angular_velocities=[[0.0, 40.0, 30.0], [25.0, 0.0, -30.0]]))
+    steps = 1000
+    assert np.array_equal(_stepped(sim(), steps, 1), _stepped(sim(), steps, steps))

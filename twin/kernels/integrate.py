@@ -86,7 +86,7 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
     reb2 = prm[P_REBUILD] * prm[P_REBUILD]
     half = 0.5 * dt
     # the kicks' factors, each one product per component: the 12 divisions per cube and step of
-    # F/m and τ/I were half the loop's time (the divider is not pipelined)
+    # F/m and τ/I were about 40 % of the loop's time (the divider is not pipelined)
     kick_m, kick_i = t_kick / m, t_kick / inertia
     half_m, half_i = half / m, half / inertia
     for c in range(c_lo, c_hi):
