@@ -716,6 +716,45 @@ def _retried(study) -> set[int]:
     return out
 
 
+def fail_beatless(study) -> list[int]:
+    """Fail, and queue again, the RUNNING trials that never stored a heartbeat and started more than
+    GRACE_S ago: a process killed before its trial's first beat leaves a trial that Optuna's stale-trial
+    check cannot see (it looks only at trials with a beat). A live trial stores its first beat within
+    milliseconds of starting, so the grace period keeps other machines' trials safe. Returns their
+    numbers."""
+    import datetime
+
+    import optuna
+    import sqlalchemy
+    from optuna.trial import TrialState
+
+    running = [t for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+               if t.datetime_start is not None
+               and (datetime.datetime.now() - t.datetime_start).total_seconds() > GRACE_S]
+    if not running:
+        return []
+    st = study._storage
+    engine = getattr(st, "_backend", st).engine  # Optuna wraps its RDBStorage in a cache
+    with engine.connect() as conn:
+        beating = {row[0] for row in conn.execute(
+            sqlalchemy.text("SELECT trial_id FROM trial_heartbeats WHERE trial_id IN :ids")
+            .bindparams(sqlalchemy.bindparam("ids", expanding=True)),
+            {"ids": [t._trial_id for t in running]})}
+    failed = []
+    for t in running:
+        if t._trial_id in beating:
+            continue  # Optuna's own check fails it once its beats stop
+        try:
+            st.set_trial_user_attr(t._trial_id, "fail_reason", "its process died before its first "
+                                   "heartbeat; queued again")
+            st.set_trial_state_values(t._trial_id, state=TrialState.FAIL)
+        except optuna.exceptions.UpdateFinishedTrialError:  # another process got there first
+            continue
+        study.enqueue_trial(t.params, user_attrs={"retry_of": t.number}, skip_if_exists=False)
+        failed.append(t.number)
+    return failed
+
+
 def trials_done(study) -> int:
     """Trials that count against the budget: complete, pruned, or failed on their own (a trial that was
     interrupted and queued again does not count)."""
@@ -797,6 +836,7 @@ def run_study(study, evaluator: Evaluator, budget: int, *, control: CalibrationC
             bar.set_postfix_str(_postfix(study, stage_note), refresh=True)
 
     objective, _ = make_objective(study, evaluator, control, on_stage)
+    fail_beatless(study)
     done = trials_done(study)
     if progress:
         from tqdm import tqdm

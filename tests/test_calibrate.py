@@ -540,3 +540,30 @@ def test_trials_run_the_bench_protocol_unless_told_otherwise(tmp_path):
         assert (spec.gamma0, spec.f0_hz, spec.prep_s, spec.f_hz) == expected
     with pytest.raises(CalibrationError, match="f_hz"):
         _config(f_hz=-1.0)
+
+
+def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_queued_again(url):
+    """A RUNNING trial with no heartbeat at all (its process died within milliseconds of starting it)
+    is invisible to Optuna's stale-trial check; past the grace period the next start fails it and
+    queues its parameters again, and it does not count against the budget."""
+    import server.calibrate as cal
+
+    study = open_study(url, "beatless", _config(), bench_target())
+    run_study(study, lambda ctx, stage: StageResult(1.0), budget=1, progress=False)
+    orphan = study.ask()  # started outside optimize(): no heartbeat thread, as if killed at once
+    orphan.suggest_float("k_n", 1e4, 1e5, log=True)
+    old = cal.GRACE_S
+    cal.GRACE_S = 0.5
+    try:
+        assert cal.fail_beatless(study) == []  # not yet past the grace period
+        time.sleep(1.0)
+        out = run_study(open_study(url, "beatless"), lambda ctx, stage: StageResult(2.0), budget=3,
+                        progress=False)
+    finally:
+        cal.GRACE_S = old
+    trials = open_study(url, "beatless").trials
+    assert trials[1].state.name == "FAIL" and "first heartbeat" in trials[1].user_attrs["fail_reason"]
+    retry = [t for t in trials if t.user_attrs.get("retry_of") == 1]
+    assert len(retry) == 1 and retry[0].state.name == "COMPLETE"
+    assert retry[0].params["k_n"] == trials[1].params["k_n"]
+    assert out.done == 3 and [t.state.name for t in trials].count("COMPLETE") == 3
