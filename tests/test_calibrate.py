@@ -542,6 +542,7 @@ def test_trials_run_the_bench_protocol_unless_told_otherwise(tmp_path):
         _config(f_hz=-1.0)
 
 
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage is supposed to be used with Study.optimize")
 def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_queued_again(url):
     """A RUNNING trial with no heartbeat at all (its process died within milliseconds of starting it)
     is invisible to Optuna's stale-trial check; past the grace period the next start fails it and
