@@ -352,7 +352,8 @@ class Simulation:
                     self.omg, self.frc, self.trq, self.R, self.ext, self.ref, self.pairs, self.nb_start,
                     self.nb_entry, self.vhist, self.ekey, self.ehist, self.pact, self.pf, self.pti,
                     self.ptj, self.pov, self.pen, self.whist, self.wact, self.wov,
-                    self.wen, self.prm, self.table, self.flags, self._out, self.parallel)
+                    self.wen, self.prm, self.table, self.flags, self._out,
+                    numba.get_num_threads() if self.parallel else 0)
             done, status, zf = int(self._out[0]), int(self._out[1]), self._out[2]
             self.step += done
             done_total += done

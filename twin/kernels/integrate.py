@@ -210,6 +210,16 @@ def _rotated(w, x, y, z, ox, oy, oz):
 
 PAIR_BLOCK = 64
 CUBE_BLOCK = 32
+"""The smallest blocks of pairs and of cubes one call of the contact kernels gets in the parallel loops.
+Each thread gets BLOCKS_PER_THREAD blocks of at least these sizes: every call allocates its scratch
+arrays, and 54 calls of 64 pairs a step cost more than the second thread gained (900 cubes on 2
+threads: 98-108 µs a step against 126-130 µs with blocks of 64 pairs and 32 cubes, in one process)."""
+BLOCKS_PER_THREAD = 2
+
+
+@numba.njit(cache=True)
+def _block_size(n, smallest, threads):
+    return max(smallest, -(-n // (BLOCKS_PER_THREAD * max(threads, 1))))
 
 
 # The two loops of a step exist twice: parallel (prange over blocks of pairs, then of cubes) and
@@ -218,10 +228,11 @@ CUBE_BLOCK = 32
 
 @numba.njit(cache=True, parallel=True)
 def _pairs_par(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
-               pen, prm, travel, pgap):
+               pen, prm, travel, pgap, threads):
     n = pairs.shape[0]
-    for b in prange((n + PAIR_BLOCK - 1) // PAIR_BLOCK):
-        pair_block(b * PAIR_BLOCK, min(n, (b + 1) * PAIR_BLOCK), pairs, pos, vel, omg, R, ext,
+    size = _block_size(n, PAIR_BLOCK, threads)
+    for b in prange((n + size - 1) // size):
+        pair_block(b * size, min(n, (b + 1) * size), pairs, pos, vel, omg, R, ext,
                    prm, dt, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen, travel, pgap)
 
 
@@ -234,10 +245,11 @@ def _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, p
 
 @numba.njit(cache=True, parallel=True)
 def _cubes_par(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start, nb_entry, pf,
-               pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel):
+               pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel, threads):
     n = pos.shape[0]
-    for b in prange((n + CUBE_BLOCK - 1) // CUBE_BLOCK):
-        lo, hi = b * CUBE_BLOCK, min(n, (b + 1) * CUBE_BLOCK)
+    size = _block_size(n, CUBE_BLOCK, threads)
+    for b in prange((n + size - 1) // size):
+        lo, hi = b * size, min(n, (b + 1) * size)
         wall_block(lo, hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
         _cube_block(lo, hi, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
                     nb_entry, pf, pti, ptj, pact, prm, flags, travel)
@@ -286,8 +298,8 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, ext,
     loop over cubes: two loops (pairs, cubes) per step. Stops early after a step in which a cube moved
     beyond the neighbour list's reach (status 2: the caller rebuilds the list and calls again), went
     faster than the speed limit / became NaN (status 1) or an overlap passed prm[P_OVLIM] (status 3).
-    Writes (steps done, status, floor height)
-    into ``out``."""
+    Writes (steps done, status, floor height) into ``out``. ``parallel``: the number of threads the
+    parallel loops run on (it sets their blocks), 0 for the serial loops."""
     zf = 0.0
     n = pos.shape[0]
     ovlim = prm[P_OVLIM]
@@ -303,7 +315,7 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, ext,
         zf, vf, _ = plate_state(table, t)
         if parallel:
             _pairs_par(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
-                       pov, pen, prm, travel, pgap)
+                       pov, pen, prm, travel, pgap, parallel)
         else:
             _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
                        pov, pen, prm, travel, pgap)
@@ -323,7 +335,8 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, ext,
         # closing half kick; unless this is the chunk's last step also the next step's kick and drift
         if parallel:
             _cubes_par(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
-                       nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel)
+                       nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel,
+                       parallel)
         else:
             _cubes_ser(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
                        nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel)
