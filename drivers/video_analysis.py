@@ -742,8 +742,8 @@ class VideoAnalyser:
         d = self.side
         newly = np.flatnonzero(on_top & ~self._was_on_top)
         lost = on_top & self._was_on_top & ~candidate
-        if RECYCLE and self.escapes._ever is not None:
-            lost |= self.escapes._ever & ~on_top
+        if RECYCLE and self.escapes.ever_mask is not None:
+            lost |= self.escapes.ever_mask & ~on_top
         lost = np.flatnonzero(lost)
         if newly.size and lost.size:
             age = np.maximum(1.0, (t_s - self._last_cand[lost]) * (self.fps or 30.0))

@@ -423,6 +423,11 @@ class EscapeTracker:
         return np.array([e.t_s for e in self.events])
 
     @property
+    def ever_mask(self) -> np.ndarray | None:
+        """(N,) bool: the cubes that escaped at some time so far (None before the first frame)."""
+        return self._ever
+
+    @property
     def n_out(self) -> int:
         """Cubes out of the layer now."""
         return 0 if self.out_mask is None else int(self.out_mask.sum())

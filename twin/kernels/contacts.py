@@ -382,7 +382,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     its skeletons' gap along the separating axis, less 2 r_s, plus both cubes' T. While
     (T_i + w_i) + (T_j + w_j) < pgap[p] the gap along that axis still exceeds 2 r_s plus the pair's
     onset window, so every test would find the pair separated again, and it is skipped: the same
-    forces bit for bit, without the tests. pgap -1 (or travel all 0 with pgap 0) means unknown."""
+    forces bit for bit, without the tests. pgap -1 means unknown."""
     # per-pair scratch, reused from pair to pair (small enough to stay in L1): pm[0:9] the rotation
     # from j's frame to i's, pm[9:12] j's centre in i's frame, pm[12:15] i's centre in j's frame;
     # bloc the vertices of j in i's frame
@@ -629,7 +629,8 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         u0, u1 = prm[P_FADE0], prm[P_FADE1]
         touched = 0
         interior = h - 2.0 * h * u0
-        inv_aa = 1.0 / (4.0 * h * h)  # 1 / |i's edge|²
+        aa = 4.0 * h * h  # |i's edge|²
+        inv_aa = 1.0 / aa
         cand_a = 0  # i's edges that may reach j's core (not both ends beyond one face of it)
         cand_b = 0
         for e in range(12):
@@ -650,7 +651,6 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
             for a in range(3):  # the edge's bounding box in i's frame, for every edge of i
                 ebox[a] = min(bloc[kb0, a], bloc[kb1, a])
                 ebox[3 + a] = max(bloc[kb0, a], bloc[kb1, a])
-            aa = 4.0 * h * h
             ee = inv_ee = inv_aaee = -1.0  # made when the first of i's edges gets past the culls
             # i's edges that pass the culls, as a mask: per direction aax, not nearly parallel to j's
             # edge, j's edge box not beyond i's ends along aax, and for each of the 4 edges (bit 0 of

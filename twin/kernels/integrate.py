@@ -119,12 +119,7 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
                     t2 += pti[p, 2]
             frc[c, 0], frc[c, 1], frc[c, 2] = f0, f1, f2
             trq[c, 0], trq[c, 1], trq[c, 2] = t0, t1, t2
-            v0 += kick_m * f0
-            v1 += kick_m * f1
-            v2 += kick_m * f2
-            w0 += kick_i * t0
-            w1 += kick_i * t1
-            w2 += kick_i * t2
+            v0, v1, v2, w0, w1, w2 = _kick(v0, v1, v2, w0, w1, w2, f0, f1, f2, t0, t1, t2, kick_m, kick_i)
             if not drift:
                 vel[c, 0], vel[c, 1], vel[c, 2] = v0, v1, v2
                 omg[c, 0], omg[c, 1], omg[c, 2] = w0, w1, w2
@@ -134,12 +129,7 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
             t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
         # the next step's opening half kick as a separate addition, exactly as after a chunk boundary:
         # the trajectory must not depend on where the engine split the run into chunks
-        v0 += half_m * f0
-        v1 += half_m * f1
-        v2 += half_m * f2
-        w0 += half_i * t0
-        w1 += half_i * t1
-        w2 += half_i * t2
+        v0, v1, v2, w0, w1, w2 = _kick(v0, v1, v2, w0, w1, w2, f0, f1, f2, t0, t1, t2, half_m, half_i)
         x0 = pos[c, 0] + dt * v0
         x1 = pos[c, 1] + dt * v1
         x2 = pos[c, 2] + dt * v2
@@ -174,6 +164,13 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
                                   omg[c, 0] * dt, omg[c, 1] * dt, omg[c, 2] * dt)
         _store_pose(c, qw, qx, qy, qz, R, ext, h)
         quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = qw, qx, qy, qz
+
+
+@numba.njit(cache=True)
+def _kick(v0, v1, v2, w0, w1, w2, f0, f1, f2, t0, t1, t2, per_m, per_i):
+    """v + per_m F, ω + per_i τ (per_m = kick time / m, per_i = kick time / I)."""
+    return (v0 + per_m * f0, v1 + per_m * f1, v2 + per_m * f2,
+            w0 + per_i * t0, w1 + per_i * t1, w2 + per_i * t2)
 
 
 @numba.njit(cache=True)
