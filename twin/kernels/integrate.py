@@ -156,14 +156,16 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
         flags[c] = flag
     if not drift:
         return
-    # the rotations in a loop of their own: each is a long chain of dependent operations (a square
-    # root and a division at its end), and in the loop above the processor could not start the next
-    # cube's before finishing one; here several run at once
+    # the rotations in a loop of their own, and the poses in another: each is a long chain of
+    # dependent operations, and in one loop the processor could not start the next cube's before
+    # finishing one; in short loops several cubes' chains run at once (900 cubes: 23.5 µs against
+    # 29 µs in one loop; the melting layer's step 1.04 × on one thread, step_side_by_side.py)
     for c in range(c_lo, c_hi):
         qw, qx, qy, qz = _rotated(quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3],
                                   omg[c, 0] * dt, omg[c, 1] * dt, omg[c, 2] * dt)
-        _store_pose(c, qw, qx, qy, qz, R, ext, h)
         quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = qw, qx, qy, qz
+    for c in range(c_lo, c_hi):
+        _pose(c, quat, R, ext, h)
 
 
 @numba.njit(cache=True)
