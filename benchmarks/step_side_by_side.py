@@ -1,4 +1,4 @@
-"""The whole step loop (twin/kernels' ``advance``) of this tree and of another, timed in one process on
+"""The step loop (twin/kernels' ``advance``) of this tree and of another, timed in one process on
 the same state, call by call in turn: on this machine one core's speed changes by 1.5-2× from one
 second to the next, and whole runs in separate processes (benchmarks/twin_speed.py --before) differ
 by that more than by the code.
@@ -9,13 +9,15 @@ by that more than by the code.
 Each tree's twin/kernels package is loaded as a package of its own (compiled without numba's cache,
 so that neither sees the other's compiled code), beside this tree's engine, which prepares the state
 as twin_speed.py does (the melting state's checkpoint is shared with it) and advances it 30 steps.
-Every call of either engine then starts from copies of that same state and runs ``--steps`` steps
-(fewer where the neighbour list would need a rebuild: the time is per step done). The engines take
-turns, call by call, for every thread count. Reported: the median time per step of each, the ratio of
-the medians (before / this: above 1 this tree is faster), the median and quartiles of the ratios of
-consecutive calls (paired: both saw nearly the same machine), and whether the two engines end each
-call with the same positions, velocities, orientations and spins, bit for bit. Both engines must take
-the same arguments (this tree's ``advance`` signature).
+Every call of either engine then starts from copies of that same state and runs ``--steps`` steps of
+this tree's Simulation._advance (its neighbour-list rebuilds included) with that engine's step loop:
+by default one period of the plate, since the work of a step changes over the period (in flight few
+cubes touch the floor).
+The engines take turns, call by call, for every thread count. Reported: the median time per step of
+each, the ratio of the medians (before / this: above 1 this tree is faster), the median and quartiles
+of the ratios of consecutive calls (paired: both saw nearly the same machine), and whether the two
+engines end each call with the same positions, velocities, orientations and spins, bit for bit. Both
+engines must take the same arguments (this tree's ``advance`` signature).
 
 Writes benchmarks/results/step_side_by_side.json.
 """
@@ -39,13 +41,12 @@ os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks.twin_speed import checkpoint  # noqa: E402
+from benchmarks.twin_speed import STATES, checkpoint  # noqa: E402
+from twin import engine  # noqa: E402
 from twin.engine import Simulation  # noqa: E402
 
-STATE = ("pos", "vel", "quat", "omg", "frc", "trq", "R", "ext", "ref", "pairs", "nb_start", "nb_entry",
-         "vhist", "ekey", "ehist", "pact", "pf", "pti", "ptj", "pov", "pen", "whist", "wact", "wov",
-         "wen", "prm", "table", "flags")
-"""The engine's arrays ``advance`` takes, in its order (after n_steps, step0, t_origin, dt)."""
+own_advance = engine.advance
+
 COMPARED = ("pos", "vel", "quat", "omg")
 
 
@@ -61,42 +62,49 @@ def load_kernels(tree: Path, name: str, folder: Path):
 
 
 def run(sim: Simulation, mods: dict, threads: list[int], steps: int, calls: int) -> dict:
-    start = {k: getattr(sim, k).copy() for k in STATE}
-    out = {k: np.zeros(3) for k in mods}
+    """Each call: the engine's arrays set back to the start, then ``steps`` steps of this tree's
+    Simulation._advance (its neighbour-list rebuilds included) with the step loop of one tree."""
+    start = {k: v.copy() for k, v in vars(sim).items() if isinstance(v, np.ndarray)}
+    step0, floor0 = sim.step, sim.floor_z
 
     def call(k, n_threads):
-        arrays = {name: a.copy() for name, a in start.items()}
+        for name, a in start.items():
+            setattr(sim, name, a.copy())
+        sim.step, sim.floor_z = step0, floor0
+        sim.parallel = n_threads > 1
+        engine.advance = mods[k].advance
         t0 = time.perf_counter()
-        mods[k].advance(steps, sim.step, sim.t_origin, sim.dt, *(arrays[name] for name in STATE),
-                        out[k], n_threads)
+        done = sim._advance(steps)
         wall = time.perf_counter() - t0
-        return wall / max(int(out[k][0]), 1), arrays
+        return wall / done, {name: getattr(sim, name).copy() for name in COMPARED}
 
     result = {}
-    for n_threads in threads:
-        numba.set_num_threads(max(n_threads, 1))
-        for k in mods:
-            call(k, n_threads)  # compile, warm
-        per_step = {k: [] for k in mods}
-        same = True
-        for _ in range(calls):
-            ends = {}
+    try:
+        for n_threads in threads:
+            numba.set_num_threads(n_threads)
             for k in mods:
-                dt_step, ends[k] = call(k, n_threads)
-                per_step[k].append(dt_step)
-            same &= all(np.array_equal(ends["this"][a], ends["before"][a]) for a in COMPARED)
-            same &= out["this"][0] == out["before"][0]
-        a = {k: np.array(v) for k, v in per_step.items()}
-        paired = a["before"] / a["this"]
-        result[str(n_threads)] = {
-            "steps_per_call": int(out["this"][0]),
-            **{f"{k}_median_us_per_step": float(np.median(a[k]) * 1e6) for k in mods},
-            **{f"{k}_cube_steps_per_s": float(sim.n / np.median(a[k])) for k in mods},
-            "ratio_of_medians": float(np.median(a["before"]) / np.median(a["this"])),
-            "paired_ratio_median": float(np.median(paired)),
-            "paired_ratio_quartiles": [float(np.percentile(paired, 25)), float(np.percentile(paired, 75))],
-            "identical": bool(same),
-        }
+                call(k, n_threads)  # compile, warm
+            per_step = {k: [] for k in mods}
+            same = True
+            for _ in range(calls):
+                ends = {}
+                for k in mods:
+                    dt_step, ends[k] = call(k, n_threads)
+                    per_step[k].append(dt_step)
+                same &= all(np.array_equal(ends["this"][a], ends["before"][a]) for a in COMPARED)
+            a = {k: np.array(v) for k, v in per_step.items()}
+            paired = a["before"] / a["this"]
+            result[str(n_threads)] = {
+                **{f"{k}_median_us_per_step": float(np.median(a[k]) * 1e6) for k in mods},
+                **{f"{k}_cube_steps_per_s": float(sim.n / np.median(a[k])) for k in mods},
+                "ratio_of_medians": float(np.median(a["before"]) / np.median(a["this"])),
+                "paired_ratio_median": float(np.median(paired)),
+                "paired_ratio_quartiles": [float(np.percentile(paired, 25)),
+                                           float(np.percentile(paired, 75))],
+                "identical": bool(same),
+            }
+    finally:
+        engine.advance = own_advance
     return result
 
 
@@ -106,8 +114,8 @@ def main(argv=None) -> int:
     ap.add_argument("--state", choices=["crystal", "hot", "melting"], default="melting")
     ap.add_argument("--lattice", type=int, default=30)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2],
-                    help="thread counts; 1 runs the serial loops (advance's parallel = 0)")
-    ap.add_argument("--steps", type=int, default=300, help="steps per call")
+                    help="thread counts; 1 runs the serial loops, as the engine does")
+    ap.add_argument("--steps", type=int, default=None, help="steps per call (default: one plate period)")
     ap.add_argument("--calls", type=int, default=40, help="calls of each engine per thread count")
     ap.add_argument("--cache", type=Path, default=ROOT / ".cache" / "twin_speed")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "step_side_by_side.json")
@@ -130,13 +138,14 @@ def main(argv=None) -> int:
         ck = checkpoint(args.lattice, args.state, warm[args.state], args.cache if keep else tmp, keep)
         sim = Simulation.resume(ck, threads=max(args.threads))
         sim._advance(30)
-        threads = [0 if t == 1 else t for t in args.threads]
+        if args.steps is None:
+            args.steps = round(1.0 / (STATES[args.state][1] * sim.dt))
         t0 = time.perf_counter()
-        r = run(sim, mods, threads, args.steps, args.calls)
+        r = run(sim, mods, args.threads, args.steps, args.calls)
     result = {"before": str(before), "state": args.state, "lattice": args.lattice, "steps": args.steps,
               "calls": args.calls, "pairs": int(sim.pairs.shape[0]),
               "contact_pairs": int((sim.pact > 0).sum()),
-              "threads": {("1" if k == "0" else k): v for k, v in r.items()},
+              "threads": r,
               "seconds": time.perf_counter() - t0, "loadavg_start": load0, "loadavg_end": os.getloadavg(),
               "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "command": " ".join(["benchmarks/step_side_by_side.py",
