@@ -68,12 +68,12 @@ def _store_pose(i, w, x, y, z, R, ext, h):
 
 
 @numba.njit(cache=True)
-def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc, trq, R, ext, ref,
-                nb_start, nb_entry, pf, pti, ptj, pact, prm, flags, travel):
+def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, summed, pos, vel, quat, omg, frc, trq, R, ext,
+                ref, nb_start, nb_entry, pf, pti, ptj, pact, prm, flags, travel):
     """Cubes c_lo ≤ c < c_hi: with ``gather``, add gravity and the cube's pair slots to its wall forces
-    (already in frc, trq) and close the step with a half kick by t_kick s; with ``drift`` also open the
-    next step (half kick, drift by dt, new pose, travel), and flag the cube if it needs a new neighbour
-    list (2) or went too fast / NaN (1).
+    (already in frc, trq; with ``summed`` they are in already, see _add_pairs) and close the step with a
+    half kick by t_kick s; with ``drift`` also open the next step (half kick, drift by dt, new pose,
+    travel), and flag the cube if it needs a new neighbour list (2) or went too fast / NaN (1).
 
     Each cube's state is read once into locals and written once at the end: with every intermediate
     stored and read back, one cube's chain of dependent operations through memory kept the next from
@@ -92,7 +92,15 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
     for c in range(c_lo, c_hi):
         v0, v1, v2 = vel[c, 0], vel[c, 1], vel[c, 2]
         w0, w1, w2 = omg[c, 0], omg[c, 1], omg[c, 2]
-        if gather:
+        if gather and summed:
+            f0, f1, f2 = frc[c, 0], frc[c, 1], frc[c, 2]
+            t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
+            v0, v1, v2, w0, w1, w2 = _kick(v0, v1, v2, w0, w1, w2, f0, f1, f2, t0, t1, t2, kick_m, kick_i)
+            if not drift:
+                vel[c, 0], vel[c, 1], vel[c, 2] = v0, v1, v2
+                omg[c, 0], omg[c, 1], omg[c, 2] = w0, w1, w2
+                continue
+        elif gather:
             f0 = frc[c, 0] + m * prm[P_GX]
             f1 = frc[c, 1] + m * prm[P_GY]
             f2 = frc[c, 2] + m * prm[P_GZ]
@@ -166,6 +174,36 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, pos, vel, quat, omg, frc,
         quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = qw, qx, qy, qz
     for c in range(c_lo, c_hi):
         _pose(c, quat, R, ext, h)
+
+
+@numba.njit(cache=True)
+def _add_pairs(pairs, pf, pti, ptj, pact, frc, trq, prm):
+    """Serial loops: gravity and every touching pair's force and torques added to the cubes' wall
+    forces and torques (frc, trq). The pairs in ascending order add to each cube in the order the
+    gather of _cube_block adds them (its pair index is ascending too), so the sums are the same bit
+    for bit; a pass over the ~4 % of pairs that touch instead of a pass over every cube's pairs."""
+    m = prm[P_MASS]
+    g0, g1, g2 = m * prm[P_GX], m * prm[P_GY], m * prm[P_GZ]
+    for c in range(frc.shape[0]):
+        frc[c, 0] += g0
+        frc[c, 1] += g1
+        frc[c, 2] += g2
+    for p in range(pairs.shape[0]):
+        if pact[p] == 0:
+            continue
+        i, j = pairs[p, 0], pairs[p, 1]
+        frc[i, 0] += pf[p, 0]
+        frc[i, 1] += pf[p, 1]
+        frc[i, 2] += pf[p, 2]
+        trq[i, 0] += pti[p, 0]
+        trq[i, 1] += pti[p, 1]
+        trq[i, 2] += pti[p, 2]
+        frc[j, 0] -= pf[p, 0]
+        frc[j, 1] -= pf[p, 1]
+        frc[j, 2] -= pf[p, 2]
+        trq[j, 0] += ptj[p, 0]
+        trq[j, 1] += ptj[p, 1]
+        trq[j, 2] += ptj[p, 2]
 
 
 @numba.njit(cache=True)
@@ -250,17 +288,18 @@ def _cubes_par(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, ext, ref, nb
     for b in prange((n + size - 1) // size):
         lo, hi = b * size, min(n, (b + 1) * size)
         wall_block(lo, hi, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
-        _cube_block(lo, hi, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
-                    nb_entry, pf, pti, ptj, pact, prm, flags, travel)
+        _cube_block(lo, hi, t_kick, dt, drift, True, False, pos, vel, quat, omg, frc, trq, R, ext, ref,
+                    nb_start, nb_entry, pf, pti, ptj, pact, prm, flags, travel)
 
 
 @numba.njit(cache=True)
-def _cubes_ser(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start, nb_entry, pf,
-               pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel):
+def _cubes_ser(t_kick, dt, drift, pos, vel, quat, omg, frc, trq, R, ext, ref, pairs, nb_start, nb_entry,
+               pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel):
     n = pos.shape[0]
     wall_block(0, n, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)
-    _cube_block(0, n, t_kick, dt, drift, True, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start, nb_entry,
-                pf, pti, ptj, pact, prm, flags, travel)
+    _add_pairs(pairs, pf, pti, ptj, pact, frc, trq, prm)
+    _cube_block(0, n, t_kick, dt, drift, True, True, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
+                nb_entry, pf, pti, ptj, pact, prm, flags, travel)
 
 
 @numba.njit(cache=True)
@@ -281,8 +320,8 @@ def forces(t, dt, pos, vel, omg, frc, trq, R, ext, pairs, nb_start, nb_entry, vh
     pgap = np.full(pairs.shape[0], -1.0)  # no certificates: every pair is tested
     _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov,
                pen, prm, travel, pgap)
-    _cubes_ser(0.0, dt, False, pos, vel, pos, omg, frc, trq, R, ext, pos, nb_start, nb_entry, pf, pti,
-               ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel)
+    _cubes_ser(0.0, dt, False, pos, vel, pos, omg, frc, trq, R, ext, pos, pairs, nb_start, nb_entry, pf,
+               pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel)
     return zf
 
 
@@ -307,7 +346,7 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, ext,
     travel = np.zeros((n, 2))
     pgap = np.full(pairs.shape[0], -1.0)
     # the first step's opening half kick and drift: a pass with no force to add and no closing kick
-    _cube_block(0, n, 0.0, dt, True, False, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
+    _cube_block(0, n, 0.0, dt, True, False, False, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
                 nb_entry, pf, pti, ptj, pact, prm, flags, travel)
     for s in range(n_steps):
         t = t_origin + (step0 + s + 1) * dt
@@ -337,8 +376,9 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, ext,
                        nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel,
                        parallel)
         else:
-            _cubes_ser(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, ext, ref, nb_start,
-                       nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags, travel)
+            _cubes_ser(0.5 * dt, dt, not last, pos, vel, quat, omg, frc, trq, R, ext, ref, pairs,
+                       nb_start, nb_entry, pf, pti, ptj, pact, whist, wact, wov, wen, prm, zf, vf, flags,
+                       travel)
         if not math.isfinite(frc[0, 0] + frc[n - 1, 2]):
             status = STATUS_BAD
         if last:
