@@ -401,11 +401,17 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     kn, kt = prm[P_KN], prm[P_KT]
     gn, gt, mu = prm[P_GN_CUBE], prm[P_GT_CUBE], prm[P_MU_CUBE]
     n_flat = prm[P_SHARE_CUBE]  # 0: dashpots fixed for a face-to-face contact
+    # the pairs their certificates do not skip, first, in a tight loop of their own: with the test in
+    # the big loop below, each skipped pair cost that loop's overhead
+    todo = np.empty(p_hi - p_lo, dtype=np.int64)
+    n_todo = 0
     for p in range(p_lo, p_hi):
+        todo[n_todo] = p
+        n_todo += not (travel[pairs[p, 0], 1] + travel[pairs[p, 1], 1] < pgap[p])
+    for q in range(n_todo):
+        p = todo[q]
         i = pairs[p, 0]
         j = pairs[p, 1]
-        if travel[i, 1] + travel[j, 1] < pgap[p]:
-            continue
         xi0, xi1, xi2 = pos[i, 0], pos[i, 1], pos[i, 2]
         xj0, xj1, xj2 = pos[j, 0], pos[j, 1], pos[j, 2]
         c0, c1, c2 = xj0 - xi0, xj1 - xi1, xj2 - xi2
