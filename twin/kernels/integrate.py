@@ -92,49 +92,40 @@ def _cube_block(c_lo, c_hi, t_kick, dt, drift, gather, summed, pos, vel, quat, o
     for c in range(c_lo, c_hi):
         v0, v1, v2 = vel[c, 0], vel[c, 1], vel[c, 2]
         w0, w1, w2 = omg[c, 0], omg[c, 1], omg[c, 2]
-        if gather and summed:
-            f0, f1, f2 = frc[c, 0], frc[c, 1], frc[c, 2]
-            t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
+        f0, f1, f2 = frc[c, 0], frc[c, 1], frc[c, 2]
+        t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
+        if gather:
+            if not summed:
+                f0 += m * prm[P_GX]
+                f1 += m * prm[P_GY]
+                f2 += m * prm[P_GZ]
+                for e in range(nb_start[c], nb_start[c + 1]):
+                    p = nb_entry[e] >> 1
+                    # most listed pairs are not touching (their slots hold zeros): one load of pact
+                    # skips them instead of six scattered loads and an unpredictable branch
+                    if pact[p] == 0:
+                        continue
+                    if nb_entry[e] & 1:
+                        f0 -= pf[p, 0]
+                        f1 -= pf[p, 1]
+                        f2 -= pf[p, 2]
+                        t0 += ptj[p, 0]
+                        t1 += ptj[p, 1]
+                        t2 += ptj[p, 2]
+                    else:
+                        f0 += pf[p, 0]
+                        f1 += pf[p, 1]
+                        f2 += pf[p, 2]
+                        t0 += pti[p, 0]
+                        t1 += pti[p, 1]
+                        t2 += pti[p, 2]
+                frc[c, 0], frc[c, 1], frc[c, 2] = f0, f1, f2
+                trq[c, 0], trq[c, 1], trq[c, 2] = t0, t1, t2
             v0, v1, v2, w0, w1, w2 = _kick(v0, v1, v2, w0, w1, w2, f0, f1, f2, t0, t1, t2, kick_m, kick_i)
             if not drift:
                 vel[c, 0], vel[c, 1], vel[c, 2] = v0, v1, v2
                 omg[c, 0], omg[c, 1], omg[c, 2] = w0, w1, w2
                 continue
-        elif gather:
-            f0 = frc[c, 0] + m * prm[P_GX]
-            f1 = frc[c, 1] + m * prm[P_GY]
-            f2 = frc[c, 2] + m * prm[P_GZ]
-            t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
-            for e in range(nb_start[c], nb_start[c + 1]):
-                p = nb_entry[e] >> 1
-                # most listed pairs are not touching (their slots hold zeros): one load of pact skips
-                # them instead of six scattered loads and an unpredictable branch
-                if pact[p] == 0:
-                    continue
-                if nb_entry[e] & 1:
-                    f0 -= pf[p, 0]
-                    f1 -= pf[p, 1]
-                    f2 -= pf[p, 2]
-                    t0 += ptj[p, 0]
-                    t1 += ptj[p, 1]
-                    t2 += ptj[p, 2]
-                else:
-                    f0 += pf[p, 0]
-                    f1 += pf[p, 1]
-                    f2 += pf[p, 2]
-                    t0 += pti[p, 0]
-                    t1 += pti[p, 1]
-                    t2 += pti[p, 2]
-            frc[c, 0], frc[c, 1], frc[c, 2] = f0, f1, f2
-            trq[c, 0], trq[c, 1], trq[c, 2] = t0, t1, t2
-            v0, v1, v2, w0, w1, w2 = _kick(v0, v1, v2, w0, w1, w2, f0, f1, f2, t0, t1, t2, kick_m, kick_i)
-            if not drift:
-                vel[c, 0], vel[c, 1], vel[c, 2] = v0, v1, v2
-                omg[c, 0], omg[c, 1], omg[c, 2] = w0, w1, w2
-                continue
-        else:
-            f0, f1, f2 = frc[c, 0], frc[c, 1], frc[c, 2]
-            t0, t1, t2 = trq[c, 0], trq[c, 1], trq[c, 2]
         # the next step's opening half kick as a separate addition, exactly as after a chunk boundary:
         # the trajectory must not depend on where the engine split the run into chunks
         v0, v1, v2, w0, w1, w2 = _kick(v0, v1, v2, w0, w1, w2, f0, f1, f2, t0, t1, t2, half_m, half_i)
