@@ -84,15 +84,7 @@ def profiled_advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq
         I._pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj, pov, pen,
                      prm, travel, pgap)
         c2 = cycles()
-        status = 0
-        ov = 0.0
-        for c in range(n):
-            status = max(status, flags[c])
-            ov = max(ov, wov[c])
-        for p in range(pov.shape[0]):
-            ov = max(ov, pov[p])
-        if ov > prm[P_OVLIM] and status != I.STATUS_BAD:
-            status = I.STATUS_OVERLAP
+        status = I.step_status(flags, wov, pov, prm[P_OVLIM])
         last = s == n_steps - 1 or status != 0
         c3 = cycles()
         wall_block(0, n, pos, vel, omg, R, ext, prm, dt, zf, vf, whist, wact, wov, frc, trq, wen)

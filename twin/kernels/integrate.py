@@ -43,13 +43,9 @@ SQRT3 = math.sqrt(3.0)
 
 @numba.njit(cache=True)
 def _pose(i, quat, R, ext, h):
-    _store_pose(i, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], R, ext, h)
-
-
-@numba.njit(cache=True)
-def _store_pose(i, w, x, y, z, R, ext, h):
-    """R[i] from the unit quaternion (w, x, y, z), and the half-extents ext[i] (m) of the lab-frame
-    bounding box of the skeleton (add r_s for the surface)."""
+    """R[i] from the unit quaternion quat[i] = (w, x, y, z), and the half-extents ext[i] (m) of the
+    lab-frame bounding box of the skeleton (add r_s for the surface)."""
+    w, x, y, z = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
     r00 = 1.0 - 2.0 * (y * y + z * z)
     r01 = 2.0 * (x * y - w * z)
     r02 = 2.0 * (x * z + w * y)
@@ -172,7 +168,8 @@ def _add_pairs(pairs, pf, pti, ptj, pact, frc, trq, prm):
     """Serial loops: gravity and every touching pair's force and torques added to the cubes' wall
     forces and torques (frc, trq). The pairs in ascending order add to each cube in the order the
     gather of _cube_block adds them (its pair index is ascending too), so the sums are the same bit
-    for bit; a pass over the ~4 % of pairs that touch instead of a pass over every cube's pairs."""
+    for bit. One pass over the pairs, skipping the ~96 % that do not touch, instead of every cube's
+    pass over its listed pairs."""
     m = prm[P_MASS]
     g0, g1, g2 = m * prm[P_GX], m * prm[P_GY], m * prm[P_GZ]
     for c in range(frc.shape[0]):
@@ -195,6 +192,24 @@ def _add_pairs(pairs, pf, pti, ptj, pact, frc, trq, prm):
         trq[j, 0] += ptj[p, 0]
         trq[j, 1] += ptj[p, 1]
         trq[j, 2] += ptj[p, 2]
+
+
+@numba.njit(cache=True)
+def step_status(flags, wov, pov, ovlim):
+    """The step's status from the cubes' flags and the largest overlap (m) of the planes' (wov) and the
+    pairs' (pov) contacts: STATUS_OVERLAP where it passed ovlim, unless a cube is STATUS_BAD; checked
+    every step, so the stop does not depend on where the chunks end. Running maxima rather than
+    short-circuit tests: loops without an early exit the compiler can vectorise."""
+    status = 0
+    ov = 0.0
+    for c in range(flags.shape[0]):
+        status = max(status, flags[c])
+        ov = max(ov, wov[c])
+    for p in range(pov.shape[0]):
+        ov = max(ov, pov[p])
+    if ov > ovlim and status != STATUS_BAD:
+        status = STATUS_OVERLAP
+    return status
 
 
 @numba.njit(cache=True)
@@ -348,18 +363,7 @@ def advance(n_steps, step0, t_origin, dt, pos, vel, quat, omg, frc, trq, R, ext,
         else:
             _pairs_ser(dt, pos, vel, omg, R, ext, pairs, vhist, ekey, ehist, pact, pf, pti, ptj,
                        pov, pen, prm, travel, pgap)
-        # running maxima rather than short-circuit tests: loops without an early exit the compiler
-        # can vectorise (this part of a step runs on one thread)
-        status = 0
-        ov = 0.0
-        for c in range(n):
-            status = max(status, flags[c])
-            ov = max(ov, wov[c])
-        for p in range(pov.shape[0]):
-            ov = max(ov, pov[p])
-        if ov > ovlim and status != STATUS_BAD:
-            # checked every step, so the stop does not depend on where the chunks end
-            status = STATUS_OVERLAP
+        status = step_status(flags, wov, pov, ovlim)
         last = s == n_steps - 1 or status != 0
         # closing half kick; unless this is the chunk's last step also the next step's kick and drift
         if parallel:
