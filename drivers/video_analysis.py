@@ -161,11 +161,9 @@ SHADOW_OVER = 0.9
 """With a shadow, a face within this distance (in d) of a cube seen in part lies over it."""
 HAND_OVER = True
 """Hand a cube on top that lost its track over to the track that sees it over the layer again."""
-HAND_OVER_MAX = math.inf
-"""Farthest (in d) a cube on top may have gone from where its track lost it, however long ago (none: an
-escaped cube crosses the box on top of the layer in seconds)."""
 HAND_OVER_STEP = 0.7
-"""How far (in d) a lost cube on top may have gone per frame since its track last saw it over the layer."""
+"""How far (in d) a lost cube on top may have gone per frame since its track last saw it over the layer
+(with no cap, however long ago: an escaped cube crosses the box on top of the layer in seconds)."""
 RECYCLE = True
 """Tracks whose escape was counted and that are back in the layer take part in the hand-over (an escaped
 cube whose track was left on the layer, :data:`RELEASE`)."""
@@ -747,7 +745,7 @@ class VideoAnalyser:
         lost = np.flatnonzero(lost)
         if newly.size and lost.size:
             age = np.maximum(1.0, (t_s - self._last_cand[lost]) * (self.fps or 30.0))
-            reach = np.minimum(HAND_OVER_MAX, 1.0 + HAND_OVER_STEP * age) * d
+            reach = (1.0 + HAND_OVER_STEP * age) * d
             used = np.zeros(lost.size, bool)
             for j in newly:
                 dist = np.hypot(*(self.tracks[lost] - self.tracks[j]).T)

@@ -344,8 +344,8 @@ def test_a_cube_on_top_whose_track_is_left_on_the_layer_keeps_its_escape_whereve
     view (thrown high) for 20 frames, its track left on B's face, and lands on the layer 11 d away.
     The track left on the layer is released within RELEASE frames (B is in the layer again: on top
     for 20 frames with RELEASE = 30), and there is one escape: the released track's escape is handed
-    to the face seen over the layer again, however far it landed (two without RECYCLE, or with
-    HAND_OVER_MAX = 6 d)."""
+    to the face seen over the layer again, however far it landed (two without RECYCLE, or with the
+    hand-over's reach capped at 6 d)."""
     p0, q0 = lattice_poses(BOX, D, 30)
     a, b, c = _site(p0, 8, 15), _site(p0, 9, 15), _site(p0, 19, 15)
     keep = np.arange(p0.shape[0]) != a
