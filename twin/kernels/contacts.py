@@ -635,6 +635,7 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
         u0, u1 = prm[P_FADE0], prm[P_FADE1]
         touched = 0
         interior = h - 2.0 * h * u0
+        interior_t = interior + 1e-12
         aa = 4.0 * h * h  # |i's edge|²
         inv_aa = 1.0 / aa
         cand_a = 0  # i's edges that may reach j's core (not both ends beyond one face of it)
@@ -680,6 +681,13 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
                 continue
             for ea in range(12):
                 if not (emask >> ea) & 1:
+                    continue
+                # i's edge with both ends beyond one of j's planes ±(interior + 1e-12 m) along j's edge:
+                # the closest points' t (that coordinate, rescaled) lies within u0 of the edge's end,
+                # and the crossing's weight is 0, well clear of the rounding of t
+                ka0, ka1 = _edge_ends(ea)
+                ta, tb = aloc[ka0, bax], aloc[ka1, bax]
+                if min(ta, tb) > interior_t or max(ta, tb) < -interior_t:
                     continue
                 aax = ea // 4
                 m = ea % 4
