@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from drivers.protocol import G
-from twin.contact_scenes import LANDINGS, TARGETS, recommended_dt, restitution, still
+from twin.contact_scenes import LANDINGS, TARGETS, V_IMPACT, recommended_dt, restitution, still
 from twin.engine import Simulation
 from twin.scene import Materials, Scene, cubes_at
 
@@ -93,3 +93,26 @@ def test_a_cube_pushed_across_another_decelerates_at_mu_m_g(shared):
     expected = mat.friction_cube * G
     assert abs(decel - expected) < 0.02 * expected, (decel, expected)
     assert abs(sim.vel[0, 0]) < 1e-3  # the floor held the lower cube
+
+
+def test_crossed_edges_rebound_with_the_cube_restitution():
+    """Two cubes meeting edge to edge, their edges crossed at right angles at their middles: no
+    vertex is anywhere near the other cube, so the edge–edge term alone must stop the upper cube and
+    send it back with the restitution set (the mean over the phases within 5 %, as for the landings).
+    An edge pair culled wrongly lets the cubes pass through each other."""
+    mat = Materials(shared_contacts=True)
+    h, r = mat.half_core, mat.r_s
+    c, s = math.cos(math.pi / 8), math.sin(math.pi / 8)
+    turned_x, turned_y = [c, s, 0.0, 0.0], [c, 0.0, s, 0.0]  # 45°: an edge along x on top, along y below
+    dt = recommended_dt(mat)
+    scene = Scene(lattice=(2, 1), box_m=(0.1, 0.1), gravity=(0.0, 0.0, 0.0), walls=False, materials=mat)
+    eps = []
+    for k in range(PHASES):
+        z_up = 0.03 + 2 * (h * math.sqrt(2) + r) + 1e-4 + k / PHASES * V_IMPACT * dt
+        sim = Simulation(scene, still(0.004), dt=dt,
+                         initial=cubes_at([[0.05, 0.05, 0.03], [0.05, 0.05, z_up]], [turned_x, turned_y],
+                                          velocities=[[0, 0, 0], [0, 0, -V_IMPACT]]))
+        sim.run()
+        assert 0.0 < sim.max_overlap_m < 0.1 * r
+        eps.append((sim.vel[1, 2] - sim.vel[0, 2]) / V_IMPACT)
+    assert abs(np.mean(eps) - mat.restitution_cube) < 0.05 * mat.restitution_cube, eps

@@ -10,6 +10,7 @@ import pytest
 from drivers.protocol import QuenchProtocol, Segment
 from twin.accuracy_scenes import tumbling_box
 from twin.engine import NumericalInstability, Simulation, StepTooLarge
+from twin.kernels import integrate as I
 from twin.scene import Materials, Scene, cubes_at
 
 D = 5e-3
@@ -149,6 +150,20 @@ def test_forced_large_step_raises_numerical_instability_in_the_dense_lattice():
     with pytest.raises(NumericalInstability, match="dt"):
         sim.run()
     assert sim.t < 0.2
+
+
+def test_step_status_flags_the_first_overlap_beyond_the_limit_on_a_plane_or_a_pair():
+    flags, wov, pov = np.zeros(5, dtype=np.int64), np.full(5, 1e-6), np.full(7, 1e-6)
+    assert I.step_status(flags, wov, pov, 2e-6) == I.STATUS_OK
+    flags[3] = I.STATUS_REBUILD
+    assert I.step_status(flags, wov, pov, 2e-6) == I.STATUS_REBUILD
+    for ov in (wov, pov):
+        ov[-1] = 3e-6
+        assert I.step_status(flags, wov, pov, 2e-6) == I.STATUS_OVERLAP
+        ov[-1] = 1e-6
+    pov[0] = 3e-6
+    flags[3], flags[1] = I.STATUS_OK, I.STATUS_BAD  # a NaN or runaway cube is reported as such, not as its overlap
+    assert I.step_status(flags, wov, pov, 2e-6) == I.STATUS_BAD
 
 
 DENSE_MARGIN = 0.1

@@ -198,16 +198,19 @@ def _add_pairs(pairs, pf, pti, ptj, pact, frc, trq, prm):
 def step_status(flags, wov, pov, ovlim):
     """The step's status from the cubes' flags and the largest overlap (m) of the planes' (wov) and the
     pairs' (pov) contacts: STATUS_OVERLAP where it passed ovlim, unless a cube is STATUS_BAD; checked
-    every step, so the stop does not depend on where the chunks end. Running maxima rather than
-    short-circuit tests: loops without an early exit the compiler can vectorise."""
+    every step, so the stop does not depend on where the chunks end. Loops without an early exit,
+    which the compiler vectorises: a running maximum of the ints and or-ed comparisons of the floats
+    (a running maximum of floats was not vectorised, and the scan took 2.6 µs a step against 0.4 for
+    the melting layer's 900 cubes and 3 431 pairs)."""
     status = 0
-    ov = 0.0
     for c in range(flags.shape[0]):
         status = max(status, flags[c])
-        ov = max(ov, wov[c])
+    over = False
+    for c in range(wov.shape[0]):
+        over |= wov[c] > ovlim
     for p in range(pov.shape[0]):
-        ov = max(ov, pov[p])
-    if ov > ovlim and status != STATUS_BAD:
+        over |= pov[p] > ovlim
+    if over and status != STATUS_BAD:
         status = STATUS_OVERLAP
     return status
 
