@@ -162,7 +162,7 @@ def test_step_status_flags_the_first_overlap_beyond_the_limit_on_a_plane_or_a_pa
         assert I.step_status(flags, wov, pov, 2e-6) == I.STATUS_OVERLAP
         ov[-1] = 1e-6
     pov[0] = 3e-6
-    flags[3], flags[1] = I.STATUS_OK, I.STATUS_BAD  # a NaN or runaway cube is reported as such, not as its overlap
+    flags[3], flags[1] = I.STATUS_OK, I.STATUS_BAD  # a NaN or runaway cube: reported as such, not its overlap
     assert I.step_status(flags, wov, pov, 2e-6) == I.STATUS_BAD
 
 
