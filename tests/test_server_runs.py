@@ -115,7 +115,10 @@ def test_bench_run_is_stored_as_produced_streamed_and_exclusive(client, produced
     streamed = [x for kind, d in messages if kind == "samples" and d["series"] == "gamma" for x in d["t"]]
     assert streamed == stored["t"]
     assert messages[0][0] == "status" and messages[-1] == ("end", {"status": "completed"})
-    kinds = [e["kind"] for e in client.get(f"/api/runs/{run_id}/events").json()["items"]]
+    # the camera's feed (source "video") records until the run ends, so its events may follow the
+    # procedure's last one
+    kinds = [e["kind"] for e in client.get(f"/api/runs/{run_id}/events").json()["items"]
+             if e["source"] != "video"]
     assert "relay_switched" in kinds and kinds[-1] == "safe"
     bench = client.get("/api/bench").json()
     assert bench["connected"] is True and bench["busy_run_id"] is None
