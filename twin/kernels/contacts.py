@@ -408,6 +408,10 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
     for p in range(p_lo, p_hi):
         todo[n_todo] = p
         n_todo += not (travel[pairs[p, 0], 1] + travel[pairs[p, 1], 1] < pgap[p])
+    # then the separating-axis tests, in a loop of their own, for the pairs found separated again
+    # (the todo list compacted in place to those that are not)
+    sat = np.empty((n_todo, 17))
+    n_next = 0
     for q in range(n_todo):
         p = todo[q]
         i = pairs[p, 0]
@@ -505,6 +509,26 @@ def pair_block(p_lo, p_hi, pairs, pos, vel, omg, R, ext, prm, dt, vhist, ekey, e
             # 1e-9 m covers the rounding of the gap and of the travel sums many times over
             pgap[p] = gap - two_rs - 1e-9 + travel[i, 0] + travel[j, 0]
             continue
+        # kept for the contacts' loop: the tests' scratch, the pair's onset window and reach
+        todo[n_next] = p
+        for a in range(15):
+            sat[n_next, a] = pm[a]
+        sat[n_next, 15] = smax_p
+        sat[n_next, 16] = reach
+        n_next += 1
+    # the contacts of the pairs the tests did not separate, in a loop of their own: in one loop with
+    # the tests, each of the ~375 pairs a step found separated again paid this loop's overhead
+    for q in range(n_next):
+        p = todo[q]
+        i = pairs[p, 0]
+        j = pairs[p, 1]
+        xi0, xi1, xi2 = pos[i, 0], pos[i, 1], pos[i, 2]
+        xj0, xj1, xj2 = pos[j, 0], pos[j, 1], pos[j, 2]
+        had = pact[p]
+        for a in range(15):
+            pm[a] = sat[q, a]
+        smax_p = sat[q, 15]
+        reach = sat[q, 16]
         vi0, vi1, vi2 = vel[i, 0], vel[i, 1], vel[i, 2]
         vj0, vj1, vj2 = vel[j, 0], vel[j, 1], vel[j, 2]
         wi0, wi1, wi2 = omg[i, 0], omg[i, 1], omg[i, 2]
