@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import inspect
-import json
 import os
 import sys
 import tempfile
@@ -37,6 +36,7 @@ os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
+from benchmarks.results_file import write_results  # noqa: E402
 from benchmarks.twin_speed import checkpoint  # noqa: E402
 from drivers.protocol import plate_state  # noqa: E402
 from twin.engine import Simulation  # noqa: E402
@@ -134,13 +134,8 @@ def main(argv=None) -> int:
                       f"(min of {args.calls}); before / this {k['speed_ratio_min']:.3f} (min), "
                       f"{k['speed_ratio_p10']:.3f} (p10), {k['speed_ratio_median']:.3f} (median); "
                       f"identical {k['identical']}", flush=True)
-    result.update({"loadavg_start": load0, "loadavg_end": os.getloadavg(),
-                   "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                   "command": " ".join(["benchmarks/contacts_side_by_side.py",
-                                        *(argv if argv is not None else sys.argv[1:])])})
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    result.update({"loadavg_start": load0, "loadavg_end": os.getloadavg()})
+    write_results(args.out, result, "benchmarks/contacts_side_by_side.py", argv)
     return 0
 
 

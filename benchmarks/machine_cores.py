@@ -20,7 +20,6 @@ benchmarks/results/machine_cores.json.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -28,9 +27,12 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
+
+from benchmarks.results_file import write_results  # noqa: E402
 
 
 @numba.njit(parallel=True)
@@ -75,7 +77,7 @@ def main(argv=None) -> int:
                 fn(k, x)
                 times[name, t].append(time.perf_counter() - t0)
     result = {"cpu_count": os.cpu_count(), "repeats": args.repeats, "loops": {},
-              "loadavg": os.getloadavg(), "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+              "loadavg": os.getloadavg()}
     for name in loops:
         one, two = statistics.median(times[name, 1]), statistics.median(times[name, 2])
         each = [a / b for a, b in zip(times[name, 1], times[name, 2], strict=True)]
@@ -83,9 +85,7 @@ def main(argv=None) -> int:
                                  "speedup_each_repeat": each}
         print(f"{name}: 1 thread {one * 1e3:.1f} ms, 2 threads {two * 1e3:.1f} ms, "
               f"speed-up {one / two:.2f} × (each repeat {min(each):.2f}-{max(each):.2f} ×)")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    write_results(args.out, result, "benchmarks/machine_cores.py", argv)
     return 0
 
 

@@ -21,7 +21,6 @@ Prints the table and writes benchmarks/results/step_profile.json.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -37,6 +36,7 @@ from llvmlite import ir  # noqa: E402
 from numba import types  # noqa: E402
 from numba.core.extending import intrinsic  # noqa: E402
 
+from benchmarks.results_file import write_results  # noqa: E402
 from benchmarks.twin_speed import STATES, checkpoint  # noqa: E402
 from drivers.protocol import plate_state  # noqa: E402
 from twin.engine import Simulation  # noqa: E402
@@ -164,10 +164,7 @@ def main(argv=None) -> int:
               "pairs_touching_median": float(np.median(x[:, 2])),
               "pair_loop_fit": {"base_us": float(fit[0]), "per_examined_untouched_ns": float(fit[1] * 1e3),
                                 "per_touching_ns": float(fit[2] * 1e3)},
-              "loadavg_start": load0, "loadavg_end": os.getloadavg(),
-              "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-              "command": " ".join(["benchmarks/step_profile.py",
-                                   *(argv if argv is not None else sys.argv[1:])])}
+              "loadavg_start": load0, "loadavg_end": os.getloadavg()}
     print(f"{args.state} {args.lattice}×{args.lattice}, {n_steps} steps, one thread: "
           f"{result['us_per_step']:.1f} µs a step")
     for name, us in parts.items():
@@ -176,9 +173,7 @@ def main(argv=None) -> int:
     print(f"  pair loop ≈ {f['base_us']:.1f} µs + {f['per_examined_untouched_ns']:.0f} ns per examined pair "
           f"not touching (median {result['pairs_examined_median'] - result['pairs_touching_median']:.0f}) + "
           f"{f['per_touching_ns']:.0f} ns per touching pair (median {result['pairs_touching_median']:.0f})")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    write_results(args.out, result, "benchmarks/step_profile.py", argv)
     return 0
 
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import inspect
-import json
 import os
 import sys
 import tempfile
@@ -41,6 +40,7 @@ os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
+from benchmarks.results_file import write_results  # noqa: E402
 from benchmarks.twin_speed import STATES, checkpoint  # noqa: E402
 from twin import engine  # noqa: E402
 from twin.engine import Simulation  # noqa: E402
@@ -146,19 +146,14 @@ def main(argv=None) -> int:
               "calls": args.calls, "pairs": int(sim.pairs.shape[0]),
               "contact_pairs": int((sim.pact > 0).sum()),
               "threads": r,
-              "seconds": time.perf_counter() - t0, "loadavg_start": load0, "loadavg_end": os.getloadavg(),
-              "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-              "command": " ".join(["benchmarks/step_side_by_side.py",
-                                   *(argv if argv is not None else sys.argv[1:])])}
+              "seconds": time.perf_counter() - t0, "loadavg_start": load0, "loadavg_end": os.getloadavg()}
     for t, v in result["threads"].items():
         print(f"{args.state}, {t} thread(s): this {v['this_median_us_per_step']:.1f} µs/step "
               f"({v['this_cube_steps_per_s']:.3g} cube-steps/s), before {v['before_median_us_per_step']:.1f} "
               f"µs/step; before / this {v['ratio_of_medians']:.3f} (medians), paired "
               f"{v['paired_ratio_median']:.3f} [{v['paired_ratio_quartiles'][0]:.3f}, "
               f"{v['paired_ratio_quartiles'][1]:.3f}]; identical {v['identical']}", flush=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    write_results(args.out, result, "benchmarks/step_side_by_side.py", argv)
     return 0
 
 

@@ -50,6 +50,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.results_file import write_results  # noqa: E402
 from benchmarks.side_by_side import run_worker  # noqa: E402
 
 MELTING_MATERIALS = {"kt_over_kn": 0.004, "restitution_cube": 0.99, "kt_over_kn_wall": 2.0 / 7.0}
@@ -222,12 +223,8 @@ def main(argv=None) -> int:
            "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(),
                        "processor": platform.processor(), "loadavg_start": load0,
                        "loadavg_end": os.getloadavg(),
-                       "note": "wall-clock medians; the 2 cores were shared with other work"},
-           "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-           "command": " ".join(["benchmarks/twin_speed.py", *(argv if argv is not None else sys.argv[1:])])}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {args.out}")
+                       "note": "wall-clock medians; the 2 cores were shared with other work"}}
+    write_results(args.out, out, "benchmarks/twin_speed.py", argv)
     return 0
 
 
