@@ -152,7 +152,7 @@ def test_forced_large_step_raises_numerical_instability_in_the_dense_lattice():
     assert sim.t < 0.2
 
 
-def test_step_status_flags_the_first_overlap_beyond_the_limit_on_a_plane_or_a_pair():
+def test_step_status_reports_an_overlap_beyond_the_limit_on_a_plane_or_a_pair():
     flags, wov, pov = np.zeros(5, dtype=np.int64), np.full(5, 1e-6), np.full(7, 1e-6)
     assert I.step_status(flags, wov, pov, 2e-6) == I.STATUS_OK
     flags[3] = I.STATUS_REBUILD
